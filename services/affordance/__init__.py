@@ -1,0 +1,1 @@
+"""affordance: the experience store and the grasp-affordance learners (paper section 2.4)."""

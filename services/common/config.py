@@ -1,0 +1,165 @@
+"""Bus settings and service configuration, loaded the same way for every program.
+
+Precedence, lowest first: dataclass defaults < the ``[section]`` of a TOML config file
+(``--config`` / ``SCAFFOLD_CONFIG``) < environment ``SCAFFOLD_<SECTION>_<FIELD>`` <
+``--set field=value`` on the command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from services.common.errors import ConfigError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"
+DEFAULT_NS = "default"
+DEFAULT_DATA_DIR = ".scaffold"
+
+_NS_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_EP_RE = re.compile(r"^tcp/(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|localhost|\[::1\]):(\d{1,5})$")
+
+T = TypeVar("T")
+
+
+@dataclasses.dataclass(frozen=True)
+class BusConfig:
+    """Where the router listens and which namespace a stack uses."""
+
+    endpoint: str = DEFAULT_ENDPOINT
+    ns: str = DEFAULT_NS
+
+    def __post_init__(self) -> None:
+        m = _EP_RE.match(self.endpoint)
+        if not m:
+            raise ConfigError(
+                "endpoint", f"{self.endpoint!r} is not a loopback endpoint tcp/127.0.0.1:PORT"
+            )
+        if not 0 < int(m.group(2)) < 65536:
+            raise ConfigError("endpoint", f"port {m.group(2)} out of range")
+        if not _NS_RE.match(self.ns):
+            raise ConfigError("ns", f"{self.ns!r}: use 1-64 letters, digits, '_' or '-'")
+
+    @property
+    def port(self) -> int:
+        return int(self.endpoint.rsplit(":", 1)[1])
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The flags every scaffold program takes."""
+    parser.add_argument(
+        "--endpoint", help=f"router endpoint (env SCAFFOLD_ENDPOINT, default {DEFAULT_ENDPOINT})"
+    )
+    parser.add_argument("--ns", help=f"key-space namespace (env SCAFFOLD_NS, default {DEFAULT_NS})")
+    parser.add_argument(
+        "--data-dir", help="learner state directory (env SCAFFOLD_DATA_DIR, default ./.scaffold)"
+    )
+    parser.add_argument("--config", help="TOML config file (env SCAFFOLD_CONFIG)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one config field (repeatable)")
+    parser.add_argument("--log-level", default=os.environ.get("SCAFFOLD_LOG_LEVEL", "INFO"))
+    return parser
+
+
+def _config_file(args: argparse.Namespace | None) -> dict:
+    path = (getattr(args, "config", None) if args else None) or os.environ.get("SCAFFOLD_CONFIG")
+    if not path:
+        return {}
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError("config", f"no such file {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", f"{path}: {exc}") from exc
+
+
+def bus_config_from_args(args: argparse.Namespace | None = None) -> BusConfig:
+    """CLI > environment > config file [bus] > defaults."""
+    file_bus = _config_file(args).get("bus", {})
+    endpoint = (
+        (getattr(args, "endpoint", None) if args else None)
+        or os.environ.get("SCAFFOLD_ENDPOINT")
+        or file_bus.get("endpoint")
+        or DEFAULT_ENDPOINT
+    )
+    ns = (
+        (getattr(args, "ns", None) if args else None)
+        or os.environ.get("SCAFFOLD_NS")
+        or file_bus.get("ns")
+        or DEFAULT_NS
+    )
+    return BusConfig(endpoint=endpoint, ns=ns)
+
+
+def data_dir_from_args(args: argparse.Namespace | None = None) -> Path:
+    raw = (
+        (getattr(args, "data_dir", None) if args else None)
+        or os.environ.get("SCAFFOLD_DATA_DIR")
+        or _config_file(args).get("bus", {}).get("data_dir")
+        or DEFAULT_DATA_DIR
+    )
+    return Path(raw).expanduser().resolve()
+
+
+def _coerce(name: str, tp: Any, raw: Any) -> Any:
+    """Turn a string (env, --set) or TOML value into the field's declared type."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if raw is None or (isinstance(raw, str) and raw.lower() in ("none", "null", "")):
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(name, inner[0], raw)
+    try:
+        if tp is bool:
+            if isinstance(raw, bool):
+                return raw
+            if str(raw).lower() in ("1", "true", "yes", "on"):
+                return True
+            if str(raw).lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(f"not a boolean: {raw!r}")
+        if tp in (int, float, str):
+            return tp(raw)
+        if origin is tuple:
+            items = raw if isinstance(raw, (list, tuple)) else [s for s in str(raw).split(",") if s]
+            elem = args[0] if args else float
+            return tuple(_coerce(name, elem, x) for x in items)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(name, f"cannot read {raw!r} as {getattr(tp, '__name__', tp)}") from exc
+    return raw
+
+
+def load_config(cls: type[T], args: argparse.Namespace | None, section: str) -> T:
+    """Build a config dataclass from defaults, file section, environment and --set."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls} is not a dataclass")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    values: dict[str, Any] = {}
+    for k, v in _config_file(args).get(section, {}).items():
+        if k not in fields:
+            raise ConfigError(f"{section}.{k}", f"unknown field (known: {sorted(fields)})")
+        values[k] = _coerce(f"{section}.{k}", hints[k], v)
+    prefix = f"SCAFFOLD_{section.upper()}_"
+    for env_key, v in os.environ.items():
+        if env_key.startswith(prefix):
+            k = env_key[len(prefix):].lower()
+            if k in fields:
+                values[k] = _coerce(env_key, hints[k], v)
+    for item in (getattr(args, "set", None) or []) if args else []:
+        if "=" not in item:
+            raise ConfigError("--set", f"{item!r} is not KEY=VALUE")
+        k, v = item.split("=", 1)
+        k = k.strip().replace("-", "_")
+        if k not in fields:
+            raise ConfigError(f"--set {k}", f"unknown field of {section} (known: {sorted(fields)})")
+        values[k] = _coerce(k, hints[k], v)
+    return cls(**values)

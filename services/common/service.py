@@ -1,0 +1,308 @@
+"""The service base: one shape for every process on the bus.
+
+A service declares its queryables and subscriptions in ``setup()``; requests and samples
+are queued to the service's main thread, so domain logic (physics, IK, SQLite) is
+single-threaded and never runs on zenoh's callback threads. A malformed payload is
+answered with an error reply naming the field straight from the callback, so garbage
+never reaches the domain code and never stops the service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import zenoh
+
+from services.common.bus import Bus, Pub, alive_key
+from services.common.codec import decode, encode
+from services.common.config import (
+    BusConfig,
+    add_common_args,
+    bus_config_from_args,
+    data_dir_from_args,
+    load_config,
+)
+from services.common.errors import BadRequest, CodecError, Internal, RequestError, ScaffoldError
+from services.common.schemas import Schema
+
+log = logging.getLogger("scaffold.service")
+
+Handler = Callable[["Request"], "dict | None"]
+
+
+class Request:
+    """A received query; answer it once with reply() or fail(), now or later (deferred)."""
+
+    __slots__ = ("_query", "payload", "key", "params", "done", "_service", "received")
+
+    def __init__(self, query: zenoh.Query, payload: dict, service: Service) -> None:
+        self._query = query
+        self.payload = payload
+        self.key = str(query.key_expr)
+        self.params = {k: v for k, v in query.parameters}
+        self.done = False
+        self._service = service
+        self.received = time.monotonic()
+
+    def reply(self, obj: Any) -> None:
+        if self.done:
+            return
+        self.done = True
+        try:
+            self._query.reply(self._query.key_expr, encode(obj))
+        except (zenoh.ZError, CodecError) as exc:
+            log.error("could not reply on %s: %s", self.key, exc)
+            self._service.counters["errors"] += 1
+        finally:
+            self._query.drop()
+
+    def fail(self, exc: RequestError) -> None:
+        if self.done:
+            return
+        self.done = True
+        self._service.counters["errors"] += 1
+        try:
+            self._query.reply_err(encode(exc.to_reply()))
+        except zenoh.ZError as err:
+            log.error("could not send error reply on %s: %s", self.key, err)
+        finally:
+            self._query.drop()
+
+
+class Service:
+    """Base class: subclass, set ``name``, declare keys in ``setup()``, fill ``state()``."""
+
+    name: ClassVar[str] = "service"
+
+    def __init__(self, bus_cfg: BusConfig, data_dir: Path, config: Any = None) -> None:
+        self.bus_cfg = bus_cfg
+        self.data_dir = Path(data_dir)
+        self.config = config
+        self.stopping = False
+        self.bus: Bus = None  # type: ignore[assignment]  # set in run()
+        self.counters: Counter[str] = Counter()
+        self.log = logging.getLogger(f"scaffold.{self.name}")
+        self._events: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._declared: list[Any] = []
+        self._latest: dict[str, Any] = {}
+        self._token: Any = None
+        self._started = time.monotonic()
+        self._loop_seen = time.monotonic()
+
+    # ---- declarations -------------------------------------------------------------------
+    def add_query(
+        self, path: str, handler: Handler, schema_in: Schema | None = None, *, inline: bool = False
+    ) -> None:
+        """Declare ``<service>/<path>``; the handler returns a reply map, or None to defer."""
+        key = self.bus.key(self.name, path)
+
+        def on_query(query: zenoh.Query) -> None:
+            self.counters["queries"] += 1
+            try:
+                raw = query.payload.to_bytes() if query.payload is not None else b""
+                payload = decode(raw) if raw else {}
+                if schema_in is not None:
+                    payload = schema_in.validate(payload)
+                elif payload is not None and not isinstance(payload, dict):
+                    raise BadRequest(f"expected a map, got {type(payload).__name__}", "payload")
+            except CodecError as exc:
+                Request(query, {}, self).fail(BadRequest(exc.message, exc.field))
+                return
+            except RequestError as exc:
+                Request(query, {}, self).fail(exc)
+                return
+            req = Request(query, payload, self)
+            if inline:
+                self._dispatch(handler, req)
+            else:
+                self._events.put(lambda: self._dispatch(handler, req))
+
+        self._declared.append(self.bus.session.declare_queryable(key, on_query))
+
+    def _dispatch(self, handler: Handler, req: Request) -> None:
+        try:
+            result = handler(req)
+        except RequestError as exc:
+            req.fail(exc)
+            return
+        except Exception as exc:  # a bug in a handler must not kill the service
+            self.log.error("handler for %s failed:\n%s", req.key, traceback.format_exc())
+            req.fail(Internal(f"{type(exc).__name__}: {exc}"))
+            return
+        if result is not None:
+            req.reply(result)
+
+    def add_subscription(
+        self,
+        service: str,
+        path: str,
+        handler: Callable[[dict], None],
+        schema: Schema | None = None,
+        *,
+        latest: bool = False,
+    ) -> None:
+        """Samples run ``handler`` on the main thread; ``latest`` keeps only the newest one."""
+        if latest:
+            slot = f"{service}/{path}"
+
+            def on_msg(msg: Any, _key: str) -> None:
+                first = slot not in self._latest
+                self._latest[slot] = msg
+                if first:
+                    self._events.put(lambda: handler(self._latest.pop(slot)))
+        else:
+
+            def on_msg(msg: Any, _key: str) -> None:
+                self._events.put(lambda: handler(msg))
+
+        self._declared.append(self.bus.subscribe(service, path, on_msg, schema=schema))
+
+    def publisher(self, path: str, *, express: bool = True) -> Pub:
+        pub = self.bus.publisher(self.name, path, express=express)
+        self._declared.append(pub)
+        return pub
+
+    def post(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the main thread (from any thread)."""
+        self._events.put(fn)
+
+    # ---- to override --------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare keys and load persisted state."""
+
+    def state(self) -> dict:
+        return {}
+
+    def teardown(self) -> None:
+        """Release resources (simulator, database)."""
+
+    def loop(self) -> None:
+        while not self.stopping:
+            self.step(0.1)
+
+    # ---- machinery ----------------------------------------------------------------------
+    def health(self) -> dict:
+        now = time.monotonic()
+        return {
+            "service": self.name,
+            "ok": not self.stopping,
+            "pid": os.getpid(),
+            "ns": self.bus_cfg.ns,
+            "uptime_s": now - self._started,
+            "loop_age_s": now - self._loop_seen,
+        }
+
+    def _state_reply(self, _req: Request) -> dict:
+        out = dict(self.state())
+        out["bus"] = {
+            "queries": self.counters["queries"],
+            "errors": self.counters["errors"],
+            "dropped": dict(self.bus.dropped),
+        }
+        return out
+
+    def step(self, timeout: float) -> int:
+        """Run queued events: wait up to ``timeout`` for the first, then drain the rest."""
+        self._loop_seen = time.monotonic()
+        try:
+            fn = self._events.get(timeout=timeout) if timeout > 0 else self._events.get_nowait()
+        except queue.Empty:
+            return 0
+        fn()
+        n = 1
+        while n < 10_000:
+            try:
+                fn = self._events.get_nowait()
+            except queue.Empty:
+                break
+            fn()
+            n += 1
+        return n
+
+    def stop(self) -> None:
+        self.stopping = True
+        self._events.put(lambda: None)
+
+    def run(self) -> int:
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.bus = Bus(self.bus_cfg)
+        try:
+            self.setup()
+            self.add_query("health", lambda _r: self.health(), inline=True)
+            self.add_query("state", self._state_reply)
+            self._token = self.bus.session.liveliness().declare_token(
+                alive_key(self.bus_cfg.ns, self.name)
+            )
+            self.log.info("%s ready on %s ns=%s", self.name, self.bus_cfg.endpoint, self.bus_cfg.ns)
+            self.loop()
+            return 0
+        finally:
+            self.stopping = True
+            if self._token is not None:
+                self._token.undeclare()
+            for d in self._declared:
+                try:
+                    d.undeclare()
+                except zenoh.ZError:
+                    pass
+            try:
+                self.teardown()
+            finally:
+                self.bus.close()
+                self.log.info("%s stopped", self.name)
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, str(level).upper(), logging.INFO),
+        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def main_for(
+    service_cls: type[Service],
+    config_cls: type | None = None,
+    argv: list[str] | None = None,
+    extra_args: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> int:
+    """The entry point every ``python -m services.<name>`` shares."""
+    parser = add_common_args(argparse.ArgumentParser(prog=f"services.{service_cls.name}"))
+    if extra_args is not None:
+        extra_args(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level)
+    try:
+        bus_cfg = bus_config_from_args(args)
+        config = load_config(config_cls, args, service_cls.name) if config_cls else None
+        if config is not None and extra_args is not None and hasattr(service_cls, "apply_args"):
+            config = service_cls.apply_args(config, args)  # type: ignore[attr-defined]
+    except ScaffoldError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    svc = service_cls(bus_cfg, data_dir_from_args(args), config)
+
+    def on_signal(_signo: int, _frame: Any) -> None:
+        svc.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError("main_for must run on the main thread")
+    try:
+        return svc.run()
+    except ScaffoldError as exc:
+        logging.getLogger("scaffold").error("%s failed: %s", service_cls.name, exc)
+        return 1

@@ -1,0 +1,61 @@
+"""A small SQLite key -> msgpack blob store: learner state that survives a killed service.
+
+Each put is its own transaction (WAL mode), so what a service acknowledged is on disk.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any
+
+from services.common.codec import decode, encode
+
+
+class KVStore:
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value BLOB NOT NULL,"
+            " updated REAL NOT NULL)"
+        )
+
+    def __enter__(self) -> KVStore:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def get(self, key: str, default: Any = None) -> Any:
+        row = self._db.execute("SELECT value FROM kv WHERE key = ?", (key,)).fetchone()
+        return default if row is None else decode(row[0])
+
+    def put(self, key: str, value: Any) -> None:
+        blob = encode(value)
+        with self._db:
+            self._db.execute("BEGIN")
+            self._db.execute(
+                "INSERT INTO kv(key, value, updated) VALUES(?, ?, ?) ON CONFLICT(key) DO UPDATE"
+                " SET value = excluded.value, updated = excluded.updated",
+                (key, blob, time.time()),
+            )
+
+    def delete(self, key: str) -> None:
+        with self._db:
+            self._db.execute("BEGIN")
+            self._db.execute("DELETE FROM kv WHERE key = ?", (key,))
+
+    def keys(self, prefix: str = "") -> list[str]:
+        rows = self._db.execute(
+            "SELECT key FROM kv WHERE key LIKE ? ESCAPE '\\' ORDER BY key",
+            (prefix.replace("%", "\\%").replace("_", "\\_") + "%",),
+        ).fetchall()
+        return [r[0] for r in rows]
+
+    def close(self) -> None:
+        self._db.close()

@@ -1,0 +1,1 @@
+"""imitation: demonstration recording, pause detection, goal emulation (paper section 3)."""
