@@ -1,0 +1,43 @@
+"""Shared fixtures: every multi-process test gets its own port and namespace."""
+
+from __future__ import annotations
+
+import os
+import socket
+import uuid
+from collections.abc import Iterator
+
+import pytest
+
+from services.common.bus import open_session
+from services.common.config import BusConfig
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def bus_cfg() -> BusConfig:
+    """A fresh loopback endpoint and namespace for one test."""
+    return BusConfig(endpoint=f"tcp/127.0.0.1:{free_port()}", ns=f"t{uuid.uuid4().hex[:10]}")
+
+
+@pytest.fixture
+def router(bus_cfg: BusConfig) -> Iterator[BusConfig]:
+    """An in-process zenoh router on the test's own port."""
+    session = open_session(bus_cfg, "router")
+    try:
+        yield bus_cfg
+    finally:
+        session.close()
+
+
+@pytest.fixture(autouse=True)
+def _no_global_endpoint(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tests never inherit a user's endpoint or namespace from the environment."""
+    for k in list(os.environ):
+        if k.startswith("SCAFFOLD_"):
+            monkeypatch.delenv(k, raising=False)
