@@ -1,12 +1,14 @@
 """msgpack with numpy arrays as an extension type: raw bytes on the wire, never lists.
 
-An array travels as ext type 1 holding msgpack ``[dtype, shape, raw]`` in C order.
+An array travels as ext type 1: a small binary header (dtype string, ndim, shape as
+uint64) then the raw C-order bytes, so decoding is one ``np.frombuffer`` with no copy.
 Decoding checks the dtype against an allow-list and the byte count against the shape,
 so a corrupt frame is rejected with a CodecError rather than mis-read.
 """
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import msgpack
@@ -15,20 +17,10 @@ import numpy as np
 from services.common.errors import CodecError
 
 ARRAY_EXT = 1
-ALLOWED_DTYPES = frozenset(
-    ["|b1", "|u1", "<u2", "<i4", "<i8", "<f4", "<f8", "bool", "uint8", "uint16", "int32",
-     "int64", "float32", "float64"]
-)
 _MAX_NDIM = 8
 
 
 def _default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.str not in ALLOWED_DTYPES:
-            raise CodecError(f"dtype {obj.dtype} is not allowed on the wire", "array")
-        arr = np.ascontiguousarray(obj)
-        body = msgpack.packb([arr.dtype.str, list(arr.shape), arr.data], use_bin_type=True)
-        return msgpack.ExtType(ARRAY_EXT, body)
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, tuple):
@@ -40,34 +32,101 @@ def _ext_hook(code: int, data: bytes) -> Any:
     if code != ARRAY_EXT:
         raise CodecError(f"unknown extension type {code}")
     try:
-        dtype_str, shape, raw = msgpack.unpackb(data, raw=False)
-    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        n = data[0]
+        dtype = _DT_FROM.get(data[1 : 1 + n])
+        if dtype is None:
+            raise CodecError(f"array dtype {data[1 : 1 + n]!r} is not allowed")
+        ndim = data[1 + n]
+        if ndim > _MAX_NDIM:
+            raise CodecError(f"array has {ndim} dimensions (at most {_MAX_NDIM})")
+        shape = _SHAPE[ndim].unpack_from(data, 1 + n)[1:]
+    except (IndexError, struct.error) as exc:
         raise CodecError(f"corrupt array extension: {exc}") from exc
-    if not isinstance(dtype_str, str) or dtype_str not in ALLOWED_DTYPES:
-        raise CodecError(f"array dtype {dtype_str!r} is not allowed")
-    if (
-        not isinstance(shape, list)
-        or len(shape) > _MAX_NDIM
-        or not all(isinstance(s, int) and s >= 0 for s in shape)
-    ):
-        raise CodecError(f"array shape {shape!r} is invalid")
-    if not isinstance(raw, bytes):
-        raise CodecError("array body is not bytes")
-    dtype = np.dtype(dtype_str)
-    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    if expected != len(raw):
-        raise CodecError(f"array of shape {shape} {dtype} needs {expected} bytes, got {len(raw)}")
-    return np.frombuffer(raw, dtype=dtype).reshape(shape)
+    offset = 2 + n + 8 * ndim
+    count = 1
+    for dim in shape:
+        count *= dim
+    if count * dtype.itemsize != len(data) - offset:
+        raise CodecError(
+            f"array of shape {list(shape)} {dtype} needs {count * dtype.itemsize} bytes,"
+            f" got {len(data) - offset}"
+        )
+    return np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
+
+
+class _HasArray(Exception):
+    """Raised inside msgpack's default hook: this branch must be packed piecewise."""
+
+
+def _no_arrays(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        raise _HasArray
+    return _default(obj)
+
+
+_SHAPE = [struct.Struct(f"<B{n}Q") for n in range(_MAX_NDIM + 1)]
+_EXT32 = struct.Struct(">BIb")
+_DT_PREFIX: dict[np.dtype, bytes] = {}
+_DT_FROM: dict[bytes, np.dtype] = {}
+for _name in ("|b1", "|u1", "<u2", "<i4", "<i8", "<f4", "<f8"):
+    _DT_PREFIX[np.dtype(_name)] = bytes((len(_name),)) + _name.encode()
+    _DT_FROM[_name.encode()] = np.dtype(_name)
+
+
+def _ext_parts(arr: np.ndarray, parts: list) -> None:
+    # msgpack ext32 header by hand, so the array bytes are copied once, by the final join
+    prefix = _DT_PREFIX.get(arr.dtype)
+    if prefix is None:
+        raise CodecError(f"dtype {arr.dtype} is not allowed on the wire", "array")
+    if arr.ndim > _MAX_NDIM:
+        raise CodecError(f"array has {arr.ndim} dimensions (at most {_MAX_NDIM})", "array")
+    if not arr.flags.c_contiguous:
+        arr = np.ascontiguousarray(arr)
+    shape = _SHAPE[arr.ndim].pack(arr.ndim, *arr.shape)
+    parts.append(_EXT32.pack(0xC9, len(prefix) + len(shape) + arr.nbytes, ARRAY_EXT))
+    parts.append(prefix)
+    parts.append(shape)
+    parts.append(arr.data.cast("B") if arr.nbytes else b"")
+
+
+def _encode_into(obj: Any, parts: list) -> None:
+    if isinstance(obj, np.ndarray):
+        _ext_parts(obj, parts)
+        return
+    if isinstance(obj, dict):
+        n = len(obj)
+        parts.append(
+            bytes((0x80 | n,)) if n < 16 else struct.pack(">BH", 0xDE, n) if n < 65536
+            else struct.pack(">BI", 0xDF, n)
+        )
+        for k, v in obj.items():
+            parts.append(msgpack.packb(k, use_bin_type=True))
+            _encode_into(v, parts)
+        return
+    try:
+        parts.append(msgpack.packb(obj, default=_no_arrays, use_bin_type=True))
+    except _HasArray:
+        if not isinstance(obj, (list, tuple)):
+            raise
+        n = len(obj)
+        parts.append(
+            bytes((0x90 | n,)) if n < 16 else struct.pack(">BH", 0xDC, n) if n < 65536
+            else struct.pack(">BI", 0xDD, n)
+        )
+        for v in obj:
+            _encode_into(v, parts)
 
 
 def encode(obj: Any) -> bytes:
-    """Pack a message; numpy arrays become extension blobs (about 9 µs for a frame)."""
+    """Pack a message; numpy arrays become extension blobs, their bytes copied once."""
+    parts: list = []
     try:
-        return msgpack.packb(obj, default=_default, use_bin_type=True)
+        _encode_into(obj, parts)
     except CodecError:
         raise
     except (TypeError, ValueError, OverflowError) as exc:
         raise CodecError(f"cannot encode: {exc}") from exc
+    return b"".join(parts)
 
 
 def decode(data: bytes | bytearray | memoryview) -> Any:

@@ -1,3 +1,5 @@
+import struct
+
 import msgpack
 import numpy as np
 import pytest
@@ -46,8 +48,9 @@ def test_garbage_raises_codec_error(data: bytes) -> None:
         decode(data)
 
 
-def _ext(dtype: str, shape: object, raw: bytes) -> bytes:
-    body = msgpack.packb([dtype, shape, raw], use_bin_type=True)
+def _ext(dtype: str, shape: list[int], raw: bytes) -> bytes:
+    dt = dtype.encode()
+    body = struct.pack(f"<B{len(dt)}sB{len(shape)}Q", len(dt), dt, len(shape), *shape) + raw
     return msgpack.packb(msgpack.ExtType(ARRAY_EXT, body))
 
 
@@ -59,8 +62,10 @@ def test_array_size_mismatch_rejected() -> None:
 def test_array_bad_dtype_and_shape_rejected() -> None:
     with pytest.raises(CodecError, match="dtype"):
         decode(_ext("|O", [1], b"\x00" * 8))
-    with pytest.raises(CodecError, match="shape"):
-        decode(_ext("<f8", [-1], b""))
+    with pytest.raises(CodecError, match="dimensions"):
+        decode(_ext("<f8", [1] * 9, b"\x00" * 8))
+    with pytest.raises(CodecError, match="corrupt|dtype"):
+        decode(msgpack.packb(msgpack.ExtType(ARRAY_EXT, b"\x05<f")))
     with pytest.raises(CodecError, match="extension"):
         decode(msgpack.packb(msgpack.ExtType(9, b"x")))
 
@@ -74,3 +79,17 @@ def test_encode_rejects_objects_and_pickle_free() -> None:
 
 def test_to_jsonable() -> None:
     assert to_jsonable({"a": np.arange(3), "b": (np.float32(1.5),)}) == {"a": [0, 1, 2], "b": [1.5]}
+
+
+def test_truncated_header_rejected() -> None:
+    body = b"\x03<f8\x02" + b"\x00" * 4  # claims 2 dims, carries half of one
+    with pytest.raises(CodecError, match="corrupt"):
+        decode(msgpack.packb(msgpack.ExtType(ARRAY_EXT, body)))
+
+
+def test_encoding_is_standard_msgpack() -> None:
+    """Any msgpack client can read the map; arrays are ext type 1."""
+    data = encode({"a": np.arange(3.0), "b": [1, {"c": np.zeros(2, np.uint8)}], "d": "x"})
+    plain = msgpack.unpackb(data, raw=False)
+    assert isinstance(plain["a"], msgpack.ExtType) and plain["a"].code == ARRAY_EXT
+    assert plain["d"] == "x" and plain["b"][0] == 1

@@ -1,0 +1,160 @@
+"""Bus benchmark: 176 x 144 range frames (float32 range + uint16 amplitude) between processes.
+
+A publisher process sends frames through the router to a subscriber in this process,
+once through the scaffold codec and once as raw bytes, so the codec's cost is a ratio.
+Throughput: back to back with congestion control BLOCK (nothing dropped). Latency: paced
+at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share.
+
+    python -m bench.bus [--frames 3000] [--rate 500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from services.common.bus import open_session, zenoh_config
+from services.common.codec import decode, encode
+from services.common.config import BusConfig
+
+H, W = 144, 176
+KEY = "scaffold/bench/bus/frame"
+
+
+def _frame(i: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(i)
+    return (rng.random((H, W), dtype=np.float32) * 2.0, rng.integers(0, 4000, (H, W), np.uint16))
+
+
+def _publish(endpoint: str, mode: str, n: int, rate: float) -> None:
+    session = zenoh.open(zenoh_config(BusConfig(endpoint=endpoint, ns="bench"), "client"))
+    pub = session.declare_publisher(
+        KEY, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    rng_img, amp = _frame(0)
+    time.sleep(0.5)  # let the subscriber's interest reach us
+    period = 1.0 / rate if rate > 0 else 0.0
+    t_next = time.monotonic()
+    for i in range(n):
+        if period:
+            t_next += period
+            while time.monotonic() < t_next:
+                pass
+        ts = time.monotonic_ns()
+        if mode == "codec":
+            pub.put(encode({"tick": i, "t_ns": ts, "range": rng_img, "amplitude": amp}))
+        else:
+            pub.put(struct.pack("<qq", i, ts) + rng_img.tobytes() + amp.tobytes())
+    time.sleep(0.5)
+    session.close()
+
+
+def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
+    lat = np.zeros(n)
+    got = 0
+    first = last = 0.0
+    done = threading.Event()
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        nonlocal got, first, last
+        data = sample.payload.to_bytes()
+        if mode == "codec":
+            msg = decode(data)
+            ts = msg["t_ns"]
+            r, a = msg["range"], msg["amplitude"]
+        else:
+            _, ts = struct.unpack_from("<qq", data)
+            r = np.frombuffer(data, np.float32, H * W, 16).reshape(H, W)
+            a = np.frombuffer(data, np.uint16, H * W, 16 + 4 * H * W).reshape(H, W)
+        now = time.monotonic_ns()
+        assert r.shape == (H, W) and a.shape == (H, W)
+        with lock:
+            if got < n:
+                lat[got] = (now - ts) / 1e3
+            if got == 0:
+                first = time.monotonic()
+            got += 1
+            last = time.monotonic()
+            if got >= n:
+                done.set()
+
+    session = zenoh.open(zenoh_config(BusConfig(endpoint=endpoint, ns="bench"), "client"))
+    sub = session.declare_subscriber(KEY, on_sample)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.bus", "--role", "pub", "--endpoint", endpoint,
+         "--mode", mode, "--frames", str(n), "--rate", str(rate)],
+        start_new_session=True,
+    )
+    done.wait(timeout=120)
+    proc.wait(timeout=30)
+    sub.undeclare()
+    session.close()
+    k = min(got, n)
+    span = max(last - first, 1e-9)
+    return {
+        "mode": mode,
+        "paced_hz": rate,
+        "frames_sent": n,
+        "frames_received": got,
+        "frames_per_s": (k - 1) / span if k > 1 else 0.0,
+        "p50_us": float(np.percentile(lat[:k], 50)) if k else None,
+        "p99_us": float(np.percentile(lat[:k], 99)) if k else None,
+    }
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench.bus")
+    ap.add_argument("--role", default="main", choices=("main", "pub"))
+    ap.add_argument("--endpoint")
+    ap.add_argument("--mode", default="codec", choices=("codec", "raw"))
+    ap.add_argument("--frames", type=int, default=3000)
+    ap.add_argument("--rate", type=float, default=500.0, help="pace of the latency runs (Hz)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.role == "pub":
+        _publish(args.endpoint, args.mode, args.frames, args.rate)
+        return 0
+    endpoint = args.endpoint or f"tcp/127.0.0.1:{_free_port()}"
+    router = open_session(BusConfig(endpoint=endpoint, ns="bench"), "router")
+    try:
+        results = [run_case(endpoint, m, args.frames, r) for r in (0.0, args.rate)
+                   for m in ("raw", "codec")]
+    finally:
+        router.close()
+    by = {(r["mode"], r["paced_hz"]): r for r in results}
+    summary = {
+        "results": results,
+        "codec_over_raw_throughput": by[("codec", 0.0)]["frames_per_s"]
+        / max(by[("raw", 0.0)]["frames_per_s"], 1e-9),
+        "cpu_count": os.cpu_count(),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}")
+        for r in results:
+            print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
+                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}")
+        print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
