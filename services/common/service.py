@@ -96,6 +96,8 @@ class Service:
         self.log = logging.getLogger(f"scaffold.{self.name}")
         self._events: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._declared: list[Any] = []
+        self.query_paths: list[str] = []
+        self.subscribed: list[str] = []
         self._latest: dict[str, Any] = {}
         self._token: Any = None
         self._started = time.monotonic()
@@ -130,6 +132,7 @@ class Service:
                 self._events.put(lambda: self._dispatch(handler, req))
 
         self._declared.append(self.bus.session.declare_queryable(key, on_query))
+        self.query_paths.append(path)
 
     def _dispatch(self, handler: Handler, req: Request) -> None:
         try:
@@ -168,6 +171,7 @@ class Service:
                 self._events.put(lambda: handler(msg))
 
         self._declared.append(self.bus.subscribe(service, path, on_msg, schema=schema))
+        self.subscribed.append(f"{service}/{path}")
 
     def publisher(self, path: str, *, express: bool = True) -> Pub:
         pub = self.bus.publisher(self.name, path, express=express)
@@ -210,6 +214,8 @@ class Service:
             "queries": self.counters["queries"],
             "errors": self.counters["errors"],
             "dropped": dict(self.bus.dropped),
+            "queryables": list(self.query_paths),
+            "subscriptions": list(self.subscribed),
         }
         return out
 
