@@ -1,0 +1,1 @@
+"""The scaffold orchestrator: the `scaffold` CLI now; the py_trees stages later."""

@@ -1,0 +1,121 @@
+"""force_control keys: joint and Cartesian motion, hand, admittance, compensation, primitives."""
+
+from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+
+_F = dict(finite=True)
+V3 = dict(dtype="float64", shape=(3,), finite=True)
+QUAT = dict(dtype="float64", shape=(4,), finite=True)
+DURATION = Field("duration_s", "float", required=False, min=0.0, max=120.0, finite=True,
+                 doc="motion time; omitted = from the configured speed")
+
+MOVE_JOINTS = Schema("force_control.move_joints", [
+    Field("q", "array", dtype="float64", shape=(None,), finite=True,
+          doc="7 arm joints or all 23 (rad)"),
+    DURATION,
+])
+MOVE_JOINTS_OUT = Schema("force_control.move_joints_out", [
+    Field("q", "array", dtype="float64", shape=(23,)), Field("error_rad", "float"),
+    Field("clipped", "bool", doc="the goal was clamped to the joint limits"),
+])
+MOVE_TO = Schema("force_control.move_to", [
+    Field("position", "array", **V3, doc="palm frame origin, robot frame (m)"),
+    Field("orientation", "array", required=False, **QUAT, doc="xyzw; omitted = keep"),
+    DURATION,
+])
+MOVE_TO_OUT = Schema("force_control.move_to_out", [
+    Field("position", "array", **V3), Field("error_m", "float"),
+    Field("orientation_error_rad", "float"), Field("reached", "bool"),
+])
+HAND = Schema("force_control.hand", [Field("action", "str", choices=("open", "close"))])
+HAND_OUT = Schema("force_control.hand_out", [
+    Field("touch", "list", doc="names of touch links in contact"),
+    Field("q_hand", "array", dtype="float64", shape=(16,)),
+])
+ADMITTANCE = Schema("force_control.admittance", [
+    Field("enabled", "bool"),
+    Field("k_f", "float", required=False, min=0.0, max=0.5, **_F, doc="m/s per N"),
+    Field("k_m", "float", required=False, min=0.0, max=10.0, **_F, doc="rad/s per N.m"),
+    Field("deadband_n", "float", required=False, min=0.0, max=50.0, **_F),
+    Field("deadband_nm", "float", required=False, min=0.0, max=10.0, **_F),
+    Field("smoothing", "float", required=False, min=0.001, max=1.0, **_F,
+          doc="low-pass weight of each new sample"),
+])
+ADMITTANCE_OUT = Schema("force_control.admittance_out", [
+    Field("enabled", "bool"), Field("k_f", "float"), Field("k_m", "float"),
+    Field("deadband_n", "float"), Field("deadband_nm", "float"), Field("smoothing", "float"),
+    Field("compensation", "str", doc="model | tare (before calibration)"),
+])
+CALIBRATE = Schema("force_control.compensation_calibrate", [
+    Field("n_poses", "int", required=False, min=12, max=500),
+])
+CALIBRATE_OUT = Schema("force_control.compensation_calibrate_out", [
+    Field("rms_force_n", "float"), Field("rms_torque_nm", "float"), Field("n", "int"),
+    Field("features", "str", doc="linear | quadratic (chosen by leave-one-out error)"),
+    Field("loo_force_n", "float"), Field("loo_torque_nm", "float"),
+])
+REACH_GRASP_LIFT = Schema("force_control.reach_grasp_lift", [
+    Field("target", "array", **V3, doc="point the palm reaches for (robot frame)"),
+    Field("approach_m", "float", required=False, min=0.0, max=0.5, **_F),
+    Field("lift_m", "float", required=False, min=0.0, max=0.5, **_F),
+    Field("admittance", "bool", required=False, doc="follow pushes during the reach"),
+    Field("orientation", "array", required=False, **QUAT, doc="palm xyzw; omitted = keep"),
+    Field("approach_dir", "array", required=False, **V3,
+          doc="world direction of the pre-reach offset (default up)"),
+])
+FIRST_TOUCH = Schema("force_control.first_touch", [
+    Field("tick", "int"), Field("t", "float", required=False),
+    Field("q", "array", dtype="float64", shape=(None,)), Field("links", "list"),
+])
+REACH_GRASP_LIFT_OUT = Schema("force_control.reach_grasp_lift_out", [
+    Field("touched", "bool"), Field("first_touch", "map", item=FIRST_TOUCH),
+    Field("grasped", "bool", doc=">= min_grasp_links finger links touching after the hold"),
+    Field("touch", "list"),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23),
+          doc="measured joints per recorded tick"),
+    Field("dt", "float", doc="seconds between trajectory rows"),
+])
+REPLAY = Schema("force_control.replay", [
+    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
+    Field("dt", "float", required=False, min=1e-4, max=1.0, **_F, doc="s per row"),
+])
+REPLAY_OUT = Schema("force_control.replay_out", [
+    Field("q", "array", dtype="float64", shape=(23,)), Field("clipped", "bool"),
+    Field("error_rad", "float"),
+])
+FK = Schema("force_control.fk", [
+    Field("q", "array", required=False, dtype="float64", shape=(23,), finite=True,
+          doc="omitted = the last measured joints"),
+])
+FK_OUT = Schema("force_control.fk_out", [
+    Field("palm_position", "array", **V3), Field("palm_orientation", "array", **QUAT),
+    Field("marker", "array", **V3),
+    Field("fingers", "array", dtype="float64", shape=(None, 3), doc="touch-link origins"),
+    Field("touch_links", "list"),
+])
+CANCEL_OUT = Schema("force_control.cancel_out", [Field("cancelled", "bool")])
+COMMAND = Schema("force_control.command", [
+    Field("tick", "int", doc="the state tick this answers"),
+    Field("q", "array", dtype="float64", shape=(23,)),
+])
+
+register(
+    KeyDoc("force_control", "move_joints", "query", MOVE_JOINTS, MOVE_JOINTS_OUT,
+           "deferred: min-jerk joint motion; replies when arrived"),
+    KeyDoc("force_control", "move_to", "query", MOVE_TO, MOVE_TO_OUT,
+           "deferred: min-jerk Cartesian palm motion (composes with admittance)"),
+    KeyDoc("force_control", "hand", "query", HAND, HAND_OUT, "deferred: open/close the fingers"),
+    KeyDoc("force_control", "admittance", "query", ADMITTANCE, ADMITTANCE_OUT,
+           "dp = k_f f_glob, dtheta = k_m m per tick, deadband + low-pass"),
+    KeyDoc("force_control", "compensation/calibrate", "query", CALIBRATE, CALIBRATE_OUT,
+           "deferred: sample static wrist poses, fit the wrench model, persist it"),
+    KeyDoc("force_control", "reach_grasp_lift", "query", REACH_GRASP_LIFT, REACH_GRASP_LIFT_OUT,
+           "deferred: reach, close on first touch, lift, hold; records the trajectory"),
+    KeyDoc("force_control", "replay", "query", REPLAY, REPLAY_OUT,
+           "deferred: play a recorded joint trajectory"),
+    KeyDoc("force_control", "fk", "query", FK, FK_OUT, "forward kinematics of the self-model"),
+    KeyDoc("force_control", "cancel", "query", EMPTY, CANCEL_OUT,
+           "stop the running activity (its caller gets an error reply)"),
+    KeyDoc("sim", "robot/command", "pub", None, COMMAND,
+           "published by force_control once per sim/robot/state, same tick",
+           extra={"owner": "force_control"}),
+)

@@ -1,0 +1,86 @@
+"""force_control settings: gains, speeds, timings of every activity, in one validated place."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from services.common.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ForceControlConfig:
+    """Defaults follow SIM_NOTES (admittance 0.03 m/s per N, 0.5 N deadband, smoothing 0.2)."""
+
+    dt: float = 1.0 / 240.0  # sim step assumed until two states give the real one
+    # differential IK
+    ik_damping: float = 0.04
+    ik_rot_weight: float = 0.5
+    ik_nullspace_gain: float = 0.0  # pull toward the home posture, per tick (0 = off)
+    max_joint_speed: float = 1.5  # rad/s cap on commanded arm joints
+    # move_to / move_joints
+    move_speed: float = 0.2  # m/s, used when duration_s is not given
+    move_rot_speed: float = 0.8  # rad/s
+    joint_speed: float = 0.6  # rad/s, used when duration_s is not given
+    min_duration_s: float = 0.3
+    settle_s: float = 0.6  # longest wait after a motion for the arm to arrive
+    tol_m: float = 0.004  # arrival tolerance (palm position)
+    tol_rad: float = 0.01  # arrival tolerance (joints)
+    reach_limit_m: float = 1.25  # farther than this from the shoulder is refused outright
+    resync_rad: float = 0.5  # measured arm this far from the command = the world was reset
+    # hand
+    hand_s: float = 0.8  # open/close duration
+    hand_settle_s: float = 0.3
+    # admittance defaults
+    admittance: bool = False
+    k_f: float = 0.03
+    k_m: float = 0.4
+    deadband_n: float = 0.5
+    deadband_nm: float = 0.08
+    smoothing: float = 0.2
+    max_speed: float = 0.3
+    tare_ticks: int = 24  # readings averaged for the tare used before calibration
+    # reach-grasp-lift
+    approach_m: float = 0.10
+    lift_m: float = 0.15
+    reach_speed: float = 0.12  # m/s
+    touch_wait_s: float = 3.0  # hold at the target waiting for contact (or a push)
+    lift_s: float = 1.5
+    hold_s: float = 1.0
+    min_grasp_links: int = 2  # finger links in contact after the hold for "grasped"
+    record_every: int = 1  # trajectory recording decimation (ticks)
+    # replay
+    replay_lead_speed: float = 0.6  # rad/s for the move to the first row
+    # compensation calibration
+    calib_poses: int = 30
+    calib_move_s: float = 1.2
+    calib_settle_s: float = 0.8
+    calib_avg_s: float = 0.4
+    calib_min_z: float = 0.12  # lowest hand link height allowed while sampling (m)
+    calib_seed: int = 0
+    calib_ridge: float = 1e-6
+
+    def __post_init__(self) -> None:
+        positive = {"dt", "max_joint_speed", "move_speed", "move_rot_speed", "joint_speed",
+                    "min_duration_s", "tol_m", "tol_rad", "reach_limit_m", "hand_s",
+                    "reach_speed", "lift_s", "calib_move_s", "calib_avg_s",
+                    "replay_lead_speed", "ik_damping"}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f.name, f"must be finite, got {v}")
+            if f.name in positive and not v > 0:
+                raise ConfigError(f.name, f"must be > 0, got {v}")
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
+                raise ConfigError(f.name, f"must be >= 0, got {v}")
+        if self.dt > 0.1:
+            raise ConfigError("dt", f"must be <= 0.1 s, got {self.dt}")
+        if not 0 < self.smoothing <= 1:
+            raise ConfigError("smoothing", f"must be in (0, 1], got {self.smoothing}")
+        if self.calib_poses < 12:
+            raise ConfigError("calib_poses", f"need >= 12 poses for the 10-term fit, got "
+                              f"{self.calib_poses}")
+        if self.record_every < 1:
+            raise ConfigError("record_every", "must be >= 1")
+        if self.tare_ticks < 1:
+            raise ConfigError("tare_ticks", "must be >= 1")

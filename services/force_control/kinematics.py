@@ -1,0 +1,436 @@
+"""The robot's kinematic self-model: FK, Jacobian, damped-least-squares IK, min-jerk paths.
+
+The robot knows itself only through its URDF: this module loads it into a private pybullet
+DIRECT client (never the sim's world) and asks that client for link frames and Jacobians.
+Everything that runs every control tick (``Kinematics.palm``, ``Kinematics.jacobian``,
+``DlsIk.step``) avoids allocation beyond a few small numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+try:  # numpy's gufunc behind linalg.solve, without its ~10 us of Python-side checks
+    from numpy.linalg import _umath_linalg
+
+    _solve = _umath_linalg.solve1
+    _solve(np.eye(2), np.ones(2))
+except (ImportError, AttributeError, TypeError):  # pragma: no cover - other numpy builds
+    _solve = np.linalg.solve
+
+# ----------------------------------------------------------------------------- rotations
+
+
+def quat_to_matrix(q: np.ndarray | list | tuple) -> np.ndarray:
+    """xyzw quaternion -> 3x3 rotation matrix (normalises the input)."""
+    x, y, z, w = (float(v) for v in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if n < 1e-12:
+        raise ValueError("zero-length quaternion")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix -> xyzw quaternion with w >= 0."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    return -out if out[3] < 0 else out
+
+
+def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+    """Axis-angle vector -> rotation matrix (Rodrigues)."""
+    th = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+    if th < 1e-12:
+        return np.eye(3)
+    kx, ky, kz = v[0] / th, v[1] / th, v[2] / th
+    c, s = math.cos(th), math.sin(th)
+    C = 1.0 - c
+    return np.array(
+        [
+            [c + kx * kx * C, kx * ky * C - kz * s, kx * kz * C + ky * s],
+            [ky * kx * C + kz * s, c + ky * ky * C, ky * kz * C - kx * s],
+            [kz * kx * C - ky * s, kz * ky * C + kx * s, c + kz * kz * C],
+        ]
+    )
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix -> axis-angle vector (log map), robust near 0 and pi."""
+    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
+    c = min(1.0, max(-1.0, c))
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-6:
+        return 0.5 * w
+    if math.pi - th < 1e-4:
+        # near pi: axis from the symmetric part
+        B = 0.5 * (R + np.eye(3))
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-12))
+        if w @ axis < 0:
+            axis = -axis
+        return th * axis / np.linalg.norm(axis)
+    return w * (th / (2.0 * math.sin(th)))
+
+
+def rotation_error(R: np.ndarray, R_des: np.ndarray) -> np.ndarray:
+    """World-frame rotation vector taking R to R_des (the IK's orientation error)."""
+    return matrix_to_rotvec(R_des @ R.T)
+
+
+# ----------------------------------------------------------------------------- min-jerk
+
+
+def min_jerk(tau: float) -> float:
+    """Min-jerk phase s(tau) for tau in [0, 1]: zero velocity and acceleration at both ends."""
+    if tau <= 0.0:
+        return 0.0
+    if tau >= 1.0:
+        return 1.0
+    t3 = tau * tau * tau
+    return t3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+
+
+@dataclass
+class MinJerkPose:
+    """Straight-line min-jerk path of a position and a geodesic (slerp) path of an orientation."""
+
+    p0: np.ndarray
+    R0: np.ndarray
+    p1: np.ndarray
+    R1: np.ndarray
+    duration: float
+    _dp: np.ndarray = field(init=False, repr=False)
+    _rv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.p0 = np.asarray(self.p0, dtype=np.float64).copy()
+        self.p1 = np.asarray(self.p1, dtype=np.float64).copy()
+        self.R0 = np.asarray(self.R0, dtype=np.float64).copy()
+        self.R1 = np.asarray(self.R1, dtype=np.float64).copy()
+        self.duration = max(float(self.duration), 1e-9)
+        self._dp = self.p1 - self.p0
+        self._rv = matrix_to_rotvec(self.R0.T @ self.R1)  # in the start frame
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        s = min_jerk(t / self.duration)
+        return self.p0 + s * self._dp, self.R0 @ rotvec_to_matrix(s * self._rv)
+
+
+# ----------------------------------------------------------------------------- robot model
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What the controller needs to know about the robot: its URDF and the names in it."""
+
+    urdf: str
+    arm_joints: tuple[str, ...]
+    hand_joints: tuple[str, ...]
+    palm_link: str
+    marker_link: str | None = None
+    touch_links: tuple[str, ...] = ()
+    ft_joint: str | None = None
+    home_q: tuple[float, ...] | None = None
+    hand_open_q: tuple[float, ...] | None = None
+    hand_closed_q: tuple[float, ...] | None = None
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.arm_joints) + len(self.hand_joints)
+
+    @classmethod
+    def from_robot_model(cls) -> RobotSpec:
+        """The project's robot (services.common.robot_model)."""
+        from services.common import robot_model as rm
+
+        def tup(name: str) -> tuple[float, ...] | None:
+            v = getattr(rm, name, None)
+            return None if v is None else tuple(float(x) for x in np.asarray(v).ravel())
+
+        return cls(
+            urdf=str(rm.urdf_path()),
+            arm_joints=tuple(rm.ARM_JOINTS),
+            hand_joints=tuple(rm.HAND_JOINTS),
+            palm_link=rm.PALM_LINK,
+            marker_link=getattr(rm, "MARKER_LINK", None),
+            touch_links=tuple(getattr(rm, "TOUCH_LINKS", ())),
+            ft_joint=getattr(rm, "FT_JOINT", None),
+            home_q=tup("HOME_Q"),
+            hand_open_q=tup("HAND_OPEN_Q"),
+            hand_closed_q=tup("HAND_CLOSED_Q"),
+        )
+
+
+class Kinematics:
+    """Forward kinematics and Jacobians of the robot from its URDF, in a private DIRECT client.
+
+    Joint vectors are in the robot's order (arm joints then hand joints), world frame = the
+    robot base frame. Not thread-safe: one controller owns one instance.
+    """
+
+    def __init__(self, spec: RobotSpec, client: int | None = None) -> None:
+        self.spec = spec
+        self._own = client is None
+        self.client = pb.connect(pb.DIRECT) if client is None else client
+        if self.client < 0:
+            raise RuntimeError("could not open a pybullet DIRECT client")
+        try:
+            self.body = pb.loadURDF(spec.urdf, [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
+                                    flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                    physicsClientId=self.client)
+        except pb.error as exc:
+            self.close()
+            raise ValueError(f"cannot load URDF {spec.urdf}: {exc}") from exc
+        cid = self.client
+        names: dict[str, int] = {}
+        links: dict[str, int] = {}
+        movable: list[int] = []
+        lower, upper, vmax = {}, {}, {}
+        for j in range(pb.getNumJoints(self.body, physicsClientId=cid)):
+            info = pb.getJointInfo(self.body, j, physicsClientId=cid)
+            jname, jtype, link = info[1].decode(), info[2], info[12].decode()
+            names[jname] = j
+            links[link] = j
+            if jtype != pb.JOINT_FIXED:
+                movable.append(j)
+                lo, hi = float(info[8]), float(info[9])
+                if hi < lo:  # continuous joint
+                    lo, hi = -math.pi * 2, math.pi * 2
+                lower[j], upper[j] = lo, hi
+                vmax[j] = float(info[11]) if info[11] > 0 else 2.0
+        self.joint_index = names
+        self.link_index = links
+        order = list(spec.arm_joints) + list(spec.hand_joints)
+        missing = [n for n in order if n not in names]
+        if missing:
+            self.close()
+            raise ValueError(f"joints not in {spec.urdf}: {missing}")
+        self.joints = np.array([names[n] for n in order], dtype=np.int64)
+        for n in [spec.palm_link, *spec.touch_links] + ([spec.marker_link] if spec.marker_link
+                                                       else []):
+            if n not in links:
+                self.close()
+                raise ValueError(f"link {n!r} not in {spec.urdf}")
+        self.n_arm = len(spec.arm_joints)
+        self.n = len(order)
+        self.lower = np.array([lower[j] for j in self.joints])
+        self.upper = np.array([upper[j] for j in self.joints])
+        self.max_velocity = np.array([vmax[j] for j in self.joints])
+        # pybullet's Jacobian wants every movable dof, in its own index order
+        self._movable = movable
+        self._dof_of = {j: k for k, j in enumerate(movable)}
+        self._dof_arm = [self._dof_of[j] for j in self.joints[: self.n_arm]]
+        self._dof_all = [self._dof_of[j] for j in self.joints]
+        self._arm_idx = [int(j) for j in self.joints[: self.n_arm]]
+        self._all_idx = [int(j) for j in self.joints]
+        self._zeros = [0.0] * len(movable)
+        self._full = [0.0] * len(movable)
+        self.palm_index = links[spec.palm_link]
+        self.touch_index = [links[n] for n in spec.touch_links]
+        self.marker_index = links[spec.marker_link] if spec.marker_link else None
+        self._arm_cols = np.array(self._dof_arm, dtype=np.int64)
+        # the second arm joint's origin does not move with q: the centre of the reach sphere
+        self.set_q(np.zeros(self.n))
+        second = int(self.joints[min(1, self.n_arm - 1)])
+        self._shoulder = self._frame(second)[0].copy()
+
+    def shoulder_position(self) -> np.ndarray:
+        return self._shoulder.copy()
+
+    # -- lifecycle
+    def close(self) -> None:
+        if self._own and self.client >= 0:
+            try:
+                pb.disconnect(self.client)
+            except pb.error:
+                pass
+            self.client = -1
+
+    def __enter__(self) -> Kinematics:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state
+    def clamp(self, q: np.ndarray) -> np.ndarray:
+        """Clamp a full joint vector to the URDF limits (in place; returns it)."""
+        np.clip(q, self.lower, self.upper, out=q)
+        return q
+
+    def set_arm(self, q_arm: np.ndarray) -> None:
+        pb.resetJointStatesMultiDof(self.body, self._arm_idx, [[float(x)] for x in q_arm],
+                                    physicsClientId=self.client)
+        for k, d in enumerate(self._dof_arm):
+            self._full[d] = float(q_arm[k])
+
+    def set_q(self, q: np.ndarray) -> None:
+        pb.resetJointStatesMultiDof(self.body, self._all_idx, [[float(x)] for x in q],
+                                    physicsClientId=self.client)
+        for k, d in enumerate(self._dof_all):
+            self._full[d] = float(q[k])
+
+    # -- queries (after set_arm / set_q)
+    def _frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
+        s = pb.getLinkState(self.body, link, computeForwardKinematics=True,
+                            physicsClientId=self.client)
+        return np.array(s[4]), np.array(pb.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+
+    def palm_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Palm link frame (URDF origin) position and rotation for the joints last set."""
+        return self._frame(self.palm_index)
+
+    def palm_com_rotation(self) -> np.ndarray:
+        """Rotation of the palm's inertial frame: the frame the wrist F/T reading is in."""
+        s = pb.getLinkState(self.body, self.palm_index, computeForwardKinematics=True,
+                            physicsClientId=self.client)
+        return np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
+
+    def palm_jacobian(self) -> np.ndarray:
+        """6 x n_arm Jacobian (linear; angular) of the palm frame origin, world frame."""
+        lin, ang = pb.calculateJacobian(self.body, self.palm_index, [0.0, 0.0, 0.0], self._full,
+                                        self._zeros, self._zeros, physicsClientId=self.client)
+        J = np.empty((6, self.n_arm))
+        J[:3] = np.asarray(lin)[:, self._arm_cols]
+        J[3:] = np.asarray(ang)[:, self._arm_cols]
+        return J
+
+    def link_positions(self, links: list[int]) -> np.ndarray:
+        if not links:
+            return np.zeros((0, 3))
+        states = pb.getLinkStates(self.body, links, computeForwardKinematics=True,
+                                  physicsClientId=self.client)
+        return np.array([s[4] for s in states], dtype=np.float64)
+
+    # -- convenience
+    def palm(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Palm frame pose for a joint vector (arm part used)."""
+        self.set_arm(np.asarray(q)[: self.n_arm])
+        return self.palm_frame()
+
+    def sensor_rotation(self, q: np.ndarray) -> np.ndarray:
+        """Rotation of the F/T sensor frame (palm inertial frame) for a joint vector."""
+        self.set_arm(np.asarray(q)[: self.n_arm])
+        return self.palm_com_rotation()
+
+    def fk(self, q: np.ndarray) -> dict:
+        """Full FK: palm pose, marker and touch-link positions (for the fk query)."""
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.n,):
+            raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
+        self.set_q(q)
+        p, R = self.palm_frame()
+        marker = (self.link_positions([self.marker_index])[0] if self.marker_index is not None
+                  else p.copy())
+        return {
+            "palm_position": p,
+            "palm_orientation": matrix_to_quat(R),
+            "palm_rotation": R,
+            "marker": marker,
+            "fingers": self.link_positions(self.touch_index),
+            "touch_links": list(self.spec.touch_links),
+        }
+
+
+@dataclass
+class DlsIk:
+    """One damped-least-squares step per call, pulling the arm toward a palm pose.
+
+    dq = J^T (J J^T + lambda^2 I)^-1 W e, plus an optional null-space pull toward a rest
+    posture, capped per step and clamped to the joint limits. Called every control tick
+    from the commanded joints, it tracks a smoothly moving target.
+    """
+
+    kin: Kinematics
+    damping: float = 0.05
+    rot_weight: float = 0.5
+    max_step_rad: float = 0.02
+    nullspace_gain: float = 0.0
+    q_rest: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self._W = np.array([1.0, 1.0, 1.0, self.rot_weight, self.rot_weight, self.rot_weight])
+        self._lam2 = np.eye(6) * self.damping**2
+        self._lo = self.kin.lower[: self.kin.n_arm]
+        self._hi = self.kin.upper[: self.kin.n_arm]
+        self._eye = np.eye(self.kin.n_arm)
+        if self.q_rest is not None:
+            self.q_rest = np.asarray(self.q_rest, dtype=np.float64)[: self.kin.n_arm].copy()
+
+    def step(
+        self, q_arm: np.ndarray, p_des: np.ndarray, R_des: np.ndarray | None
+    ) -> tuple[np.ndarray, float, float]:
+        """New arm joints, and the position (m) / rotation (rad) errors before the step."""
+        kin = self.kin
+        kin.set_arm(q_arm)
+        p, R = kin.palm_frame()
+        J = kin.palm_jacobian()
+        e = np.empty(6)
+        e[:3] = p_des - p
+        if R_des is None:
+            e[3:] = 0.0
+        else:
+            e[3:] = rotation_error(R, R_des)
+        pos_err = float(np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]))
+        rot_err = float(np.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]))
+        W = self._W if R_des is not None else _POS_ONLY
+        Jw = J * W[:, None]
+        A = Jw @ Jw.T + self._lam2
+        dq = Jw.T @ _solve(A, e * W)
+        if self.nullspace_gain > 0.0 and self.q_rest is not None:
+            N = self._eye - Jw.T @ np.linalg.solve(A, Jw)
+            dq += N @ (self.nullspace_gain * (self.q_rest - q_arm))
+        m = max(dq.max(), -dq.min())
+        if m > self.max_step_rad:
+            dq *= self.max_step_rad / m
+        out = q_arm + dq
+        np.minimum(out, self._hi, out=out)
+        np.maximum(out, self._lo, out=out)
+        return out, pos_err, rot_err
+
+
+_POS_ONLY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def solve_ik(
+    ik: DlsIk, q_arm: np.ndarray, p_des: np.ndarray, R_des: np.ndarray | None,
+    iters: int = 200, tol_m: float = 1e-4, tol_rad: float = 1e-3,
+) -> tuple[np.ndarray, float, float]:
+    """Iterate DLS steps to convergence (off the hot path: planning and reachability checks)."""
+    q = np.asarray(q_arm, dtype=np.float64).copy()
+    pe = re = float("inf")
+    for _ in range(iters):
+        q, pe, re = ik.step(q, p_des, R_des)
+        if pe < tol_m and (R_des is None or re < tol_rad):
+            break
+    ik.kin.set_arm(q)
+    p, R = ik.kin.palm_frame()
+    pe = float(np.linalg.norm(p_des - p))
+    re = float(np.linalg.norm(rotation_error(R, R_des))) if R_des is not None else 0.0
+    return q, pe, re

@@ -1,0 +1,209 @@
+"""perception service: sim/camera/range in, perception/objects out, calibration on request.
+
+Frames arrive on zenoh's thread into a one-frame slot; the main thread processes the newest
+one, so a slow frame never builds a queue (a frame overwritten before it was processed is
+counted as dropped). Snapshot and marker queries are deferred replies that the next
+processed frame(s) answer.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.common.errors import BadRequest, NotReady, ScaffoldError
+from services.common.schemas import EMPTY
+from services.common.schemas.perception import (
+    CALIBRATE_IN,
+    CAMERA_FRAME,
+    MARKER_IN,
+    SNAPSHOT_IN,
+)
+from services.common.service import Request, Service
+from services.common.store import KVStore
+from services.perception.calibration import CalibrationError
+from services.perception.config import PerceptionConfig
+from services.perception.core import PerceptionCore
+
+CALIBRATION_KEY = "calibration"
+
+
+@dataclass
+class _MarkerWait:
+    req: Request
+    frames: int
+    seen: int = 0
+    xyz: list[np.ndarray] = field(default_factory=list)
+    px: list[int] = field(default_factory=list)
+
+
+class PerceptionService(Service):
+    name = "perception"
+    config: PerceptionConfig
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.config is None:
+            self.config = PerceptionConfig()
+        self.core = PerceptionCore(self.config)
+        self._slot_lock = threading.Lock()
+        self._slot: dict | None = None
+        self.dropped_frames = 0
+        self.bad_frames = 0
+        self._snap_waiters: list[Request] = []
+        self._marker_waiters: list[_MarkerWait] = []
+        self.store: KVStore | None = None
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def setup(self) -> None:
+        self.store = KVStore(self.data_dir / "perception.sqlite")
+        saved = self.store.get(CALIBRATION_KEY)
+        if saved is not None:
+            try:
+                self.core.set_calibration(saved)
+                self.log.info("loaded calibration (rms %.4f m)", self.core.fit["rms_m"])
+            except (CalibrationError, KeyError, TypeError, ValueError) as exc:
+                self.log.error("ignoring stored calibration: %s", exc)
+        self.pub = self.publisher("objects")
+        self.add_query("snapshot", self._q_snapshot, SNAPSHOT_IN)
+        self.add_query("marker", self._q_marker, MARKER_IN)
+        self.add_query("calibrate", self._q_calibrate, CALIBRATE_IN)
+        self.add_query("calibration", self._q_calibration, EMPTY)
+        self._sub = self.bus.subscribe("sim", "camera/range", self._on_frame, schema=CAMERA_FRAME)
+
+    def loop(self) -> None:
+        while not self.stopping:
+            self.step(0.1)
+            self._expire(time.monotonic())
+
+    def teardown(self) -> None:
+        for req in self._snap_waiters + [w.req for w in self._marker_waiters]:
+            req.fail(NotReady("perception is stopping"))
+        self._snap_waiters, self._marker_waiters = [], []
+        if self.store is not None:
+            self.store.close()
+
+    # --- frames ---------------------------------------------------------------------------
+    def _on_frame(self, msg: dict, _key: str) -> None:
+        """zenoh thread: keep only the newest frame; wake the main thread once."""
+        with self._slot_lock:
+            wake = self._slot is None
+            if not wake:
+                self.dropped_frames += 1
+            self._slot = msg
+        if wake:
+            self.post(self._process_slot)
+
+    def _process_slot(self) -> None:
+        with self._slot_lock:
+            frame, self._slot = self._slot, None
+        if frame is not None:
+            self.handle_frame(frame)
+
+    def handle_frame(self, frame: dict) -> None:
+        """Process one validated frame, publish, answer whoever waits for it."""
+        if self._marker_waiters:
+            self._feed_markers(frame)
+        try:
+            self.core.process(frame)
+        except ValueError as exc:
+            self.bad_frames += 1
+            if self.bad_frames <= 3 or self.bad_frames % 1000 == 0:
+                self.log.warning("skipped frame tick %s (%d so far): %s",
+                                 frame.get("tick"), self.bad_frames, exc)
+            return
+        self.pub.put(self.core.message())
+        if self._snap_waiters:
+            snap = self.core.message(clouds=True)
+            waiters, self._snap_waiters = self._snap_waiters, []
+            for req in waiters:
+                req.reply(snap)
+
+    def _feed_markers(self, frame: dict) -> None:
+        try:
+            m = self.core.marker(frame)
+        except ValueError:
+            return
+        done = []
+        for w in self._marker_waiters:  # per waiting request
+            w.seen += 1
+            if m.found:
+                w.xyz.append(m.camera_xyz)
+                w.px.append(m.n_pixels)
+            if w.seen >= w.frames:
+                done.append(w)
+        for w in done:
+            self._marker_waiters.remove(w)
+            found = bool(w.xyz)
+            w.req.reply({
+                "found": found,
+                "camera_xyz": np.mean(w.xyz, axis=0) if found else np.zeros(3),
+                "n_pixels": int(np.mean(w.px)) if found else 0,
+                "n_frames": len(w.xyz),
+            })
+
+    def _expire(self, now: float) -> None:
+        limit = self.config.wait_timeout_s
+        msg = (f"no camera frame within {limit:g} s: is sim publishing sim/camera/range"
+               " (sim/camera/config rate_hz > 0)?")
+        keep = []
+        for req in self._snap_waiters:
+            if now - req.received > limit:
+                req.fail(NotReady(msg))
+            else:
+                keep.append(req)
+        self._snap_waiters = keep
+        keep_m = []
+        for w in self._marker_waiters:
+            if now - w.req.received > limit * max(1, w.frames):
+                w.req.fail(NotReady(msg))
+            else:
+                keep_m.append(w)
+        self._marker_waiters = keep_m
+
+    # --- queries --------------------------------------------------------------------------
+    def _q_snapshot(self, req: Request) -> dict | None:
+        if not req.payload["fresh"] and self.core.frames > 0:
+            return self.core.message(clouds=True)
+        self._snap_waiters.append(req)
+        return None
+
+    def _q_marker(self, req: Request) -> None:
+        self._marker_waiters.append(_MarkerWait(req, int(req.payload["frames"])))
+        return None
+
+    def _q_calibrate(self, req: Request) -> dict:
+        try:
+            fit = self.core.calibrate(req.payload["camera"], req.payload["robot"])
+        except CalibrationError as exc:
+            raise BadRequest(exc.message, exc.field) from exc
+        record = {"transform": fit.transform, "rms_m": fit.rms_m, "max_m": fit.max_m,
+                  "n": fit.n}
+        persisted = True
+        try:
+            self.store.put(CALIBRATION_KEY, record)
+        except (ScaffoldError, OSError, sqlite3.Error) as exc:
+            persisted = False
+            self.log.error("calibration not persisted: %s", exc)
+        self.log.info("calibrated from %d poses: rms %.4f m, max %.4f m",
+                      fit.n, fit.rms_m, fit.max_m)
+        return dict(record, residuals_m=fit.residuals_m, persisted=persisted)
+
+    def _q_calibration(self, _req: Request) -> dict:
+        if self.core.fit is None:
+            return {"calibrated": False}
+        return dict(self.core.fit, calibrated=True)
+
+    def state(self) -> dict:
+        out = self.core.stats()
+        out.update(
+            dropped_frames=self.dropped_frames,
+            bad_frames=self.bad_frames,
+            waiting={"snapshot": len(self._snap_waiters), "marker": len(self._marker_waiters)},
+        )
+        return out

@@ -1,0 +1,119 @@
+"""compose and the scaffold CLI on the real stack (router + five services), own port and ns."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy import compose
+from deploy.compose import Stack
+from services.common.bus import Bus
+from services.common.config import BusConfig
+
+SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
+
+
+def scaffold(args: list[str], cfg: BusConfig, data_dir: Path, timeout: float = 180.0,
+             ) -> subprocess.CompletedProcess[str]:
+    """Run the CLI as a user would (python -m keeps it independent of the console script)."""
+    return subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", *args, "--ns", cfg.ns,
+         "--endpoint", cfg.endpoint, "--data-dir", str(data_dir)],
+        capture_output=True, text=True, timeout=timeout, cwd=compose.PROJECT_ROOT,
+    )
+
+
+def assert_all_gone(pids: list[int], cfg: BusConfig) -> None:
+    deadline = time.monotonic() + 5.0
+    while any(compose.pid_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert [p for p in pids if compose.pid_alive(p)] == []
+    assert not compose.port_accepts(cfg.endpoint)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_compose_restarts_a_killed_service(bus_cfg: BusConfig, tmp_path: Path) -> None:
+    with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path) as stack:
+        st = stack.status()
+        assert [p["name"] for p in st["processes"]] == ["router", *SERVICES]
+        assert all(p["up"] and p["ready"] and p["restarts"] == 0 for p in st["processes"])
+        with Bus(bus_cfg) as bus:
+            assert set(SERVICES) <= bus.alive()
+            for name in SERVICES:
+                assert bus.request(name, "health", timeout=5)["pid"] == stack.pid(name)
+
+            victim = "sim"
+            old = stack.pid(victim)
+            t_kill = time.monotonic()
+            os.kill(old, signal.SIGKILL)
+            deadline = time.monotonic() + 30
+            while stack.pid(victim) in (None, old):
+                assert time.monotonic() < deadline, "not restarted"
+                time.sleep(0.05)
+            stack.wait_ready([victim], timeout=90)
+            back_s = time.monotonic() - t_kill
+            p = stack.process(victim)
+            assert p["restarts"] == 1 and p["up"] and p["ready"] and p["pid"] != old
+            assert not compose.pid_alive(old)
+            # the new process serves; everything else was left alone
+            assert bus.request(victim, "health", timeout=10)["pid"] == p["pid"]
+            others = [q for q in stack.status()["processes"] if q["name"] != victim]
+            assert all(q["restarts"] == 0 and q["ready"] for q in others)
+        print(f"{victim} killed -> ready again in {back_s:.2f} s")
+        pids = stack.all_pids
+    assert_all_gone(pids, bus_cfg)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_cli_detached_stack_status_state_down(bus_cfg: BusConfig, tmp_path: Path) -> None:
+    up = scaffold(["up", "--detach"], bus_cfg, tmp_path)
+    try:
+        assert up.returncode == 0, up.stderr + up.stdout
+        st = scaffold(["status", "--json"], bus_cfg, tmp_path)
+        assert st.returncode == 0, st.stderr
+        doc = json.loads(st.stdout)
+        procs = {p["name"]: p for p in doc["processes"]}
+        assert set(SERVICES) <= set(procs) and all(p["ready"] for p in procs.values())
+        pids = [p["pid"] for p in procs.values()] + [doc["supervisor"]["pid"]]
+        for name in SERVICES:
+            r = scaffold(["state", name, "--json", "--no-launch"], bus_cfg, tmp_path, 60)
+            assert r.returncode == 0, f"{name}: {r.stderr}"
+            assert "bus" in json.loads(r.stdout)
+        r = scaffold(["state", "nobody", "--no-launch", "--wait", "1"], bus_cfg, tmp_path, 60)
+        assert r.returncode == 1 and "nobody" in r.stderr and "Traceback" not in r.stderr
+        logs = scaffold(["logs", "sim"], bus_cfg, tmp_path, 30)
+        assert logs.stdout.startswith("sim | ")
+    finally:
+        down = scaffold(["down"], bus_cfg, tmp_path)
+    assert down.returncode == 0 and "stopped" in down.stdout, down.stderr
+    assert_all_gone(pids, bus_cfg)
+    st = scaffold(["status"], bus_cfg, tmp_path)
+    assert st.returncode == 1 and "not running" in st.stdout
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_cli_embedded_default_starts_and_stops_a_stack(bus_cfg: BusConfig,
+                                                       tmp_path: Path) -> None:
+    r = scaffold(["objects", "--json"], bus_cfg, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "starting one" in r.stderr
+    objects = json.loads(r.stdout)["objects"]
+    assert any(o["name"] == "mug" for o in objects)
+    state = compose.read_state(tmp_path, bus_cfg.ns)
+    assert state is not None and state["supervisor"]["mode"] == "embedded"
+    assert not state["running"]
+    pids = [p["last_pid"] for p in state["processes"]]
+    assert all(pids) and len(pids) == 6
+    assert_all_gone(pids, bus_cfg)
+    r = scaffold(["objects", "--no-launch"], bus_cfg, tmp_path, 30)
+    assert r.returncode == 1 and "scaffold up" in r.stderr
