@@ -1,0 +1,136 @@
+"""sim keys: robot state and command (the control loop), camera, scene, ground truth, humans."""
+
+from services.common.robot_model import N_JOINTS, TOUCH_LINKS
+from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+
+V3 = dict(dtype="float64", shape=(3,), finite=True)
+N_TOUCH = len(TOUCH_LINKS)
+
+ROBOT_STATE = Schema(
+    "sim.robot_state",
+    [
+        Field("tick", "int", min=0, doc="physics steps since reset"),
+        Field("t", "float", doc="sim time, s"),
+        Field("q", "array", dtype="float64", shape=(N_JOINTS,), doc="joint angles, rad"),
+        Field("dq", "array", dtype="float64", shape=(N_JOINTS,), doc="joint velocities"),
+        Field("wrench", "array", dtype="float64", shape=(6,),
+              doc="raw wrist F/T reading in the palm frame: fx fy fz N, mx my mz N·m"),
+        Field("touch", "array", dtype="uint8", shape=(N_TOUCH,),
+              doc="1 = that TOUCH_LINKS link touches something"),
+    ],
+)
+ROBOT_COMMAND = Schema(
+    "sim.robot_command",
+    [
+        Field("tick", "int", min=0, doc="the state tick this command answers"),
+        Field("q", "array", dtype="float64", shape=(N_JOINTS,), finite=True,
+              doc="joint position targets (clipped to the limits)"),
+        Field("hand_max_force", "float", required=False, finite=True, min=0.0, max=20.0,
+              doc="finger motor force limit, N·m"),
+    ],
+)
+CAMERA_FRAME = Schema(
+    "sim.camera_frame",
+    [
+        Field("tick", "int", min=0),
+        Field("t", "float"),
+        Field("range", "array", dtype="float32", shape=(None, None), doc="radial, m; 0 = none"),
+        Field("amplitude", "array", dtype="uint16", shape=(None, None)),
+        Field("fx", "float"),
+        Field("fy", "float"),
+        Field("cx", "float"),
+        Field("cy", "float"),
+    ],
+)
+CAMERA_CONFIG_IN = Schema(
+    "sim.camera_config_in",
+    [Field("rate_hz", "float", finite=True, min=0.0, max=1000.0, doc="sim-time rate; 0 = off")],
+)
+CAMERA_CONFIG_OUT = Schema("sim.camera_config", [Field("rate_hz", "float")])
+SPAWN_IN = Schema(
+    "sim.spawn_in",
+    [
+        Field("object", "str", doc="bundled name (sim/scene/catalog) or URDF path"),
+        Field("xy", "array", required=False, default=(0.0, 0.0), dtype="float64", shape=(2,),
+              finite=True, doc="offset from the default object spot, m"),
+        Field("yaw_deg", "float", required=False, default=0.0, finite=True),
+    ],
+)
+SPAWN_OUT = Schema("sim.spawn", [Field("id", "int"), Field("name", "str"), Field("path", "str")])
+RESET_IN = Schema("sim.reset_in", [Field("seed", "int", required=False, min=0, max=2**32 - 1)])
+RESET_OUT = Schema("sim.reset", [Field("seed", "int")])
+CATALOG_ITEM = Schema(
+    "sim.catalog_item", [Field("name", "str"), Field("path", "str"), Field("handled", "bool")]
+)
+CATALOG_OUT = Schema("sim.catalog", [Field("objects", "list", item=CATALOG_ITEM)])
+GT_OBJECT = Schema(
+    "sim.gt_object",
+    [
+        Field("id", "int"),
+        Field("name", "str"),
+        Field("position", "array", **V3, doc="URDF base origin (not the centre of mass)"),
+        Field("orientation", "array", dtype="float64", shape=(4,), doc="xyzw"),
+        Field("yaw_deg", "float"),
+    ],
+)
+GT_OBJECTS_OUT = Schema("sim.gt_objects", [Field("objects", "list", item=GT_OBJECT)])
+GT_LABELS_OUT = Schema(
+    "sim.gt_labels",
+    [
+        Field("tick", "int", doc="tick of the last rendered frame (-1: none yet)"),
+        Field("object", "array", dtype="int32", shape=(None, None), doc="object id, -1 none"),
+        Field("handle", "array", dtype="uint8", shape=(None, None), doc="1 on handle links"),
+    ],
+)
+PUSH_IN = Schema(
+    "sim.push_in",
+    [
+        Field("force", "array", dtype="float64", shape=(3,), finite=True, doc="world frame, N"),
+        Field("torque", "array", required=False, default=(0.0, 0.0, 0.0), dtype="float64",
+              shape=(3,), finite=True, doc="world frame, N·m"),
+        Field("duration_s", "float", finite=True, min=0.0, doc="0 stops the current push"),
+    ],
+)
+PUSH_OUT = Schema(
+    "sim.push",
+    [
+        Field("applied_force", "array", **V3),
+        Field("applied_torque", "array", **V3),
+        Field("clipped", "bool", doc="the request exceeded the bound and was scaled down"),
+        Field("ticks", "int", doc="physics steps the push lasts"),
+    ],
+)
+LED_IN = Schema("sim.led_in", [Field("on", "bool")])
+LED_OUT = Schema("sim.led", [Field("on", "bool")])
+CLOCK_IN = Schema(
+    "sim.clock_in",
+    [
+        Field("mode", "str", required=False, choices=("lockstep", "realtime")),
+        Field("timeout_ms", "float", required=False, finite=True, min=0.01, max=10_000.0,
+              doc="lockstep wait for a command before stepping anyway"),
+    ],
+)
+CLOCK_OUT = Schema("sim.clock", [Field("mode", "str"), Field("timeout_ms", "float")])
+
+register(
+    KeyDoc("sim", "robot/state", "pub", None, ROBOT_STATE, "every tick"),
+    KeyDoc("sim", "robot/command", "sub", ROBOT_COMMAND, None,
+           "lockstep: the sim steps once the command for its tick arrives (or a timeout)",
+           extra={"owner": "force_control"}),
+    KeyDoc("sim", "camera/range", "pub", None, CAMERA_FRAME, "at the camera rate, sim time"),
+    KeyDoc("sim", "camera/capture", "query", EMPTY, CAMERA_FRAME, "one frame rendered now"),
+    KeyDoc("sim", "camera/config", "query", CAMERA_CONFIG_IN, CAMERA_CONFIG_OUT,
+           "camera publication rate"),
+    KeyDoc("sim", "scene/spawn", "query", SPAWN_IN, SPAWN_OUT, "place an object on the table"),
+    KeyDoc("sim", "scene/reset", "query", RESET_IN, RESET_OUT,
+           "remove objects, robot home, humans idle; deterministic for a seed"),
+    KeyDoc("sim", "scene/catalog", "query", EMPTY, CATALOG_OUT, "bundled objects"),
+    KeyDoc("sim", "gt/objects", "query", EMPTY, GT_OBJECTS_OUT,
+           "ground truth poses (evaluation, simulated humans only)"),
+    KeyDoc("sim", "gt/labels", "query", EMPTY, GT_LABELS_OUT,
+           "ground truth per-pixel object/handle labels of the last frame"),
+    KeyDoc("sim", "caregiver/push", "query", PUSH_IN, PUSH_OUT,
+           "external force/torque on the palm for a duration (<= 30 N)"),
+    KeyDoc("sim", "hand/led", "query", LED_IN, LED_OUT, "the calibration LED on the hand"),
+    KeyDoc("sim", "clock", "query", CLOCK_IN, CLOCK_OUT, "lockstep / realtime, timeout"),
+)

@@ -1,0 +1,368 @@
+"""The pybullet world: table, robot on its stand, objects, sensors, caregiver pushes.
+
+Pure simulation, no bus: `World(cfg).step(q_cmd) -> RobotState`. The world owns its
+pybullet client id (no module-global physics state). Per-tick work is kept to a handful of
+pybullet calls (motor command, step, one getJointStates incl. the F/T joint, one
+getLinkState for the cable model, one getContactPoints) because this is the control loop's
+hot path. Reset rebuilds the whole simulation so a seed gives the same run every time.
+
+Honesty rules kept here: joints are only ever reset at `reset()`; the caregiver acts by
+external forces on the palm; grasps are friction only (no constraints are ever created).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from services.common import robot_model as rm
+from services.common.errors import BadRequest, Impossible
+from services.sim import config as C
+from services.sim.camera import RangeCamera
+from services.sim.config import SimConfig
+from services.sim.objects import resolve
+from services.sim.sensors import CableModel, NoiseBlock, TouchMap
+
+LED_ON_RGBA = (1.0, 1.0, 1.0, 1.0)
+LED_OFF_RGBA = (0.03, 0.03, 0.03, 1.0)
+TABLE_RGBA = (0.03, 0.03, 0.03, 1.0)
+FLOOR_RGBA = (0.08, 0.08, 0.08, 1.0)
+
+
+@dataclass
+class RobotState:
+    """What the robot's own sensors say after tick `tick`."""
+
+    tick: int
+    t: float
+    q: np.ndarray  # (23,)
+    dq: np.ndarray  # (23,)
+    wrench: np.ndarray  # (6,) raw F/T reading, palm frame
+    touch: np.ndarray  # (len(TOUCH_LINKS),) uint8
+
+    def to_msg(self) -> dict:
+        return {"tick": self.tick, "t": self.t, "q": self.q, "dq": self.dq,
+                "wrench": self.wrench, "touch": self.touch}
+
+
+@dataclass
+class SpawnedObject:
+    id: int
+    uid: int
+    name: str
+    path: Path
+    handle_links: tuple[int, ...]
+
+
+class World:
+    """One simulated scene; use as a context manager or call close()."""
+
+    def __init__(self, cfg: SimConfig | None = None) -> None:
+        self.cfg = cfg or SimConfig()
+        self.client = pb.connect(pb.GUI if self.cfg.gui else pb.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("could not connect to pybullet")
+        self.seed = self.cfg.seed
+        self.reset(self.cfg.seed)
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    def close(self) -> None:
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def reset(self, seed: int | None = None) -> int:
+        """Rebuild the scene: no objects, robot at HOME_Q, caregiver idle, LED off."""
+        cfg, cid = self.cfg, self.client
+        self.seed = int(self.cfg.seed if seed is None else seed)
+        ss = np.random.SeedSequence(self.seed)
+        ft_ss, cam_ss = ss.spawn(2)
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0, 0, -9.81, physicsClientId=cid)
+        pb.setTimeStep(cfg.dt, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations,
+                                     deterministicOverlappingPairs=1, physicsClientId=cid)
+        if cfg.gui:
+            pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=cid)
+        self._build_static()
+        self._build_robot()
+        self.objects: dict[int, SpawnedObject] = {}
+        self._next_id = 1
+        self.tick = 0
+        self.t = 0.0
+        self._push_f = np.zeros(3)
+        self._push_m = np.zeros(3)
+        self._push_ticks = 0
+        self.led_on = False
+        self.cable = CableModel(cfg.cable_force, cfg.cable_torque, cfg.cable_quad, cfg.ft_bias)
+        sigma = np.array([cfg.ft_noise_force] * 3 + [cfg.ft_noise_torque] * 3)
+        self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
+        self.camera = RangeCamera(cid, cfg, np.random.default_rng(cam_ss))
+        self._label_tick = -1
+        self._luts: tuple[np.ndarray, np.ndarray] | None = None
+        self.state = self._read()
+        return self.seed
+
+    def _build_static(self) -> None:
+        cid = self.client
+        hx = (C.TABLE_X[1] - C.TABLE_X[0]) / 2
+        hy = (C.TABLE_Y[1] - C.TABLE_Y[0]) / 2
+        half = [hx, hy, C.TABLE_THICKNESS / 2]
+        centre = [(C.TABLE_X[0] + C.TABLE_X[1]) / 2, (C.TABLE_Y[0] + C.TABLE_Y[1]) / 2,
+                  C.TABLE_TOP_Z - C.TABLE_THICKNESS / 2]
+        self.table = pb.createMultiBody(
+            0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=cid),
+            pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_RGBA,
+                                 physicsClientId=cid),
+            basePosition=centre, physicsClientId=cid)
+        pb.changeDynamics(self.table, -1, lateralFriction=0.6, physicsClientId=cid)
+        fh = [3.0, 3.0, 0.01]
+        self.floor = pb.createMultiBody(
+            0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=fh, physicsClientId=cid),
+            pb.createVisualShape(pb.GEOM_BOX, halfExtents=fh, rgbaColor=FLOOR_RGBA,
+                                 physicsClientId=cid),
+            basePosition=[0.5, 0.0, C.FLOOR_Z - 0.01], physicsClientId=cid)
+
+    def _build_robot(self) -> None:
+        cfg, cid = self.cfg, self.client
+        self.robot = pb.loadURDF(str(rm.urdf_path()), [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
+                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        joints = rm.joint_indices(cid, self.robot)
+        links = rm.link_indices(cid, self.robot)
+        self.q_idx = [joints[j] for j in rm.JOINTS]
+        self.arm_idx = self.q_idx[: rm.N_ARM]
+        self.hand_idx = self.q_idx[rm.N_ARM:]
+        self.ft_idx = joints[rm.FT_JOINT]
+        self.palm = links[rm.PALM_LINK]
+        self.marker = links[rm.MARKER_LINK]
+        self._read_idx = self.q_idx + [self.ft_idx]
+        pb.enableJointForceTorqueSensor(self.robot, self.ft_idx, True, physicsClientId=cid)
+        for name in rm.TOUCH_LINKS:
+            pb.changeDynamics(self.robot, links[name], lateralFriction=cfg.friction_hand,
+                              spinningFriction=cfg.spinning_friction, physicsClientId=cid)
+        for j in self.hand_idx:
+            pb.changeDynamics(self.robot, j, maxJointVelocity=cfg.hand_max_velocity,
+                              physicsClientId=cid)
+        for j, v in zip(self.arm_idx, rm.ARM_MAX_VELOCITY, strict=True):
+            pb.changeDynamics(self.robot, j, maxJointVelocity=float(v), physicsClientId=cid)
+        self.touch_map = TouchMap(self.robot, {links[n]: i for i, n in enumerate(rm.TOUCH_LINKS)},
+                                  pb.getNumJoints(self.robot, physicsClientId=cid))
+        for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
+            pb.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=cid)
+        self._arm_target = np.array(rm.HOME_Q[: rm.N_ARM], dtype=float)
+        self._arm_cmd = self._arm_target.copy()
+        self._q_cmd = np.array(rm.HOME_Q, dtype=float)
+        self._arm_forces = [float(f) for f in rm.ARM_MAX_FORCE]
+        self._arm_gains = [cfg.arm_position_gain] * rm.N_ARM
+        self._hand_target = np.array(rm.HOME_Q[rm.N_ARM:], dtype=float)
+        self._hand_force = cfg.hand_max_force
+        self._hand_gains = [cfg.hand_position_gain] * rm.N_HAND
+        self._send_arm()
+        self._send_hand()
+
+    # ---- control --------------------------------------------------------------------------
+    def _send_arm(self) -> None:
+        pb.setJointMotorControlArray(
+            self.robot, self.arm_idx, pb.POSITION_CONTROL,
+            targetPositions=self._arm_target.tolist(),
+            forces=self._arm_forces, positionGains=self._arm_gains, physicsClientId=self.client)
+
+    def _send_hand(self) -> None:
+        pb.setJointMotorControlArray(
+            self.robot, self.hand_idx, pb.POSITION_CONTROL,
+            targetPositions=self._hand_target.tolist(), forces=[self._hand_force] * rm.N_HAND,
+            positionGains=self._hand_gains, physicsClientId=self.client)
+
+    def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
+        """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (rm.N_JOINTS,) or not np.isfinite(q).all():
+            raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
+        force = self._hand_force if hand_max_force is None else float(hand_max_force)
+        if not (math.isfinite(force) and 0.0 <= force <= 20.0):
+            raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
+        np.clip(q, rm.LOWER, rm.UPPER, out=self._q_cmd)
+        self._arm_cmd[:] = self._q_cmd[: rm.N_ARM]
+        hand = self._q_cmd[rm.N_ARM:]
+        if force != self._hand_force or (hand != self._hand_target).any():
+            self._hand_target[:] = hand
+            self._hand_force = force
+            self._send_hand()
+
+    def step(self, q: np.ndarray | None = None, hand_max_force: float | None = None) -> RobotState:
+        """Apply a command (optional: else keep the last targets), step once, read sensors."""
+        if q is not None:
+            self.command(q, hand_max_force)
+        cid = self.client
+        tgt = self._arm_target
+        if (self._arm_cmd != tgt).any():
+            tgt += self.cfg.arm_smoothing * (self._arm_cmd - tgt)
+            self._send_arm()
+        if self._push_ticks > 0:
+            pos = pb.getLinkState(self.robot, self.palm, physicsClientId=cid)[0]
+            pb.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
+                                  pb.WORLD_FRAME, physicsClientId=cid)
+            if np.any(self._push_m):
+                pb.applyExternalTorque(self.robot, self.palm, self._push_m.tolist(),
+                                       pb.WORLD_FRAME, physicsClientId=cid)
+            self._push_ticks -= 1
+        pb.stepSimulation(physicsClientId=cid)
+        self.tick += 1
+        self.t = self.tick * self.cfg.dt
+        self.state = self._read()
+        return self.state
+
+    def _read(self) -> RobotState:
+        cid, robot = self.client, self.robot
+        js = pb.getJointStates(robot, self._read_idx, physicsClientId=cid)
+        n = rm.N_JOINTS
+        qd = np.array([s[:2] for s in js[:n]]).T  # (2, 23): one conversion for q and dq
+        q, dq = qd[0], qd[1]
+        orn = pb.getLinkState(robot, self.palm, physicsClientId=cid)[5]
+        m = pb.getMatrixFromQuaternion(orn)  # row-major R; g = R^T (0, 0, -1) = -(row 3)
+        wrench = np.array(js[n][2])
+        wrench += self.cable.wrench_from_g(-m[6], -m[7], -m[8])
+        wrench += self._ft_noise.next()
+        touch = self.touch_map.read(pb.getContactPoints(bodyA=robot, physicsClientId=cid))
+        return RobotState(self.tick, self.t, q, dq, wrench, touch)
+
+    # ---- caregiver and LED ----------------------------------------------------------------
+    def push(self, force: np.ndarray, torque: np.ndarray | None = None,
+             duration_s: float = 0.5) -> dict:
+        """Push the palm with a world-frame force/torque for duration_s (0 stops a push)."""
+        cfg = self.cfg
+        f = np.asarray(force, dtype=float).reshape(3)
+        m = np.zeros(3) if torque is None else np.asarray(torque, dtype=float).reshape(3)
+        if not (np.isfinite(f).all() and np.isfinite(m).all()):
+            raise BadRequest("must be finite", "force")
+        if not (math.isfinite(duration_s) and 0.0 <= duration_s <= cfg.push_max_duration_s):
+            raise BadRequest(f"must be in [0, {cfg.push_max_duration_s}] s", "duration_s")
+        clipped = False
+        nf, nm = float(np.linalg.norm(f)), float(np.linalg.norm(m))
+        if nf > cfg.push_max_force:
+            f, clipped = f * (cfg.push_max_force / nf), True
+        if nm > cfg.push_max_torque:
+            m, clipped = m * (cfg.push_max_torque / nm), True
+        self._push_f, self._push_m = f, m
+        self._push_ticks = int(round(duration_s / cfg.dt))
+        return {"applied_force": f.copy(), "applied_torque": m.copy(), "clipped": clipped,
+                "ticks": self._push_ticks}
+
+    @property
+    def pushing(self) -> bool:
+        return self._push_ticks > 0
+
+    def set_led(self, on: bool) -> bool:
+        self.led_on = bool(on)
+        pb.changeVisualShape(self.robot, self.marker,
+                             rgbaColor=LED_ON_RGBA if self.led_on else LED_OFF_RGBA,
+                             physicsClientId=self.client)
+        return self.led_on
+
+    # ---- objects --------------------------------------------------------------------------
+    def spawn(self, obj: str, xy: tuple[float, float] | np.ndarray = (0.0, 0.0),
+              yaw_deg: float = 0.0) -> dict:
+        """Place an object (bundled name or URDF path) on the table at spot + xy, yaw."""
+        cid = self.client
+        name, path = resolve(obj)
+        xy = np.asarray(xy, dtype=float).reshape(2)
+        if not (np.isfinite(xy).all() and math.isfinite(yaw_deg)):
+            raise BadRequest("must be finite", "xy")
+        x, y = np.asarray(self.cfg.object_spot) + xy
+        m = 0.03
+        on_x = C.TABLE_X[0] + m <= x <= C.TABLE_X[1] - m
+        if not (on_x and C.TABLE_Y[0] + m <= y <= C.TABLE_Y[1] - m):
+            raise Impossible(f"({x:.3f}, {y:.3f}) is off the table", "xy")
+        orn = pb.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
+        try:
+            uid = pb.loadURDF(str(path), [x, y, 1.0], orn, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                              physicsClientId=cid)
+        except pb.error as exc:
+            raise Impossible(f"pybullet cannot load {path}: {exc}", "object") from exc
+        n_links = pb.getNumJoints(uid, physicsClientId=cid)
+        lo = min(pb.getAABB(uid, i, physicsClientId=cid)[0][2] for i in range(-1, n_links))
+        shift = lo - (C.TABLE_TOP_Z + 0.0005)
+        com, corn = pb.getBasePositionAndOrientation(uid, physicsClientId=cid)
+        pb.resetBasePositionAndOrientation(uid, [com[0], com[1], com[2] - shift], corn,
+                                           physicsClientId=cid)
+        handles = tuple(
+            i for i in range(n_links)
+            if pb.getJointInfo(uid, i, physicsClientId=cid)[12].decode().startswith("handle"))
+        if pb.getBodyInfo(uid, physicsClientId=cid)[0].decode().startswith("handle"):
+            handles = (-1, *handles)
+        rec = SpawnedObject(self._next_id, uid, name, path, handles)
+        self._next_id += 1
+        self.objects[rec.id] = rec
+        self._luts = None
+        return {"id": rec.id, "name": name, "path": str(path)}
+
+    def remove(self, object_id: int) -> None:
+        rec = self.objects.pop(object_id, None)
+        if rec is None:
+            raise Impossible(f"no object {object_id}", "id")
+        pb.removeBody(rec.uid, physicsClientId=self.client)
+        self._luts = None
+
+    def object_poses(self) -> list[dict]:
+        """Ground truth: URDF base origin pose of every object (not the centre of mass)."""
+        cid, out = self.client, []
+        for rec in self.objects.values():
+            com, corn = pb.getBasePositionAndOrientation(rec.uid, physicsClientId=cid)
+            lpos, lorn = pb.getDynamicsInfo(rec.uid, -1, physicsClientId=cid)[3:5]
+            ipos, iorn = pb.invertTransform(lpos, lorn)
+            pos, orn = pb.multiplyTransforms(com, corn, ipos, iorn)
+            yaw = math.degrees(pb.getEulerFromQuaternion(orn)[2])
+            out.append({"id": rec.id, "name": rec.name, "position": np.array(pos),
+                        "orientation": np.array(orn), "yaw_deg": yaw})
+        return out
+
+    # ---- camera ---------------------------------------------------------------------------
+    def render(self) -> dict:
+        """Render one range frame now; it becomes the frame sim/gt/labels describes."""
+        rng, amp = self.camera.render()
+        k = self.camera.intrinsics
+        self._label_tick = self.tick
+        return {"tick": self.tick, "t": self.t, "range": rng, "amplitude": amp,
+                "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
+
+    def labels(self) -> dict:
+        """Per-pixel object id (-1 none) and handle flag of the last rendered frame."""
+        if self._luts is None:
+            self._luts = self._build_luts()
+        obj, handle = self.camera.labels(*self._luts)
+        return {"tick": self._label_tick, "object": obj, "handle": handle}
+
+    def _build_luts(self) -> tuple[np.ndarray, np.ndarray]:
+        cid = self.client
+        n_bodies = max([pb.getBodyUniqueId(i, physicsClientId=cid)
+                        for i in range(pb.getNumBodies(physicsClientId=cid))] + [0]) + 1
+        max_links = max([pb.getNumJoints(r.uid, physicsClientId=cid)
+                         for r in self.objects.values()] + [0]) + 1
+        obj = np.full(n_bodies, -1, dtype=np.int32)
+        handle = np.zeros((n_bodies, max_links), dtype=np.uint8)
+        for rec in self.objects.values():
+            obj[rec.uid] = rec.id
+            for link in rec.handle_links:
+                handle[rec.uid, link + 1] = 1
+        return handle, obj
+
+    # ---- introspection --------------------------------------------------------------------
+    def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        s = pb.getLinkState(self.robot, self.palm, computeForwardKinematics=True,
+                            physicsClientId=self.client)
+        return np.array(s[4]), np.array(s[5])
+
+    def marker_position(self) -> np.ndarray:
+        s = pb.getLinkState(self.robot, self.marker, computeForwardKinematics=True,
+                            physicsClientId=self.client)
+        return np.array(s[4])
