@@ -27,7 +27,6 @@ class ForceControlConfig:
     tol_m: float = 0.004  # arrival tolerance (palm position)
     tol_rad: float = 0.01  # arrival tolerance (joints)
     reach_limit_m: float = 1.25  # farther than this from the shoulder is refused outright
-    resync_rad: float = 0.5  # measured arm this far from the command = the world was reset
     # hand
     hand_s: float = 0.8  # open/close duration
     hand_settle_s: float = 0.3

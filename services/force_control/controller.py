@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from services.common.errors import Busy, RequestError
+from services.common.errors import Busy, Impossible, RequestError
 from services.force_control.activity import Activity, ActivityKind, Status
 from services.force_control.admittance import Admittance, AdmittanceParams
 from services.force_control.compensation import CompensationModel, TareCompensation
@@ -215,8 +215,9 @@ class Controller:
             dt = t - self.t
             self.dt = dt if 0.0 < dt <= 0.1 else self.cfg.dt
             tick = int(state["tick"])
-            if tick < self.tick_no or _max_abs_diff(q[: self.n_arm], self.q_cmd[: self.n_arm]) \
-                    > self.cfg.resync_rad:
+            # the sim restarts its tick count at every scene reset: that is the only jump signal;
+            # a lagging arm (smoothed targets, velocity limits, contact) is not a reset
+            if tick < self.tick_no:
                 self._resync(q, t)
         self.t = t
         self.tick_no = int(state["tick"])
@@ -256,9 +257,7 @@ class Controller:
         return self.q_cmd
 
     def _resync(self, q: np.ndarray, t: float) -> None:
-        """The robot is not where it was told to be (scene reset, clock restart): adopt it."""
-        from services.common.errors import Impossible
-
+        """The world was reset (the tick count restarted): adopt the measured joints."""
         self.resyncs += 1
         self.q_cmd[:] = q
         self.kin.clamp(self.q_cmd)
