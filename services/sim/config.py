@@ -49,6 +49,10 @@ class SimConfig:
     # clock
     mode: str = "lockstep"
     command_timeout_ms: float = 20.0
+    # lockstep latency: 0 = the command answering state t drives step t (strict lockstep);
+    # 1 = it drives step t+1, so the controller computes while the sim steps (as KUKA FRI
+    # and Franka FCI apply a command in the next cycle). Deterministic either way.
+    lockstep_latency: int = 0
     spin_us: float = 3000.0  # lockstep: spin this long for the command before blocking
     poll_us: float = 200.0  # then poll the command channel this often
     # robot control
@@ -96,6 +100,8 @@ class SimConfig:
             raise ConfigError("mode", f"must be one of {MODES}, got {self.mode!r}")
         if not 0.0 < self.command_timeout_ms <= 10_000:
             raise ConfigError("command_timeout_ms", "must be in (0, 10000]")
+        if self.lockstep_latency not in (0, 1):
+            raise ConfigError("lockstep_latency", "must be 0 or 1 ticks")
         if not (0.0 <= self.spin_us <= 1e6 and 10.0 <= self.poll_us <= 1e5):
             raise ConfigError("spin_us", "spin_us in [0, 1e6], poll_us in [10, 1e5]")
         if not 0.0 < self.arm_smoothing <= 1.0:

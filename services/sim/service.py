@@ -44,8 +44,14 @@ class SimService(Service):
         self.frames = 0
         self.steps_per_s = 0.0
         self.wait_s = 0.0
+        self.latency = cfg.lockstep_latency
         self._cmd: dict | None = None
         self._last_cmd: dict | None = None
+        self._early: dict[int, dict] = {}  # commands for a later tick (latency 1 pipelining)
+        self._expected = 0  # the state tick whose answer the next step waits for
+        self._tick_s = np.zeros(4096)  # wall time of the last ticks, for p50/p99
+        self._tick_n = 0
+        self._tick_mark = time.perf_counter()
         self._epoch = 0
         self._next_frame_tick = 0
         self._rate_mark = (0, time.perf_counter())
@@ -94,10 +100,18 @@ class SimService(Service):
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
             "frames": self.frames, "pushing": w.pushing, "led": w.led_on,
-            "lockstep_wait_s": self.wait_s,
+            "lockstep_wait_s": self.wait_s, "lockstep_latency": self.latency,
+            **self._tick_stats(),
             "objects": [{"id": o.id, "name": o.name} for o in w.objects.values()],
             "touch_links": list(rm.TOUCH_LINKS), "joints": list(rm.JOINTS),
         }
+
+    def _tick_stats(self) -> dict:
+        n = min(self._tick_n, self._tick_s.size)
+        if n == 0:
+            return {"tick_p50_us": None, "tick_p99_us": None, "ticks_timed": 0}
+        p50, p99 = np.percentile(self._tick_s[:n], (50, 99)) * 1e6
+        return {"tick_p50_us": float(p50), "tick_p99_us": float(p99), "ticks_timed": n}
 
     # ---- the clock ------------------------------------------------------------------------
     def loop(self) -> None:
@@ -111,6 +125,11 @@ class SimService(Service):
     def _lockstep_tick(self) -> None:
         """Wait for the command of this tick: spin briefly (the usual case), then block."""
         epoch = self._epoch
+        self._expected = self.world.tick - self.latency
+        if self._expected < self._tick0:
+            self._advance(self._last_cmd)  # nothing can answer yet (latency 1, first tick)
+            return
+        self._cmd = self._early.pop(self._expected, None)
         t0 = time.perf_counter()
         deadline = t0 + self.timeout_s
         spin_until = t0 + self.config.spin_us * 1e-6
@@ -188,6 +207,10 @@ class SimService(Service):
             w.step()
         self._cmd = None
         self._publish_state()
+        now = time.perf_counter()
+        self._tick_s[self._tick_n & 4095] = now - self._tick_mark
+        self._tick_n += 1
+        self._tick_mark = now
         if self.camera_rate > 0.0 and w.tick >= self._next_frame_tick:
             self._publish_frame()
         if w.tick & 255 == 0:
@@ -207,8 +230,12 @@ class SimService(Service):
         self._next_frame_tick = self.world.tick + period
 
     def _on_command(self, msg: dict) -> None:
-        if msg["tick"] == self.world.tick:
+        tick = msg["tick"]
+        if self.mode == "lockstep" and tick == self._expected and self._cmd is None:
             self._cmd = msg
+            self.commands += 1
+        elif self.mode == "lockstep" and self._expected < tick <= self.world.tick:
+            self._early[tick] = msg  # pipelined: the answer to a newer state came first
             self.commands += 1
         elif self.mode == "realtime":
             self._cmd = msg  # realtime: the latest command wins, whatever its tick
@@ -218,6 +245,10 @@ class SimService(Service):
 
     def _restart_clock(self) -> None:
         self._epoch += 1
+        self._tick0 = self.world.tick
+        self._early.clear()
+        self._tick_n = 0
+        self._tick_mark = time.perf_counter()
         self._cmd = None
         self._last_cmd = None
         self._rt_start = time.perf_counter()

@@ -1,0 +1,121 @@
+"""Control-loop benchmark: lockstep sim + force_control in separate processes, admittance on.
+
+The bare pybullet step rate of the same scene (arm + hand in free space, camera off) is
+measured in the same run, before the stack starts, so the ratio compares like with like.
+
+    python -m bench.control_loop [--seconds 8] [--latency 0 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+import uuid
+
+import numpy as np
+import pybullet as pb
+
+from deploy.compose import Stack
+from services.common import robot_model as rm
+from services.common.bus import Bus
+from services.common.config import BusConfig
+from services.sim.config import SimConfig
+from services.sim.world import World
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bare_rates(n: int = 3000) -> dict:
+    """pybullet's own step, and World.step (motors + step + sensors), same scene."""
+    world = World(SimConfig(camera_rate_hz=0.0))
+    try:
+        q = np.array(rm.HOME_Q)
+        for _ in range(200):
+            world.step(q)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            pb.stepSimulation(physicsClientId=world.client)
+        bare = n / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            world.step(q)
+        stepped = n / (time.perf_counter() - t0)
+    finally:
+        world.close()
+    return {"bare_steps_per_s": bare, "world_steps_per_s": stepped}
+
+
+def stack_rate(latency: int, seconds: float) -> dict:
+    env_keys = {"SCAFFOLD_SIM_CAMERA_RATE_HZ": "0", "SCAFFOLD_SIM_LOCKSTEP_LATENCY": str(latency)}
+    old = {k: os.environ.get(k) for k in env_keys}
+    os.environ.update(env_keys)
+    ns = f"bench{uuid.uuid4().hex[:6]}"
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    try:
+        with tempfile.TemporaryDirectory() as data_dir, \
+                Stack(ns, endpoint, data_dir, services=["sim", "force_control"]) as _stack, \
+                Bus(BusConfig(endpoint=endpoint, ns=ns)) as bus:
+            bus.request("force_control", "admittance", {"enabled": True}, timeout=10)
+            time.sleep(1.0)  # warm up
+            s0 = bus.request("sim", "state", timeout=10)
+            w0 = time.perf_counter()
+            time.sleep(seconds)
+            s1 = bus.request("sim", "state", timeout=10)
+            w1 = time.perf_counter()
+            fc = bus.request("force_control", "state", timeout=10)
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    ticks = s1["tick"] - s0["tick"]
+    return {
+        "latency_ticks": latency,
+        "ticks_per_s": ticks / (w1 - w0),
+        "tick_p50_us": s1["tick_p50_us"],
+        "tick_p99_us": s1["tick_p99_us"],
+        "missed_ticks": s1["missed_ticks"] - s0["missed_ticks"],
+        "stale_commands": s1["stale_commands"] - s0["stale_commands"],
+        "sim_s_per_wall_s": (s1["t"] - s0["t"]) / (w1 - w0),
+        "force_control_loop": fc.get("loop"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench.control_loop")
+    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--latency", type=int, nargs="+", default=[0, 1], choices=(0, 1))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    bare = bare_rates()
+    runs = [stack_rate(lat, args.seconds) for lat in args.latency]
+    for r in runs:
+        r["ratio_to_bare"] = r["ticks_per_s"] / bare["bare_steps_per_s"]
+    out = {**bare, "runs": runs, "cpu_count": os.cpu_count()}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"bare pybullet step: {bare['bare_steps_per_s']:.0f} steps/s; "
+              f"World.step (motors + sensors): {bare['world_steps_per_s']:.0f} steps/s")
+        print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'missed':>6} "
+              f"{'of bare':>7} {'sim s / wall s':>14}")
+        for r in runs:
+            print(f"{r['latency_ticks']:7d} {r['ticks_per_s']:8.0f} {r['tick_p50_us']:7.0f} "
+                  f"{r['tick_p99_us']:7.0f} {r['missed_ticks']:6d} {r['ratio_to_bare']:7.0%} "
+                  f"{r['sim_s_per_wall_s']:14.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
