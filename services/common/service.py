@@ -99,6 +99,8 @@ class Service:
         self.query_paths: list[str] = []
         self.subscribed: list[str] = []
         self._latest: dict[str, Any] = {}
+        self._latest_lock = threading.Lock()
+        self.overwritten: Counter[str] = Counter()  # latest-only samples replaced unprocessed
         self._token: Any = None
         self._started = time.monotonic()
         self._loop_seen = time.monotonic()
@@ -160,11 +162,19 @@ class Service:
         if latest:
             slot = f"{service}/{path}"
 
+            def take() -> None:
+                with self._latest_lock:
+                    msg = self._latest.pop(slot)
+                handler(msg)
+
             def on_msg(msg: Any, _key: str) -> None:
-                first = slot not in self._latest
-                self._latest[slot] = msg
+                with self._latest_lock:
+                    first = slot not in self._latest
+                    if not first:
+                        self.overwritten[slot] += 1
+                    self._latest[slot] = msg
                 if first:
-                    self._events.put(lambda: handler(self._latest.pop(slot)))
+                    self._events.put(take)
         else:
 
             def on_msg(msg: Any, _key: str) -> None:
@@ -214,6 +224,7 @@ class Service:
             "queries": self.counters["queries"],
             "errors": self.counters["errors"],
             "dropped": dict(self.bus.dropped),
+            "overwritten": dict(self.overwritten),
             "queryables": list(self.query_paths),
             "subscriptions": list(self.subscribed),
         }

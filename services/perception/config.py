@@ -50,7 +50,8 @@ class PerceptionConfig:
     track_max_dist_m: float = 0.08
     track_max_missing: int = 5
     # calibration marker: the LED on the back of the hand is a small very bright blob
-    marker_min_amplitude: int = 10000  # sim LED ~20000-34000 at 1 m; black < 1500
+    # the LED saturates its ToF pixels (65535); white objects read 20000-34000 at 1 m
+    marker_min_amplitude: int = 62000
     marker_min_px: int = 2
     marker_max_px: int = 120
     marker_min_fill: float = 0.3

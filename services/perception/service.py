@@ -1,7 +1,7 @@
 """perception service: sim/camera/range in, perception/objects out, calibration on request.
 
-Frames arrive on zenoh's thread into a one-frame slot; the main thread processes the newest
-one, so a slow frame never builds a queue (a frame overwritten before it was processed is
+Frames arrive through a newest-only subscription: the main thread processes the newest
+frame, so a slow frame never builds a queue (a frame replaced before it was processed is
 counted as dropped). Snapshot and marker queries are deferred replies that the next
 processed frame(s) answer.
 """
@@ -9,7 +9,6 @@ processed frame(s) answer.
 from __future__ import annotations
 
 import sqlite3
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,9 +50,6 @@ class PerceptionService(Service):
         if self.config is None:
             self.config = PerceptionConfig()
         self.core = PerceptionCore(self.config)
-        self._slot_lock = threading.Lock()
-        self._slot: dict | None = None
-        self.dropped_frames = 0
         self.bad_frames = 0
         self._snap_waiters: list[Request] = []
         self._marker_waiters: list[_MarkerWait] = []
@@ -74,7 +70,8 @@ class PerceptionService(Service):
         self.add_query("marker", self._q_marker, MARKER_IN)
         self.add_query("calibrate", self._q_calibrate, CALIBRATE_IN)
         self.add_query("calibration", self._q_calibration, EMPTY)
-        self._sub = self.bus.subscribe("sim", "camera/range", self._on_frame, schema=CAMERA_FRAME)
+        # newest frame only: a slow frame never builds a queue (replaced frames are counted)
+        self.add_subscription("sim", "camera/range", self.handle_frame, CAMERA_FRAME, latest=True)
 
     def loop(self) -> None:
         while not self.stopping:
@@ -89,22 +86,6 @@ class PerceptionService(Service):
             self.store.close()
 
     # --- frames ---------------------------------------------------------------------------
-    def _on_frame(self, msg: dict, _key: str) -> None:
-        """zenoh thread: keep only the newest frame; wake the main thread once."""
-        with self._slot_lock:
-            wake = self._slot is None
-            if not wake:
-                self.dropped_frames += 1
-            self._slot = msg
-        if wake:
-            self.post(self._process_slot)
-
-    def _process_slot(self) -> None:
-        with self._slot_lock:
-            frame, self._slot = self._slot, None
-        if frame is not None:
-            self.handle_frame(frame)
-
     def handle_frame(self, frame: dict) -> None:
         """Process one validated frame, publish, answer whoever waits for it."""
         if self._marker_waiters:
@@ -202,7 +183,7 @@ class PerceptionService(Service):
     def state(self) -> dict:
         out = self.core.stats()
         out.update(
-            dropped_frames=self.dropped_frames,
+            dropped_frames=self.overwritten["sim/camera/range"],
             bad_frames=self.bad_frames,
             waiting={"snapshot": len(self._snap_waiters), "marker": len(self._marker_waiters)},
         )

@@ -16,7 +16,7 @@ from services.perception.pipeline import unit_rays
 
 AMP_BLACK = 400
 AMP_OBJECT = 20000
-AMP_MARKER = 30000
+AMP_MARKER = 65535  # an active emitter: saturates, whatever the range
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,9 @@ def render(
     rng = np.where(hit, best, 0.0)
     ampf = amp.astype(np.float64)
     if falloff:
+        emit = amp == AMP_MARKER
         ampf = np.clip(ampf / np.maximum(rng, 0.1) ** 2, 0, 65535) * hit
+        ampf[emit] = AMP_MARKER
         amp = ampf.astype(np.uint16)
     if noise_m > 0:
         sigma = np.full(rng.shape, noise_m)

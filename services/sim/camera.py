@@ -70,8 +70,12 @@ class RangeCamera:
         t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, z, eye
         return t
 
-    def render(self) -> tuple[np.ndarray, np.ndarray]:
-        """One frame: (range f32[H,W] metres, amplitude u16[H,W]); keeps the segmentation."""
+    def render(self, emitters: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+        """One frame: (range f32[H,W] metres, amplitude u16[H,W]); keeps the segmentation.
+
+        ``emitters`` are segmentation codes (uid + (link + 1) << 24) of active IR emitters,
+        such as the calibration LED: they saturate the amplitude as an LED does a ToF pixel.
+        """
         cfg, k = self.cfg, self.intrinsics
         _, _, rgb, depth, seg = pb.getCameraImage(
             k.width, k.height, self._view, self._proj, shadow=0,
@@ -91,6 +95,8 @@ class RangeCamera:
         amp = cfg.amplitude_gain * bright / r2
         amp += self.rng.standard_normal(amp.shape) * cfg.amplitude_noise
         amp = np.clip(amp, 1.0, 65535.0)
+        for code in emitters:
+            amp[self.seg == code] = 65535.0
         sigma = cfg.range_noise_m * np.clip(np.sqrt(cfg.amplitude_ref / amp), 1.0, 5.0)
         rng += (self.rng.standard_normal(rng.shape) * sigma).astype(np.float32)
         np.maximum(rng, 0.0, out=rng)

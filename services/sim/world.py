@@ -329,7 +329,8 @@ class World:
     # ---- camera ---------------------------------------------------------------------------
     def render(self) -> dict:
         """Render one range frame now; it becomes the frame sim/gt/labels describes."""
-        rng, amp = self.camera.render()
+        emitters = (self.robot + ((self.marker + 1) << 24),) if self.led_on else ()
+        rng, amp = self.camera.render(emitters)
         k = self.camera.intrinsics
         self._label_tick = self.tick
         return {"tick": self.tick, "t": self.t, "range": rng, "amplitude": amp,
