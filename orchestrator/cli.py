@@ -214,8 +214,12 @@ def cmd_perceive(args: argparse.Namespace, out: TextIO) -> int:
 
 
 def run_calibration(bus: Any, args: argparse.Namespace, out: TextIO) -> dict:
-    """Wrench compensation, then the camera; prints the residuals, returns both results."""
+    """Clear the table, wrench compensation, then the camera; prints and returns residuals."""
     result: dict[str, Any] = {}
+    # the calibration poses sweep the hand over the table: clear it first, as an experimenter
+    # would, so no object is knocked off (and none is mistaken for the marker)
+    bus.request("sim", "scene/reset", {}, timeout=30.0)
+    out.write("calibration: table cleared (sim/scene/reset)\n")
     if not args.camera_only:
         out.write("wrench compensation: sampling static wrist orientations ...\n")
         out.flush()
