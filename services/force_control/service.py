@@ -99,7 +99,8 @@ class ForceControlService(Service):
         self._cmd = {"tick": 0, "q": None}
         self.cmd_pub = self.bus.publisher("sim", "robot/command", express=True)
         self._declared.append(self.cmd_pub)
-        self.add_subscription("sim", "robot/state", self._on_state, latest=True)
+        # every state is answered, in order: with pipelined lockstep two can be in flight
+        self.add_subscription("sim", "robot/state", self._on_state)
         for path, (kind, schema) in MOTIONS.items():
             self.add_query(path, self._motion_handler(kind), schema)
         self.add_query("admittance", self._on_admittance, S.ADMITTANCE)

@@ -1,0 +1,26 @@
+"""Run the benchmarks: ``python -m bench all`` (or one of: bus, control_loop, perception)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHES = ("bus", "control_loop", "perception")
+
+
+def main(argv: list[str]) -> int:
+    names = list(BENCHES) if not argv or argv == ["all"] else argv
+    for name in names:
+        if name not in BENCHES:
+            print(f"unknown benchmark {name!r}; choose from {', '.join(BENCHES)} or all")
+            return 2
+    for name in names:
+        print(f"== bench.{name}", flush=True)
+        rc = importlib.import_module(f"bench.{name}").main([])
+        if rc:
+            return rc
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
