@@ -76,6 +76,7 @@ class SimService(Service):
         self._cmd_sub = self.bus.session.declare_subscriber(
             self._cmd_key, zenoh.handlers.FifoChannel(256))
         self._declared.append(self._cmd_sub)
+        self.subscribed.append("sim/robot/command")
         self.add_query("camera/capture", self._q_capture, S.EMPTY)
         self.add_query("camera/config", self._q_camera_config, S.CAMERA_CONFIG_IN)
         self.add_query("scene/spawn", self._q_spawn, S.SPAWN_IN)
