@@ -1,11 +1,11 @@
-"""Run the benchmarks: ``python -m bench all`` (or one of: bus, control_loop, perception)."""
+"""Run the benchmarks: ``python -m bench all``, or by name (bus control_loop perception ...)."""
 
 from __future__ import annotations
 
 import importlib
 import sys
 
-BENCHES = ("bus", "control_loop", "perception")
+BENCHES = ("bus", "control_loop", "perception", "detector")
 
 
 def main(argv: list[str]) -> int:

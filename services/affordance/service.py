@@ -1,10 +1,51 @@
-"""affordance service: holds the experience store; learners arrive with the grasp stages."""
+"""affordance service: maps the contract's keys to the store, the detector and the lookup table.
+
+Learners (a handle detector plus its lookup table) are named, so the scaffolded and the
+self-explored ones live side by side; each is persisted on training and reloaded in setup().
+"""
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.affordance import detector as det
 from services.affordance.config import AffordanceConfig
-from services.affordance.store import ExperienceStore
-from services.common.service import Service
+from services.affordance.lookup import LookupEntry, LookupTable
+from services.affordance.store import Experience, ExperienceStore
+from services.common.errors import BadRequest, Impossible, NotReady
+from services.common.schemas import affordance as S
+from services.common.service import Request, Service
+
+
+@dataclass
+class Learner:
+    detector: det.HandleDetector
+    lookup: LookupTable
+    info: dict
+
+    def to_dict(self) -> dict:
+        return {"detector": self.detector.to_dict(), "lookup": self.lookup.to_dict(),
+                "info": self.info}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Learner:
+        return cls(det.HandleDetector.from_dict(d["detector"]),
+                   LookupTable.from_dict(d["lookup"]), dict(d.get("info", {})))
+
+
+def _str_list(value: list | None, field: str, choices: tuple[str, ...] | None = None
+              ) -> list[str] | None:
+    if value is None:
+        return None
+    for k, v in enumerate(value):
+        if not isinstance(v, str):
+            raise BadRequest(f"expected a string, got {type(v).__name__}", f"{field}[{k}]")
+        if choices is not None and v not in choices:
+            raise BadRequest(f"must be one of {list(choices)}, got {v!r}", f"{field}[{k}]")
+    return list(value)
 
 
 class AffordanceService(Service):
@@ -13,9 +54,172 @@ class AffordanceService(Service):
 
     def setup(self) -> None:
         self.store = ExperienceStore(self.data_dir / self.config.db_name)
+        self.learners: dict[str, Learner] = {}
+        for lname, body in self.store.learners().items():
+            try:
+                self.learners[lname] = Learner.from_dict(body)
+            except (KeyError, TypeError, ValueError) as exc:  # a damaged row: keep serving
+                self.log.error("learner %s could not be loaded: %s", lname, exc)
+        self.log.info("store %s: %d experiences, learners %s", self.store.path,
+                      self.store.counts()["total"], sorted(self.learners))
+        self.add_query("experience/add", self._add, S.EXPERIENCE_ADD)
+        self.add_query("experiences", self._list, S.EXPERIENCES)
+        self.add_query("experience/get", self._get, S.EXPERIENCE_GET)
+        self.add_query("train", self._train, S.TRAIN)
+        self.add_query("classify", self._classify, S.CLASSIFY)
+        self.add_query("lookup", self._lookup, S.LOOKUP)
 
+    # ---- experiences ----------------------------------------------------------------------
+    def _add(self, req: Request) -> dict:
+        p = req.payload
+        voxels = p["voxels"]
+        if len(voxels) == 0:
+            raise BadRequest("no voxels", "voxels")
+        if len(p["trajectory"]) == 0:
+            raise BadRequest("empty trajectory", "trajectory")
+        if not p["object"]:
+            raise BadRequest("empty object name", "object")
+        contacted = det.contacted_voxels(voxels, p["touch_points"], self.config.touch_radius_m)
+        region = det.touch_region(voxels, contacted, p["center"], self.config.voxel_m)
+        exp = Experience(
+            kind=p["kind"], object=p["object"], voxels=voxels, center=p["center"],
+            touch_points=p["touch_points"], trajectory=p["trajectory"], success=p["success"],
+            contacted=contacted, orientation_deg=p["orientation_deg"], meta=p["meta"] or {},
+            region_offset=region.offset if region is not None else np.zeros(3),
+            region_n=region.n if region is not None else 0,
+        )
+        exp_id = self.store.add(exp)  # committed before the reply leaves
+        return {"id": exp_id, "contacted": int(len(contacted)),
+                "region_offset": np.asarray(exp.region_offset, dtype=np.float64),
+                "region_n": exp.region_n}
+
+    def _list(self, req: Request) -> dict:
+        p = req.payload
+        rows = self.store.list([p["kind"]] if p["kind"] else None,
+                               [p["object"]] if p["object"] else None)
+        return {"experiences": rows}
+
+    def _get(self, req: Request) -> dict:
+        exp = self.store.get(req.payload["id"])
+        if exp is None:
+            raise Impossible(f"no experience {req.payload['id']}", "id")
+        return exp.to_dict()
+
+    # ---- learning -------------------------------------------------------------------------
+    def _train(self, req: Request) -> dict:
+        p = req.payload
+        cfg = self.config
+        lname = p["learner"]
+        if not lname:
+            raise BadRequest("empty learner name", "learner")
+        kinds = _str_list(p["kinds"], "kinds", S.KINDS) or ["guided"]
+        objects = _str_list(p["objects"], "objects")
+        exps = [e for e in self.store.load(kinds, objects, success=True) if len(e.contacted)]
+        if not exps:
+            cmd = "scaffold run guided-grasp" if "guided" in kinds else "an exploration stage"
+            raise NotReady(f"no successful {'/'.join(kinds)} experience with contacts"
+                           f"{' for ' + ', '.join(objects) if objects else ''}: run {cmd}",
+                           "kinds")
+        samples = []
+        for e in exps:
+            mask = np.zeros(len(e.voxels), dtype=bool)
+            mask[e.contacted] = True
+            samples.append(det.TrainingSample(e.voxels, mask))
+        try:
+            detector = det.train(
+                samples, p["delta_m"] or cfg.delta_m, p["bins"] or cfg.bins, p["tau"],
+                p["tau_rule"] or cfg.tau_rule,
+                cfg.smooth_m if p["smooth_m"] is None else p["smooth_m"],
+            )
+        except ValueError as exc:
+            raise Impossible(str(exc), "delta_m") from exc
+        lookup = LookupTable()
+        for e in exps:
+            key, source = self._training_key(detector, e)
+            lookup.add(LookupEntry(int(e.id or 0), e.object, e.orientation_deg, key,
+                                   np.asarray(e.trajectory, dtype=np.float64), source))
+        info = {"kinds": kinds, "objects": objects, "experience_ids": [e.id for e in exps],
+                "trained_at": time.time(),
+                "key_rule": "training key = centroid offset of the detected handle region that"
+                            " holds most contacted voxels; the touch region if none does"}
+        learner = Learner(detector, lookup, info)
+        self.store.put_learner(lname, learner.to_dict())
+        self.learners[lname] = learner
+        return {"learner": lname, "p_h": detector.p_h, "p_b": detector.p_b, "tau": detector.tau,
+                "tau_rule": detector.tau_rule, "delta_m": detector.delta_m,
+                "bins": detector.bins, "smooth_m": detector.smooth_m,
+                "n_experiences": detector.n_experiences,
+                "n_handle_voxels": detector.n_handle_voxels,
+                "n_body_voxels": detector.n_body_voxels, "n_lookup": len(lookup),
+                **detector.metrics}
+
+    def _training_key(self, detector: det.HandleDetector, e: Experience) -> tuple[np.ndarray,
+                                                                                  str]:
+        """The key a later classification of the same view would produce (see key_rule)."""
+        handle, _ = detector.classify(e.voxels)
+        label, regs = det.regions(e.voxels, handle, e.center, self.config.voxel_m,
+                                  self.config.min_region_voxels)
+        hits = label[e.contacted]
+        hits = hits[hits >= 0]
+        if len(hits):
+            best = int(np.bincount(hits).argmax())
+            return regs[best].offset, "handle"
+        return np.asarray(e.region_offset, dtype=np.float64), "touch"
+
+    def _learner(self, name: str) -> Learner:
+        learner = self.learners.get(name)
+        if learner is None:
+            raise NotReady(f"no trained detector {name!r}"
+                           f" (have {sorted(self.learners) or 'none'}): run scaffold run"
+                           " train-handles", "learner")
+        return learner
+
+    def _classify(self, req: Request) -> dict:
+        p = req.payload
+        learner = self._learner(p["learner"])
+        voxels = p["voxels"]
+        if len(voxels) == 0:
+            raise BadRequest("no voxels", "voxels")
+        tau = learner.detector.tau if p["tau"] is None else p["tau"]
+        handle, score = learner.detector.classify(voxels, tau)
+        label, regs = det.regions(voxels, handle, p["center"], self.config.voxel_m,
+                                  self.config.min_region_voxels)
+        return {"handle": handle.astype(np.uint8), "score": score, "tau": float(tau),
+                "regions": [r.to_dict() for r in regs], "region": label}
+
+    def _lookup(self, req: Request) -> dict:
+        p = req.payload
+        learner = self._learner(p["learner"])
+        if not len(learner.lookup):
+            raise Impossible(f"learner {p['learner']!r} has no lookup entries", "learner")
+        entry, dist = learner.lookup.nearest(p["offset"])
+        return {"experience_id": entry.experience_id, "key": entry.key, "distance_m": dist,
+                "trajectory": entry.trajectory, "object": entry.object,
+                "orientation_deg": entry.orientation_deg, "key_source": entry.key_source}
+
+    # ---- state ----------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"experiences": self.store.counts(), "db": str(self.data_dir / self.config.db_name)}
+        learners = {}
+        for lname, ln in self.learners.items():
+            d = ln.detector
+            learners[lname] = {
+                "delta_m": d.delta_m, "bins": d.bins, "tau": d.tau, "tau_rule": d.tau_rule,
+                "smooth_m": d.smooth_m, "p_h": d.p_h, "p_b": d.p_b,
+                "n_experiences": d.n_experiences, "n_handle_voxels": d.n_handle_voxels,
+                "n_body_voxels": d.n_body_voxels, "metrics": d.metrics,
+                "kinds": ln.info.get("kinds"), "trained_at": ln.info.get("trained_at"),
+                "key_rule": ln.info.get("key_rule"),
+                "lookup": [{"experience_id": e.experience_id, "object": e.object,
+                            "orientation_deg": e.orientation_deg, "key": e.key,
+                            "key_source": e.key_source, "n_steps": int(len(e.trajectory))}
+                           for e in ln.lookup.entries],
+            }
+        cfg = self.config
+        return {"experiences": self.store.counts(), "learners": learners,
+                "db": str(self.store.path),
+                "defaults": {"delta_m": cfg.delta_m, "bins": cfg.bins, "tau_rule": cfg.tau_rule,
+                             "smooth_m": cfg.smooth_m, "touch_radius_m": cfg.touch_radius_m,
+                             "voxel_m": cfg.voxel_m}}
 
     def teardown(self) -> None:
         self.store.close()

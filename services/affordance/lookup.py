@@ -1,0 +1,59 @@
+"""The lookup table of paper 2.5.3: handle position relative to the object centre -> trajectory.
+
+Keys are 3-vectors (metres, robot frame); retrieval is the nearest key (Euclidean). Only
+successful experiences become entries: a failed trajectory is nothing to repeat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LookupEntry:
+    experience_id: int
+    object: str
+    orientation_deg: float | None
+    key: np.ndarray  # f64[3]
+    trajectory: np.ndarray  # f64[T,23]
+    key_source: str = "handle"  # "handle" (detected region) | "touch" (touch region)
+
+    def to_dict(self) -> dict:
+        return {"experience_id": self.experience_id, "object": self.object,
+                "orientation_deg": self.orientation_deg, "key": self.key,
+                "trajectory": self.trajectory, "key_source": self.key_source}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LookupEntry:
+        return cls(int(d["experience_id"]), str(d["object"]), d.get("orientation_deg"),
+                   np.array(d["key"], dtype=np.float64),
+                   np.array(d["trajectory"], dtype=np.float64), str(d.get("key_source", "")))
+
+
+@dataclass
+class LookupTable:
+    entries: list[LookupEntry] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def add(self, entry: LookupEntry) -> None:
+        self.entries.append(entry)
+
+    def nearest(self, offset: np.ndarray) -> tuple[LookupEntry, float]:
+        """The entry whose key is closest to ``offset`` and the distance (ValueError if empty)."""
+        if not self.entries:
+            raise ValueError("the lookup table is empty")
+        keys = np.stack([e.key for e in self.entries])
+        d = np.linalg.norm(keys - np.asarray(offset, dtype=np.float64)[None, :], axis=1)
+        k = int(np.argmin(d))
+        return self.entries[k], float(d[k])
+
+    def to_dict(self) -> dict:
+        return {"entries": [e.to_dict() for e in self.entries]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LookupTable:
+        return cls([LookupEntry.from_dict(e) for e in d.get("entries", [])])

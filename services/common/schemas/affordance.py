@@ -1,0 +1,104 @@
+"""affordance keys: the experience store, handle-detector training, classification, lookup."""
+
+from services.common.schemas import Field, KeyDoc, Schema, register
+
+V3 = dict(dtype="float64", shape=(3,), finite=True)
+KINDS = ("guided", "self", "autonomous")
+VOXELS = Field("voxels", "array", dtype="float32", shape=(None, 3), finite=True,
+               doc="perceived object voxel centres, robot frame (m)")
+LEARNER = Field("learner", "str", required=False, default="scaffold",
+                doc="learner name (scaffold, self, ...)")
+
+EXPERIENCE_ADD = Schema("affordance.experience_add", [
+    Field("kind", "str", choices=KINDS),
+    Field("object", "str"),
+    Field("orientation_deg", "float", required=False, finite=True),
+    VOXELS,
+    Field("center", "array", **V3, doc="perceived object centre"),
+    Field("touch_points", "array", dtype="float64", shape=(None, 3), finite=True,
+          doc="touching finger points at the first touch (forward kinematics)"),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
+          doc="hand-arm joint trajectory"),
+    Field("success", "bool"),
+    Field("meta", "map", required=False, default=None),
+])
+EXPERIENCE_ADD_OUT = Schema("affordance.experience_add_out", [
+    Field("id", "int"),
+    Field("contacted", "int", doc="voxels within touch_radius of the touch points"),
+    Field("region_offset", "array", **V3,
+          doc="largest touch region centroid - center (zeros without a region)"),
+    Field("region_n", "int", doc="voxels in the largest touch region (0 = none)"),
+])
+EXPERIENCES = Schema("affordance.experiences", [
+    Field("kind", "str", required=False, choices=KINDS),
+    Field("object", "str", required=False),
+])
+EXPERIENCES_OUT = Schema("affordance.experiences_out", [
+    Field("experiences", "list", doc="{id, kind, object, orientation_deg, success, n_voxels,"
+          " contacted, region_offset, region_n}"),
+])
+EXPERIENCE_GET = Schema("affordance.experience_get", [Field("id", "int", min=1)])
+EXPERIENCE_GET_OUT = Schema("affordance.experience_get_out", [
+    Field("id", "int"), Field("kind", "str"), Field("object", "str"),
+    Field("voxels", "array", dtype="float32", shape=(None, 3)),
+    Field("contacted", "array", dtype="int64", shape=(None,)),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23)),
+], allow_extra=True)
+TRAIN = Schema("affordance.train", [
+    LEARNER,
+    Field("kinds", "list", required=False, default=None, doc="experience kinds (default guided)"),
+    Field("objects", "list", required=False, default=None, doc="only these objects"),
+    Field("delta_m", "float", required=False, min=0.02, max=0.5, finite=True),
+    Field("bins", "int", required=False, min=2, max=200),
+    Field("tau", "float", required=False, finite=True, doc="absent = automatic"),
+    Field("tau_rule", "str", required=False, choices=("loeo-youden", "loeo-f1")),
+    Field("smooth_m", "float", required=False, min=0.0, max=0.1, finite=True,
+          doc="score smoothing radius (0 = the paper's per-voxel decision)"),
+])
+TRAIN_OUT = Schema("affordance.train_out", [
+    Field("learner", "str"),
+    Field("p_h", "array", dtype="float64", shape=(None,)),
+    Field("p_b", "array", dtype="float64", shape=(None,)),
+    Field("tau", "float"), Field("tau_rule", "str"),
+    Field("n_experiences", "int"), Field("n_handle_voxels", "int"), Field("n_body_voxels", "int"),
+    Field("train_precision", "float"), Field("train_recall", "float"), Field("train_f1", "float"),
+    Field("n_lookup", "int", doc="lookup entries (successful experiences)"),
+], allow_extra=True)
+CLASSIFY = Schema("affordance.classify", [
+    VOXELS,
+    Field("center", "array", **V3),
+    LEARNER,
+    Field("tau", "float", required=False, finite=True, doc="override the learner's tau"),
+])
+CLASSIFY_OUT = Schema("affordance.classify_out", [
+    Field("handle", "array", dtype="uint8", shape=(None,)),
+    Field("score", "array", dtype="float64", shape=(None,), doc="sim_H - sim_B (inf = isolated)"),
+    Field("tau", "float"),
+    Field("regions", "list", doc="{n, centroid, offset}, largest first"),
+    Field("region", "array", dtype="int32", shape=(None,),
+          doc="region index per voxel, -1 = body"),
+])
+LOOKUP = Schema("affordance.lookup", [
+    Field("offset", "array", **V3, doc="largest handle region centroid - object centre"),
+    LEARNER,
+])
+LOOKUP_OUT = Schema("affordance.lookup_out", [
+    Field("experience_id", "int"), Field("key", "array", **V3), Field("distance_m", "float"),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23)),
+    Field("object", "str"), Field("orientation_deg", "float", required=False),
+])
+
+register(
+    KeyDoc("affordance", "experience/add", "query", EXPERIENCE_ADD, EXPERIENCE_ADD_OUT,
+           "store one grasp attempt (one SQLite transaction); contacts by KD-tree"),
+    KeyDoc("affordance", "experiences", "query", EXPERIENCES, EXPERIENCES_OUT,
+           "experience summaries"),
+    KeyDoc("affordance", "experience/get", "query", EXPERIENCE_GET, EXPERIENCE_GET_OUT,
+           "one experience with its arrays"),
+    KeyDoc("affordance", "train", "query", TRAIN, TRAIN_OUT,
+           "fit p_H, p_B, tau and the lookup table of a learner; persisted"),
+    KeyDoc("affordance", "classify", "query", CLASSIFY, CLASSIFY_OUT,
+           "handle voxels (sim_H - sim_B < tau) and their connected regions"),
+    KeyDoc("affordance", "lookup", "query", LOOKUP, LOOKUP_OUT,
+           "nearest lookup key -> learned hand-arm trajectory"),
+)

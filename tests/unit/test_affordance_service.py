@@ -1,0 +1,100 @@
+"""The affordance service's handlers behind a fake bus: add, train, classify, lookup, errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from services.affordance import detector as det
+from services.affordance import synthetic as sy
+from services.affordance.config import AffordanceConfig
+from services.affordance.service import AffordanceService
+from services.common.config import BusConfig
+from services.common.errors import BadRequest, NotReady
+from services.common.schemas import affordance as S
+
+
+class _FakeBus:
+    session = SimpleNamespace(declare_queryable=lambda key, cb: SimpleNamespace())
+
+    def key(self, service: str, path: str) -> str:
+        return f"scaffold/t/{service}/{path}"
+
+
+def _service(tmp_path: Path) -> AffordanceService:
+    svc = AffordanceService(BusConfig(), tmp_path, AffordanceConfig())
+    svc.bus = _FakeBus()  # type: ignore[assignment]
+    svc.setup()
+    return svc
+
+
+def _call(handler, schema, msg: dict) -> dict:  # noqa: ANN001
+    return handler(SimpleNamespace(payload=schema.validate(msg)))
+
+
+def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
+    rng = np.random.default_rng(7)
+    svc = _service(tmp_path)
+    with pytest.raises(NotReady) as info:
+        _call(svc._classify, S.CLASSIFY, {"voxels": np.zeros((3, 3), np.float32),
+                                          "center": np.zeros(3)})
+    assert "train-handles" in info.value.message and info.value.field == "learner"
+    with pytest.raises(NotReady):
+        _call(svc._train, S.TRAIN, {})
+    for k, yaw in enumerate((90, 150, 210, 240)):
+        o = sy.mug(rng, yaw_deg=yaw, view=None)
+        out = _call(svc._add, S.EXPERIENCE_ADD, {
+            "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
+            "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
+            "trajectory": np.full((10, 23), float(k)), "success": k != 3})
+        assert out["contacted"] > 0 and out["region_n"] > 0
+        assert out["region_offset"][:2] @ o.handle_dir[:2] > 0.03  # the touch is on the handle
+    tr = _call(svc._train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035})
+    assert tr["n_experiences"] == 3 and tr["n_lookup"] == 3 and len(tr["p_h"]) == 20
+    test = sy.mug(rng, yaw_deg=170, view=None)
+    cl = _call(svc._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center})
+    assert cl["handle"].dtype == np.uint8 and len(cl["score"]) == len(test.voxels)
+    assert cl["regions"] and det.prf(cl["handle"].astype(bool), test.handle)[2] > 0.6
+    lk = _call(svc._lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
+    assert lk["orientation_deg"] == 150.0 and lk["trajectory"].shape == (10, 23)
+    st = svc.state()
+    assert st["experiences"]["total"] == 4 and st["experiences"]["failure"] == 1
+    learner = st["learners"]["scaffold"]
+    assert learner["delta_m"] == 0.10 and "leave-one-experience-out" in learner["tau_rule"]
+    assert [e["orientation_deg"] for e in learner["lookup"]] == [90.0, 150.0, 210.0]
+    svc.teardown()
+
+    again = _service(tmp_path)  # a restarted service resumes
+    assert again.state()["experiences"]["total"] == 4
+    lk2 = _call(again._lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
+    assert lk2["experience_id"] == lk["experience_id"]
+    assert _call(again._get, S.EXPERIENCE_GET, {"id": lk["experience_id"]})["object"] == "mug"
+    assert len(_call(again._list, S.EXPERIENCES, {"kind": "guided"})["experiences"]) == 4
+    again.teardown()
+
+
+@pytest.mark.parametrize("msg,field", [
+    ({"kind": "nope"}, "kind"),
+    ({"voxels": np.zeros((2, 2), np.float32)}, "voxels"),
+    ({"trajectory": np.zeros((3, 22))}, "trajectory"),
+    ({"center": [0.0, np.nan, 0.0]}, "center"),
+    ({"success": 1}, "success"),
+])
+def test_add_rejects_bad_fields(msg: dict, field: str) -> None:
+    good = {"kind": "guided", "object": "mug", "voxels": np.zeros((2, 3), np.float32),
+            "center": np.zeros(3), "touch_points": np.zeros((0, 3)),
+            "trajectory": np.zeros((3, 23)), "success": True}
+    with pytest.raises(BadRequest) as info:
+        S.EXPERIENCE_ADD.validate({**good, **msg})
+    assert info.value.field == field
+
+
+def test_train_rejects_bad_kind_list(tmp_path: Path) -> None:
+    svc = _service(tmp_path)
+    with pytest.raises(BadRequest) as info:
+        _call(svc._train, S.TRAIN, {"kinds": ["guided", "bogus"]})
+    assert info.value.field == "kinds[1]"
+    svc.teardown()
