@@ -22,6 +22,7 @@ class ActivityKind(enum.Enum):
     HAND = "hand"
     REACH_GRASP_LIFT = "reach_grasp_lift"
     REPLAY = "replay"
+    RELEASE = "release"
     CALIBRATE = "compensation_calibrate"
 
 

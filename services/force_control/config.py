@@ -38,18 +38,26 @@ class ForceControlConfig:
     deadband_nm: float = 0.08
     smoothing: float = 0.2
     max_speed: float = 0.3
+    windup_m: float = 0.03  # the admittance offset stops growing while IK lags this much
+    windup_rad: float = 0.25
     tare_ticks: int = 24  # readings averaged for the tare used before calibration
     # reach-grasp-lift
     approach_m: float = 0.10
     lift_m: float = 0.15
-    reach_speed: float = 0.12  # m/s
+    approach_speed: float = 0.06  # m/s to the approach point (slow enough to be guided)
+    reach_speed: float = 0.08  # m/s
     touch_wait_s: float = 3.0  # hold at the target waiting for contact (or a push)
+    touch_wait_max_s: float = 25.0  # longest wait while a push keeps moving the hand
+    lift_load_min_n: float = 1.0  # extra downward wrist force that means "lifted something"
+    release_up_m: float = 0.10
     lift_s: float = 1.5
     hold_s: float = 1.0
     min_grasp_links: int = 2  # finger links in contact after the hold for "grasped"
     record_every: int = 1  # trajectory recording decimation (ticks)
     # replay
     replay_lead_speed: float = 0.6  # rad/s for the move to the first row
+    creep_m: float = 0.03  # replay with close_on_touch: go on this far seeking contact
+    creep_speed: float = 0.02  # m/s
     # compensation calibration
     calib_poses: int = 30
     calib_move_s: float = 1.2
@@ -62,7 +70,7 @@ class ForceControlConfig:
     def __post_init__(self) -> None:
         positive = {"dt", "max_joint_speed", "move_speed", "move_rot_speed", "joint_speed",
                     "min_duration_s", "tol_m", "tol_rad", "reach_limit_m", "hand_s",
-                    "reach_speed", "lift_s", "calib_move_s", "calib_avg_s",
+                    "reach_speed", "approach_speed", "lift_s", "calib_move_s", "calib_avg_s",
                     "replay_lead_speed", "ik_damping"}
         for f in fields(self):
             v = getattr(self, f.name)

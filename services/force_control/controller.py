@@ -19,7 +19,13 @@ from services.force_control.activity import Activity, ActivityKind, Status
 from services.force_control.admittance import Admittance, AdmittanceParams
 from services.force_control.compensation import CompensationModel, TareCompensation
 from services.force_control.config import ForceControlConfig
-from services.force_control.kinematics import DlsIk, Kinematics, min_jerk, rotvec_to_matrix
+from services.force_control.kinematics import (
+    DlsIk,
+    Kinematics,
+    LinkSurfaces,
+    min_jerk,
+    rotvec_to_matrix,
+)
 
 DoneCallback = Callable[[dict | None, RequestError | None], None]
 
@@ -49,9 +55,17 @@ class JointPath:
 
 
 class Idle(Activity):
-    """Hold the pose the hand had when the last activity ended (admittance may move it)."""
+    """Hold the pose the hand had when the last activity ended (admittance may move it).
+
+    Not while the fingers hold something: the load's weight would read as a push and pull
+    the hand down, so a global admittance setting pauses while two finger links touch.
+    """
 
     kind = ActivityKind.IDLE
+
+    @property
+    def admittance(self) -> bool:  # type: ignore[override]
+        return not self.ctl.holding()
 
     def start(self, t: float) -> None:
         super().start(t)
@@ -84,6 +98,7 @@ class Controller:
             k_f=c.k_f, k_m=c.k_m, deadband_n=c.deadband_n, deadband_nm=c.deadband_nm,
             smoothing=c.smoothing, max_speed=c.max_speed), enabled=c.admittance)
         self.compensation: CompensationModel | None = None
+        self.surfaces = LinkSurfaces(kin)
         self._tare: TareCompensation | None = None
         self._tare_acc = np.zeros(6)
         self._tare_n = 0
@@ -95,6 +110,8 @@ class Controller:
         self.dq = np.zeros(kin.n)
         self.wrench = np.zeros(6)
         self.touch = np.zeros(len(kin.spec.touch_links), dtype=np.uint8)
+        self._finger_slots = np.array([i for i, n in enumerate(kin.spec.touch_links)
+                                       if n != kin.spec.palm_link], dtype=np.int64)
         self.f_ext = np.zeros(3)
         self.m_ext = np.zeros(3)
         # command
@@ -178,6 +195,10 @@ class Controller:
 
     def move_hand(self, q_hand: np.ndarray, duration: float) -> None:
         self.hand_path = JointPath(self.q_cmd[self.n_arm:], q_hand, self.t, duration)
+
+    def holding(self) -> bool:
+        """Two or more finger links (not the palm) in contact: something is in the hand."""
+        return int(self.touch[self._finger_slots].sum()) >= 2
 
     def touching(self) -> list[str]:
         names = self.kin.spec.touch_links
@@ -295,8 +316,29 @@ class Controller:
             f, m = self._tare.compensate(self.wrench, R)
         self.f_ext[:] = f
         self.m_ext[:] = m
-        if self.admittance.update(f, m, self.dt):
+        adm = self.admittance
+        p_prev, rv_prev = adm.offset_p.copy(), adm.offset_rv.copy()
+        if adm.update(f, m, self.dt):
             self._converged = False
+            # anti-windup: while the arm cannot follow (IK lagging), the offset stops growing
+            # instead of running away from where the hand really is
+            if self.pos_err > self.cfg.windup_m:
+                adm.offset_p[:] = p_prev
+            if self.rot_err > self.cfg.windup_rad:
+                adm.offset_rv[:] = rv_prev
+
+    def wrench_world_z(self) -> float:
+        """Compensated vertical external force (world z, N) from the current reading.
+
+        Used to feel a held load; computed on demand (not only while admittance runs)."""
+        R = self._sensor_rotation()
+        if self.compensation is not None:
+            f, _ = self.compensation.compensate(self.wrench, R)
+        elif self._tare is not None:
+            f, _ = self._tare.compensate(self.wrench, R)
+        else:
+            f = -(R @ self.wrench[:3])
+        return float(f[2])
 
     def retare(self) -> None:
         """Forget the tare (taken again over the next ticks): after the wrist reorients."""

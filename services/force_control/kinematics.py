@@ -434,3 +434,114 @@ def solve_ik(
     pe = float(np.linalg.norm(p_des - p))
     re = float(np.linalg.norm(rotation_error(R, R_des))) if R_des is not None else 0.0
     return q, pe, re
+
+
+# ----------------------------------------------------------------------------- link surfaces
+
+
+def _shape_points(geom: int, dims: tuple, n_ring: int = 8, step: float = 0.006) -> np.ndarray:
+    """Points on a collision primitive's surface, in its own frame (capsule/cylinder along z)."""
+    if geom in (pb.GEOM_CAPSULE, pb.GEOM_CYLINDER):
+        length, r = float(dims[0]), float(dims[1])
+        ang = np.linspace(0.0, 2 * np.pi, n_ring, endpoint=False)
+        zs = np.linspace(-length / 2, length / 2, max(2, int(round(length / step)) + 1))
+        ring = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(ang)], 1)
+        pts = (ring[None, :, :] + zs[:, None, None] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
+        if geom == pb.GEOM_CAPSULE:
+            caps = np.array([[0.0, 0.0, length / 2 + r], [0.0, 0.0, -length / 2 - r]])
+            pts = np.vstack([pts, caps])
+        return pts
+    if geom == pb.GEOM_BOX:
+        h = np.asarray(dims[:3], dtype=np.float64) / 2
+        out = []
+        for ax in range(3):
+            u, v = [k for k in range(3) if k != ax]
+            gu = np.linspace(-h[u], h[u], max(2, int(round(2 * h[u] / step)) + 1))
+            gv = np.linspace(-h[v], h[v], max(2, int(round(2 * h[v] / step)) + 1))
+            U, V = np.meshgrid(gu, gv)
+            for sgn in (-1.0, 1.0):
+                face = np.zeros((U.size, 3))
+                face[:, u], face[:, v], face[:, ax] = U.ravel(), V.ravel(), sgn * h[ax]
+                out.append(face)
+        return np.vstack(out)
+    if geom == pb.GEOM_SPHERE:
+        r = float(dims[0])
+        g = np.random.default_rng(0).normal(size=(40, 3))
+        return r * g / np.linalg.norm(g, axis=1, keepdims=True)
+    return np.zeros((1, 3))
+
+
+class LinkSurfaces:
+    """Surface point sets of the robot's links (from its URDF collision shapes), posed by FK.
+
+    First-contact points are these, for the links that touch, at the joints of the first
+    touch: the robot knows where its own skin is, not where the object is.
+    """
+
+    def __init__(self, kin: Kinematics) -> None:
+        self.kin = kin
+        cid, body = kin.client, kin.body
+        self.local: dict[int, np.ndarray] = {}
+        for name in kin.spec.touch_links:
+            link = kin.link_index[name]
+            parts = []
+            for s in pb.getCollisionShapeData(body, link, physicsClientId=cid):
+                pts = _shape_points(int(s[2]), s[3])
+                R = np.array(pb.getMatrixFromQuaternion(s[6])).reshape(3, 3)
+                parts.append(pts @ R.T + np.asarray(s[5]))  # in the link's inertial frame
+            self.local[link] = np.vstack(parts) if parts else np.zeros((1, 3))
+
+    def points(self, q: np.ndarray, link_names: list[str]) -> np.ndarray:
+        """(K, 3) robot-frame surface points of the named links for joints q."""
+        kin = self.kin
+        kin.set_q(np.asarray(q, dtype=np.float64))
+        out = []
+        for name in link_names:
+            link = kin.link_index[name]
+            s = pb.getLinkState(kin.body, link, computeForwardKinematics=True,
+                                physicsClientId=kin.client)
+            R = np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
+            out.append(self.local[link] @ R.T + np.asarray(s[0]))
+        return np.vstack(out) if out else np.zeros((0, 3))
+
+
+def retarget(ik: DlsIk, traj: np.ndarray, yaw_rad: float, pivot: np.ndarray,
+             iters: int = 60) -> tuple[np.ndarray, float, float]:
+    """Rotate every palm pose of a joint trajectory about the vertical axis through pivot
+    and re-solve the arm's IK row by row (warm-started from the previous row); the hand
+    joints are kept. Returns (trajectory, max position error m, max rotation error rad)."""
+    kin = ik.kin
+    traj = np.asarray(traj, dtype=np.float64)
+    if traj.ndim != 2 or traj.shape[1] != kin.n or len(traj) < 1:
+        raise ValueError(f"trajectory must have shape (T, {kin.n})")
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    pivot = np.asarray(pivot, dtype=np.float64).reshape(3)
+    out = traj.copy()
+    na = kin.n_arm
+    # rows that barely differ from the previous one share its solution (recorded at 240 Hz)
+    q_prev = None
+    err_m = err_r = 0.0
+    last_src = None
+    saved = ik.max_step_rad
+    ik.max_step_rad = 0.2
+    try:
+        for i, row in enumerate(traj):
+            if last_src is not None and float(np.max(np.abs(row[:na] - last_src))) < 2e-3:
+                out[i, :na] = q_prev
+                continue
+            p, R = kin.palm(row)
+            p_new = Rz @ (p - pivot) + pivot
+            R_new = Rz @ R
+            seed = row[:na] if q_prev is None else q_prev
+            if q_prev is None:  # first row: the rotated joint-1 angle is a good start
+                seed = seed.copy()
+                seed[0] += yaw_rad
+            q, pe, re = solve_ik(ik, seed, p_new, R_new, iters=iters if q_prev is not None
+                                 else 300)
+            out[i, :na] = q
+            q_prev, last_src = q, row[:na].copy()
+            err_m, err_r = max(err_m, pe), max(err_r, re)
+    finally:
+        ik.max_step_rad = saved
+    return out, err_m, err_r

@@ -215,12 +215,89 @@ class Hand(Activity):
         return {"touch": self.ctl.touching(), "q_hand": self.ctl.q[self.ctl.n_arm:].copy()}
 
 
-class ReachGraspLift(Activity):
-    """Reach for a point via an approach offset, close on first touch, lift, hold.
+class _GraspTail:
+    """What reach-grasp-lift and replay share after the first touch: close, lift, hold.
+
+    The lift is Cartesian (straight up from where the hand closed), with admittance off:
+    after contact the load is the object. Whether the robot lifted something is judged from
+    its own wrist: the compensated downward force grows by the object's weight.
+    """
+
+    def _begin_close(self, t: float) -> None:
+        ctl = self.ctl
+        ctl.hold_here()
+        ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.hand_s)
+        self.t_phase = t
+        self.phase = "close"
+
+    def _close(self, t: float) -> Status:
+        cfg = self.ctl.cfg
+        if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
+            p0, R0 = self.ctl.palm_command_pose()
+            self.R = R0
+            self._go(p0, R0, p0 + np.array([0.0, 0.0, self.lift_m]), t, duration=cfg.lift_s)
+            self.phase = "lift"
+        return Status.RUNNING
+
+    def _lift(self, t: float) -> Status:
+        if self._follow(t):
+            self.phase = "hold"
+            self.t_phase = t
+            self._fz_acc, self._fz_n = 0.0, 0
+        return Status.RUNNING
+
+    def _hold(self, t: float) -> Status:
+        ctl = self.ctl
+        self._fz_acc += ctl.wrench_world_z()
+        self._fz_n += 1
+        if t - self.t_phase < ctl.cfg.hold_s:
+            return Status.RUNNING
+        fingers = [n for n in ctl.touching() if n != ctl.kin.spec.palm_link]
+        self.grasped = len(fingers) >= ctl.cfg.min_grasp_links
+        load = -(self._fz_acc / max(self._fz_n, 1) - self._fz_ref)
+        self.load_n = float(load)
+        self.lifted_by_force = bool(self.grasped and load >= ctl.cfg.lift_load_min_n)
+        return Status.DONE
+
+    def _go(self, p0: np.ndarray, R0: np.ndarray, p1: np.ndarray, t: float,
+            speed: float | None = None, duration: float | None = None) -> None:
+        cfg = self.ctl.cfg
+        if duration is None:
+            ang = float(np.linalg.norm(matrix_to_rotvec(R0.T @ self.R)))
+            duration = max(cfg.min_duration_s,
+                           float(np.linalg.norm(p1 - p0)) / (speed or cfg.move_speed),
+                           ang / cfg.move_rot_speed)
+        self.path = MinJerkPose(p0, R0, p1, self.R, duration)
+        self.t_path = t
+
+    def _follow(self, t: float) -> bool:
+        p, R = self.path.sample(t - self.t_path)
+        self.ctl.set_target(p, R)
+        return t - self.t_path >= self.path.duration
+
+    def _touch_record(self, t: float) -> dict:
+        ctl = self.ctl
+        links = ctl.touching()
+        pts = ctl.surfaces.points(ctl.q, links) if links else np.zeros((0, 3))
+        rec = getattr(self, "rec", None)
+        row = rec.n - 1 if rec is not None else -1
+        return {"tick": ctl.tick_no, "t": t, "q": ctl.q.copy(), "links": links, "points": pts,
+                "row": row}
+
+    def _tail_result(self) -> dict:
+        return {"grasped": self.grasped, "lifted_by_force": self.lifted_by_force,
+                "load_n": self.load_n}
+
+
+class ReachGraspLift(_GraspTail, Activity):
+    """The paper's default action: reach for a point, close on first touch, lift, hold.
 
     Phases: approach (to target + approach_m along the approach direction), reach (straight
     in), wait (hold at the target for contact), close, lift, hold. Admittance, when asked
-    for, acts during approach/reach/wait only: after contact the load is the object.
+    for, acts during approach/reach/wait only, and its offset persists across those phases,
+    so a caregiver's correction is kept rather than undone by the next segment. While the
+    hand is being moved (the admittance offset changing) the wait is extended: the robot
+    holds still for the caregiver, up to touch_wait_max_s.
     """
 
     kind = ActivityKind.REACH_GRASP_LIFT
@@ -251,6 +328,9 @@ class ReachGraspLift(Activity):
         self.rec = TrajectoryRecorder(ctl.kin.n, every=cfg.record_every)
         self.first_touch: dict | None = None
         self.grasped = False
+        self.lifted_by_force = False
+        self.load_n = 0.0
+        self._fz_ref = 0.0
         self._phases = {
             "approach": self._approach, "reach": self._reach, "wait": self._wait,
             "close": self._close, "lift": self._lift, "hold": self._hold,
@@ -267,43 +347,23 @@ class ReachGraspLift(Activity):
         ctl.admittance.clear_offset()
         self.R = R0 if self.R_goal is None else self.R_goal
         pre = self.target + self.approach_dir * self.approach_m
-        self._go(p0, R0, pre, t)
+        self._go(p0, R0, pre, t, speed=ctl.cfg.approach_speed)
         self.phase = "approach"
-
-    def _go(self, p0: np.ndarray, R0: np.ndarray, p1: np.ndarray, t: float,
-            speed: float | None = None, duration: float | None = None) -> None:
-        cfg = self.ctl.cfg
-        if duration is None:
-            ang = float(np.linalg.norm(matrix_to_rotvec(R0.T @ self.R)))
-            duration = max(cfg.min_duration_s,
-                           float(np.linalg.norm(p1 - p0)) / (speed or cfg.move_speed),
-                           ang / cfg.move_rot_speed)
-        self.path = MinJerkPose(p0, R0, p1, self.R, duration)
-        self.t_path = t
-
-    def _follow(self, t: float) -> bool:
-        p, R = self.path.sample(t - self.t_path)
-        self.ctl.set_target(p, R)
-        return t - self.t_path >= self.path.duration
+        self._fz_ref = ctl.wrench_world_z()
 
     def step(self, t: float, dt: float) -> Status:
         ctl = self.ctl
         self.rec.add(ctl.q)
         if self.first_touch is None and self.phase in ("approach", "reach", "wait") \
                 and ctl.touch.any():
-            self.first_touch = {"tick": ctl.tick_no, "t": t, "q": ctl.q.copy(),
-                                "links": ctl.touching()}
-            ctl.hold_here()
-            ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.hand_s)
-            self.t_phase = t
-            self.phase = "close"
+            self.first_touch = self._touch_record(t)
+            self._begin_close(t)
             return Status.RUNNING
         return self._phases[self.phase](t)
 
     def _approach(self, t: float) -> Status:
         if self._follow(t):
-            p0, R0 = self.ctl.desired_pose()
-            self.ctl.admittance.clear_offset()
+            p0, R0 = self.path.p1, self.path.R1
             self._go(p0, R0, self.target, t, speed=self.ctl.cfg.reach_speed)
             self.phase = "reach"
         return Status.RUNNING
@@ -312,48 +372,36 @@ class ReachGraspLift(Activity):
         if self._follow(t):
             self.phase = "wait"
             self.t_phase = t
+            self.t_wait0 = t
         return Status.RUNNING
 
     def _wait(self, t: float) -> Status:
-        return Status.DONE if t - self.t_phase >= self.ctl.cfg.touch_wait_s else Status.RUNNING
-
-    def _close(self, t: float) -> Status:
         cfg = self.ctl.cfg
-        if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
-            p0, R0 = self.ctl.palm_command_pose()
-            self.R = R0
-            self._go(p0, R0, p0 + np.array([0.0, 0.0, self.lift_m]), t, duration=cfg.lift_s)
-            self.phase = "lift"
-        return Status.RUNNING
-
-    def _lift(self, t: float) -> Status:
-        if self._follow(t):
-            self.phase = "hold"
-            self.t_phase = t
-        return Status.RUNNING
-
-    def _hold(self, t: float) -> Status:
-        if t - self.t_phase < self.ctl.cfg.hold_s:
-            return Status.RUNNING
-        fingers = [n for n in self.ctl.touching() if n != self.ctl.kin.spec.palm_link]
-        self.grasped = len(fingers) >= self.ctl.cfg.min_grasp_links
-        return Status.DONE
+        if self.ctl.admittance_active() and self.ctl.admittance.moving:
+            self.t_phase = t  # being guided: keep still and let the hand be moved
+        if t - self.t_wait0 >= cfg.touch_wait_max_s:
+            return Status.DONE
+        return Status.DONE if t - self.t_phase >= cfg.touch_wait_s else Status.RUNNING
 
     def result(self) -> dict:
         ft = self.first_touch
+        empty = {"tick": -1, "q": np.zeros(0), "links": [], "points": np.zeros((0, 3))}
         return {
             "touched": ft is not None,
-            "first_touch": ft if ft is not None else {"tick": -1, "q": np.zeros(0),
-                                                      "links": []},
-            "grasped": self.grasped,
+            "first_touch": ft if ft is not None else empty,
             "touch": self.ctl.touching(),
             "trajectory": self.rec.array(),
             "dt": self.ctl.dt * self.rec.every,
+            **self._tail_result(),
         }
 
 
-class Replay(Activity):
-    """Move to a recorded trajectory's first row, then play it back at its own rate."""
+class Replay(_GraspTail, Activity):
+    """Move to a recorded trajectory's first row, then play it back at its own rate.
+
+    With close_on_touch (a learned grasp): at the first touch the playback stops where the
+    hand is, the fingers close, the hand lifts and holds, as in reach-grasp-lift.
+    """
 
     kind = ActivityKind.REPLAY
     admittance = False
@@ -370,6 +418,19 @@ class Replay(Activity):
         self.clipped = bool(np.any(self.traj != traj))
         dt = _opt_float(params, "dt", 1e-4, 1.0)
         self.row_dt = dt if dt is not None else ctl.cfg.dt
+        cot = params.get("close_on_touch", False)
+        if not isinstance(cot, bool):
+            raise BadRequest("expected true/false", "close_on_touch")
+        self.close_on_touch = cot
+        self.lift_m = _opt_float(params, "lift_m", 0.0, 0.5)
+        self.lift_m = ctl.cfg.lift_m if self.lift_m is None else self.lift_m
+        self.first_touch: dict | None = None
+        self.grasped = False
+        self.lifted_by_force = False
+        self.load_n = 0.0
+        self._fz_ref = 0.0
+        self.R = np.eye(3)
+        self._tail = {"close": self._close, "lift": self._lift, "hold": self._hold}
 
     def start(self, t: float) -> None:
         super().start(t)
@@ -384,18 +445,34 @@ class Replay(Activity):
         self.T_play = (len(self.traj) - 1) * self.row_dt
         self.arrive = _Arrive(self.t_play + self.T_play, cfg.settle_s)
         self.phase = "lead"
+        self._fz_ref = ctl.wrench_world_z()
 
     def step(self, t: float, dt: float) -> Status:
         ctl = self.ctl
+        if self.phase in self._tail:
+            return self._tail[self.phase](t)
+        if self.close_on_touch and self.first_touch is None and ctl.touch.any():
+            self.first_touch = self._touch_record(t)
+            ctl.q_cmd[: ctl.n_arm] = ctl.q[: ctl.n_arm]  # stop where the hand is
+            self._begin_close(t)
+            return Status.RUNNING
         if self.phase == "lead":
             if self.lead.sample(t, ctl.q_cmd):
                 self.phase = "play"
+                if self.close_on_touch:
+                    self._fz_ref = ctl.wrench_world_z()
+            return Status.RUNNING
+        if self.phase == "creep":
+            if self._follow(t):
+                return Status.DONE  # crept on and found nothing to grasp
             return Status.RUNNING
         x = min((t - self.t_play) / self.row_dt, len(self.traj) - 1.0)
         i = int(x)
         if i >= len(self.traj) - 1:
             ctl.q_cmd[:] = self.traj[-1]
             self.phase = "settling"
+            if self.close_on_touch and self._start_creep(t):
+                return Status.RUNNING
         else:
             a = x - i
             np.multiply(self.traj[i], 1.0 - a, out=ctl.q_cmd)
@@ -404,10 +481,68 @@ class Replay(Activity):
         err = float(np.max(np.abs(ctl.q[:na] - self.traj[-1, :na])))
         return Status.DONE if self.arrive.done(t, err < ctl.cfg.tol_rad) else Status.RUNNING
 
+    def _start_creep(self, t: float) -> bool:
+        """Trajectory over and no touch yet: carry on slowly the way the hand was moving
+        (the last 0.3 s of the trajectory) for up to creep_m, as a reach does until contact."""
+        ctl, cfg = self.ctl, self.ctl.cfg
+        k = max(1, min(len(self.traj) - 1, int(round(0.3 / self.row_dt))))
+        p1, R1 = ctl.kin.palm(self.traj[-1])
+        p0, _ = ctl.kin.palm(self.traj[-1 - k])
+        d = p1 - p0
+        n = float(np.linalg.norm(d))
+        if n < 1e-3 or cfg.creep_m <= 0.0:
+            return False
+        self.R = R1
+        self._go(p1, R1, p1 + d / n * cfg.creep_m, t, speed=cfg.creep_speed)
+        self.phase = "creep"
+        return True
+
     def result(self) -> dict:
         na = self.ctl.n_arm
-        return {"q": self.ctl.q.copy(), "clipped": self.clipped,
-                "error_rad": float(np.max(np.abs(self.ctl.q[:na] - self.traj[-1, :na])))}
+        out = {"q": self.ctl.q.copy(), "clipped": self.clipped,
+               "error_rad": float(np.max(np.abs(self.ctl.q[:na] - self.traj[-1, :na])))}
+        if self.close_on_touch:
+            ft = self.first_touch
+            out["touched"] = ft is not None
+            out["first_touch"] = ft if ft is not None else {
+                "tick": -1, "q": np.zeros(0), "links": [], "points": np.zeros((0, 3))}
+            out["touch"] = self.ctl.touching()
+            out.update(self._tail_result())
+        return out
+
+
+class Release(Activity):
+    """Open the hand, then retreat straight up (letting go of a held object)."""
+
+    kind = ActivityKind.RELEASE
+    admittance = False
+
+    def start(self, t: float) -> None:
+        super().start(t)
+        ctl = self.ctl
+        ctl.hold_here()
+        ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), ctl.cfg.hand_s)
+        self.t_open = t + ctl.cfg.hand_s + ctl.cfg.hand_settle_s
+        self.phase = "open"
+
+    def step(self, t: float, dt: float) -> Status:
+        ctl, cfg = self.ctl, self.ctl.cfg
+        if self.phase == "open":
+            if t >= self.t_open:
+                p0, R0 = ctl.palm_command_pose()
+                self.path = MinJerkPose(p0, R0, p0 + np.array([0.0, 0.0, cfg.release_up_m]),
+                                        R0, max(cfg.min_duration_s, cfg.release_up_m /
+                                                cfg.move_speed))
+                self.t_path = t
+                self.phase = "retreat"
+            return Status.RUNNING
+        p, R = self.path.sample(t - self.t_path)
+        ctl.set_target(p, R)
+        return Status.DONE if t - self.t_path >= self.path.duration else Status.RUNNING
+
+    def result(self) -> dict:
+        p, _ = self.ctl.palm_measured_pose()
+        return {"touch": self.ctl.touching(), "position": p}
 
 
 class Calibrate(Activity):
@@ -490,5 +625,6 @@ class Calibrate(Activity):
 
 
 ACTIVITIES: dict[ActivityKind, type[Activity]] = {
-    cls.kind: cls for cls in (MoveJoints, MoveTo, Hand, ReachGraspLift, Replay, Calibrate)
+    cls.kind: cls for cls in (MoveJoints, MoveTo, Hand, ReachGraspLift, Replay, Release,
+                               Calibrate)
 }

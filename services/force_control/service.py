@@ -24,7 +24,7 @@ from services.force_control.admittance import AdmittanceParams
 from services.force_control.compensation import CompensationModel
 from services.force_control.config import ForceControlConfig
 from services.force_control.controller import Controller
-from services.force_control.kinematics import Kinematics, RobotSpec
+from services.force_control.kinematics import Kinematics, RobotSpec, retarget
 
 STORE_KEY = "compensation/model"
 
@@ -35,6 +35,7 @@ MOTIONS: dict[str, tuple[ActivityKind, Any]] = {
     "hand": (ActivityKind.HAND, S.HAND),
     "reach_grasp_lift": (ActivityKind.REACH_GRASP_LIFT, S.REACH_GRASP_LIFT),
     "replay": (ActivityKind.REPLAY, S.REPLAY),
+    "release": (ActivityKind.RELEASE, EMPTY),
     "compensation/calibrate": (ActivityKind.CALIBRATE, S.CALIBRATE),
 }
 
@@ -105,6 +106,7 @@ class ForceControlService(Service):
             self.add_query(path, self._motion_handler(kind), schema)
         self.add_query("admittance", self._on_admittance, S.ADMITTANCE)
         self.add_query("fk", self._on_fk, S.FK)
+        self.add_query("retarget", self._on_retarget, S.RETARGET)
         self.add_query("cancel", self._on_cancel, EMPTY)
 
     def teardown(self) -> None:
@@ -206,6 +208,14 @@ class ForceControlService(Service):
         out = self.kin.fk(np.asarray(q, dtype=np.float64))
         out.pop("palm_rotation")
         return out
+
+    def _on_retarget(self, req: Request) -> dict:
+        p = req.payload
+        traj, err_m, err_rad = retarget(self.ctl.ik, np.asarray(p["trajectory"], dtype=np.float64),
+                                        float(p["yaw_rad"]), np.asarray(p["pivot"], dtype=float))
+        # the controller's own kinematics model was used for planning: restore its state
+        self.ctl._R_q = None
+        return {"trajectory": traj, "max_error_m": err_m, "max_error_rad": err_rad}
 
     def _on_cancel(self, _req: Request) -> dict:
         return {"cancelled": self.ctl.cancel()}

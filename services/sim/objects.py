@@ -6,8 +6,10 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from services.common.errors import Impossible
+from services.sim.assets.make_objects import SETS
 
 OBJECTS_DIR = Path(__file__).with_name("assets") / "objects"
+SET_NAMES = ("training", "novel", "shape")
 
 
 def handled(path: Path) -> bool:
@@ -19,10 +21,15 @@ def handled(path: Path) -> bool:
     return any(str(link.get("name", "")).startswith("handle") for link in root.iter("link"))
 
 
+def object_set(name: str) -> str:
+    """training | novel (handled objects of the two stages) | shape (plain primitives)."""
+    return SETS.get(name, "shape")
+
+
 def catalog() -> list[dict]:
-    """[{name, path, handled}] of the bundled objects, sorted by name."""
+    """[{name, path, handled, set}] of the bundled objects, sorted by name."""
     return [
-        {"name": p.stem, "path": str(p), "handled": handled(p)}
+        {"name": p.stem, "path": str(p), "handled": handled(p), "set": object_set(p.stem)}
         for p in sorted(OBJECTS_DIR.glob("*.urdf"))
     ]
 

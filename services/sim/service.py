@@ -20,7 +20,7 @@ import zenoh
 
 from services.common import robot_model as rm
 from services.common.codec import decode
-from services.common.errors import CodecError, RequestError
+from services.common.errors import BadRequest, CodecError, ConfigError, RequestError
 from services.common.schemas import sim as S
 from services.common.service import Request, Service
 from services.sim.config import SimConfig
@@ -85,6 +85,10 @@ class SimService(Service):
         self.add_query("gt/objects", lambda _r: {"objects": self.world.object_poses()}, S.EMPTY)
         self.add_query("gt/labels", lambda _r: self.world.labels(), S.EMPTY)
         self.add_query("caregiver/push", self._q_push, S.PUSH_IN)
+        self.add_query("caregiver/config", self._q_caregiver_config, S.CAREGIVER_CONFIG_IN)
+        self.add_query("caregiver/state", lambda _r: self.world.caregiver.state(), S.EMPTY)
+        self.add_query("gt/lifted", lambda r: self.world.lifted(r.payload.get("id")),
+                       S.GT_LIFTED_IN)
         self.add_query("hand/led", lambda r: {"on": self.world.set_led(r.payload["on"])}, S.LED_IN)
         self.add_query("clock", self._q_clock, S.CLOCK_IN)
 
@@ -101,6 +105,8 @@ class SimService(Service):
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
             "frames": self.frames, "pushing": w.pushing, "led": w.led_on,
+            "caregiver": {"enabled": w.caregiver.cfg.enabled, "stage": w.caregiver.stage.value,
+                          "pushes": w.caregiver.pushes},
             "lockstep_wait_s": self.wait_s, "lockstep_latency": self.latency,
             **self._tick_stats(),
             "objects": [{"id": o.id, "name": o.name} for o in w.objects.values()],
@@ -280,6 +286,20 @@ class SimService(Service):
     def _q_push(self, req: Request) -> dict:
         p = req.payload
         return self.world.push(p["force"], p["torque"], p["duration_s"])
+
+    def _q_caregiver_config(self, req: Request) -> dict:
+        p = req.payload
+        cg = self.world.caregiver
+        try:
+            cfg = cg.cfg.with_(enabled=p["enabled"], gain=p.get("gain"),
+                               delay_s=p.get("delay_s"), aim_noise_m=p.get("aim_noise_m"),
+                               max_force_n=p.get("max_force_n"), seed=p.get("seed"))
+        except ConfigError as exc:
+            raise BadRequest(exc.message, exc.field) from exc
+        cg.configure(cfg)
+        return {"enabled": cfg.enabled, "gain": cfg.gain, "delay_s": cfg.delay_s,
+                "aim_noise_m": cfg.aim_noise_m, "max_force_n": cfg.max_force_n,
+                "seed": int(cfg.seed)}
 
     def _q_clock(self, req: Request) -> dict:
         p = req.payload

@@ -23,6 +23,7 @@ from services.common import robot_model as rm
 from services.common.errors import BadRequest, Impossible
 from services.sim import config as C
 from services.sim.camera import RangeCamera
+from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
 from services.sim.config import SimConfig
 from services.sim.objects import resolve
 from services.sim.sensors import CableModel, NoiseBlock, TouchMap
@@ -56,6 +57,8 @@ class SpawnedObject:
     name: str
     path: Path
     handle_links: tuple[int, ...]
+    rest_z: float = 0.0  # URDF base origin height as placed on the table
+    bar: Bar | None = None  # the handle's bar (what the caregiver guides the hand to)
 
 
 class World:
@@ -67,6 +70,7 @@ class World:
         if self.client < 0:
             raise RuntimeError("could not connect to pybullet")
         self.seed = self.cfg.seed
+        self.caregiver = Caregiver(CaregiverConfig())
         self.reset(self.cfg.seed)
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -104,6 +108,7 @@ class World:
         self._push_m = np.zeros(3)
         self._push_ticks = 0
         self.led_on = False
+        self.caregiver.new_episode()
         self.cable = CableModel(cfg.cable_force, cfg.cable_torque, cfg.cable_quad, cfg.ft_bias)
         sigma = np.array([cfg.ft_noise_force] * 3 + [cfg.ft_noise_torque] * 3)
         self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
@@ -155,6 +160,8 @@ class World:
                               physicsClientId=cid)
         for j, v in zip(self.arm_idx, rm.ARM_MAX_VELOCITY, strict=True):
             pb.changeDynamics(self.robot, j, maxJointVelocity=float(v), physicsClientId=cid)
+        arm_links = {joints[j] for j in rm.ARM_JOINTS}
+        self._hand_links = {i for i in links.values() if i not in arm_links and i >= 0}
         self.touch_map = TouchMap(self.robot, {links[n]: i for i, n in enumerate(rm.TOUCH_LINKS)},
                                   pb.getNumJoints(self.robot, physicsClientId=cid))
         for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
@@ -216,6 +223,8 @@ class World:
                 pb.applyExternalTorque(self.robot, self.palm, self._push_m.tolist(),
                                        pb.WORLD_FRAME, physicsClientId=cid)
             self._push_ticks -= 1
+        if self.caregiver.cfg.enabled:
+            self.caregiver.step(self)
         pb.stepSimulation(physicsClientId=cid)
         self.tick += 1
         self.t = self.tick * self.cfg.dt
@@ -300,10 +309,13 @@ class World:
             if pb.getJointInfo(uid, i, physicsClientId=cid)[12].decode().startswith("handle"))
         if pb.getBodyInfo(uid, physicsClientId=cid)[0].decode().startswith("handle"):
             handles = (-1, *handles)
-        rec = SpawnedObject(self._next_id, uid, name, path, handles)
+        rest = self._origin_pose(uid)[0][2]
+        rec = SpawnedObject(self._next_id, uid, name, path, handles, rest,
+                            find_bar(cid, uid, handles) if handles else None)
         self._next_id += 1
         self.objects[rec.id] = rec
         self._luts = None
+        self.caregiver.new_episode()
         return {"id": rec.id, "name": name, "path": str(path)}
 
     def remove(self, object_id: int) -> None:
@@ -313,18 +325,59 @@ class World:
         pb.removeBody(rec.uid, physicsClientId=self.client)
         self._luts = None
 
+    def _origin_pose(self, uid: int) -> tuple[tuple, tuple]:
+        cid = self.client
+        com, corn = pb.getBasePositionAndOrientation(uid, physicsClientId=cid)
+        lpos, lorn = pb.getDynamicsInfo(uid, -1, physicsClientId=cid)[3:5]
+        ipos, iorn = pb.invertTransform(lpos, lorn)
+        return pb.multiplyTransforms(com, corn, ipos, iorn)
+
+    def handle_position(self, rec: SpawnedObject) -> np.ndarray | None:
+        """World centre of the handle links' bounding box (None without a handle)."""
+        if not rec.handle_links:
+            return None
+        boxes = np.array([pb.getAABB(rec.uid, i, physicsClientId=self.client)
+                          for i in rec.handle_links])  # (k, 2, 3)
+        return (boxes[:, 0].min(axis=0) + boxes[:, 1].max(axis=0)) / 2
+
     def object_poses(self) -> list[dict]:
         """Ground truth: URDF base origin pose of every object (not the centre of mass)."""
-        cid, out = self.client, []
+        out = []
         for rec in self.objects.values():
-            com, corn = pb.getBasePositionAndOrientation(rec.uid, physicsClientId=cid)
-            lpos, lorn = pb.getDynamicsInfo(rec.uid, -1, physicsClientId=cid)[3:5]
-            ipos, iorn = pb.invertTransform(lpos, lorn)
-            pos, orn = pb.multiplyTransforms(com, corn, ipos, iorn)
+            pos, orn = self._origin_pose(rec.uid)
             yaw = math.degrees(pb.getEulerFromQuaternion(orn)[2])
-            out.append({"id": rec.id, "name": rec.name, "position": np.array(pos),
-                        "orientation": np.array(orn), "yaw_deg": yaw})
+            item = {"id": rec.id, "name": rec.name, "position": np.array(pos),
+                    "orientation": np.array(orn), "yaw_deg": yaw, "rest_z": rec.rest_z}
+            hp = self.handle_position(rec)
+            if hp is not None:
+                item["handle_position"] = hp
+            out.append(item)
         return out
+
+    def lifted(self, object_id: int | None = None, min_height_m: float = 0.05) -> dict:
+        """Ground truth: raised >= min_height_m above its rest AND touching only the hand."""
+        if object_id is None:
+            if not self.objects:
+                raise Impossible("no object on the table", "id")
+            object_id = next(iter(self.objects))
+        rec = self.objects.get(object_id)
+        if rec is None:
+            raise Impossible(f"no object {object_id}", "id")
+        cid = self.client
+        height = float(self._origin_pose(rec.uid)[0][2] - rec.rest_z)
+        names = {self.table: "table", self.floor: "floor"}
+        names.update({o.uid: o.name for o in self.objects.values()})
+        touching: set[str] = set()
+        for c in pb.getContactPoints(bodyA=rec.uid, physicsClientId=cid):
+            other, link = c[2], c[4]
+            if other == self.robot:
+                touching.add("hand" if link in self._hand_links else f"robot:{link}")
+            elif other != rec.uid:
+                touching.add(names.get(other, f"body:{other}"))
+        only_hand = touching <= {"hand"}
+        return {"id": object_id, "lifted": bool(height >= min_height_m and only_hand
+                                                and "hand" in touching),
+                "lift_height_m": height, "touching": sorted(touching)}
 
     # ---- camera ---------------------------------------------------------------------------
     def render(self) -> dict:

@@ -65,6 +65,9 @@ REACH_GRASP_LIFT = Schema("force_control.reach_grasp_lift", [
 FIRST_TOUCH = Schema("force_control.first_touch", [
     Field("tick", "int"), Field("t", "float", required=False),
     Field("q", "array", dtype="float64", shape=(None,)), Field("links", "list"),
+    Field("points", "array", required=False, dtype="float64", shape=(None, 3),
+          doc="surface points of the touching links, robot frame, by forward kinematics"),
+    Field("row", "int", required=False, doc="trajectory row of the first touch"),
 ])
 REACH_GRASP_LIFT_OUT = Schema("force_control.reach_grasp_lift_out", [
     Field("touched", "bool"), Field("first_touch", "map", item=FIRST_TOUCH),
@@ -73,14 +76,36 @@ REACH_GRASP_LIFT_OUT = Schema("force_control.reach_grasp_lift_out", [
     Field("trajectory", "array", dtype="float64", shape=(None, 23),
           doc="measured joints per recorded tick"),
     Field("dt", "float", doc="seconds between trajectory rows"),
+    Field("lifted_by_force", "bool", required=False,
+          doc="grasped and the wrist felt the load (>= lift_load_min_n) while holding"),
+    Field("load_n", "float", required=False, doc="extra downward wrist force while holding"),
 ])
 REPLAY = Schema("force_control.replay", [
     Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
     Field("dt", "float", required=False, min=1e-4, max=1.0, **_F, doc="s per row"),
+    Field("close_on_touch", "bool", required=False,
+          doc="stop at the first touch, close the fingers, lift, hold"),
+    Field("lift_m", "float", required=False, min=0.0, max=0.5, **_F),
 ])
 REPLAY_OUT = Schema("force_control.replay_out", [
     Field("q", "array", dtype="float64", shape=(23,)), Field("clipped", "bool"),
     Field("error_rad", "float"),
+    Field("touched", "bool", required=False), Field("first_touch", "map", required=False,
+                                                    item=FIRST_TOUCH),
+    Field("grasped", "bool", required=False), Field("lifted_by_force", "bool", required=False),
+], allow_extra=True)
+RETARGET = Schema("force_control.retarget", [
+    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
+    Field("yaw_rad", "float", **_F, min=-6.3, max=6.3, doc="rotation about the vertical axis"),
+    Field("pivot", "array", **V3, doc="a point on the vertical axis (robot frame)"),
+])
+RETARGET_OUT = Schema("force_control.retarget_out", [
+    Field("trajectory", "array", dtype="float64", shape=(None, 23)),
+    Field("max_error_m", "float", doc="largest palm position error of the re-solved IK"),
+    Field("max_error_rad", "float", required=False),
+])
+RELEASE_OUT = Schema("force_control.release_out", [
+    Field("touch", "list"), Field("position", "array", **V3),
 ])
 FK = Schema("force_control.fk", [
     Field("q", "array", required=False, dtype="float64", shape=(23,), finite=True,
@@ -109,9 +134,14 @@ register(
     KeyDoc("force_control", "compensation/calibrate", "query", CALIBRATE, CALIBRATE_OUT,
            "deferred: sample static wrist poses, fit the wrench model, persist it"),
     KeyDoc("force_control", "reach_grasp_lift", "query", REACH_GRASP_LIFT, REACH_GRASP_LIFT_OUT,
-           "deferred: reach, close on first touch, lift, hold; records the trajectory"),
+           "deferred: reach (admittance: pushes reshape it), close on first touch, lift, hold; "
+           "first-touch surface points, recorded trajectory"),
     KeyDoc("force_control", "replay", "query", REPLAY, REPLAY_OUT,
-           "deferred: play a recorded joint trajectory"),
+           "deferred: play a recorded joint trajectory; close_on_touch: grasp at first touch"),
+    KeyDoc("force_control", "retarget", "query", RETARGET, RETARGET_OUT,
+           "rotate a trajectory's palm poses about a vertical axis, re-solve IK (hand kept)"),
+    KeyDoc("force_control", "release", "query", EMPTY, RELEASE_OUT,
+           "deferred: open the hand, retreat up"),
     KeyDoc("force_control", "fk", "query", FK, FK_OUT, "forward kinematics of the self-model"),
     KeyDoc("force_control", "cancel", "query", EMPTY, CANCEL_OUT,
            "stop the running activity (its caller gets an error reply)"),

@@ -60,7 +60,10 @@ SPAWN_OUT = Schema("sim.spawn", [Field("id", "int"), Field("name", "str"), Field
 RESET_IN = Schema("sim.reset_in", [Field("seed", "int", required=False, min=0, max=2**32 - 1)])
 RESET_OUT = Schema("sim.reset", [Field("seed", "int")])
 CATALOG_ITEM = Schema(
-    "sim.catalog_item", [Field("name", "str"), Field("path", "str"), Field("handled", "bool")]
+    "sim.catalog_item",
+    [Field("name", "str"), Field("path", "str"), Field("handled", "bool"),
+     Field("set", "str", required=False, choices=("training", "novel", "shape"),
+           doc="training | novel (handled objects of the two stages) | shape")],
 )
 CATALOG_OUT = Schema("sim.catalog", [Field("objects", "list", item=CATALOG_ITEM)])
 GT_OBJECT = Schema(
@@ -71,6 +74,9 @@ GT_OBJECT = Schema(
         Field("position", "array", **V3, doc="URDF base origin (not the centre of mass)"),
         Field("orientation", "array", dtype="float64", shape=(4,), doc="xyzw"),
         Field("yaw_deg", "float"),
+        Field("rest_z", "float", required=False, doc="origin height as placed on the table"),
+        Field("handle_position", "array", required=False, **V3,
+              doc="world centre of the handle links (handled objects)"),
     ],
 )
 GT_OBJECTS_OUT = Schema("sim.gt_objects", [Field("objects", "list", item=GT_OBJECT)])
@@ -100,6 +106,35 @@ PUSH_OUT = Schema(
         Field("ticks", "int", doc="physics steps the push lasts"),
     ],
 )
+GT_LIFTED_IN = Schema("sim.gt_lifted_in", [
+    Field("id", "int", required=False, min=0, doc="object id (default: the first object)"),
+])
+GT_LIFTED_OUT = Schema("sim.gt_lifted", [
+    Field("id", "int"),
+    Field("lifted", "bool", doc="raised >= 5 cm above its rest AND touching nothing but the hand"),
+    Field("lift_height_m", "float"),
+    Field("touching", "list", doc="what the object touches: hand, table, floor, robot:<link>"),
+])
+CAREGIVER_CONFIG_IN = Schema("sim.caregiver_config_in", [
+    Field("enabled", "bool"),
+    Field("gain", "float", required=False, finite=True, min=0.0, max=1000.0, doc="N per m"),
+    Field("delay_s", "float", required=False, finite=True, min=0.0, max=5.0,
+          doc="reaction delay"),
+    Field("aim_noise_m", "float", required=False, finite=True, min=0.0, max=0.05),
+    Field("max_force_n", "float", required=False, finite=True, min=0.0, max=30.0),
+    Field("seed", "int", required=False, min=0, max=2**32 - 1),
+])
+CAREGIVER_CONFIG_OUT = Schema("sim.caregiver_config", [
+    Field("enabled", "bool"), Field("gain", "float"), Field("delay_s", "float"),
+    Field("aim_noise_m", "float"), Field("max_force_n", "float"), Field("seed", "int"),
+])
+CAREGIVER_STATE_OUT = Schema("sim.caregiver_state", [
+    Field("enabled", "bool"), Field("pushing", "bool"),
+    Field("pushes", "int", doc="episodes with any push"),
+    Field("impulse_ns", "float", doc="total |F| dt"), Field("last_force", "array", **V3),
+    Field("target", "array", required=False, **V3,
+          doc="where it aims the palm now (ground truth)"),
+], allow_extra=True)
 LED_IN = Schema("sim.led_in", [Field("on", "bool")])
 LED_OUT = Schema("sim.led", [Field("on", "bool")])
 CLOCK_IN = Schema(
@@ -131,6 +166,12 @@ register(
            "ground truth per-pixel object/handle labels of the last frame"),
     KeyDoc("sim", "caregiver/push", "query", PUSH_IN, PUSH_OUT,
            "external force/torque on the palm for a duration (<= 30 N)"),
+    KeyDoc("sim", "gt/lifted", "query", GT_LIFTED_IN, GT_LIFTED_OUT,
+           "ground truth for evaluation: lifted >= 5 cm and held only by the hand"),
+    KeyDoc("sim", "caregiver/config", "query", CAREGIVER_CONFIG_IN, CAREGIVER_CONFIG_OUT,
+           "the simulated caregiver: on/off, gain, reaction delay, aim noise, force bound, seed"),
+    KeyDoc("sim", "caregiver/state", "query", EMPTY, CAREGIVER_STATE_OUT,
+           "whether it pushes, pushes per episode, impulse, its current aim"),
     KeyDoc("sim", "hand/led", "query", LED_IN, LED_OUT, "the calibration LED on the hand"),
     KeyDoc("sim", "clock", "query", CLOCK_IN, CLOCK_OUT, "lockstep / realtime, timeout"),
 )

@@ -2,24 +2,37 @@
 
 Every object's URDF origin is at the centre of its bottom face, so it stands on the table
 when placed at the table height. Links whose names start with `handle` are the ground-truth
-handle (sim/gt/labels). Sizes follow SIM_NOTES: the mug's handle (2 cm bar, 3 cm gap) is
-the one a friction hook grasp lifts reliably; its 11 cm, 0.4 kg body defeats a naive
-centre wrap at friction 0.5; its handle loop is 9.7 cm tall inside so that the four stacked
-fingers (7.9 cm) hook through it together. The cup has a thinner, tighter handle
-(1.4 cm bar, 2.4 cm gap, room for three fingers) as a harder, novel handled object.
-Handles point along the object's +x axis.
+handle (sim/gt/labels); the handle's *bar* (the part a hand wraps) is its largest collision
+box, which the simulated caregiver reads to find the hook pose.
+
+Sizes follow SIM_NOTES: a bar 2 cm thick with a 3 cm gap is what a friction hook grasp lifts
+reliably (thin handles are not); a body >= 10 cm across, about 0.4 kg, friction 0.5 defeats
+the naive centre wrap. Side handles are loops 9.7 cm tall inside so that the four stacked
+fingers (7.9 cm) hook through together; bails and rods leave >= 3.5 cm under the bar for the
+fingers. Friction 0.5 (ceramic, plastic, enamel on a rubber finger pad: Bullet multiplies
+the two coefficients, so hand-object is 0.5) - realistic, not generous.
+
+Sets: TRAINING objects are mug-like (side loop handle, the paper's training kind); NOVEL are
+other kinds of handled objects (side loops on other bodies, bails, a rod); SHAPE are plain
+primitives without handles. Side handles point along the object's +x axis.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 OBJECTS_DIR = Path(__file__).with_name("objects")
+FRICTION = 0.5
 
 
 def _f(v: float) -> str:
     s = f"{v:.5f}".rstrip("0").rstrip(".")
     return "0" if s in ("-0", "") else s
+
+
+def _v(xyz: tuple[float, ...]) -> str:
+    return " ".join(_f(v) for v in xyz)
 
 
 def _box_inertia(m: float, x: float, y: float, z: float) -> str:
@@ -44,41 +57,115 @@ def _contact(friction: float, rolling: float = 0.0) -> str:
             f'<spinning_friction value="0.001"/></contact>\n')
 
 
-def _geom(kind: str, geom: str, xyz: tuple[float, float, float], rgba: str) -> str:
+def _geom(kind: str, geom: str, xyz: tuple[float, ...], rgba: str,
+          rpy: tuple[float, ...] = (0.0, 0.0, 0.0)) -> str:
     mat = f'<material name="c"><color rgba="{rgba}"/></material>' if kind == "visual" else ""
-    return (f'    <{kind}><origin xyz="{" ".join(_f(v) for v in xyz)}" rpy="0 0 0"/>'
+    return (f'    <{kind}><origin xyz="{_v(xyz)}" rpy="{_v(rpy)}"/>'
             f"<geometry>{geom}</geometry>{mat}</{kind}>\n")
 
 
-def _both(geom: str, xyz: tuple[float, float, float], rgba: str) -> str:
-    return _geom("visual", geom, xyz, rgba) + _geom("collision", geom, xyz, rgba)
+def _both(geom: str, xyz: tuple[float, ...], rgba: str,
+          rpy: tuple[float, ...] = (0.0, 0.0, 0.0)) -> str:
+    return _geom("visual", geom, xyz, rgba, rpy) + _geom("collision", geom, xyz, rgba, rpy)
 
 
-def _inertial(m: float, xyz: tuple[float, float, float], inertia: str) -> str:
-    return (f'    <inertial><origin xyz="{" ".join(_f(v) for v in xyz)}" rpy="0 0 0"/>'
+def _box(size: tuple[float, float, float], xyz: tuple[float, ...], rgba: str) -> str:
+    return _both(f'<box size="{_v(size)}"/>', xyz, rgba)
+
+
+def _inertial(m: float, xyz: tuple[float, ...], inertia: str) -> str:
+    return (f'    <inertial><origin xyz="{_v(xyz)}" rpy="0 0 0"/>'
             f'<mass value="{_f(m)}"/>{inertia}</inertial>\n')
 
 
-def mug(name: str, r: float, h: float, mass: float, bar: float, gap: float, arm_t: float,
-        rgba: str, friction: float, handle_mass: float) -> str:
-    """A cylinder body with a C handle (bar + two arms) on a separate `handle` link."""
-    body = _inertial(mass, (0, 0, h / 2), _cyl_inertia(mass, r, h))
-    body += _contact(friction)
-    body += _both(f'<cylinder radius="{_f(r)}" length="{_f(h)}"/>', (0, 0, h / 2), rgba)
-    bar_x = r + gap + bar / 2
-    z0, z1 = 0.05 * h, 0.95 * h  # a tall loop: all four fingers (8 cm stack) fit inside
+@dataclass(frozen=True)
+class Body:
+    """The body: a cylinder (radius r) or a box (half sizes hx, hy) of height h."""
+
+    kind: str  # "cylinder" | "box"
+    h: float
+    mass: float
+    r: float = 0.0
+    hx: float = 0.0
+    hy: float = 0.0
+
+    @property
+    def reach_x(self) -> float:
+        """How far the body extends along +x (where side handles attach)."""
+        return self.r if self.kind == "cylinder" else self.hx
+
+    def xml(self, rgba: str, friction: float) -> str:
+        if self.kind == "cylinder":
+            s = _inertial(self.mass, (0, 0, self.h / 2), _cyl_inertia(self.mass, self.r, self.h))
+            geom = f'<cylinder radius="{_f(self.r)}" length="{_f(self.h)}"/>'
+            return s + _contact(friction) + _both(geom, (0, 0, self.h / 2), rgba)
+        size = (2 * self.hx, 2 * self.hy, self.h)
+        s = _inertial(self.mass, (0, 0, self.h / 2), _box_inertia(self.mass, *size))
+        return s + _contact(friction) + _box(size, (0, 0, self.h / 2), rgba)
+
+
+def _robot(name: str, body: str, links: list[tuple[str, str]]) -> str:
+    out = [f'<?xml version="1.0"?>\n<!-- generated by services/sim/assets/make_objects.py -->\n'
+           f'<robot name="{name}">\n  <link name="body">\n{body}  </link>\n']
+    for lname, xml in links:
+        out.append(f'  <link name="{lname}">\n{xml}  </link>\n'
+                   f'  <joint name="{lname}_joint" type="fixed"><parent link="body"/>'
+                   f'<child link="{lname}"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>\n')
+    out.append("</robot>\n")
+    return "".join(out)
+
+
+def side_loop(name: str, body: Body, rgba: str, *, bar: float = 0.02, gap: float = 0.03,
+              inside: float = 0.097, z_mid: float | None = None, arm_t: float = 0.01,
+              handle_mass: float = 0.05, extras: list[tuple[str, str]] | None = None,
+              friction: float = FRICTION) -> str:
+    """A body with a C handle on its +x side: a vertical bar and two arms into the body."""
+    z_mid = body.h / 2 if z_mid is None else z_mid
+    z0, z1 = z_mid - inside / 2 - arm_t, z_mid + inside / 2 + arm_t
+    bar_x = body.reach_x + gap + bar / 2
     arm_len = gap + 0.005  # sink 5 mm into the body so the handle is one closed loop
-    arm_x = r - 0.005 + arm_len / 2
-    hl = _inertial(handle_mass, (bar_x, 0, h / 2), _box_inertia(handle_mass, bar, bar, z1 - z0))
+    arm_x = body.reach_x - 0.005 + arm_len / 2
+    hl = _inertial(handle_mass, (bar_x, 0, z_mid), _box_inertia(handle_mass, bar, bar, z1 - z0))
     hl += _contact(friction)
-    hl += _both(f'<box size="{_f(bar)} {_f(bar)} {_f(z1 - z0)}"/>', (bar_x, 0, (z0 + z1) / 2), rgba)
+    hl += _box((bar, bar, z1 - z0), (bar_x, 0, z_mid), rgba)
     for z in (z0 + arm_t / 2, z1 - arm_t / 2):
-        hl += _both(f'<box size="{_f(arm_len)} {_f(bar)} {_f(arm_t)}"/>', (arm_x, 0, z), rgba)
-    return (f'<?xml version="1.0"?>\n<!-- generated by services/sim/assets/make_objects.py -->\n'
-            f'<robot name="{name}">\n  <link name="body">\n{body}  </link>\n'
-            f'  <link name="handle">\n{hl}  </link>\n'
-            f'  <joint name="handle_joint" type="fixed"><parent link="body"/>'
-            f'<child link="handle"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>\n</robot>\n')
+        hl += _box((arm_len, bar, arm_t), (arm_x, 0, z), rgba)
+    return _robot(name, body.xml(rgba, friction), [("handle", hl), *(extras or [])])
+
+
+def bail(name: str, body: Body, rgba: str, *, bar: float = 0.02, gap: float = 0.04,
+         span: float = 0.0, handle_mass: float = 0.06, along: str = "y",
+         friction: float = FRICTION) -> str:
+    """A body with a handle over its top: a horizontal bar on two posts (bucket, tool box)."""
+    if not span:
+        span = 2 * (body.r if body.kind == "cylinder" else (body.hy if along == "y" else body.hx))
+        span -= 0.02
+    post_h = gap + bar
+    bar_z = body.h + gap + bar / 2
+    hl = _inertial(handle_mass, (0, 0, bar_z), _box_inertia(handle_mass, bar, span, bar))
+    hl += _contact(friction)
+    size = (bar, span, bar) if along == "y" else (span, bar, bar)
+    hl += _box(size, (0, 0, bar_z), rgba)
+    for s in (-1, 1):
+        off = s * (span / 2 - bar / 2)
+        xyz = (0, off, body.h + post_h / 2) if along == "y" else (off, 0, body.h + post_h / 2)
+        hl += _box((bar, bar, post_h - 0.001), xyz, rgba)
+    return _robot(name, body.xml(rgba, friction), [("handle", hl)])
+
+
+def rod(name: str, body: Body, rgba: str, *, bar: float = 0.022, length: float = 0.15,
+        z: float | None = None, handle_mass: float = 0.08, friction: float = FRICTION) -> str:
+    """A body with a straight handle sticking out along +x (a pan)."""
+    z = body.h - bar / 2 if z is None else z
+    x = body.reach_x - 0.005 + length / 2
+    hl = _inertial(handle_mass, (x, 0, z), _box_inertia(handle_mass, length, bar, bar))
+    hl += _contact(friction) + _box((length, bar, bar), (x, 0, z), rgba)
+    return _robot(name, body.xml(rgba, friction), [("handle", hl)])
+
+
+def _part(xml: str, mass: float, xyz: tuple[float, ...]) -> str:
+    return _inertial(mass, xyz, '<inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" '
+                     'izz="1e-5"/>') + _contact(FRICTION) + xml
 
 
 def single(name: str, geom: str, centre_z: float, mass: float, inertia: str, rgba: str,
@@ -89,12 +176,48 @@ def single(name: str, geom: str, centre_z: float, mass: float, inertia: str, rgb
             f'<robot name="{name}">\n  <link name="body">\n{body}  </link>\n</robot>\n')
 
 
+CYL = "cylinder"
+
+#: name -> set ("training" | "novel"); the primitives are the "shape" set
+SETS: dict[str, str] = {
+    "mug": "training", "cup": "training", "jug": "training", "mug_tall": "training",
+    "mug_wide": "training", "stein": "training",
+    "pan": "novel", "pitcher": "novel", "kettle": "novel", "bucket": "novel",
+    "basket": "novel", "toolbox": "novel",
+}
+
+
 def build() -> dict[str, str]:
+    kettle_spout = _part(_both('<cylinder radius="0.012" length="0.07"/>', (-0.09, 0, 0.1),
+                               "0.75 0.75 0.8 1", (0.0, -0.8, 0.0)), 0.02, (-0.09, 0, 0.1))
+    pitcher_lip = _part(_box((0.03, 0.05, 0.02), (-0.07, 0, 0.17), "0.3 0.5 0.85 1"), 0.01,
+                        (-0.07, 0, 0.17))
     return {
-        "mug": mug("mug", r=0.055, h=0.13, mass=0.40, bar=0.02, gap=0.03, arm_t=0.01,
-                   rgba="0.85 0.25 0.2 1", friction=0.5, handle_mass=0.05),
-        "cup": mug("cup", r=0.04, h=0.10, mass=0.25, bar=0.014, gap=0.024, arm_t=0.01,
-                   rgba="0.9 0.9 0.85 1", friction=0.5, handle_mass=0.03),
+        # training: mug-like, side loop handles
+        "mug": side_loop("mug", Body(CYL, 0.13, 0.40, r=0.055), "0.85 0.25 0.2 1"),
+        "cup": side_loop("cup", Body(CYL, 0.12, 0.35, r=0.05), "0.9 0.9 0.85 1",
+                         handle_mass=0.04),
+        "jug": side_loop("jug", Body(CYL, 0.15, 0.55, r=0.065), "0.95 0.6 0.15 1",
+                         z_mid=0.075),
+        "mug_tall": side_loop("mug_tall", Body(CYL, 0.16, 0.45, r=0.052), "0.2 0.7 0.7 1",
+                              z_mid=0.085),
+        "mug_wide": side_loop("mug_wide", Body(CYL, 0.12, 0.45, r=0.065), "0.6 0.3 0.8 1"),
+        "stein": side_loop("stein", Body("box", 0.13, 0.45, hx=0.055, hy=0.055),
+                           "0.55 0.75 0.3 1"),
+        # novel: other kinds
+        "pitcher": side_loop("pitcher", Body(CYL, 0.18, 0.55, r=0.06), "0.3 0.5 0.85 1",
+                             inside=0.10, z_mid=0.10, gap=0.032,
+                             extras=[("lip", pitcher_lip)]),
+        "kettle": side_loop("kettle", Body(CYL, 0.13, 0.6, r=0.075), "0.75 0.75 0.8 1",
+                            z_mid=0.07, extras=[("spout", kettle_spout)]),
+        "bucket": bail("bucket", Body(CYL, 0.14, 0.5, r=0.075), "0.2 0.45 0.95 1", gap=0.045),
+        "basket": bail("basket", Body("box", 0.09, 0.4, hx=0.07, hy=0.09), "0.8 0.6 0.35 1",
+                       gap=0.05),
+        "toolbox": bail("toolbox", Body("box", 0.10, 0.7, hx=0.07, hy=0.12), "0.9 0.15 0.15 1",
+                        gap=0.04, span=0.14),
+        "pan": rod("pan", Body(CYL, 0.06, 0.6, r=0.10), "0.25 0.25 0.3 1", z=0.07,
+                   length=0.16),
+        # shapes without handles
         "box": single("box", '<box size="0.07 0.07 0.10"/>', 0.05, 0.25,
                       _box_inertia(0.25, 0.07, 0.07, 0.10), "0.2 0.4 0.9 1", 0.6),
         "cylinder": single("cylinder", '<cylinder radius="0.035" length="0.13"/>', 0.065, 0.25,

@@ -1,0 +1,79 @@
+"""Measure guided grasps, the naive centre grasp, replay and retarget (in-process harness).
+
+    python scripts/measure_guided.py [--objects mug,cup,...] [--yaws 135,150,...]
+
+Per object and yaw: (1) the naive centre reach-grasp-lift without the caregiver, (2) the
+same with the caregiver, (3) for a guided success, the recorded trajectory up to the first
+touch replayed at the same pose with close_on_touch, (4) that trajectory retargeted by
++20 deg about the object's vertical axis and replayed with the object turned by 20 deg.
+Success = sim ground truth lifted (>= 5 cm, touching only the hand). Prints JSON lines
+and a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from grasp_harness import Harness, episode  # noqa: E402
+
+from services.force_control.activity import ActivityKind  # noqa: E402
+from services.force_control.kinematics import retarget  # noqa: E402
+from services.sim.caregiver import CaregiverConfig  # noqa: E402
+from services.sim.objects import catalog  # noqa: E402
+
+
+def replay(h: Harness, obj: str, yaw: float, traj: np.ndarray, dt: float) -> dict:
+    h.reset(0)
+    h.world.caregiver.configure(CaregiverConfig(enabled=False))
+    h.world.spawn(obj, (0.0, 0.0), yaw)
+    h.settle(0.3)
+    r = h.run(ActivityKind.REPLAY, {"trajectory": traj, "dt": dt, "close_on_touch": True})
+    return {"touched": r["touched"], "grasped": r["grasped"], **h.world.lifted()}
+
+
+def main() -> None:
+    training = [o["name"] for o in catalog() if o["set"] == "training"]
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--objects", default=",".join(training))
+    ap.add_argument("--yaws", default="135,150,165,180,195,210")
+    ap.add_argument("--turn-deg", type=float, default=20.0)
+    a = ap.parse_args()
+    h = Harness()
+    tally = {"naive": [0, 0], "guided": [0, 0], "replay": [0, 0], "retarget": [0, 0]}
+    for obj in a.objects.split(","):
+        for yaw in (float(y) for y in a.yaws.split(",")):
+            row: dict = {"object": obj, "yaw": yaw}
+            naive = episode(h, obj, yaw, caregiver=False)
+            row["naive"] = naive["lifted"]
+            g = episode(h, obj, yaw, caregiver=True)
+            row["guided"] = g["lifted"]
+            row["guided_links"] = g["links"]
+            for k in ("naive", "guided"):
+                tally[k][0] += int(row[k])
+                tally[k][1] += 1
+            if g["lifted"]:
+                n = int(g["_ft"]["row"]) + 1
+                traj = g["_traj"][:n]
+                rp = replay(h, obj, yaw, traj, g["_dt"])
+                row["replay"] = rp["lifted"]
+                pivot = np.array([*h.world.cfg.object_spot, 0.0])
+                rt, err, _ = retarget(h.ctl.ik, traj, math.radians(a.turn_deg), pivot)
+                row["retarget_err_m"] = round(err, 4)
+                rr = replay(h, obj, yaw + a.turn_deg, rt, g["_dt"])
+                row["retarget"] = rr["lifted"]
+                for k in ("replay", "retarget"):
+                    tally[k][0] += int(row[k])
+                    tally[k][1] += 1
+            print(json.dumps(row), flush=True)
+    print("SUMMARY", json.dumps({k: f"{v[0]}/{v[1]}" for k, v in tally.items()}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

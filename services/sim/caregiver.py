@@ -1,0 +1,333 @@
+"""The simulated caregiver: watches a reach and pushes the hand toward a handle hook grasp.
+
+A simulated human, so it sees ground truth (the palm's pose and velocity, the object's
+handle bar); it acts only by an external force and torque on the palm link through the
+physics engine (bounded), which the robot's wrist F/T sensor measures and its admittance
+loop obeys. It never sets joints or poses.
+
+What it aims for: the hook that SIM_NOTES found to lift a handle by friction - palm beside
+the handle facing out of its gap, the finger stack along the bar, fingers through the gap
+so that closing them curls them around the bar. From the bar's frame (axis a along the bar,
+n from the bar toward the body, the gap side) the hook pose is palm x = -n, y = +-a, fingers
+z = x * y, the finger axis a little inside the gap and the bar a few cm along the
+fingers. It guides in stages, like a parent placing a child's hand: above the pre-grasp
+(clear of the object, while the hand turns), beside the handle (fingertips just outside
+it), fingers in, then a light press of the finger pads on the bar so that they touch.
+
+Minimal correction: each tick it predicts where the hand is heading (pose + velocity x
+horizon); no force while that prediction is within tolerance of its current aim or of a
+grasp pose, none before its reaction delay has passed, none after any touch. A PD-like
+law (the velocity term comes from the prediction) keeps the pushes smooth. Seeded
+variability per episode: gain, reaction delay and an aim offset.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pybullet as pb
+
+from services.common import robot_model as rm
+from services.common.errors import ConfigError
+
+if TYPE_CHECKING:
+    from services.sim.world import World
+
+FINGER_CLEAR_M = 0.006  # finger surface to the bar's inner face, hooking pose
+BAR_ALONG_M = 0.045  # bar centre this far along the fingers from the palm's end
+RETRACT_M = 0.10  # pre-grasp: fingers drawn back along their axis, clear of the handle
+ABOVE_M = 0.18  # first aim: above the pre-grasp, clear of the object while turning
+PRESS_M = 0.02  # last aim: finger pads pressed this far into the bar
+
+
+@dataclass(frozen=True)
+class CaregiverConfig:
+    """The caregiver's temperament; validated so a request cannot make it push too hard."""
+
+    enabled: bool = False
+    gain: float = 150.0  # N per m of predicted position error
+    rot_gain: float = 6.0  # N·m per rad of predicted orientation error
+    delay_s: float = 0.25  # reaction delay after the reach starts
+    aim_noise_m: float = 0.003  # 1 sigma of the per-episode aim offset
+    max_force_n: float = 30.0
+    max_torque_nm: float = 2.5
+    seed: int = 0
+    gain_jitter: float = 0.15  # per-episode gain factor in 1 +- this
+    delay_jitter: float = 0.5  # per-episode delay factor in 1 +- this
+    horizon_s: float = 0.3  # how far ahead it predicts the hand
+    tol_m: float = 0.006  # placed beside / in the handle: move on (no push within 40 %)
+    tol_rad: float = 0.035
+    stage_tol_m: float = 0.02  # close enough to an intermediate aim to move on
+    stage_tol_rad: float = 0.2
+    start_speed: float = 0.03  # palm speed (m/s) that marks the start of a reach
+    give_up_s: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "rot_gain", "delay_s", "aim_noise_m", "max_force_n",
+                     "max_torque_nm", "gain_jitter", "delay_jitter", "horizon_s", "tol_m",
+                     "tol_rad", "stage_tol_m", "stage_tol_rad", "start_speed", "give_up_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ConfigError(name, f"must be a finite number >= 0, got {v!r}")
+        if self.max_force_n > 30.0:
+            raise ConfigError("max_force_n", "a caregiver pushes with at most 30 N")
+        if self.max_torque_nm > 3.0:
+            raise ConfigError("max_torque_nm", "at most 3 N·m")
+        if not 0.0 <= self.gain_jitter < 1.0 or not 0.0 <= self.delay_jitter < 1.0:
+            raise ConfigError("gain_jitter", "jitter factors must be in [0, 1)")
+        if not 0 <= int(self.seed) < 2**32:
+            raise ConfigError("seed", "must be in [0, 2**32)")
+
+    def with_(self, **kw: object) -> CaregiverConfig:
+        return replace(self, **{k: v for k, v in kw.items() if v is not None})
+
+
+class Stage(enum.Enum):
+    IDLE = "idle"  # no reach under way (or nothing to guide toward)
+    REACTING = "reacting"  # a reach started; the reaction delay runs
+    ABOVE = "above"
+    BESIDE = "beside"
+    IN = "in"
+    PRESS = "press"
+    DONE = "done"  # the hand touched something (or it gave up): hands off
+
+
+GUIDING = (Stage.ABOVE, Stage.BESIDE, Stage.IN, Stage.PRESS)
+
+
+@dataclass(frozen=True)
+class Bar:
+    """A handle bar in its link's inertial frame: the part a hand wraps."""
+
+    uid: int
+    link: int
+    local_pos: tuple[float, float, float]
+    local_orn: tuple[float, float, float, float]
+    size: tuple[float, float, float]  # full extents, local axes
+
+
+def find_bar(cid: int, uid: int, handle_links: tuple[int, ...]) -> Bar | None:
+    """The largest collision box of the handle links (None if the handle has no box)."""
+    best: tuple[float, Bar] | None = None
+    for link in handle_links:
+        for s in pb.getCollisionShapeData(uid, link, physicsClientId=cid):
+            if s[2] != pb.GEOM_BOX:
+                continue
+            size = tuple(float(v) for v in s[3])
+            vol = size[0] * size[1] * size[2]
+            if best is None or vol > best[0]:
+                best = (vol, Bar(uid, link, tuple(s[5]), tuple(s[6]), size))
+    return None if best is None else best[1]
+
+
+def _rot(q: tuple | np.ndarray) -> np.ndarray:
+    return np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """Log map of a rotation matrix (axis * angle)."""
+    c = min(1.0, max(-1.0, (np.trace(R) - 1.0) * 0.5))
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-6:
+        return 0.5 * w
+    if math.pi - th < 1e-3:
+        B = 0.5 * (R + np.eye(3))
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-12))
+        return th * axis / np.linalg.norm(axis)
+    return w * (th / (2.0 * math.sin(th)))
+
+
+def _clip(v: np.ndarray, cap: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (cap / n) if n > cap else v
+
+
+class Caregiver:
+    """One per World; ``step(world)`` each physics tick before stepSimulation."""
+
+    def __init__(self, cfg: CaregiverConfig | None = None) -> None:
+        self.cfg = cfg or CaregiverConfig()
+        self.pushes = 0
+        self.impulse_ns = 0.0
+        self.last_force = np.zeros(3)
+        self.last_torque = np.zeros(3)
+        self.episodes = 0
+        self._episode_seed = 0
+        self.new_episode()
+
+    # ---- configuration and episodes ------------------------------------------------------
+    def configure(self, cfg: CaregiverConfig) -> None:
+        self.cfg = cfg
+        self.new_episode()
+
+    def new_episode(self) -> None:
+        """Forget the current reach (scene reset, new object); draw this episode's temperament."""
+        cfg = self.cfg
+        rng = np.random.default_rng([int(cfg.seed), self._episode_seed])
+        self._episode_seed += 1
+        self.gain_k = 1.0 + cfg.gain_jitter * rng.uniform(-1.0, 1.0)
+        self.delay = cfg.delay_s * (1.0 + cfg.delay_jitter * rng.uniform(-1.0, 1.0))
+        self.aim_offset = rng.normal(0.0, cfg.aim_noise_m, 3)
+        self.stage = Stage.IDLE
+        self.t_start = 0.0
+        self.pushed_this_episode = False
+        self.target_p: np.ndarray | None = None
+        self.target_R: np.ndarray | None = None
+        self._sign = 0
+        self.last_force = np.zeros(3)
+        self.last_torque = np.zeros(3)
+
+    @property
+    def pushing(self) -> bool:
+        return bool(np.any(self.last_force) or np.any(self.last_torque))
+
+    def state(self) -> dict:
+        out = {"enabled": self.cfg.enabled, "pushing": self.pushing, "pushes": self.pushes,
+               "impulse_ns": self.impulse_ns, "last_force": self.last_force.copy(),
+               "last_torque": self.last_torque.copy(), "stage": self.stage.value,
+               "gain": self.cfg.gain * self.gain_k, "delay_s": self.delay,
+               "aim_offset_m": self.aim_offset.copy()}
+        if self.target_p is not None:
+            out["target"] = self.target_p.copy()
+        return out
+
+    # ---- the hook pose ---------------------------------------------------------------------
+    def hook_frames(self, world: World, bar: Bar, R_hand: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bar centre, grasp position P1, palm rotation R) for the bar's current pose."""
+        cid = world.client
+        ls = pb.getLinkState(bar.uid, bar.link, computeForwardKinematics=True,
+                             physicsClientId=cid)
+        c, orn = pb.multiplyTransforms(ls[0], ls[1], bar.local_pos, bar.local_orn)
+        c = np.array(c)
+        Rb = _rot(orn)
+        k = int(np.argmax(bar.size))
+        a = Rb[:, k]
+        body = np.array(pb.getBasePositionAndOrientation(bar.uid, physicsClientId=cid)[0])
+        to_body = body - c
+        n = to_body - (to_body @ a) * a
+        if np.linalg.norm(n) < 1e-6:
+            n = np.array([0.0, 0.0, -1.0]) - a[2] * a
+        n /= np.linalg.norm(n)
+        # thickness of the bar across n (the gap side)
+        half_n = 0.5 * float(np.abs(Rb.T @ n) @ np.asarray(bar.size))
+        if self._sign == 0:
+            self._sign = self._choose_sign(n, a, c, R_hand)
+        x = -n
+        y = self._sign * a
+        z = np.cross(x, y)
+        R = np.stack([x, y, z], axis=1)
+        finger_axis = c + n * (half_n + rm.FINGER_RADIUS + FINGER_CLEAR_M)
+        p1 = finger_axis - z * (rm.PALM_SIZE[2] / 2 + BAR_ALONG_M)
+        return c, p1 + self.aim_offset, R
+
+    @staticmethod
+    def _choose_sign(n: np.ndarray, a: np.ndarray, c: np.ndarray, R_hand: np.ndarray) -> int:
+        """Which way along the bar the index side points: the fingers pointing away from the
+        robot (so the palm and wrist stay within the arm's reach), then the smaller turn."""
+        radial = np.array([c[0], c[1], 0.0])
+        radial /= max(float(np.linalg.norm(radial)), 1e-9)
+        best, best_s = -np.inf, 1
+        for s in (1, -1):
+            x, y = -n, s * a
+            z = np.cross(x, y)
+            R = np.stack([x, y, z], axis=1)
+            turn = float(np.linalg.norm(_rotvec(R @ R_hand.T)))
+            score = float(z @ radial) - 0.1 * turn
+            if score > best:
+                best, best_s = score, s
+        return best_s
+
+    def _aims(self, p1: np.ndarray, R: np.ndarray) -> dict[Stage, np.ndarray]:
+        x, z = R[:, 0], R[:, 2]
+        beside = p1 - z * RETRACT_M
+        return {Stage.ABOVE: beside + np.array([0.0, 0.0, ABOVE_M]), Stage.BESIDE: beside,
+                Stage.IN: p1, Stage.PRESS: p1 + x * PRESS_M}
+
+    # ---- the tick --------------------------------------------------------------------------
+    def step(self, world: World) -> None:
+        cfg = self.cfg
+        self.last_force = np.zeros(3)
+        self.last_torque = np.zeros(3)
+        if not cfg.enabled or self.stage is Stage.DONE:
+            return
+        obj = next((o for o in world.objects.values() if o.bar is not None), None)
+        if obj is None:
+            return
+        cid, robot, palm = world.client, world.robot, world.palm
+        s = pb.getLinkState(robot, palm, computeLinkVelocity=1, computeForwardKinematics=True,
+                            physicsClientId=cid)
+        p, R = np.array(s[4]), _rot(s[5])
+        v, w = np.array(s[6]), np.array(s[7])
+        t = world.t
+        if world.state.touch.any():
+            if self.stage is not Stage.IDLE:
+                self.stage = Stage.DONE
+            return
+        if self.stage is Stage.IDLE:
+            if float(np.linalg.norm(v)) > cfg.start_speed:
+                self.stage = Stage.REACTING
+                self.t_start = t
+            return
+        if self.stage is Stage.REACTING:
+            if t - self.t_start < self.delay:
+                return
+            self.stage = Stage.ABOVE
+        if t - self.t_start > cfg.give_up_s:
+            self.stage = Stage.DONE
+            return
+        _, p1, R1 = self.hook_frames(world, obj.bar, R)
+        aims = self._aims(p1, R1)
+        p_pred = p + v * cfg.horizon_s
+        rv = _rotvec(R1 @ R.T)
+        rv_pred = rv - w * cfg.horizon_s
+        ang = float(np.linalg.norm(rv))
+        # advance through the stages as each aim is reached
+        while self.stage in (Stage.ABOVE, Stage.BESIDE, Stage.IN):
+            err = float(np.linalg.norm(aims[self.stage] - p))
+            # before sliding the fingers into the handle the hand must be placed precisely
+            precise = self.stage is not Stage.ABOVE
+            tol = cfg.tol_m if precise else cfg.stage_tol_m
+            tol_r = cfg.tol_rad if precise else cfg.stage_tol_rad
+            if err < tol and ang < tol_r and float(np.linalg.norm(v)) < 0.03:
+                self.stage = GUIDING[GUIDING.index(self.stage) + 1]
+            else:
+                break
+        aim = aims[self.stage]
+        self.target_p, self.target_R = aim, R1
+        e = aim - p_pred
+        good_pos = float(np.linalg.norm(e)) < cfg.tol_m * 0.4
+        good_rot = float(np.linalg.norm(rv_pred)) < cfg.tol_rad * 0.4
+        if self.stage is Stage.ABOVE:  # coarse placement: looser
+            good_pos = float(np.linalg.norm(e)) < cfg.stage_tol_m * 0.4
+            good_rot = float(np.linalg.norm(rv_pred)) < cfg.stage_tol_rad * 0.4
+        if good_pos and good_rot and self.stage is not Stage.PRESS:
+            return  # heading where it should: hands off
+        k = cfg.gain * self.gain_k
+        f = np.zeros(3) if good_pos else _clip(k * e, cfg.max_force_n)
+        m = np.zeros(3) if good_rot else _clip(cfg.rot_gain * self.gain_k * rv_pred,
+                                               cfg.max_torque_nm)
+        if self.stage is Stage.PRESS:  # a light, steady press on the bar: no more than 8 N
+            f = _clip(f, 8.0)
+        self._apply(world, f, m, s[0])
+
+    def _apply(self, world: World, f: np.ndarray, m: np.ndarray, com: tuple) -> None:
+        cid = world.client
+        if np.any(f):
+            pb.applyExternalForce(world.robot, world.palm, f.tolist(), com, pb.WORLD_FRAME,
+                                  physicsClientId=cid)
+        if np.any(m):
+            pb.applyExternalTorque(world.robot, world.palm, m.tolist(), pb.WORLD_FRAME,
+                                   physicsClientId=cid)
+        if not self.pushed_this_episode:
+            self.pushed_this_episode = True
+            self.pushes += 1
+        self.impulse_ns += float(np.linalg.norm(f)) * world.cfg.dt
+        self.last_force, self.last_torque = f, m
