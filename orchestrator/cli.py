@@ -21,6 +21,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from deploy import compose
+from orchestrator import commands
 from orchestrator.calibration import CameraCalibrationConfig, calibrate_camera, calibrate_wrench
 from services.common.config import add_common_args, bus_config_from_args, data_dir_from_args
 from services.common.errors import BusTimeout, RemoteError, ScaffoldError
@@ -374,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--recalibrate", action="store_true")
             p.set_defaults(func=cmd_demo, camera_only=True, wrench_only=False)
+    commands.add_parsers(sub, _common)  # run <tree>, detect-handles, grasp
     return parser
 
 
@@ -382,7 +384,9 @@ def _sigterm_to_interrupt(_signo: int, _frame: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     out = out or sys.stdout
     if args.func is not cmd_compose:  # an embedded stack must be stopped on SIGTERM too
         signal.signal(signal.SIGTERM, _sigterm_to_interrupt)

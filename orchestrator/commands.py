@@ -1,0 +1,397 @@
+"""The stage commands of the CLI: ``run <tree>``, ``detect-handles``, ``grasp``.
+
+Each builds a tree, ticks it against the stack (the embedded default applies), draws it
+live on stderr (stdout when not --json), and writes the run's report under runs/<timestamp>/.
+The JSON shapes of detect-handles and grasp are fixed contracts (issue 3, item 8).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import py_trees
+
+from orchestrator import report
+from orchestrator.stages import calibrate as cal_stage
+from orchestrator.stages.grasping import (
+    MODES,
+    GraspConfig,
+    build_autonomous,
+    build_guided,
+    build_self_explore,
+    even_yaws,
+)
+from orchestrator.stages.handles import (
+    DetectConfig,
+    build_detect,
+    build_train,
+    detect_initial,
+    summarise,
+)
+from orchestrator.stages.judge import JudgeConfig
+from orchestrator.trees import RunResult, Timeouts, board, new_namespace, read_board, run_tree
+from services.common.errors import ScaffoldError
+
+TREES = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "self-explore")
+NEEDS = {
+    "calibrate": ["sim", "perception", "force_control"],
+    "guided-grasp": ["sim", "perception", "force_control", "affordance"],
+    "train-handles": ["sim", "perception", "affordance"],
+    "autonomous-grasp": ["sim", "perception", "force_control", "affordance"],
+    "self-explore": ["sim", "perception", "force_control", "affordance"],
+}
+EPISODE_KEYS = ("yaw_deg", "success", "lifted", "lift_height_m", "gt_touching", "rise_m",
+                "touched",
+                "experience", "region_offset", "reason")
+
+
+class StageFailed(ScaffoldError):
+    """A stage tree ended in FAILURE; the message names the step and what to run."""
+
+
+def _cli() -> Any:
+    from orchestrator import cli  # late: cli imports this module to build its parser
+
+    return cli
+
+
+def float_list(text: str) -> tuple[float, ...]:
+    cli = _cli()
+    try:
+        return tuple(cli.finite_float(s) for s in text.split(",") if s.strip())
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"want comma-separated degrees: {exc}") from exc
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def object_arg(obj: str) -> str:
+    """A local URDF path is sent absolute (the sim resolves it from its own cwd)."""
+    p = Path(obj)
+    return str(p.resolve()) if p.suffix == ".urdf" and p.is_file() else obj
+
+
+def _display(args: argparse.Namespace, out: TextIO) -> TextIO:
+    return sys.stderr if getattr(args, "json", False) else out
+
+
+def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[str], Any],
+             initial: dict[str, Any], keys: list[str],
+             prepare: Callable[[Any], tuple[Callable[[str], Any], dict[str, Any]]] | None = None,
+             ) -> tuple[RunResult, dict[str, Any]]:
+    """Build, tick against the stack, read back the blackboard; FAILURE raises StageFailed.
+
+    ``prepare(bus)`` may ask the stack something first and return the tree and its inputs
+    (the one stack serves both, embedded or not).
+    """
+    ns = new_namespace(tree)
+    cli = _cli()
+    with cli.services(args, NEEDS.get(tree, ["sim", "perception", "force_control",
+                                             "affordance"])) as bus:
+        if prepare is not None:
+            build, initial = prepare(bus)
+        board(ns, initial)
+        root = build(ns)
+        result = run_tree(root, bus, out=_display(args, out))
+    values = read_board(ns, keys)
+    py_trees.blackboard.Blackboard.clear()
+    if result.status != py_trees.common.Status.SUCCESS:
+        raise StageFailed(result.reason or f"{tree} failed")
+    return result, values
+
+
+def _timeouts(args: argparse.Namespace) -> Timeouts:
+    return Timeouts(query_s=max(args.timeout, 1.0), motion_s=args.motion_timeout)
+
+
+def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
+    yaws = args.yaws or tuple(even_yaws(args.orientations, args.yaw_start))
+    fields: dict[str, Any] = dict(
+        object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
+        lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
+        eval_every=args.eval_every, tau=args.tau, timeouts=_timeouts(args),
+        judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
+    if args.eval_yaws:
+        fields["eval_yaws"] = args.eval_yaws
+    fields.update(over)
+    return GraspConfig(**fields)
+
+
+def _episodes(recs: list[dict]) -> list[dict]:
+    out = []
+    for r in recs:
+        e = {k: r.get(k) for k in EPISODE_KEYS}
+        e["n_touch_points"] = int(len(np.asarray(r.get("touch_points", [])).reshape(-1, 3)))
+        out.append(e)
+    return out
+
+
+def _outcome(recs: list[dict]) -> dict[str, Any]:
+    return {"n": len(recs), "successes": int(sum(bool(r["success"]) for r in recs)),
+            "lifted": int(sum(bool(r.get("lifted")) for r in recs)),
+            "episodes": _episodes(recs)}
+
+
+def _finish(args: argparse.Namespace, out: TextIO, tree: str, result: RunResult,
+            results: dict[str, Any], figures: Callable[[Path], list[Path]],
+            text: str) -> int:
+    run_dir = None
+    if not args.no_report:
+        run_dir = report.new_run_dir(args.runs_dir, tree)
+        figs = figures(run_dir)
+        command = "scaffold " + " ".join(shlex.quote(a) for a in (args.argv or []))
+        report.write_report(run_dir, tree, result.status.value, results, figs,
+                            Path(args.runs_dir), command)
+    doc = {"tree": tree, "status": result.status.value, "wall_s": round(result.wall_s, 2),
+           **results, "run_dir": None if run_dir is None else str(run_dir)}
+    if args.json:
+        out.write(_cli().dumps(doc) + "\n")
+    else:
+        out.write(text + (f"\nreport: {run_dir / 'report.md'}" if run_dir else "") + "\n")
+    return 0
+
+
+# --- run <tree> ---------------------------------------------------------------------------------
+
+
+def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
+    return RUNNERS[args.tree](args, out)
+
+
+def run_calibrate(args: argparse.Namespace, out: TextIO) -> int:
+    t = Timeouts(query_s=max(args.timeout, 1.0))
+    res, v = _execute(args, out, "calibrate", lambda ns: cal_stage.build_calibrate(
+        ns, t, camera=not args.wrench_only, wrench=not args.camera_only,
+        wrench_poses=args.wrench_poses), {}, ["calibration"])
+    cal = v.get("calibration", {})
+    return _finish(args, out, "calibrate", res, {"calibration": cal}, lambda _d: [],
+                   cal_stage.summary(cal))
+
+
+def run_guided(args: argparse.Namespace, out: TextIO) -> int:
+    cfg = _grasp_config(args)
+    res, v = _execute(args, out, "guided-grasp", lambda ns: build_guided(ns, cfg),
+                      cfg.initial(), ["episodes", "curve"])
+    recs = v.get("episodes", [])
+    results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
+
+    def figs(d: Path) -> list[Path]:
+        out_figs = [report.fig_first_contacts(recs, d / "first_contacts.png")]
+        if results["curve"]:
+            out_figs.append(report.fig_learning_curve({"scaffolded": results["curve"]},
+                                                      d / "learning_curve.png"))
+        return out_figs
+
+    text = (f"guided grasps of {cfg.object}: {results['successes']}/{results['n']} lifted "
+            f"(robot's judgement), {results['lifted']}/{results['n']} (ground truth)")
+    return _finish(args, out, "guided-grasp", res, results, figs, text)
+
+
+def _scoring_objects(args: argparse.Namespace, bus: Any) -> tuple[dict, ...]:
+    """Training = objects with guided experiences; novel = the other handled objects."""
+    cat = bus.request("sim", "scene/catalog", {}, timeout=args.timeout)
+    exps = bus.request("affordance", "experiences", {"kind": "guided"}, timeout=args.timeout)
+    trained = {e["object"] for e in exps.get("experiences", [])}
+    names = args.objects or [o["name"] for o in cat.get("objects", []) if o.get("handled")]
+    yaws = args.detect_yaws or (30.0,)
+    return tuple({"object": n, "set": "training" if n in trained else "novel", "yaw": y}
+                 for n in names for y in yaws)
+
+
+def run_train(args: argparse.Namespace, out: TextIO) -> int:
+    chosen: dict[str, DetectConfig] = {}
+
+    def prepare(bus: Any) -> tuple[Callable[[str], Any], dict[str, Any]]:
+        objects = () if args.no_score else _scoring_objects(args, bus)
+        cfg = DetectConfig(objects=objects, learner=args.learner or "scaffold",
+                           kinds=tuple(args.kinds), tau=args.tau, seed=args.seed,
+                           timeouts=_timeouts(args))
+        chosen["cfg"] = cfg
+        return (lambda ns: build_train(ns, cfg)), detect_initial(cfg)
+
+    res, v = _execute(args, out, "train-handles", lambda ns: None, {},
+                      ["trained", "detections"], prepare=prepare)
+    cfg = chosen["cfg"]
+    trained, dets = v.get("trained", {}), v.get("detections", [])
+    sets = summarise(dets) if dets else {}
+    per = [{k: d.get(k) for k in ("object", "set", "yaw_deg", "tau", "precision", "recall",
+                                  "f1", "compare")} for d in dets]
+    results = {"learner": cfg.learner, "trained": trained, "sets": sets, "detections": per}
+
+    def figs(d: Path) -> list[Path]:
+        out_figs = [report.fig_histograms(trained, d / "histograms.png")]
+        if dets:
+            out_figs.append(report.fig_classification(dets, d / "classification.png"))
+        return out_figs
+
+    lines = [f"trained {cfg.learner}: tau {float(trained.get('tau', float('nan'))):.3f} "
+             f"({trained.get('tau_rule', '')}), {trained.get('n_experiences')} experiences"]
+    for name, s in sets.items():
+        lines.append(f"{name}: F1 {s['f1']:.2f} (P {s['precision']:.2f}, R {s['recall']:.2f})"
+                     + (f"; at tau {s['compare']['tau']:g}: P {s['compare']['precision']:.2f}"
+                        f", R {s['compare']['recall']:.2f}" if "compare" in s else ""))
+    return _finish(args, out, "train-handles", res, results, figs, "\n".join(lines))
+
+
+def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
+    cfg = _grasp_config(args, store=False)
+    res, v = _execute(args, out, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
+                      cfg.initial(), ["evaluation"])
+    recs = v.get("evaluation", [])
+    results = {"object": cfg.object, "mode": cfg.mode, "learner": cfg.learner,
+               **_outcome(recs)}
+    text = (f"autonomous grasps of {cfg.object} ({cfg.mode}): {results['successes']}/"
+            f"{results['n']} (robot's judgement), {results['lifted']}/{results['n']} "
+            "(ground truth)")
+    return _finish(args, out, "autonomous-grasp", res, results,
+                   lambda d: [report.fig_first_contacts(recs, d / "autonomous_contacts.png")],
+                   text)
+
+
+def run_self_explore(args: argparse.Namespace, out: TextIO) -> int:
+    base = args.yaws or tuple(even_yaws(args.orientations, args.yaw_start))
+    trials = tuple(base[k % len(base)] for k in range(args.trials))
+    cfg = _grasp_config(args, yaws=trials, learner="self",
+                        eval_every=args.eval_every or max(args.trials // 6, 1))
+    res, v = _execute(args, out, "self-explore", lambda ns: build_self_explore(ns, cfg),
+                      cfg.initial(), ["episodes", "curve"])
+    recs = v.get("episodes", [])
+    results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
+    text = (f"self-exploration on {cfg.object}: {results['successes']}/{results['n']} "
+            f"reaches lifted it; curve {[(p['trials'], p['rate']) for p in results['curve']]}")
+    return _finish(args, out, "self-explore", res, results,
+                   lambda d: [report.fig_learning_curve({"self-explored": results["curve"]},
+                                                        d / "learning_curve.png")], text)
+
+
+RUNNERS: dict[str, Callable[[argparse.Namespace, TextIO], int]] = {
+    "calibrate": run_calibrate, "guided-grasp": run_guided, "train-handles": run_train,
+    "autonomous-grasp": run_autonomous, "self-explore": run_self_explore}
+
+
+# --- detect-handles, grasp (fixed JSON contracts) -----------------------------------------------
+
+
+def cmd_detect(args: argparse.Namespace, out: TextIO) -> int:
+    t = _timeouts(args)
+    learner = args.learner or "scaffold"
+    initial = {"object": object_arg(args.object), "yaw": float(args.yaw),
+               "xy": np.asarray(args.xy, dtype=np.float64), "episode": 0}
+    _res, v = _execute(args, out, "detect-handles", lambda ns: build_detect(
+        ns, t, learner=learner, tau=args.tau, seed=args.seed), initial,
+        ["detection", "gt_objects", "spawned"])
+    d, spawned = v["detection"], v["spawned"]
+    gt = [o for o in v["gt_objects"].get("objects", []) if o.get("id") == spawned["id"]]
+    if not gt:
+        raise StageFailed("sim/gt/objects does not list the spawned object")
+    doc = {"object_pose": {"position": [float(x) for x in gt[0]["position"]],
+                           "yaw_deg": float(gt[0].get("yaw_deg", args.yaw))},
+           "voxels": np.asarray(d["voxels"], dtype=np.float64).tolist(),
+           "handle": [int(x) for x in d["handle"]],
+           "gt_handle": [int(x) for x in d["gt_handle"]],
+           "tau": float(d["tau"]), "precision": float(d["precision"]),
+           "recall": float(d["recall"]), "f1": float(d["f1"])}
+    if args.json:
+        out.write(_cli().dumps(doc) + "\n")
+    else:
+        out.write(f"{spawned['name']} at yaw {doc['object_pose']['yaw_deg']:g}: "
+                  f"{sum(doc['handle'])} of {len(doc['handle'])} voxels handle "
+                  f"(truth {sum(doc['gt_handle'])}); tau {doc['tau']:.3f}: precision "
+                  f"{doc['precision']:.2f}, recall {doc['recall']:.2f}, F1 {doc['f1']:.2f}\n")
+    return 0
+
+
+def cmd_grasp(args: argparse.Namespace, out: TextIO) -> int:
+    cfg = GraspConfig(object=object_arg(args.object), xy=tuple(args.xy),
+                      eval_yaws=(float(args.yaw),), mode=args.mode, seed=args.seed,
+                      learner=args.learner or "scaffold", tau=args.tau, store=False,
+                      timeouts=_timeouts(args))
+    _res, v = _execute(args, out, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
+                       cfg.initial(), ["evaluation"])
+    rec = v["evaluation"][-1]
+    doc = {"success": bool(rec["success"]), "lifted": bool(rec.get("lifted")),
+           "lift_height_m": float(rec.get("lift_height_m") or 0.0), "mode": cfg.mode}
+    if args.json:
+        out.write(_cli().dumps(doc) + "\n")
+    else:
+        out.write(f"grasp ({cfg.mode}): {'success' if doc['success'] else 'failure'} "
+                  f"(robot's judgement); ground truth lifted {doc['lifted']}, "
+                  f"{doc['lift_height_m'] * 100:.1f} cm\n")
+    return 0
+
+
+# --- parsers -------------------------------------------------------------------------------------
+
+
+def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> None:
+    cli = _cli()
+
+    def shared(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--json", action="store_true")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--learner", help="learner name (default scaffold; self-explore: self)")
+        p.add_argument("--tau", type=cli.finite_float,
+                       help="handle threshold (default: the learner's automatic tau)")
+        p.add_argument("--motion-timeout", type=float, default=180.0,
+                       help="seconds per reach / replay before it is cancelled")
+
+    p = common(sub.add_parser("run", help="run a stage tree: " + ", ".join(TREES)), bus=True)
+    p.add_argument("tree", choices=TREES)
+    shared(p)
+    p.add_argument("--object", default="mug", help="bundled name or URDF path")
+    p.add_argument("--orientations", type=positive_int, default=6)
+    p.add_argument("--yaw-start", type=cli.finite_float, default=0.0, metavar="DEG",
+                   help="first of the evenly spread orientations")
+    p.add_argument("--yaws", type=float_list, metavar="D1,D2,...",
+                   help="explicit training orientations (overrides --orientations)")
+    p.add_argument("--eval-yaws", type=float_list, metavar="D1,D2,...",
+                   help="the fixed evaluation orientations (default 0,90,120,180,240)")
+    p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
+    p.add_argument("--mode", choices=MODES, default="retarget")
+    p.add_argument("--lift-m", type=cli.finite_float)
+    p.add_argument("--rise-m", type=cli.finite_float, default=0.03,
+                   help="perceived rise that counts as lifted off the table")
+    p.add_argument("--eval-every", type=int, default=0,
+                   help="train and evaluate after every K trials (the learning curve)")
+    p.add_argument("--trials", type=positive_int, default=60, help="self-explore trials")
+    p.add_argument("--kinds", type=lambda s: [k for k in s.split(",") if k],
+                   default=["guided"], help="experience kinds to train on")
+    p.add_argument("--objects", type=lambda s: [k for k in s.split(",") if k],
+                   help="train-handles: objects to score (default: every handled object)")
+    p.add_argument("--detect-yaws", type=float_list, help="train-handles: scoring yaws")
+    p.add_argument("--no-score", action="store_true", help="train-handles: train only")
+    p.add_argument("--allow-tare", action="store_true",
+                   help="follow pushes on a tare instead of calibrating the wrench model first")
+    p.add_argument("--wrench-poses", type=int)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--camera-only", action="store_true")
+    g.add_argument("--wrench-only", action="store_true")
+    p.add_argument("--runs-dir", default="runs", help="where runs/<timestamp>/ go")
+    p.add_argument("--no-report", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    for name, fn, helptext in (
+            ("detect-handles", cmd_detect, "spawn, perceive, classify the voxels (JSON contract)"),
+            ("grasp", cmd_grasp, "one autonomous grasp (JSON contract)")):
+        p = common(sub.add_parser(name, help=helptext), bus=True)
+        p.add_argument("--object", required=True, help="bundled name or URDF path")
+        p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
+        p.add_argument("--yaw", type=cli.finite_float, default=0.0, metavar="DEG")
+        shared(p)
+        if name == "grasp":
+            p.add_argument("--mode", choices=MODES, default="retarget")
+        p.set_defaults(func=fn)

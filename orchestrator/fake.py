@@ -1,0 +1,216 @@
+"""A fake stack at the bus seam: answers (service, path) like the real services would.
+
+Used by the orchestrator's unit tests (and to try a tree without a stack); no zenoh. The
+world is tiny: one object on the table that a reach lifts when ``lift_ok`` says so.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from services.common.errors import BusTimeout, RemoteError
+
+SERVICES = {"sim", "perception", "force_control", "affordance", "imitation"}
+
+
+def mug_voxels(center: np.ndarray, yaw_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """A cylinder of voxels plus a handle bar at +x rotated by yaw; returns (voxels, is_handle)."""
+    a = np.radians(yaw_deg)
+    g = np.mgrid[-0.04:0.041:0.01, -0.04:0.041:0.01, 0.0:0.101:0.01].reshape(3, -1).T
+    body = g[np.hypot(g[:, 0], g[:, 1]) <= 0.045]
+    hz = np.arange(0.02, 0.09, 0.01)
+    handle = np.stack([np.full_like(hz, 0.08), np.zeros_like(hz), hz], axis=1)
+    pts = np.vstack([body, handle])
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    pts = pts @ rot.T + center
+    flag = np.r_[np.zeros(len(body), np.uint8), np.ones(len(handle), np.uint8)]
+    return pts.astype(np.float32), flag
+
+
+class FakeStack:
+    """Handlers per (service, path); every request is logged; ``delay_s`` slows motions."""
+
+    def __init__(self, *, lift_ok: Callable[[dict], bool] | None = None, delay_s: float = 0.0,
+                 calibrated: bool = True, learners: tuple[str, ...] = ("scaffold",)) -> None:
+        self.calls: list[tuple[str, str, dict]] = []
+        self.lock = threading.Lock()
+        self.lift_ok = lift_ok or (lambda _p: True)
+        self.delay_s = delay_s
+        self.calibrated = calibrated
+        self.learners = set(learners)
+        self.cancelled = threading.Event()
+        self.experiences: list[dict] = []
+        self.yaw = 0.0
+        self.lifted = False
+        self.alive_set = set(SERVICES)
+        self.overrides: dict[tuple[str, str], Callable[[dict], Any]] = {}
+        self.center = np.array([0.6, 0.0, 0.05])
+
+    # -- bus API --------------------------------------------------------------------------------
+    def alive(self, timeout: float = 1.0) -> set[str]:
+        return set(self.alive_set)
+
+    def request(self, service: str, path: str, payload: Any = None, *,
+                timeout: float = 5.0) -> Any:
+        p = dict(payload or {})
+        with self.lock:
+            self.calls.append((service, path, p))
+        fn = self.overrides.get((service, path)) or getattr(
+            self, f"_{service}_{path.replace('/', '_')}", None)
+        if fn is None:
+            raise BusTimeout(f"no reply from {service}/{path}")
+        return fn(p)
+
+    def paths(self) -> list[str]:
+        return [f"{s}/{p}" for s, p, _ in self.calls]
+
+    # -- sim ------------
+    def _sim_scene_reset(self, p: dict) -> dict:
+        self.lifted = False
+        return {"seed": p.get("seed", 0)}
+
+    def _sim_scene_spawn(self, p: dict) -> dict:
+        if p["object"] not in ("mug", "pan"):
+            raise RemoteError("impossible", f"unknown object {p['object']!r}", "object")
+        self.yaw = float(p.get("yaw_deg", 0.0))
+        self.lifted = False
+        return {"id": 7, "name": p["object"], "path": f"/x/{p['object']}.urdf"}
+
+    def _sim_scene_catalog(self, _p: dict) -> dict:
+        return {"objects": [{"name": n, "path": f"/x/{n}.urdf", "handled": n != "box"}
+                            for n in ("box", "mug", "pan")]}
+
+    def _sim_caregiver_config(self, p: dict) -> dict:
+        return {"enabled": bool(p["enabled"])}
+
+    def _sim_gt_lifted(self, p: dict) -> dict:
+        return {"id": p.get("id", 7), "lifted": self.lifted,
+                "lift_height_m": 0.1 if self.lifted else 0.0, "touching": []}
+
+    def _sim_gt_objects(self, _p: dict) -> dict:
+        return {"objects": [{"id": 7, "name": "mug", "position": self.center - [0, 0, 0.05],
+                             "orientation": np.array([0, 0, 0, 1.0]), "yaw_deg": self.yaw}]}
+
+    def _sim_camera_capture(self, _p: dict) -> dict:
+        return {"tick": 1, "t": 0.0, "range": np.zeros((144, 176), np.float32),
+                "amplitude": np.zeros((144, 176), np.uint16), "fx": 150.0, "fy": 150.0,
+                "cx": 88.0, "cy": 72.0}
+
+    def _camera(self) -> np.ndarray:
+        """camera -> robot: camera 1 m above the object looking straight down."""
+        t = np.eye(4)
+        t[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        t[:3, 3] = [0.6, 0.0, 1.0]
+        return t
+
+    def _sim_gt_labels(self, _p: dict) -> dict:
+        vox, flag = mug_voxels(self.center - [0, 0, 0.05], self.yaw)
+        obj = np.full((144, 176), -1, np.int32)
+        handle = np.zeros((144, 176), np.uint8)
+        t = self._camera()
+        cam = (vox.astype(np.float64) - t[:3, 3]) @ t[:3, :3]
+        col = np.rint(150 * cam[:, 0] / cam[:, 2] + 88).astype(int)
+        row = np.rint(150 * cam[:, 1] / cam[:, 2] + 72).astype(int)
+        order = np.argsort(-vox[:, 2])[::-1]  # highest last: drawn on top
+        for i in order:
+            obj[row[i], col[i]] = 7
+            handle[row[i], col[i]] = flag[i]
+        return {"tick": 1, "object": obj, "handle": handle}
+
+    # -- perception ------------
+    def _perception_calibration(self, _p: dict) -> dict:
+        if not self.calibrated:
+            return {"calibrated": False}
+        return {"calibrated": True, "transform": self._camera(), "rms_m": 0.002}
+
+    def _perception_snapshot(self, _p: dict) -> dict:
+        up = 0.1 if self.lifted else 0.0
+        vox, _ = mug_voxels(self.center - [0, 0, 0.05 - up], self.yaw)
+        obj = {"id": 1, "center": self.center + [0, 0, up], "centroid": self.center,
+               "extent": np.array([0.1, 0.1, 0.1]), "min": vox.min(0).astype(np.float64),
+               "max": vox.max(0).astype(np.float64), "n_points": len(vox),
+               "n_voxels": len(vox), "visible": True, "missing": 0, "points": vox,
+               "voxels": vox}
+        return {"tick": 1, "t": 0.0, "frame": "robot", "objects": [obj]}
+
+    # -- force_control ------------
+    def _wait(self) -> None:
+        end = time.monotonic() + self.delay_s
+        while time.monotonic() < end:
+            if self.cancelled.is_set():
+                raise RemoteError("cancelled", "the activity was cancelled")
+            time.sleep(0.005)
+
+    def _force_control_reach_grasp_lift(self, p: dict) -> dict:
+        self._wait()
+        self.lifted = bool(self.lift_ok(p))
+        target = np.asarray(p["target"])
+        return {"touched": True, "grasped": self.lifted, "touch": ["index_2"],
+                "first_touch": {"tick": 10, "q": np.zeros(23), "links": ["index_2"],
+                                "points": np.array([target + [0.08, 0, 0]])},
+                "trajectory": np.zeros((50, 23)), "dt": 0.01}
+
+    def _force_control_replay(self, p: dict) -> dict:
+        self._wait()
+        assert p.get("close_on_touch") is True
+        self.lifted = bool(self.lift_ok(p))
+        return {"q": np.zeros(23), "clipped": False, "error_rad": 0.0}
+
+    def _force_control_retarget(self, p: dict) -> dict:
+        return {"trajectory": np.asarray(p["trajectory"]) + 0.0, "max_error_m": 0.002}
+
+    def _force_control_fk(self, _p: dict) -> dict:
+        return {"palm_position": np.zeros(3), "palm_orientation": np.array([0, 0, 0, 1.0]),
+                "marker": np.zeros(3), "fingers": np.zeros((1, 3)), "touch_links": ["index_2"]}
+
+    def _force_control_state(self, _p: dict) -> dict:
+        return {"admittance": {"compensation": "model" if self.calibrated else "tare"}}
+
+    def _force_control_cancel(self, _p: dict) -> dict:
+        self.cancelled.set()
+        return {"cancelled": True}
+
+    # -- affordance ------------
+    def _affordance_experience_add(self, p: dict) -> dict:
+        assert p["voxels"].dtype == np.float32 and p["trajectory"].shape[1] == 23
+        self.experiences.append(p)
+        return {"id": len(self.experiences), "contacted": len(p["touch_points"]),
+                "region_offset": np.array([0.08, 0.0, 0.0])}
+
+    def _affordance_experiences(self, p: dict) -> dict:
+        return {"experiences": [
+            {"id": i + 1, "kind": e["kind"], "object": e["object"], "success": e["success"],
+             "orientation_deg": e["orientation_deg"]} for i, e in enumerate(self.experiences)
+            if p.get("kind") in (None, e["kind"])]}
+
+    def _affordance_train(self, p: dict) -> dict:
+        self.learners.add(p.get("learner", "scaffold"))
+        return {"learner": p.get("learner", "scaffold"), "p_h": np.ones(20) / 20,
+                "p_b": np.ones(20) / 20, "tau": 0.1, "tau_rule": "fake", "n_experiences":
+                len(self.experiences), "n_handle_voxels": 3, "n_body_voxels": 30,
+                "train_precision": 1.0, "train_recall": 1.0, "train_f1": 1.0}
+
+    def _affordance_state(self, _p: dict) -> dict:
+        return {"learners": {name: {"tau": 0.1} for name in self.learners}}
+
+    def _affordance_classify(self, p: dict) -> dict:
+        if p.get("learner", "scaffold") not in self.learners:
+            raise RemoteError("not_ready", "no detector trained", "learner")
+        vox = np.asarray(p["voxels"], dtype=np.float64)
+        c = np.asarray(p["center"])
+        handle = (np.hypot(*(vox[:, :2] - c[:2]).T) > 0.06).astype(np.uint8)
+        regions = []
+        if handle.any():
+            cen = vox[handle == 1].mean(0)
+            regions = [{"n": int(handle.sum()), "centroid": cen, "offset": cen - c}]
+        return {"handle": handle, "score": np.zeros(len(vox)), "tau": p.get("tau", 0.1),
+                "regions": regions}
+
+    def _affordance_lookup(self, p: dict) -> dict:
+        return {"experience_id": 1, "key": np.array([0.08, 0.0, 0.0]), "distance_m": 0.01,
+                "trajectory": np.zeros((50, 23)), "object": "mug", "orientation_deg": 0.0}

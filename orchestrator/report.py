@@ -1,0 +1,300 @@
+"""The report: figures like the paper's Fig. 3 and 4, the learning curve, report.md/json.
+
+Every stage run writes its own ``runs/<timestamp>/`` with its figures and a report.json of
+what it measured. report.md puts the newest measurement of every stage found under the
+runs directory beside the paper's figure, so running the stages one after another builds
+the whole table.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.stages.judge import contacted, trials_to_reach
+
+TOUCH_RADIUS_M = 0.02  # for drawing the contacted voxels only (affordance computes its own)
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def new_run_dir(runs_dir: str | Path, tree: str) -> Path:
+    """runs/<timestamp>/ (a suffix if two runs start within one second)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(runs_dir)
+    for n in range(100):
+        path = base / (stamp if n == 0 else f"{stamp}-{n}")
+        try:
+            path.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            continue
+        (path / "tree.txt").write_text(tree + "\n")
+        return path
+    raise FileExistsError(f"cannot make a run directory under {base}")
+
+
+# --- figures ---------------------------------------------------------------------------------
+
+
+def _scatter3(ax: Any, pts: np.ndarray, **kw: Any) -> None:
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    if len(pts):
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], **kw)
+
+
+def _box(ax: Any, pts: np.ndarray) -> None:
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return
+    c, r = (pts.max(0) + pts.min(0)) / 2, max(float(np.ptp(pts, axis=0).max()) / 2, 0.02)
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_zticks([])
+
+
+def fig_first_contacts(episodes: Sequence[dict], path: Path) -> Path:
+    """Fig. 3 (left): the object's voxels and where the fingers first touched, per grasp."""
+    plt = _plt()
+    n = max(len(episodes), 1)
+    cols = min(n, 3)
+    rows = (n + cols - 1) // cols
+    fig = plt.figure(figsize=(4 * cols, 3.6 * rows))
+    for i, ep in enumerate(episodes):
+        ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+        vox = np.asarray(ep["voxels"], dtype=np.float64).reshape(-1, 3)
+        pts = np.asarray(ep["touch_points"], dtype=np.float64).reshape(-1, 3)
+        hit = contacted(vox, pts, TOUCH_RADIUS_M)
+        rest = np.setdiff1d(np.arange(len(vox)), hit)
+        _scatter3(ax, vox[rest], s=4, c="0.7", alpha=0.5)
+        _scatter3(ax, vox[hit], s=14, c="tab:red", label="contacted voxels")
+        _scatter3(ax, pts, s=30, c="k", marker="x", label="first-touch points")
+        _box(ax, vox)
+        verdict = "lifted" if ep.get("success") else "not lifted"
+        ax.set_title(f"yaw {ep['yaw_deg']:g}: {verdict}, {len(hit)} contacted", fontsize=9)
+    fig.suptitle("First contact points on the perceived object (guided grasps)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_histograms(trained: Mapping[str, Any], path: Path) -> Path:
+    """Fig. 3 (right): p_H against p_B, the distance histograms of handle and body voxels."""
+    plt = _plt()
+    p_h = np.asarray(trained["p_h"], dtype=np.float64)
+    p_b = np.asarray(trained["p_b"], dtype=np.float64)
+    x = np.arange(len(p_h))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(x - 0.2, p_h, width=0.4, color="tab:red", label="p_H (contacted voxels)")
+    ax.bar(x + 0.2, p_b, width=0.4, color="tab:blue", label="p_B (the others)")
+    ax.set_xlabel("distance bin (0 .. delta)")
+    ax.set_ylabel("normalised count")
+    ax.set_title(f"learner {trained.get('learner', '?')}: tau {float(trained['tau']):.3f} "
+                 f"({trained.get('tau_rule', '')})", fontsize=9)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_classification(detections: Sequence[dict], path: Path) -> Path:
+    """Fig. 4: every voxel classified handle (red) or not, with its F1 against the labels."""
+    plt = _plt()
+    n = max(len(detections), 1)
+    cols = min(n, 4)
+    rows = (n + cols - 1) // cols
+    fig = plt.figure(figsize=(3.6 * cols, 3.4 * rows))
+    for i, d in enumerate(detections):
+        ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+        vox = np.asarray(d["voxels"], dtype=np.float64).reshape(-1, 3)
+        h = np.asarray(d["handle"], dtype=bool)
+        g = np.asarray(d["gt_handle"], dtype=bool)
+        _scatter3(ax, vox[~h], s=4, c="0.7", alpha=0.5)
+        _scatter3(ax, vox[h & g], s=12, c="tab:red")
+        _scatter3(ax, vox[h & ~g], s=12, c="tab:orange")
+        _scatter3(ax, vox[~h & g], s=12, c="tab:purple")
+        _box(ax, vox)
+        ax.set_title(f"{d.get('set', '')} {d['object']} @ {d['yaw_deg']:g}: "
+                     f"F1 {d['f1']:.2f}", fontsize=8)
+    fig.suptitle("Handle voxels (red: right, orange: false alarm, purple: missed)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_learning_curve(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: Path,
+                       level: float = 0.8) -> Path:
+    """Autonomous success on the fixed evaluation set against the number of trials."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for name, pts in curves.items():
+        if not pts:
+            continue
+        x = [p["trials"] for p in pts]
+        y = [p["rate"] for p in pts]
+        ax.plot(x, y, marker="o", label=name)
+    ax.axhline(level, color="0.5", ls="--", lw=1, label=f"{level:.0%}")
+    ax.set_xlabel("trials (grasp attempts)")
+    ax.set_ylabel("autonomous grasp success")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --- the summary -------------------------------------------------------------------------------
+
+
+def stage_key(tree: str, results: Mapping[str, Any]) -> str:
+    mode = results.get("mode")
+    return f"{tree}:{mode}" if tree == "autonomous-grasp" and mode else tree
+
+
+def latest_results(runs_dir: Path) -> dict[str, dict]:
+    """The newest report.json of every stage under the runs directory."""
+    out: dict[str, dict] = {}
+    for p in sorted(Path(runs_dir).glob("*/report.json")):
+        try:
+            doc = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if doc.get("status") != "SUCCESS" or "tree" not in doc:
+            continue
+        out[stage_key(doc["tree"], doc.get("results", {}))] = {**doc, "dir": p.parent.name}
+    return out
+
+
+def _frac(ok: int | None, n: int | None) -> str:
+    return "-" if ok is None or not n else f"{ok}/{n}"
+
+
+def _num(x: Any, digits: int = 2) -> str:
+    return "-" if x is None else f"{float(x):.{digits}f}"
+
+
+def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
+    """(figure, paper / goal, measured, from run) rows."""
+    rows: list[tuple[str, str, str, str]] = []
+    g = latest.get("guided-grasp", {})
+    gr = g.get("results", {})
+    rows.append(("guided grasps lifted (robot's judgement)", "6/6",
+                 _frac(gr.get("successes"), gr.get("n")), g.get("dir", "-")))
+    rows.append(("guided grasps lifted (ground truth)", "6/6",
+                 _frac(gr.get("lifted"), gr.get("n")), g.get("dir", "-")))
+    t = latest.get("train-handles", {})
+    sets = t.get("results", {}).get("sets", {})
+    for name, goal in (("training", ">= 0.9"), ("novel", ">= 0.8")):
+        s = sets.get(name, {})
+        rows.append((f"handle-voxel F1, {name} objects, automatic tau {_num(s.get('tau'), 3)}",
+                     goal, _num(s.get("f1")), t.get("dir", "-")))
+        c = s.get("compare", {})
+        rows.append((f"precision / recall, {name} objects, tau = 0.13", "(paper's tau)",
+                     f"{_num(c.get('precision'))} / {_num(c.get('recall'))}",
+                     t.get("dir", "-")))
+    for mode, goal in (("lookup", "4/5 (paper); goal >= 4/5"), ("retarget", "goal 5/5")):
+        a = latest.get(f"autonomous-grasp:{mode}", {})
+        ar = a.get("results", {})
+        rows.append((f"autonomous grasps, {ar.get('object', 'mug')} in "
+                     f"{ar.get('n', 5)} orientations, {mode}", goal,
+                     _frac(ar.get("successes"), ar.get("n")) + (
+                         f" (ground truth {_frac(ar.get('lifted'), ar.get('n'))})"
+                         if ar else ""), a.get("dir", "-")))
+    s_run, e_run = latest.get("guided-grasp", {}), latest.get("self-explore", {})
+    s_cur = s_run.get("results", {}).get("curve") or []
+    e_cur = e_run.get("results", {}).get("curve") or []
+    n_s = trials_to_reach([(p["trials"], p["rate"]) for p in s_cur])
+    n_e = trials_to_reach([(p["trials"], p["rate"]) for p in e_cur])
+
+    def reached(n: int | None, cur: list) -> str:
+        if not cur:
+            return "-"
+        return str(n) if n is not None else f"not reached in {cur[-1]['trials']}"
+
+    rows.append(("trials to 80 % autonomous success, scaffolded", "(not measured)",
+                 reached(n_s, s_cur), s_run.get("dir", "-") if s_cur else "-"))
+    rows.append(("trials to 80 % autonomous success, self-explored", "(not measured)",
+                 reached(n_e, e_cur), e_run.get("dir", "-") if e_cur else "-"))
+    if n_s and n_e:
+        ratio = f"{n_e / n_s:.1f}x fewer with scaffolding"
+    elif n_s and e_cur:
+        ratio = f"> {e_cur[-1]['trials'] / n_s:.1f}x fewer with scaffolding"
+    else:
+        ratio = "-"
+    rows.append(("scaffolding against self-exploration", "goal >= 5x fewer trials", ratio, "-"))
+    return rows
+
+
+def write_report(run_dir: Path, tree: str, status: str, results: Mapping[str, Any],
+                 figures: Sequence[Path], runs_dir: Path, command: str = "") -> Path:
+    """report.json (this run) and report.md (this run's figures + the table so far)."""
+    doc = {"tree": tree, "status": status, "command": command, "results": jsonable(results),
+           "figures": [p.name for p in figures],
+           "written": _dt.datetime.now().isoformat(timespec="seconds")}
+    (run_dir / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
+    rows = summary_rows(latest_results(runs_dir))
+    lines = [f"# scaffold run: {tree} ({status})", "", f"`{command}`" if command else "", "",
+             "## Measured beside the paper (newest successful run of each stage under "
+             f"`{runs_dir}`)", "", "| figure | paper / goal | measured | run |",
+             "| --- | --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    lines += ["", "## This run", ""]
+    for key, value in results.items():
+        if isinstance(value, (str, int, float, bool)) or value is None:
+            lines.append(f"- {key}: {value}")
+    lines.append("")
+    eps = results.get("episodes") or []
+    if eps:
+        lines += ["| yaw (deg) | robot: lifted | ground truth: lifted | lift height (m) | "
+                  "perceived rise (m) | touched |", "| --- | --- | --- | --- | --- | --- |"]
+        lines += [f"| {e.get('yaw_deg')} | {e.get('success')} | {e.get('lifted')} | "
+                  f"{_num(e.get('lift_height_m'), 3)} | {_num(e.get('rise_m'), 3)} | "
+                  f"{e.get('touched')} |" for e in eps]
+        lines.append("")
+    dets = results.get("detections") or []
+    if dets:
+        lines += ["| object | set | yaw | tau | precision | recall | F1 | P / R at tau 0.13 |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for d in dets:
+            c = d.get("compare") or {}
+            lines.append(f"| {d['object']} | {d.get('set')} | {d['yaw_deg']:g} | "
+                         f"{_num(d['tau'], 3)} | {_num(d['precision'])} | {_num(d['recall'])} "
+                         f"| {_num(d['f1'])} | {_num(c.get('precision'))} / "
+                         f"{_num(c.get('recall'))} |")
+        lines.append("")
+    for p in figures:
+        lines += [f"![{p.stem}]({p.name})", ""]
+    (run_dir / "report.md").write_text("\n".join(lines))
+    return run_dir / "report.md"

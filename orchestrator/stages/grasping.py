@@ -1,0 +1,473 @@
+"""The grasping trees: guided grasps, autonomous grasps, self-exploration, and the curve.
+
+One attempt is the same shape in all three: set the scene, perceive, act, perceive again,
+judge by perception, read ground truth for evaluation, store the experience, record. What
+differs is the act: a reach toward the perceived centre with the caregiver pushing (guided),
+a reach toward a random point near the object without one (self), or the learned
+trajectory looked up from the largest handle region (autonomous).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import py_trees
+
+from orchestrator.behaviours import Compute, StepFailed, View, request
+from orchestrator.stages.calibrate import ensure_calibrated
+from orchestrator.stages.judge import (
+    JudgeConfig,
+    NothingSeen,
+    handle_yaw,
+    judge_lift,
+    pick_object,
+    touch_points,
+    wrap_angle,
+)
+from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
+from services.common.errors import ConfigError
+
+MODES = ("lookup", "retarget")
+Node = py_trees.behaviour.Behaviour
+
+
+def even_yaws(n: int, start_deg: float = 0.0) -> list[float]:
+    """n orientations spread evenly over the full turn."""
+    return [float((start_deg + 360.0 * k / n) % 360.0) for k in range(n)]
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """One grasping stage: what object, which orientations, how to act and to judge.
+
+    ``eval_yaws`` is the fixed evaluation set of the autonomous stage and the learning
+    curve; by default one of them (90) lies between the training orientations, where no
+    guided grasp was made.
+    """
+
+    object: str = "mug"
+    xy: tuple[float, float] = (0.0, 0.0)
+    yaws: tuple[float, ...] = tuple(even_yaws(6))
+    eval_yaws: tuple[float, ...] = (0.0, 90.0, 120.0, 180.0, 240.0)
+    seed: int = 0
+    lift_m: float | None = None
+    admittance: bool = True
+    learner: str = "scaffold"
+    mode: str = "retarget"
+    store: bool = True
+    caregiver: dict[str, Any] = field(default_factory=dict)
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+    timeouts: Timeouts = field(default_factory=Timeouts)
+    # self-exploration: reach targets drawn around the perceived centre
+    explore_radius_m: float = 0.12
+    explore_dz_m: tuple[float, float] = (-0.02, 0.04)
+    # the learning curve: train and evaluate after every k trials (0 = no curve)
+    eval_every: int = 0
+    tau: float | None = None
+    # admittance needs the wrench model; a quick run may follow pushes on a tare instead
+    require_wrench_model: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.yaws:
+            raise ConfigError("yaws", "need at least one orientation")
+        if not all(math.isfinite(y) for y in (*self.yaws, *self.eval_yaws)):
+            raise ConfigError("yaws", "orientations must be finite")
+        if self.mode not in MODES:
+            raise ConfigError("mode", f"must be one of {MODES}, not {self.mode!r}")
+        if not (0.0 < self.explore_radius_m <= 0.3):
+            raise ConfigError("explore_radius_m", "must be in (0, 0.3] m")
+        if self.eval_every < 0:
+            raise ConfigError("eval_every", "must be >= 0")
+        if self.lift_m is not None and not 0.0 < self.lift_m <= 0.5:
+            raise ConfigError("lift_m", "must be in (0, 0.5] m")
+        if not self.object:
+            raise ConfigError("object", "empty")
+
+    def initial(self) -> dict[str, Any]:
+        """The blackboard inputs of a grasping tree."""
+        return {"object": self.object, "xy": np.asarray(self.xy, dtype=np.float64),
+                "yaws": list(self.yaws), "eval_yaws": list(self.eval_yaws), "episode": -1,
+                "eval_k": -1, "episodes": [], "evaluation": [], "curve": [], "learner":
+                self.learner}
+
+
+# --- steps ------------------------------------------------------------------------------------
+
+
+def attend(ns: str, src: str = "before") -> Compute:
+    """Choose the perceived object; its centre is the reach target."""
+
+    def step(v: View) -> str:
+        try:
+            obj = pick_object(v[src])
+        except NothingSeen as exc:
+            raise StepFailed(str(exc)) from exc
+        v["target"] = obj
+        c = np.asarray(obj["center"], dtype=np.float64)
+        return f"object {obj['id']} at [{c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f}], " \
+               f"{int(obj['n_voxels'])} voxels"
+
+    return Compute("attend", step, namespace=ns, reads=[src], writes=["target"])
+
+
+def reach(ns: str, cfg: GraspConfig, *, explore: bool = False) -> Node:
+    """reach_grasp_lift toward the perceived centre (or a random point near it when exploring)."""
+
+    def payload(v: View) -> dict:
+        target = np.asarray(v["target"]["center"], dtype=np.float64).copy()
+        if explore:
+            rng = np.random.default_rng([cfg.seed, int(v["episode"])])
+            r = cfg.explore_radius_m * math.sqrt(rng.uniform())
+            a = rng.uniform(-math.pi, math.pi)
+            target += [r * math.cos(a), r * math.sin(a), rng.uniform(*cfg.explore_dz_m)]
+        v["aim"] = target
+        body: dict[str, Any] = {"target": target, "admittance": cfg.admittance}
+        if cfg.lift_m is not None:
+            body["lift_m"] = cfg.lift_m
+        return body
+
+    return request("reach-grasp-lift", "force_control", "reach_grasp_lift", payload,
+                   namespace=ns, reads=["target", "episode"], writes=["aim"],
+                   result_key="act", timeout_s=cfg.timeouts.motion_s,
+                   cancel=("force_control", "cancel"))
+
+
+def first_touch_fk(ns: str, cfg: GraspConfig) -> Node:
+    """FK of the joints at first touch: the fallback for replies without touch points."""
+
+    def payload(v: View) -> dict:
+        ft = v["act"].get("first_touch") or {}
+        q = ft.get("q")
+        return {"q": np.asarray(q, dtype=np.float64)} if q is not None and len(q) == 23 else {}
+
+    return request("first-touch fk", "force_control", "fk", payload, namespace=ns,
+                   reads=["act"], result_key="fk", timeout_s=cfg.timeouts.query_s)
+
+
+def judge(ns: str, cfg: GraspConfig) -> Compute:
+    def step(v: View) -> str:
+        act = v["act"]
+        verdict = judge_lift(v["target"], v["after"], cfg.judge)
+        pts = touch_points(act.get("first_touch") if act.get("touched", True) else None,
+                           v.get("fk"))
+        verdict["touch_points"] = pts
+        v["verdict"] = verdict
+        rise = verdict["rise_m"]
+        return (f"{'LIFTED' if verdict['success'] else 'not lifted'} (perceived rise "
+                f"{'-' if rise is None else f'{rise * 100:.1f} cm'}), {len(pts)} touch points")
+
+    return Compute("judge by perception", step, namespace=ns,
+                   reads=["act", "target", "after", "fk"], writes=["verdict"])
+
+
+def ground_truth(ns: str, cfg: GraspConfig) -> Node:
+    """sim/gt/lifted, for evaluation only; a sim without it leaves the record blank."""
+    node = request("ground truth (evaluation)", "sim", "gt/lifted",
+                   lambda v: {"id": int(v["spawned"]["id"])}, namespace=ns,
+                   reads=["spawned"], result_key="gt", timeout_s=cfg.timeouts.query_s)
+    return py_trees.decorators.FailureIsSuccess("gt optional", node)
+
+
+def store(ns: str, cfg: GraspConfig, kind: str) -> Node:
+    def payload(v: View) -> dict:
+        target, act, verdict = v["target"], v["act"], v["verdict"]
+        traj = np.asarray(act.get("trajectory", np.zeros((0, 23))), dtype=np.float64)
+        gt = v.get("gt") or {}
+        return {"kind": kind, "object": str(v["object"]), "orientation_deg": float(v["yaw"]),
+                "voxels": np.asarray(target["voxels"], dtype=np.float32),
+                "center": np.asarray(target["center"], dtype=np.float64),
+                "touch_points": np.asarray(verdict["touch_points"], dtype=np.float64),
+                "trajectory": traj.reshape(-1, 23), "success": bool(verdict["success"]),
+                "meta": {"lifted_gt": gt.get("lifted"), "lift_height_m": gt.get(
+                    "lift_height_m"), "dt": act.get("dt"), "seed": cfg.seed}}
+
+    return request("store experience", "affordance", "experience/add", payload, namespace=ns,
+                   reads=["target", "act", "verdict", "object", "yaw", "gt"],
+                   result_key="stored", timeout_s=cfg.timeouts.query_s)
+
+
+def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
+    """Append this attempt's outcome (what the report and the JSON need) to a list."""
+
+    def step(v: View) -> str:
+        verdict = v.get("verdict") or {}
+        gt = v.get("gt") or {}
+        target = v.get("target") or {}
+        rec = {"yaw_deg": float(v["yaw"]), "success": bool(verdict.get("success", False)),
+               "rise_m": verdict.get("rise_m"), "lifted": gt.get("lifted"),
+               "lift_height_m": gt.get("lift_height_m"), "gt_touching": gt.get("touching"),
+               "touched": bool((v.get("act") or {}).get("touched", False)),
+               "touch_points": np.asarray(verdict.get("touch_points", np.zeros((0, 3)))),
+               "voxels": np.asarray(target.get("voxels", np.zeros((0, 3)))),
+               "center": np.asarray(target.get("center", np.full(3, np.nan))),
+               "experience": (v.get("stored") or {}).get("id"),
+               "region_offset": (v.get("stored") or {}).get("region_offset"),
+               "reason": v.get("reason")}
+        for key in extra:
+            rec[key] = v.get(key)
+        v[into].append(rec)
+        v["verdict"], v["gt"], v["stored"], v["reason"] = None, None, None, None
+        n_ok = sum(r["success"] for r in v[into])
+        return f"{n_ok} of {len(v[into])} succeeded so far"
+
+    return Compute(f"record ({into})", step, namespace=ns,
+                   reads=[into, "yaw", *extra],
+                   writes=[into, "verdict", "gt", "stored", "reason", "target", "act"])
+
+
+def caregiver_off(ns: str, cfg: GraspConfig) -> Node:
+    return request("caregiver off", "sim", "caregiver/config", {"enabled": False},
+                   namespace=ns, timeout_s=cfg.timeouts.query_s)
+
+
+# --- prerequisites ----------------------------------------------------------------------------
+
+
+def learner_info(state: dict, learner: str) -> dict | None:
+    """The learner's entry in affordance/state (a map by name or a list of maps)."""
+    learners = state.get("learners") or {}
+    if isinstance(learners, dict):
+        info = learners.get(learner)
+        return info if isinstance(info, dict) else ({} if info is not None else None)
+    for item in learners:
+        if isinstance(item, dict) and (item.get("learner") == learner
+                                       or item.get("name") == learner):
+            return item
+    return None
+
+
+def ensure_learner(ns: str, cfg: GraspConfig, learner: str | None = None) -> Node:
+    """The learner is trained, or train it now from the stored experiences of its kind."""
+    name = learner or cfg.learner
+    kind = "guided" if name == "scaffold" else "self"
+
+    def quiet(v: View, state: dict) -> None:
+        if learner_info(state, name) is None:
+            raise StepFailed(f"no trained handle detector {name!r}")
+
+    trained = request("handle detector trained?", "affordance", "state", {}, namespace=ns,
+                      check=quiet, timeout_s=cfg.timeouts.query_s)
+    return py_trees.composites.Selector(f"learner {name}", memory=True, children=[
+        trained, py_trees.composites.Sequence(f"train {name} first", memory=True, children=[
+            require_experiences(ns, cfg, kind), train(ns, cfg, learner=name, kinds=[kind])])])
+
+
+def require_fresh(ns: str, cfg: GraspConfig, kind: str) -> Node:
+    """A learning curve counts trials from zero: the store must hold none of this kind yet.
+
+    affordance/train learns from every stored experience of a kind, so earlier runs in the
+    same data directory would leak into the early points of the curve.
+    """
+    def check(_v: View, reply: dict) -> None:
+        n = len(reply.get("experiences", []))
+        if n:
+            raise StepFailed(f"the learner state already holds {n} {kind} experience(s); a "
+                             "learning curve needs a fresh --data-dir")
+
+    return request(f"no {kind} experiences yet?", "affordance", "experiences", {"kind": kind},
+                   namespace=ns, check=check, timeout_s=cfg.timeouts.query_s)
+
+
+def require_experiences(ns: str, cfg: GraspConfig, kind: str) -> Node:
+    def check(_v: View, reply: dict) -> None:
+        good = [e for e in reply.get("experiences", []) if e.get("success")]
+        if not good:
+            cmd = "guided-grasp" if kind == "guided" else "self-explore"
+            raise StepFailed(f"no successful {kind} experiences to learn from: run "
+                             f"`scaffold run {cmd}` first")
+
+    return request(f"{kind} experiences?", "affordance", "experiences", {"kind": kind},
+                   namespace=ns, check=check, timeout_s=cfg.timeouts.query_s)
+
+
+# --- the autonomous act -----------------------------------------------------------------------
+
+
+def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> list[Node]:
+    """classify -> largest handle region -> lookup -> (retarget) -> replay, close on touch."""
+    t = cfg.timeouts
+
+    def classify(v: View) -> dict:
+        body = {"voxels": np.asarray(v["target"]["voxels"], dtype=np.float32),
+                "center": np.asarray(v["target"]["center"], dtype=np.float64),
+                "learner": v[learner_key]}
+        if cfg.tau is not None:
+            body["tau"] = cfg.tau
+        return body
+
+    def region(v: View) -> str:
+        regions = v["classified"].get("regions") or []
+        if not regions:
+            v["reason"] = "no handle region found"
+            raise StepFailed("no handle region found on the perceived object")
+        v["region"] = regions[0]
+        o = np.asarray(regions[0]["offset"], dtype=np.float64)
+        return f"largest handle region: {int(regions[0]['n'])} voxels at offset " \
+               f"[{o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}]"
+
+    def lookup(v: View) -> dict:
+        return {"offset": np.asarray(v["region"]["offset"], dtype=np.float64),
+                "learner": v[learner_key]}
+
+    def retarget(v: View) -> dict:
+        yaw = wrap_angle(handle_yaw(v["region"]["offset"]) - handle_yaw(v["looked_up"]["key"]))
+        return {"trajectory": np.asarray(v["looked_up"]["trajectory"], dtype=np.float64),
+                "yaw_rad": yaw, "pivot": np.asarray(v["target"]["center"], dtype=np.float64)}
+
+    def replay(v: View) -> dict:
+        src = v.get("retargeted") if cfg.mode == "retarget" else None
+        traj = (src or v["looked_up"])["trajectory"]
+        return {"trajectory": np.asarray(traj, dtype=np.float64), "close_on_touch": True}
+
+    nodes: list[Node] = [
+        request("classify voxels", "affordance", "classify", classify, namespace=ns,
+                reads=["target", learner_key], result_key="classified", timeout_s=t.query_s),
+        Compute("largest handle region", region, namespace=ns, reads=["classified"],
+                writes=["region", "reason"]),
+        request("lookup trajectory", "affordance", "lookup", lookup, namespace=ns,
+                reads=["region", learner_key], result_key="looked_up", timeout_s=t.query_s),
+    ]
+    if cfg.mode == "retarget":
+        nodes.append(request("retarget to the handle", "force_control", "retarget", retarget,
+                             namespace=ns, reads=["region", "looked_up", "target"],
+                             result_key="retargeted", timeout_s=t.query_s))
+    nodes.append(request("replay, close on touch", "force_control", "replay", replay,
+                         namespace=ns, reads=["looked_up", "retargeted"], result_key="act",
+                         timeout_s=t.motion_s, cancel=("force_control", "cancel")))
+    return nodes
+
+
+def autonomous_attempt(ns: str, cfg: GraspConfig, *, counter: str, into: str,
+                       learner_key: str = "learner") -> list[Node]:
+    """One autonomous grasp; a missing handle is a failed attempt, not a failed tree."""
+    t = cfg.timeouts
+    act = py_trees.composites.Sequence("autonomous grasp", memory=True, children=[
+        *autonomous_act(ns, cfg, learner_key),
+        perceive(ns, t, "after", "perceive after"),
+        first_touch_fk(ns, cfg), judge(ns, cfg)])
+
+    def gave_up(v: View) -> str:
+        v["verdict"] = {"success": False, "rise_m": None, "touch_points": np.zeros((0, 3))}
+        v["act"] = {}
+        return f"no grasp: {v.get('reason') or 'attempt failed'}"
+
+    attempt = py_trees.composites.Selector("grasp or give up", memory=True, children=[
+        act, Compute("gave up", gave_up, namespace=ns, reads=["reason"],
+                     writes=["verdict", "act"])])
+    return [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
+            perceive(ns, t, "before"), attend(ns), attempt, ground_truth(ns, cfg),
+            record(ns, into, extra=[learner_key])]
+
+
+def evaluation(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> Node:
+    """Autonomous grasps on the fixed evaluation orientations, into ``evaluation``."""
+
+    def start(v: View) -> None:
+        v["evaluation"] = []
+
+    body = autonomous_attempt(ns, cfg, counter="eval_k", into="evaluation",
+                              learner_key=learner_key)
+    return py_trees.composites.Sequence("evaluate", memory=True, children=[
+        Compute("clear evaluation", start, namespace=ns, writes=["evaluation"]),
+        loop("evaluation", ns, len(cfg.eval_yaws), body, counter="eval_k", items="eval_yaws",
+             label="evaluation grasp")])
+
+
+def train(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]) -> Node:
+    body: dict[str, Any] = {"learner": learner, "kinds": list(kinds)}
+    if cfg.tau is not None:
+        body["tau"] = cfg.tau
+    return request(f"train {learner}", "affordance", "train", body, namespace=ns,
+                   result_key="trained", timeout_s=cfg.timeouts.train_s)
+
+
+def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]) -> Node:
+    """Every eval_every trials: train on what was stored so far, evaluate, add a point."""
+
+    def due(v: View) -> str:
+        k = int(v["episode"]) + 1
+        last = k == len(v["yaws"])
+        if cfg.eval_every <= 0 or not (k % cfg.eval_every == 0 or last):
+            raise StepFailed("not due")
+        v["learner"] = learner
+        return f"curve point after {k} trials"
+
+    def add(v: View) -> str:
+        ev = v["evaluation"]
+        rate = sum(r["success"] for r in ev) / max(len(ev), 1)
+        trials = int(v["episode"]) + 1
+        v["curve"].append({"trials": trials, "rate": rate, "n": len(ev),
+                           "lifted": [r.get("lifted") for r in ev]})
+        return f"{trials} trials: autonomous success {rate:.0%}"
+
+    def untrained(v: View) -> str:
+        # no learner could be trained (no successful trial yet): the robot cannot grasp alone
+        trials = int(v["episode"]) + 1
+        v["curve"].append({"trials": trials, "rate": 0.0, "n": len(v["eval_yaws"]),
+                           "untrained": True})
+        return f"{trials} trials: nothing to learn from yet, 0 %"
+
+    measured = py_trees.composites.Sequence("train and evaluate", memory=True, children=[
+        train(ns, cfg, learner=learner, kinds=kinds), evaluation(ns, cfg),
+        Compute("add curve point", add, namespace=ns, reads=["evaluation", "episode"],
+                writes=["curve"])])
+    point = py_trees.composites.Sequence("curve point", memory=True, children=[
+        Compute("evaluation due?", due, namespace=ns, reads=["episode", "yaws"],
+                writes=["learner"]),
+        py_trees.composites.Selector("measure", memory=True, children=[
+            measured, Compute("untrained point", untrained, namespace=ns,
+                              reads=["episode", "eval_yaws"], writes=["curve"])])])
+    return py_trees.decorators.FailureIsSuccess("maybe evaluate", point)
+
+
+# --- the trees --------------------------------------------------------------------------------
+
+
+def build_guided(ns: str, cfg: GraspConfig) -> Node:
+    """Paper 2.3: N caregiver-guided reach-grasp-lifts toward the perceived centre."""
+    t = cfg.timeouts
+    body = [*spawn_scene(ns, t, caregiver=True, seed=cfg.seed, caregiver_cfg=cfg.caregiver),
+            perceive(ns, t, "before"), attend(ns), reach(ns, cfg),
+            perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
+            judge(ns, cfg), ground_truth(ns, cfg)]
+    if cfg.store:
+        body.append(store(ns, cfg, "guided"))
+    body.append(record(ns, "episodes"))
+    first: list[Node] = []
+    if cfg.eval_every > 0:
+        body.append(curve_point(ns, cfg, learner="scaffold", kinds=["guided"]))
+        first.append(require_fresh(ns, cfg, "guided"))
+    return py_trees.composites.Sequence("guided-grasp", memory=True, children=[
+        *first, ensure_calibrated(ns, t, wrench=cfg.admittance and cfg.require_wrench_model),
+        loop("guided grasps", ns, len(cfg.yaws), body, label="guided grasp"),
+        caregiver_off(ns, cfg)])
+
+
+def build_autonomous(ns: str, cfg: GraspConfig) -> Node:
+    """Paper 2.5: perceive, classify, look up, execute alone; judged by perception."""
+    t = cfg.timeouts
+    return py_trees.composites.Sequence("autonomous-grasp", memory=True, children=[
+        ensure_learner(ns, cfg), ensure_calibrated(ns, t), caregiver_off(ns, cfg),
+        evaluation(ns, cfg)])
+
+
+def build_self_explore(ns: str, cfg: GraspConfig) -> Node:
+    """The baseline: random reaches near the object, no caregiver, learner "self"."""
+    t = cfg.timeouts
+    body = [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 5000),
+            perceive(ns, t, "before"), attend(ns), reach(ns, cfg, explore=True),
+            perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
+            judge(ns, cfg), ground_truth(ns, cfg), store(ns, cfg, "self"),
+            record(ns, "episodes")]
+    first: list[Node] = []
+    if cfg.eval_every > 0:
+        body.append(curve_point(ns, cfg, learner="self", kinds=["self"]))
+        first.append(require_fresh(ns, cfg, "self"))
+    return py_trees.composites.Sequence("self-explore", memory=True, children=[
+        *first, ensure_calibrated(ns, t, wrench=cfg.admittance and cfg.require_wrench_model),
+        caregiver_off(ns, cfg),
+        loop("self-exploration", ns, len(cfg.yaws), body, label="trial")])

@@ -1,0 +1,135 @@
+"""CLI contracts of issue 3 (run <tree>, detect-handles, grasp) against a fake stack."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import pytest
+
+from orchestrator import cli
+from orchestrator.fake import FakeStack
+
+
+@pytest.fixture
+def fake(monkeypatch: pytest.MonkeyPatch) -> FakeStack:
+    stack = FakeStack()
+
+    @contextlib.contextmanager
+    def services(_args, _needs):
+        yield stack
+
+    monkeypatch.setattr(cli, "services", services)
+    return stack
+
+
+def run(argv: list[str]) -> tuple[int, str]:
+    out = io.StringIO()
+    rc = cli.main(argv, out=out)
+    return rc, out.getvalue()
+
+
+COMMON = ["--ns", "n1", "--endpoint", "tcp/127.0.0.1:7555", "--data-dir", "/tmp/x",
+          "--no-launch"]
+
+
+def test_contract_arguments_parse() -> None:
+    p = cli.build_parser()
+    a = p.parse_args(["run", "guided-grasp", "--object", "mug", "--orientations", "4",
+                      "--json", *COMMON])
+    assert (a.tree, a.object, a.orientations, a.json) == ("guided-grasp", "mug", 4, True)
+    assert (a.ns, a.data_dir, a.no_launch) == ("n1", "/tmp/x", True)
+    a = p.parse_args(["detect-handles", "--object", "./x.urdf", "--xy", "0.02,-0.01",
+                      "--yaw", "45", "--json", *COMMON])
+    assert (a.object, a.xy, a.yaw) == ("./x.urdf", (0.02, -0.01), 45.0)
+    a = p.parse_args(["grasp", "--object", "mug", "--mode", "lookup", "--json", *COMMON])
+    assert a.mode == "lookup"
+    assert p.parse_args(["grasp", "--object", "mug"]).mode == "retarget"
+    assert p.parse_args(["run", "guided-grasp"]).orientations == 6
+    assert p.parse_args(["run", "guided-grasp"]).object == "mug"
+    for tree in ("calibrate", "train-handles", "autonomous-grasp", "self-explore"):
+        assert p.parse_args(["run", tree]).tree == tree
+    for bad in (["run", "nope"], ["run", "guided-grasp", "--orientations", "0"],
+                ["grasp", "--object", "mug", "--mode", "teleport"], ["detect-handles"],
+                ["grasp"], ["detect-handles", "--object", "mug", "--yaw", "inf"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
+
+
+def test_guided_grasp_json_and_report(fake: FakeStack, tmp_path: Path,
+                                      capsys: pytest.CaptureFixture) -> None:
+    rc, out = run(["run", "guided-grasp", "--orientations", "2", "--json",
+                   "--runs-dir", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["status"] == "SUCCESS" and doc["n"] == 2 and doc["successes"] == 2
+    assert [e["yaw_deg"] for e in doc["episodes"]] == [0.0, 180.0]
+    assert {"success", "lifted", "lift_height_m", "n_touch_points"} <= set(doc["episodes"][0])
+    run_dir = Path(doc["run_dir"])
+    assert (run_dir / "first_contacts.png").stat().st_size > 1000
+    rep = json.loads((run_dir / "report.json").read_text())
+    assert rep["tree"] == "guided-grasp" and rep["results"]["successes"] == 2
+    md = (run_dir / "report.md").read_text()
+    assert "| guided grasps lifted (robot's judgement) | 6/6 | 2/2 |" in md
+    assert "guided grasp 2 of 2" in capsys.readouterr().err  # the live tree, on stderr
+
+
+def test_detect_handles_json_contract(fake: FakeStack, tmp_path: Path) -> None:
+    rc, out = run(["detect-handles", "--object", "mug", "--yaw", "30", "--json"])
+    assert rc == 0
+    doc = json.loads(out)
+    assert list(doc) == ["object_pose", "voxels", "handle", "gt_handle", "tau", "precision",
+                         "recall", "f1"]
+    assert list(doc["object_pose"]) == ["position", "yaw_deg"]
+    assert len(doc["object_pose"]["position"]) == 3 and doc["object_pose"]["yaw_deg"] == 30.0
+    n = len(doc["voxels"])
+    assert n > 0 and all(len(v) == 3 for v in doc["voxels"])
+    assert len(doc["handle"]) == n and len(doc["gt_handle"]) == n
+    assert set(doc["handle"]) <= {0, 1} and set(doc["gt_handle"]) <= {0, 1}
+    assert sum(doc["gt_handle"]) == 7 and doc["f1"] == 1.0
+    assert all(isinstance(doc[k], float) for k in ("tau", "precision", "recall", "f1"))
+
+
+def test_detect_handles_without_a_detector_says_what_to_run(
+        fake: FakeStack, capsys: pytest.CaptureFixture) -> None:
+    fake.learners.clear()
+    rc, _ = run(["detect-handles", "--object", "mug"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "scaffold run guided-grasp" in err and "Traceback" not in err
+
+
+def test_grasp_json_contract(fake: FakeStack) -> None:
+    rc, out = run(["grasp", "--object", "mug", "--yaw", "90", "--mode", "lookup", "--json"])
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc == {"success": True, "lifted": True, "lift_height_m": 0.1, "mode": "lookup"}
+    spawn = [c[2] for c in fake.calls if c[1] == "scene/spawn"][0]
+    assert spawn["yaw_deg"] == 90.0
+
+
+def test_grasp_reports_a_failed_lift_by_the_robots_own_judgement(fake: FakeStack) -> None:
+    fake.lift_ok = lambda _p: False
+    rc, out = run(["grasp", "--object", "mug", "--json"])
+    assert rc == 0 and json.loads(out) == {"success": False, "lifted": False,
+                                           "lift_height_m": 0.0, "mode": "retarget"}
+
+
+def test_train_handles_scores_training_and_novel_sets(fake: FakeStack, tmp_path: Path) -> None:
+    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"])[0] == 0
+    rc, out = run(["run", "train-handles", "--json", "--runs-dir", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(out)
+    assert set(doc["sets"]) == {"training", "novel"}  # mug trained; pan novel; box unhandled
+    assert doc["sets"]["novel"]["objects"] == ["pan"]
+    assert doc["sets"]["training"]["compare"]["tau"] == 0.13
+    run_dir = Path(doc["run_dir"])
+    assert (run_dir / "histograms.png").exists() and (run_dir / "classification.png").exists()
+
+
+def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
+                                                capsys: pytest.CaptureFixture) -> None:
+    rc, _ = run(["run", "train-handles", "--no-report"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "scaffold run guided-grasp" in err
