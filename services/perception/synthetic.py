@@ -50,7 +50,7 @@ class Camera:
     width: int = 176
     height: int = 144
     hfov_deg: float = 43.6
-    eye: tuple[float, float, float] = (1.30, -0.45, 0.75)  # as services/sim/config.py
+    eye: tuple[float, float, float] = (0.60, -0.95, 0.80)  # as services/sim/config.py
     target: tuple[float, float, float] = (0.55, 0.0, 0.05)
     pose: np.ndarray = field(init=False)  # camera -> world 4x4 (OpenCV axes)
 

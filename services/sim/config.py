@@ -10,10 +10,13 @@ Scene geometry (world frame = robot base frame: x forward, y left, z up, metres)
   at handle height (6 cm) around a mug there for all 8 yaws, with the arm links >= 5 mm
   above the table thanks to the 30 deg hand mount; a handle facing away (0.70 m) and a
   mug at 0.65 m still work. Closer than ~0.5 m the elbow limit (120 deg) bites.
-- Camera: the SR-4000-like range camera stands across the table, up and to the right of
-  the robot's view (eye (1.30, -0.45, 0.75), looking at (0.60, 0.0, 0.05)), like the
-  paper's camera at the top right of Fig. 2. The pose is private to sim: perception must
-  calibrate it with the hand's LED marker.
+- Camera: the SR-4000-like range camera stands to the robot's right, up and looking down
+  across the object spot (eye (0.60, -0.95, 0.80), looking at (0.60, 0.0, 0.05)). From
+  across the table (1.30, -0.45, 0.75: the paper's Fig. 2 view) the mug's body hid its
+  handle at exactly the yaws this arm can hook (150-180 deg: 18-45 handle pixels); from the
+  side the handle shows at every reachable yaw but 60 deg (115-141 pixels), so the first
+  contacts the detector learns from are visible. The pose is private to sim: perception
+  must calibrate it with the hand's LED marker.
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ class SimConfig:
     camera_height: int = 144
     camera_hfov_deg: float = 43.6
     camera_vfov_deg: float = 34.6  # SR-4000: 0.23 deg pixels, not quite square
-    camera_eye: tuple[float, ...] = (1.30, -0.45, 0.75)
+    camera_eye: tuple[float, ...] = (0.60, -0.95, 0.80)
     camera_target: tuple[float, ...] = (0.60, 0.0, 0.05)
     camera_near: float = 0.1
     camera_far: float = 5.0

@@ -91,9 +91,10 @@ def test_labelling_removes_boundary_pixels():
 
 
 def test_jump_splits_touching_but_separated_objects():
-    # a low box in front of a taller one: adjacent in the image, 5 cm apart in depth
-    shapes = [S.Box((0.62, -0.05, 0.0), (0.70, 0.05, 0.06)),
-              S.Box((0.50, -0.05, 0.0), (0.57, 0.05, 0.14))]
+    # a low box in front of a taller one (the camera looks along +y): adjacent in the
+    # image, 5 cm apart in depth
+    shapes = [S.Box((0.55, -0.13, 0.0), (0.65, -0.05, 0.06)),
+              S.Box((0.55, 0.0, 0.0), (0.65, 0.07, 0.14))]
     r, a = frame(shapes)
     valid = P.remove_black(r, a, CFG.min_amplitude)
     n_touching = P.label_components(r, valid, dataclasses.replace(CFG, jump_m=1.0))[1]
@@ -101,8 +102,8 @@ def test_jump_splits_touching_but_separated_objects():
     for seed in range(3):
         res = run(shapes, noise=0.01, seed=seed)
         assert len(res.objects) == 2
-        xs = sorted(o.center[0] for o in res.objects)
-        assert abs(xs[0] - 0.535) < 0.025 and abs(xs[1] - 0.66) < 0.025
+        ys = sorted(o.center[1] for o in res.objects)
+        assert abs(ys[0] + 0.09) < 0.025 and abs(ys[1] - 0.035) < 0.025
 
 
 def test_noise_does_not_fragment_one_object():
