@@ -183,10 +183,14 @@ def store(ns: str, cfg: GraspConfig, kind: str) -> Node:
                 "touch_points": np.asarray(verdict["touch_points"], dtype=np.float64),
                 "trajectory": traj.reshape(-1, 23), "success": bool(verdict["success"]),
                 "meta": {"lifted_gt": gt.get("lifted"), "lift_height_m": gt.get(
-                    "lift_height_m"), "dt": act.get("dt"), "seed": cfg.seed}}
+                    "lift_height_m"), "dt": act.get("dt"), "seed": cfg.seed},
+                # where the camera was: the affordance service marks the visible face of a
+                # part the fingers touched from behind as contacted too
+                **({"viewpoint": np.asarray(v["before"]["viewpoint"], dtype=np.float64)}
+                   if (v.get("before") or {}).get("viewpoint") is not None else {})}
 
     return request("store experience", "affordance", "experience/add", payload, namespace=ns,
-                   reads=["target", "act", "verdict", "object", "yaw", "gt"],
+                   reads=["target", "act", "verdict", "object", "yaw", "gt", "before"],
                    result_key="stored", timeout_s=cfg.timeouts.query_s)
 
 

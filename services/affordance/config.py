@@ -18,6 +18,9 @@ class AffordanceConfig:
     the pair count, hence the classification time (about 15 ms for 3,000 voxels).
     touch_radius_m = finger radius 8 mm + half a 1 cm voxel diagonal (8.7 mm) + 3 mm margin,
     for touch points on the finger link axes.
+    occlusion_m, ray_m: with the camera's viewpoint, the visible voxels up to occlusion_m in
+    front of a touch point and within ray_m of the camera's ray to it are contacted too (a
+    2 cm handle bar touched from inside its gap shows only its outer face, + 1 cm noise).
     """
 
     db_name: str = "affordance.sqlite"
@@ -27,6 +30,8 @@ class AffordanceConfig:
     smooth_m: float = 0.025
     voxel_m: float = 0.01
     touch_radius_m: float = 0.02
+    occlusion_m: float = 0.03
+    ray_m: float = 0.012
     min_region_voxels: int = 2
 
     def __post_init__(self) -> None:
@@ -44,5 +49,7 @@ class AffordanceConfig:
             raise ConfigError("voxel_m", "must be in 0.001..0.1 m")
         if not 0.0 < self.touch_radius_m <= 0.1:
             raise ConfigError("touch_radius_m", "must be in (0, 0.1] m")
+        if not (0.0 <= self.occlusion_m <= 0.1 and 0.0 < self.ray_m <= 0.05):
+            raise ConfigError("occlusion_m", "occlusion_m in [0, 0.1] m, ray_m in (0, 0.05] m")
         if self.min_region_voxels < 1:
             raise ConfigError("min_region_voxels", "must be >= 1")

@@ -381,14 +381,39 @@ def regions(
     return label, out
 
 
-def contacted_voxels(voxels: np.ndarray, touch_points: np.ndarray, radius_m: float) -> np.ndarray:
-    """Indices i64[M] of the voxels within radius of any touching-finger point."""
+def contacted_voxels(
+    voxels: np.ndarray,
+    touch_points: np.ndarray,
+    radius_m: float,
+    viewpoint: np.ndarray | None = None,
+    occlusion_m: float = 0.0,
+    ray_m: float = 0.01,
+) -> np.ndarray:
+    """Indices i64[M] of the voxels a first touch marks as contacted.
+
+    A voxel within ``radius_m`` of a touching-finger point is contacted (the paper's rule).
+    Beyond the paper, with the camera's ``viewpoint``: the one view sees only the near side
+    of what a finger touches (fingers hook a handle from inside its gap), so a voxel is also
+    contacted when it lies on the camera's ray to a touch point (within ``ray_m``) and at
+    most ``occlusion_m`` in front of it: the visible face of the part being touched.
+    """
     v = np.asarray(voxels, dtype=np.float64)
     pts = np.asarray(touch_points, dtype=np.float64).reshape(-1, 3)
     if len(v) == 0 or len(pts) == 0:
         return np.zeros(0, dtype=np.int64)
     d, _ = cKDTree(pts).query(v, k=1, distance_upper_bound=radius_m)
-    return np.flatnonzero(d <= radius_m).astype(np.int64)
+    hit = d <= radius_m
+    if viewpoint is not None and occlusion_m > 0.0:
+        c = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+        rays = pts - c
+        depth = np.linalg.norm(rays, axis=1)
+        u = rays / np.maximum(depth, 1e-9)[:, None]  # (K, 3) unit rays to the touch points
+        rel = v - c  # (N, 3)
+        along = rel @ u.T  # (N, K) depth of each voxel along each ray
+        lateral2 = np.einsum("ij,ij->i", rel, rel)[:, None] - along * along
+        front = (along <= depth + radius_m) & (along >= depth - occlusion_m)
+        hit |= (front & (lateral2 <= ray_m * ray_m)).any(axis=1)
+    return np.flatnonzero(hit).astype(np.int64)
 
 
 def touch_region(

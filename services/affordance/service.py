@@ -79,12 +79,15 @@ class AffordanceService(Service):
             raise BadRequest("empty trajectory", "trajectory")
         if not p["object"]:
             raise BadRequest("empty object name", "object")
-        contacted = det.contacted_voxels(voxels, p["touch_points"], self.config.touch_radius_m)
+        cfg = self.config
+        contacted = det.contacted_voxels(voxels, p["touch_points"], cfg.touch_radius_m,
+                                         p.get("viewpoint"), cfg.occlusion_m, cfg.ray_m)
         region = det.touch_region(voxels, contacted, p["center"], self.config.voxel_m)
         exp = Experience(
             kind=p["kind"], object=p["object"], voxels=voxels, center=p["center"],
             touch_points=p["touch_points"], trajectory=p["trajectory"], success=p["success"],
-            contacted=contacted, orientation_deg=p["orientation_deg"], meta=p["meta"] or {},
+            contacted=contacted, orientation_deg=p["orientation_deg"],
+            meta=dict(p["meta"] or {}, viewpoint=p.get("viewpoint")),
             region_offset=region.offset if region is not None else np.zeros(3),
             region_n=region.n if region is not None else 0,
         )

@@ -138,7 +138,11 @@ class PerceptionCore:
                 d["points"] = np.ascontiguousarray(ob.points, np.float32)
                 d["voxels"] = np.ascontiguousarray(ob.voxels, np.float32)
             out.append(d)
-        return {"tick": self.tick, "t": self.t, "frame": self.frame_name, "objects": out}
+        # where the camera is in the frame of the points: lets a consumer reason about what
+        # the single view cannot see (e.g. a finger touching the hidden side of a handle)
+        view = self.transform[:3, 3].copy() if self.transform is not None else np.zeros(3)
+        return {"tick": self.tick, "t": self.t, "frame": self.frame_name, "viewpoint": view,
+                "objects": out}
 
     def stats(self) -> dict:
         n = min(self.frames, self._hist.size)

@@ -119,3 +119,19 @@ def test_regions_26_connectivity_largest_first() -> None:
     assert np.array_equal(det._labels_graph(cells)[:3], [0, 0, 0])
     empty_label, none = det.regions(v, np.zeros(len(v), bool), np.zeros(3))
     assert none == [] and (empty_label == -1).all()
+
+
+def test_occlusion_aware_contacts_mark_the_visible_face_of_a_touched_bar() -> None:
+    """A finger touching the hidden side of a 2 cm bar: the visible face counts as contacted."""
+    # visible face of a bar at y = 0 (camera at y = -1 looking along +y); the bar is 2 cm
+    # thick, the finger touches its far face at y = 0.02; a body face lies 5 cm aside in x
+    face = np.array([[x, 0.0, z] for x in (0.0, 0.01, 0.02) for z in (0.0, 0.01, 0.02)])
+    body = face + [0.05, 0.0, 0.0]
+    voxels = np.vstack([face, body])
+    touch = np.array([[0.01, 0.025, 0.01]])
+    camera = np.array([0.01, -1.0, 0.01])
+    plain = det.contacted_voxels(voxels, touch, 0.02)
+    seen = det.contacted_voxels(voxels, touch, 0.02, camera, occlusion_m=0.03, ray_m=0.012)
+    assert len(plain) < len(seen)
+    assert set(seen.tolist()) <= set(range(len(face)))  # nothing of the body
+    assert 4 in seen.tolist()  # the face voxel right in front of the touch

@@ -19,6 +19,8 @@ EXPERIENCE_ADD = Schema("affordance.experience_add", [
           doc="touching finger points at the first touch (forward kinematics)"),
     Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
           doc="hand-arm joint trajectory"),
+    Field("viewpoint", "array", dtype="float64", shape=(3,), finite=True, required=False,
+          doc="the camera's position (perception's viewpoint): occlusion-aware contacts"),
     Field("success", "bool"),
     Field("meta", "map", required=False, default=None),
 ])

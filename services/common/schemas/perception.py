@@ -46,6 +46,8 @@ _FRAME_FIELDS = [
     Field("tick", "int"),
     Field("t", "float"),
     Field("frame", "str", choices=("robot", "camera")),
+    Field("viewpoint", "array", dtype="float64", shape=(3,), required=False,
+          doc="the camera's origin in that frame (from the calibration)"),
 ]
 OBJECTS = Schema("perception.objects", _FRAME_FIELDS + [Field("objects", "list", item=OBJECT)])
 SNAPSHOT_OUT = Schema(
