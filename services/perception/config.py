@@ -31,6 +31,10 @@ class PerceptionConfig:
     boundary_at_invalid: bool = True  # pixels next to a removed pixel are boundary too
     min_component_px: int = 20
     merge_gap_m: float = 0.02  # image components closer than this in 3-D are one object (0 = off)
+    # a component with at most attach_share of the points of one within attach_m is a part
+    # of it (0 = off): a handle seen apart from its body
+    attach_m: float = 0.06
+    attach_share: float = 0.4
     # per-object smoothing on range
     median_ksize: int = 5
     gaussian_ksize: int = 5
@@ -81,6 +85,8 @@ class PerceptionConfig:
         need(self.label_prefilter in (0, 1, 3, 5), "label_prefilter", "must be 0, 1, 3 or 5")
         need(self.min_component_px >= 1, "min_component_px", "must be >= 1")
         need(0 <= self.merge_gap_m <= 0.2, "merge_gap_m", "must be in 0..0.2 m")
+        need(0 <= self.attach_m <= 0.3, "attach_m", "must be in 0..0.3 m")
+        need(0 < self.attach_share < 1, "attach_share", "must be in (0, 1)")
         for name in ("median_ksize", "gaussian_ksize"):
             k = getattr(self, name)
             need(k >= 1 and k % 2 == 1 and k <= 15, name, "must be odd, 1..15")

@@ -231,6 +231,45 @@ def workspace_box(points: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
     )
 
 
+def attach_parts(points: np.ndarray, obj: np.ndarray, attach_m: float,
+                 max_share: float) -> np.ndarray:
+    """Give a small part to the much larger object next to it.
+
+    A handle's visible piece can be further than the merge gap from the visible body (its
+    attachments hidden behind the body); a component with at most max_share of the points
+    of a component within attach_m is taken as a part of it, smallest parts first.
+    """
+    ids, inv = np.unique(obj, return_inverse=True)
+    k = ids.size
+    if k < 2:
+        return inv
+    order = np.argsort(inv, kind="stable")
+    counts = np.bincount(inv, minlength=k)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ps = points[order]
+    trees: dict[int, cKDTree] = {}
+    out = np.arange(k)
+    for c in np.argsort(counts).tolist():  # per component, smallest first (a handful)
+        hosts = np.flatnonzero(counts >= counts[c] / max_share)
+        best, host = attach_m, -1
+        for h in hosts.tolist():
+            if h not in trees:
+                trees[h] = cKDTree(ps[starts[h]:starts[h] + counts[h]])
+            d, _ = trees[h].query(ps[starts[c]:starts[c] + counts[c]], k=1,
+                                  distance_upper_bound=attach_m)
+            if np.isfinite(d).any() and d.min() < best:
+                best, host = float(d.min()), h
+        if host >= 0:
+            out[c] = host
+    # follow chains (a part given to a part that was itself given away)
+    for _ in range(k):
+        nxt = out[out]
+        if np.array_equal(nxt, out):
+            break
+        out = nxt
+    return out[inv]
+
+
 def merge_close(points: np.ndarray, obj: np.ndarray, gap_m: float) -> np.ndarray:
     """Merge image components that are closer than gap_m in 3-D; returns new object indices.
 
@@ -392,6 +431,8 @@ def process_frame(
     tm["box"] = (t7 - t6) * 1e3
     if cfg.merge_gap_m > 0:
         obj = merge_close(pts, obj, cfg.merge_gap_m)
+    if cfg.attach_m > 0 and obj.size:
+        obj = attach_parts(pts, obj, cfg.attach_m, cfg.attach_share)
     t8 = clock()
     tm["merge"] = (t8 - t7) * 1e3
     objects = object_features(pts, obj, flat, cfg.voxel_m, cfg.min_object_points)

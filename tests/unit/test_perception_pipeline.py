@@ -281,3 +281,18 @@ def test_parts_touching_in_space_merge_separated_ones_do_not():
     assert len(run(shapes, noise=0.01).objects) == 1
     no_merge = dataclasses.replace(CFG, merge_gap_m=0.0)
     assert len(run(shapes, noise=0.01, cfg=no_merge).objects) >= 1
+
+
+def test_small_part_joins_the_larger_object_next_to_it():
+    """A handle seen apart from its body (4 cm gap, above the table) is part of the body."""
+    body = S.Cylinder(0.6, 0.0, 0.05, 0.0, 0.13)
+    handle = S.Box((0.57, -0.11, 0.03), (0.63, -0.09, 0.10))  # 4 cm in front of the body
+    far = S.Box((0.85, 0.15, 0.10), (0.91, 0.21, 0.16))  # small but far from everything
+    r, a = frame([body, handle, far])
+    apart = P.process_frame(r, a, CAM.intrinsics, dataclasses.replace(CFG, attach_m=0.0),
+                            CAM.pose)
+    joined = P.process_frame(r, a, CAM.intrinsics, CFG, CAM.pose)
+    assert len(apart.objects) == 3
+    assert len(joined.objects) == 2
+    big = max(joined.objects, key=lambda o: o.n_points)
+    assert big.min[1] < -0.085  # the handle's points are in the body's object
