@@ -231,6 +231,16 @@ def workspace_box(points: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
     )
 
 
+def _by_component(points: np.ndarray, obj: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                  np.ndarray, np.ndarray]:
+    """(component index per point, counts, start of each in the sorted points, sorted points)."""
+    _, inv = np.unique(obj, return_inverse=True)
+    order = np.argsort(inv, kind="stable")
+    counts = np.bincount(inv)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return inv, counts, starts, points[order]
+
+
 def attach_parts(points: np.ndarray, obj: np.ndarray, attach_m: float,
                  max_share: float) -> np.ndarray:
     """Give a small part to the much larger object next to it.
@@ -239,14 +249,10 @@ def attach_parts(points: np.ndarray, obj: np.ndarray, attach_m: float,
     attachments hidden behind the body); a component with at most max_share of the points
     of a component within attach_m is taken as a part of it, smallest parts first.
     """
-    ids, inv = np.unique(obj, return_inverse=True)
-    k = ids.size
+    inv, counts, starts, ps = _by_component(points, obj)
+    k = counts.size
     if k < 2:
         return inv
-    order = np.argsort(inv, kind="stable")
-    counts = np.bincount(inv, minlength=k)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ps = points[order]
     trees: dict[int, cKDTree] = {}
     out = np.arange(k)
     for c in np.argsort(counts).tolist():  # per component, smallest first (a handful)
@@ -280,14 +286,10 @@ def merge_close(points: np.ndarray, obj: np.ndarray, gap_m: float) -> np.ndarray
     """
     if points.shape[0] == 0:
         return obj
-    ids, inv = np.unique(obj, return_inverse=True)
-    k = ids.size
+    inv, counts, starts, ps = _by_component(points, obj)
+    k = counts.size
     if k < 2:
         return inv
-    order = np.argsort(inv, kind="stable")
-    counts = np.bincount(inv, minlength=k)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ps = points[order]
     lo = np.minimum.reduceat(ps, starts, axis=0)
     hi = np.maximum.reduceat(ps, starts, axis=0)
     near = np.all((lo[:, None, :] - gap_m <= hi[None, :, :])
