@@ -402,7 +402,17 @@ class DlsIk:
         W = self._W if R_des is not None else _POS_ONLY
         Jw = J * W[:, None]
         A = Jw @ Jw.T + self._lam2
-        dq = Jw.T @ _solve(A, e * W)
+        ew = e * W
+        dq = Jw.T @ _solve(A, ew)
+        # a joint held at its limit that the step pushes further contributes nothing but
+        # would absorb part of the motion: drop it and solve with the others (else the arm
+        # stalls against the limit, e.g. the elbow, while a caregiver pushes it)
+        blocked = ((q_arm >= self._hi - 1e-6) & (dq > 0.0)) | ((q_arm <= self._lo + 1e-6)
+                                                                & (dq < 0.0))
+        if blocked.any():
+            Jw = Jw * ~blocked
+            A = Jw @ Jw.T + self._lam2
+            dq = Jw.T @ _solve(A, ew)
         if self.nullspace_gain > 0.0 and self.q_rest is not None:
             N = self._eye - Jw.T @ np.linalg.solve(A, Jw)
             dq += N @ (self.nullspace_gain * (self.q_rest - q_arm))

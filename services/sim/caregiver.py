@@ -6,13 +6,17 @@ physics engine (bounded), which the robot's wrist F/T sensor measures and its ad
 loop obeys. It never sets joints or poses.
 
 What it aims for: the hook that SIM_NOTES found to lift a handle by friction - palm beside
-the handle facing out of its gap, the finger stack along the bar, fingers through the gap
-so that closing them curls them around the bar. From the bar's frame (axis a along the bar,
-n from the bar toward the body, the gap side) the hook pose is palm x = -n, y = +-a, fingers
-z = x * y, the finger axis a little inside the gap and the bar a few cm along the
-fingers. It guides in stages, like a parent placing a child's hand: above the pre-grasp
-(clear of the object, while the hand turns), beside the handle (fingertips just outside
-it), fingers in, then a light press of the finger pads on the bar so that they touch.
+the handle, the finger stack along the bar, each finger across it, so that closing them
+curls them around it. From the bar's frame (axis a along the bar, n from the bar toward the
+body) the hook pose is palm x = side * n, y = +-a (index side, where the thumb is, up), fingers
+z = x * y, the bar on the middle phalanges. side -1: palm facing away from the body, fingers
+through the gap (the reachable choice for handles facing the robot's front and sides); +1:
+palm facing the body, fingers along the bar's outer face. It guides in stages, like a parent
+placing a child's hand: above the pre-grasp (first straight up until the whole hand is clear
+of the object's top, and only then turned and carried over, so that no fingertip brushes the
+object while the hand turns), down beside the handle with the fingers held out from the body
+(a turn left over then swings them past the body's rim, not onto it), aligned with the gap,
+fingers in, then a light press of the finger pads on the bar so that they touch.
 
 Minimal correction: each tick it predicts where the hand is heading (pose + velocity x
 horizon); no force while that prediction is within tolerance of its current aim or of a
@@ -35,13 +39,19 @@ from services.common import robot_model as rm
 from services.common.errors import ConfigError
 
 if TYPE_CHECKING:
-    from services.sim.world import World
+    from services.sim.world import SpawnedObject, World
 
 FINGER_CLEAR_M = 0.006  # finger surface to the bar's inner face, hooking pose
-BAR_ALONG_M = 0.045  # bar centre this far along the fingers from the palm's end
-RETRACT_M = 0.10  # pre-grasp: fingers drawn back along their axis, clear of the handle
+BAR_ALONG_M = 0.06  # bar centre this far along the fingers from the palm's end (on the
+# middle phalanges: nearer the palm, the held mug body leans on the wrist)
+RETRACT_M = 0.08  # pre-grasp: fingers drawn back along their axis, clear of the handle
+# (not more: for handles facing sideways the palm would come too close to the robot)
 ABOVE_M = 0.18  # first aim: above the pre-grasp, clear of the object while turning
 PRESS_M = 0.02  # last aim: finger pads pressed this far into the bar
+GAP_BONUS = 0.8  # the through-the-gap hook is the easier reach up to ~25 deg past sideways
+OUT_M = 0.015  # while descending beside the handle, fingers this far out from the body
+ACROSS_GAP_NOISE = 0.3  # share of the aim offset left across the gap
+CLEAR_M = 0.05  # the hand's lowest point this far above the object's top before it turns
 
 
 @dataclass(frozen=True)
@@ -62,14 +72,17 @@ class CaregiverConfig:
     tol_m: float = 0.006  # placed beside / in the handle: move on (no push within 40 %)
     tol_rad: float = 0.035
     stage_tol_m: float = 0.02  # close enough to an intermediate aim to move on
-    stage_tol_rad: float = 0.2
+    stage_tol_rad: float = 0.1  # turned this close before descending (little turning below)
+    clear_m: float = CLEAR_M
     start_speed: float = 0.03  # palm speed (m/s) that marks the start of a reach
     give_up_s: float = 20.0
+    hook: str = "auto"  # gap | outside | auto (see _choose)
 
     def __post_init__(self) -> None:
         for name in ("gain", "rot_gain", "delay_s", "aim_noise_m", "max_force_n",
                      "max_torque_nm", "gain_jitter", "delay_jitter", "horizon_s", "tol_m",
-                     "tol_rad", "stage_tol_m", "stage_tol_rad", "start_speed", "give_up_s"):
+                     "tol_rad", "stage_tol_m", "stage_tol_rad", "clear_m", "start_speed",
+                     "give_up_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v < 0:
@@ -80,6 +93,8 @@ class CaregiverConfig:
             raise ConfigError("max_torque_nm", "at most 3 N·m")
         if not 0.0 <= self.gain_jitter < 1.0 or not 0.0 <= self.delay_jitter < 1.0:
             raise ConfigError("gain_jitter", "jitter factors must be in [0, 1)")
+        if self.hook not in ("auto", "gap", "outside"):
+            raise ConfigError("hook", f"must be auto, gap or outside, got {self.hook!r}")
         if not 0 <= int(self.seed) < 2**32:
             raise ConfigError("seed", "must be in [0, 2**32)")
 
@@ -91,13 +106,14 @@ class Stage(enum.Enum):
     IDLE = "idle"  # no reach under way (or nothing to guide toward)
     REACTING = "reacting"  # a reach started; the reaction delay runs
     ABOVE = "above"
-    BESIDE = "beside"
+    BESIDE = "beside"  # down beside the handle, fingers held a little out from the body
+    ALIGN = "align"  # at the handle's height: fingers in line with the gap
     IN = "in"
     PRESS = "press"
     DONE = "done"  # the hand touched something (or it gave up): hands off
 
 
-GUIDING = (Stage.ABOVE, Stage.BESIDE, Stage.IN, Stage.PRESS)
+GUIDING = (Stage.ABOVE, Stage.BESIDE, Stage.ALIGN, Stage.IN, Stage.PRESS)
 
 
 @dataclass(frozen=True)
@@ -160,6 +176,7 @@ class Caregiver:
         self.last_torque = np.zeros(3)
         self.episodes = 0
         self._episode_seed = 0
+        self._hand_links: list[int] | None = None
         self.new_episode()
 
     # ---- configuration and episodes ------------------------------------------------------
@@ -175,12 +192,15 @@ class Caregiver:
         self.gain_k = 1.0 + cfg.gain_jitter * rng.uniform(-1.0, 1.0)
         self.delay = cfg.delay_s * (1.0 + cfg.delay_jitter * rng.uniform(-1.0, 1.0))
         self.aim_offset = rng.normal(0.0, cfg.aim_noise_m, 3)
+        self.aim_offset = _clip(self.aim_offset, 2.0 * cfg.aim_noise_m)  # no wild misses
         self.stage = Stage.IDLE
         self.t_start = 0.0
         self.pushed_this_episode = False
         self.target_p: np.ndarray | None = None
         self.target_R: np.ndarray | None = None
         self._sign = 0
+        self._side = -1
+        self._cleared = False
         self.last_force = np.zeros(3)
         self.last_torque = np.zeros(3)
 
@@ -219,37 +239,54 @@ class Caregiver:
         # thickness of the bar across n (the gap side)
         half_n = 0.5 * float(np.abs(Rb.T @ n) @ np.asarray(bar.size))
         if self._sign == 0:
-            self._sign = self._choose_sign(n, a, c, R_hand)
-        x = -n
+            self._side, self._sign = self._choose(n, a, c, R_hand, self.cfg.hook)
+        side = self._side
+        x = side * n
         y = self._sign * a
         z = np.cross(x, y)
         R = np.stack([x, y, z], axis=1)
-        finger_axis = c + n * (half_n + rm.FINGER_RADIUS + FINGER_CLEAR_M)
+        # through the gap (side -1) the fingers lie on the bar's body side; outside (+1) on
+        # its outer face; either way closing curls them around the bar
+        finger_axis = c - side * n * (half_n + rm.FINGER_RADIUS + FINGER_CLEAR_M)
         p1 = finger_axis - z * (rm.PALM_SIZE[2] / 2 + BAR_ALONG_M)
-        return c, p1 + self.aim_offset, R
+        # it watches the fingers against the gap (7 mm to spare each side): its imprecision
+        # is mostly along the bar and the fingers, little across the gap
+        off = self.aim_offset - (1.0 - ACROSS_GAP_NOISE) * (self.aim_offset @ n) * n
+        return c, p1 + off, R
 
     @staticmethod
-    def _choose_sign(n: np.ndarray, a: np.ndarray, c: np.ndarray, R_hand: np.ndarray) -> int:
-        """Which way along the bar the index side points: the fingers pointing away from the
-        robot (so the palm and wrist stay within the arm's reach), then the smaller turn."""
+    def _choose(n: np.ndarray, a: np.ndarray, c: np.ndarray, R_hand: np.ndarray,
+                hook: str) -> tuple[int, int]:
+        """Which hook: the palm facing away from the body with the fingers through the gap
+        (side -1) or facing the body with the fingers along the bar's outer face (+1); and
+        which way along the bar the index side points. Index side up first (the thumb is on
+        that side: below a vertical bar it would hang 13 cm under the palm, into the table),
+        then the fingers pointing away from the robot (palm and wrist within the arm's
+        reach), then the smaller turn."""
         radial = np.array([c[0], c[1], 0.0])
         radial /= max(float(np.linalg.norm(radial)), 1e-9)
-        best, best_s = -np.inf, 1
-        for s in (1, -1):
-            x, y = -n, s * a
-            z = np.cross(x, y)
-            R = np.stack([x, y, z], axis=1)
-            turn = float(np.linalg.norm(_rotvec(R @ R_hand.T)))
-            score = float(z @ radial) - 0.1 * turn
-            if score > best:
-                best, best_s = score, s
-        return best_s
+        sides = {"auto": (-1, 1), "gap": (-1,), "outside": (1,)}[hook]
+        best, best_sel = -np.inf, (-1, 1)
+        for side in sides:
+            for s in (1, -1):
+                x, y = side * n, s * a
+                z = np.cross(x, y)
+                R = np.stack([x, y, z], axis=1)
+                turn = float(np.linalg.norm(_rotvec(R @ R_hand.T)))
+                score = (2.0 * float(y[2]) + float(z @ radial) + GAP_BONUS * (side < 0)
+                         - 0.1 * turn)
+                if score > best:
+                    best, best_sel = score, (side, s)
+        return best_sel
 
     def _aims(self, p1: np.ndarray, R: np.ndarray) -> dict[Stage, np.ndarray]:
         x, z = R[:, 0], R[:, 2]
         beside = p1 - z * RETRACT_M
-        return {Stage.ABOVE: beside + np.array([0.0, 0.0, ABOVE_M]), Stage.BESIDE: beside,
-                Stage.IN: p1, Stage.PRESS: p1 + x * PRESS_M}
+        # away from the body (-n): a small turn left over from above then swings the
+        # fingertips past the body's rim instead of onto it
+        out = beside - self._side * x * OUT_M
+        return {Stage.ABOVE: out + np.array([0.0, 0.0, ABOVE_M]), Stage.BESIDE: out,
+                Stage.ALIGN: beside, Stage.IN: p1, Stage.PRESS: p1 + x * PRESS_M}
 
     # ---- the tick --------------------------------------------------------------------------
     def step(self, world: World) -> None:
@@ -285,12 +322,29 @@ class Caregiver:
             return
         _, p1, R1 = self.hook_frames(world, obj.bar, R)
         aims = self._aims(p1, R1)
+        no_turn = False
+        if self.stage is Stage.ABOVE:
+            # lift clear before turning: until the whole hand is clear_m above the object's
+            # top, straight up with no torque (hysteresis: it re-lifts if the hand sinks)
+            top = self._object_top(world, obj)
+            clear = self._hand_bottom(world) - top
+            if clear >= cfg.clear_m:
+                self._cleared = True
+            elif clear < 0.5 * cfg.clear_m:
+                self._cleared = False
+            above = aims[Stage.ABOVE]
+            # high enough that the hand in the hook pose (half a palm width below its
+            # centre) clears the object's top
+            above[2] = max(above[2], top + cfg.clear_m + rm.PALM_SIZE[1] / 2 + 0.01)
+            if not self._cleared:
+                above[:] = p[0], p[1], p[2] + cfg.clear_m - clear + 0.03
+                no_turn = True
         p_pred = p + v * cfg.horizon_s
         rv = _rotvec(R1 @ R.T)
         rv_pred = rv - w * cfg.horizon_s
         ang = float(np.linalg.norm(rv))
         # advance through the stages as each aim is reached
-        while self.stage in (Stage.ABOVE, Stage.BESIDE, Stage.IN):
+        while not no_turn and self.stage in (Stage.ABOVE, Stage.BESIDE, Stage.ALIGN, Stage.IN):
             err = float(np.linalg.norm(aims[self.stage] - p))
             # before sliding the fingers into the handle the hand must be placed precisely
             precise = self.stage is not Stage.ABOVE
@@ -312,11 +366,28 @@ class Caregiver:
             return  # heading where it should: hands off
         k = cfg.gain * self.gain_k
         f = np.zeros(3) if good_pos else _clip(k * e, cfg.max_force_n)
-        m = np.zeros(3) if good_rot else _clip(cfg.rot_gain * self.gain_k * rv_pred,
-                                               cfg.max_torque_nm)
+        if no_turn:  # only damp the turning while the hand is low
+            m = _clip(-cfg.rot_gain * self.gain_k * cfg.horizon_s * w, cfg.max_torque_nm)
+        else:
+            m = np.zeros(3) if good_rot else _clip(cfg.rot_gain * self.gain_k * rv_pred,
+                                                   cfg.max_torque_nm)
         if self.stage is Stage.PRESS:  # a light, steady press on the bar: no more than 8 N
             f = _clip(f, 8.0)
         self._apply(world, f, m, s[0])
+
+    def _hand_bottom(self, world: World) -> float:
+        """Lowest point of the hand's links (their bounding boxes; ground truth)."""
+        cid, robot = world.client, world.robot
+        if self._hand_links is None:
+            links = rm.link_indices(cid, robot)
+            self._hand_links = [links[n] for n in rm.TOUCH_LINKS]
+        return min(pb.getAABB(robot, i, physicsClientId=cid)[0][2] for i in self._hand_links)
+
+    @staticmethod
+    def _object_top(world: World, obj: SpawnedObject) -> float:
+        cid, uid = world.client, obj.uid
+        n = pb.getNumJoints(uid, physicsClientId=cid)
+        return max(pb.getAABB(uid, i, physicsClientId=cid)[1][2] for i in range(-1, n))
 
     def _apply(self, world: World, f: np.ndarray, m: np.ndarray, com: tuple) -> None:
         cid = world.client

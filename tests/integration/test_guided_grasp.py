@@ -18,13 +18,9 @@ from tests.conftest import free_port
 pytestmark = [
     pytest.mark.integration,
     pytest.mark.timeout(300),
-    # issue 3 is open: the caregiver-guided grasp works at this yaw but not reliably yet
-    # (a fingertip can touch while the caregiver still turns the hand); kept running so a
-    # pass is seen, not counted as a failure until the stage is made reliable
-    pytest.mark.xfail(strict=False, reason="guided grasp not yet reliable (issue 3)"),
 ]
 
-YAW_DEG = 180.0  # handle toward the robot: a yaw the guided grasp reaches (see SIM_NOTES)
+YAW_DEG = 180.0  # handle toward the robot: one of the guided yaws (scripts/measure_guided.py)
 
 
 def test_caregiver_guides_a_centre_reach_into_a_handle_grasp(tmp_path: Path) -> None:

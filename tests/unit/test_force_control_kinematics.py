@@ -110,3 +110,17 @@ def test_ik_step_cost_is_fit_for_every_tick(kin):
     us = (time.perf_counter() - t) / n * 1e6
     print(f"DLS IK step: {us:.0f} us")
     assert us < 2000  # generous on a loaded 2-core machine; typically ~100-150 us
+
+
+def test_dls_moves_on_with_a_joint_held_at_its_limit(kin):
+    """The elbow at its limit must not stall the other joints (a caregiver pushing the hand
+    toward the robot drives it there)."""
+    ik = DlsIk(kin, damping=0.04)
+    lo = kin.lower[:7]
+    q0 = np.array(kin.spec.home_q)[:7]
+    q0[3] = lo[3]
+    goal_q = q0 + np.array([0.15, -0.1, 0.1, 0.0, -0.15, 0.1, 0.1])
+    p_goal, R_goal = kin.palm(goal_q)
+    q, pe, re = solve_ik(ik, q0, p_goal, R_goal, iters=400)
+    assert pe < 2e-3 and re < 2e-2
+    assert q[3] >= lo[3] - 1e-12
