@@ -26,6 +26,7 @@ from orchestrator.stages.grasping import (
     build_guided,
     build_self_explore,
     even_yaws,
+    reachable_yaws,
 )
 from orchestrator.stages.handles import (
     DetectConfig,
@@ -118,8 +119,15 @@ def _timeouts(args: argparse.Namespace) -> Timeouts:
     return Timeouts(query_s=max(args.timeout, 1.0), motion_s=args.motion_timeout)
 
 
+def _training_yaws(args: argparse.Namespace) -> tuple[float, ...]:
+    """--yaw-start spreads --orientations over the full turn; else over the reachable arcs."""
+    if args.yaw_start is not None:
+        return tuple(even_yaws(args.orientations, args.yaw_start))
+    return tuple(reachable_yaws(args.orientations))
+
+
 def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
-    yaws = args.yaws or tuple(even_yaws(args.orientations, args.yaw_start))
+    yaws = args.yaws or _training_yaws(args)
     fields: dict[str, Any] = dict(
         object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
         lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
@@ -263,7 +271,7 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
 
 
 def run_self_explore(args: argparse.Namespace, out: TextIO) -> int:
-    base = args.yaws or tuple(even_yaws(args.orientations, args.yaw_start))
+    base = args.yaws or _training_yaws(args)
     trials = tuple(base[k % len(base)] for k in range(args.trials))
     cfg = _grasp_config(args, yaws=trials, learner="self",
                         eval_every=args.eval_every or max(args.trials // 6, 1))
@@ -354,12 +362,13 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
     shared(p)
     p.add_argument("--object", default="mug", help="bundled name or URDF path")
     p.add_argument("--orientations", type=positive_int, default=6)
-    p.add_argument("--yaw-start", type=cli.finite_float, default=0.0, metavar="DEG",
-                   help="first of the evenly spread orientations")
+    p.add_argument("--yaw-start", type=cli.finite_float, default=None, metavar="DEG",
+                   help="spread --orientations over the full turn from here (default: over "
+                        "the yaws this arm can hook: 30,60,150,165,180,195 for 6)")
     p.add_argument("--yaws", type=float_list, metavar="D1,D2,...",
                    help="explicit training orientations (overrides --orientations)")
     p.add_argument("--eval-yaws", type=float_list, metavar="D1,D2,...",
-                   help="the fixed evaluation orientations (default 0,90,120,180,240)")
+                   help="the fixed evaluation orientations (default 40,170,185,200,215)")
     p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
     p.add_argument("--mode", choices=MODES, default="retarget")
     p.add_argument("--lift-m", type=cli.finite_float)

@@ -40,19 +40,42 @@ def even_yaws(n: int, start_deg: float = 0.0) -> list[float]:
     return [float((start_deg + 360.0 * k / n) % 360.0) for k in range(n)]
 
 
+# Where this arm can hook a handle at the default spot (measured, scripts/measure_guided.py):
+# yaw 0 = handle pointing away from the robot. Outside these arcs the palm comes too close to
+# the robot (75-135 deg) or the wrist and elbow run into their limits (205-360 deg).
+REACHABLE_ARCS: tuple[tuple[float, float], ...] = ((15.0, 60.0), (140.0, 195.0))
+GUIDED_YAWS: tuple[float, ...] = (30.0, 60.0, 150.0, 165.0, 180.0, 195.0)  # 36/36 measured
+
+
+def reachable_yaws(n: int) -> list[float]:
+    """n training orientations: the measured six for n = 6, else spread along the arcs."""
+    if n == len(GUIDED_YAWS):
+        return list(GUIDED_YAWS)
+    total = sum(b - a for a, b in REACHABLE_ARCS)
+    out = []
+    for k in range(n):
+        s = total * (k + 0.5) / n
+        for a, b in REACHABLE_ARCS:
+            if s <= b - a:
+                out.append(float(a + s))
+                break
+            s -= b - a
+    return out
+
+
 @dataclass(frozen=True)
 class GraspConfig:
     """One grasping stage: what object, which orientations, how to act and to judge.
 
     ``eval_yaws`` is the fixed evaluation set of the autonomous stage and the learning
-    curve; by default one of them (90) lies between the training orientations, where no
-    guided grasp was made.
+    curve; by default one of them (215) has the handle facing where no guided grasp was
+    (20 deg past the last training yaw), the others lie between training yaws.
     """
 
     object: str = "mug"
     xy: tuple[float, float] = (0.0, 0.0)
-    yaws: tuple[float, ...] = tuple(even_yaws(6))
-    eval_yaws: tuple[float, ...] = (0.0, 90.0, 120.0, 180.0, 240.0)
+    yaws: tuple[float, ...] = GUIDED_YAWS
+    eval_yaws: tuple[float, ...] = (40.0, 170.0, 185.0, 200.0, 215.0)
     seed: int = 0
     lift_m: float | None = None
     admittance: bool = True

@@ -65,7 +65,7 @@ def test_guided_grasp_json_and_report(fake: FakeStack, tmp_path: Path,
     assert rc == 0
     doc = json.loads(out)
     assert doc["status"] == "SUCCESS" and doc["n"] == 2 and doc["successes"] == 2
-    assert [e["yaw_deg"] for e in doc["episodes"]] == [0.0, 180.0]
+    assert [e["yaw_deg"] for e in doc["episodes"]] == [40.0, 170.0]  # reachable arcs
     assert {"success", "lifted", "lift_height_m", "n_touch_points"} <= set(doc["episodes"][0])
     run_dir = Path(doc["run_dir"])
     assert (run_dir / "first_contacts.png").stat().st_size > 1000
