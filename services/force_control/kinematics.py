@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
+from services.common.geometry import matrix_to_rotvec
+
 try:  # numpy's gufunc behind linalg.solve, without its ~10 us of Python-side checks
     from numpy.linalg import _umath_linalg
 
@@ -78,24 +80,6 @@ def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
         ]
     )
 
-
-def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> axis-angle vector (log map), robust near 0 and pi."""
-    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
-    c = min(1.0, max(-1.0, c))
-    th = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-6:
-        return 0.5 * w
-    if math.pi - th < 1e-4:
-        # near pi: axis from the symmetric part
-        B = 0.5 * (R + np.eye(3))
-        k = int(np.argmax(np.diag(B)))
-        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-12))
-        if w @ axis < 0:
-            axis = -axis
-        return th * axis / np.linalg.norm(axis)
-    return w * (th / (2.0 * math.sin(th)))
 
 
 def rotation_error(R: np.ndarray, R_des: np.ndarray) -> np.ndarray:

@@ -37,6 +37,7 @@ import pybullet as pb
 
 from services.common import robot_model as rm
 from services.common.errors import ConfigError
+from services.common.geometry import matrix_to_rotvec
 
 if TYPE_CHECKING:
     from services.sim.world import SpawnedObject, World
@@ -143,21 +144,6 @@ def find_bar(cid: int, uid: int, handle_links: tuple[int, ...]) -> Bar | None:
 
 def _rot(q: tuple | np.ndarray) -> np.ndarray:
     return np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-
-
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    """Log map of a rotation matrix (axis * angle)."""
-    c = min(1.0, max(-1.0, (np.trace(R) - 1.0) * 0.5))
-    th = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-6:
-        return 0.5 * w
-    if math.pi - th < 1e-3:
-        B = 0.5 * (R + np.eye(3))
-        k = int(np.argmax(np.diag(B)))
-        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-12))
-        return th * axis / np.linalg.norm(axis)
-    return w * (th / (2.0 * math.sin(th)))
 
 
 def _clip(v: np.ndarray, cap: float) -> np.ndarray:
@@ -272,7 +258,7 @@ class Caregiver:
                 x, y = side * n, s * a
                 z = np.cross(x, y)
                 R = np.stack([x, y, z], axis=1)
-                turn = float(np.linalg.norm(_rotvec(R @ R_hand.T)))
+                turn = float(np.linalg.norm(matrix_to_rotvec(R @ R_hand.T)))
                 score = (2.0 * float(y[2]) + float(z @ radial) + GAP_BONUS * (side < 0)
                          - 0.1 * turn)
                 if score > best:
@@ -340,7 +326,7 @@ class Caregiver:
                 above[:] = p[0], p[1], p[2] + cfg.clear_m - clear + 0.03
                 no_turn = True
         p_pred = p + v * cfg.horizon_s
-        rv = _rotvec(R1 @ R.T)
+        rv = matrix_to_rotvec(R1 @ R.T)
         rv_pred = rv - w * cfg.horizon_s
         ang = float(np.linalg.norm(rv))
         # advance through the stages as each aim is reached
