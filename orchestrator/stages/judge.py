@@ -53,26 +53,34 @@ def judge_lift(before: dict, after: dict, cfg: JudgeConfig | None = None) -> dic
     """Did the attended object leave the table? From two perceived snapshots only.
 
     ``before`` is the attended object before the reach; ``after`` the snapshot once the
-    hand has lifted. Success needs both: something visible near the old place whose lowest
-    perceived point is at least ``rise_m`` above the old lowest point, and nothing visible
-    still resting there (so the rising hand beside a mug left standing is no success). An
+    hand has lifted. Success needs something visible near the old place whose lowest and
+    highest perceived points are both at least ``rise_m`` above the old ones, and nothing
+    visible still resting there (so the rising hand beside a mug left standing is no
+    success). An
     object knocked over or pushed along the table keeps its bottom near the table and fails.
     """
     cfg = cfg or JudgeConfig()
     base_z = float(np.asarray(before["min"], dtype=np.float64)[2])
+    top_z = float(np.asarray(before["max"], dtype=np.float64)[2])
     xy0 = np.asarray(before["center"], dtype=np.float64)[:2]
-    rises = []
+    rises, top_rises = [], []
     for o in visible_objects(after):
         c = np.asarray(o["center"], dtype=np.float64)
         if np.linalg.norm(c[:2] - xy0) <= cfg.near_m:
             rises.append(float(np.asarray(o["min"], dtype=np.float64)[2]) - base_z)
+            top_rises.append(float(np.asarray(o["max"], dtype=np.float64)[2]) - top_z)
     best = max(rises) if rises else None
+    k = int(np.argmax(rises)) if rises else -1
+    # the hand in front of an object left standing hides its lower part, so its visible
+    # bottom "rises"; a lifted object's top rises with it, a hidden one's does not
+    top = top_rises[k] if rises else None
     resting = any(r < cfg.rise_m / 2 for r in rises)
-    success = best is not None and best >= cfg.rise_m and not resting
-    return {"success": bool(success), "rise_m": best, "seen": bool(rises),
+    success = (best is not None and best >= cfg.rise_m and top >= cfg.rise_m
+               and not resting)
+    return {"success": bool(success), "rise_m": best, "top_rise_m": top, "seen": bool(rises),
             "resting": bool(resting),
-            "rule": f"perceived bottom rose >= {cfg.rise_m:g} m within {cfg.near_m:g} m, "
-                    "nothing left resting there"}
+            "rule": f"perceived bottom and top rose >= {cfg.rise_m:g} m within "
+                    f"{cfg.near_m:g} m, nothing left resting there"}
 
 
 def touch_points(first_touch: dict | None, fk: dict | None = None) -> np.ndarray:

@@ -40,6 +40,12 @@ def test_lifted_when_the_perceived_bottom_rises() -> None:
     assert not beside["success"] and beside["resting"]  # the hand rose, the mug stayed
     hidden = judge_lift(before, {"objects": [obj([0.6, 0.0, 0.15], 0.1, visible=False)]})
     assert not hidden["success"]  # a remembered (occluded) object is not evidence
+    # the hand in front of a mug left standing hides its lower part: only the rim shows, its
+    # bottom seems to rise, its top does not
+    rim = {"id": 1, "center": np.array([0.6, 0.0, 0.09]), "min": np.array([0.55, -0.05, 0.08]),
+           "max": np.array([0.65, 0.05, 0.10]), "n_voxels": 30, "visible": True}
+    occluded = judge_lift(before, {"objects": [rim]})
+    assert not occluded["success"] and occluded["top_rise_m"] < 0.03
     with pytest.raises(ConfigError):
         JudgeConfig(rise_m=0.0)
 
