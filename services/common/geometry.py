@@ -1,4 +1,4 @@
-"""Small rotation helpers that more than one service needs (no simulator, no bus)."""
+"""Small geometry helpers that more than one service needs (no simulator, no bus)."""
 
 from __future__ import annotations
 
@@ -24,3 +24,17 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
             axis = -axis
         return th * axis / np.linalg.norm(axis)
     return w * (th / (2.0 * math.sin(th)))
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera -> world 4x4 for a camera at eye looking at target, world z up (optical axes:
+    x right, y down, z forward)."""
+    eye = np.asarray(eye, dtype=float)
+    z = np.asarray(target, dtype=float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    t = np.eye(4)
+    t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, z, eye
+    return t

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.common.geometry import look_at
 from services.perception.pipeline import unit_rays
 
 AMP_BLACK = 400
@@ -61,18 +62,6 @@ class Camera:
     def intrinsics(self) -> tuple[float, float, float, float]:
         f = (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)  # square pixels
         return f, f, (self.width - 1) / 2, (self.height - 1) / 2
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Camera -> world transform for a camera at eye looking at target, world z up."""
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    t = np.eye(4)
-    t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, z, eye
-    return t
 
 
 def _hit_box(o: np.ndarray, d: np.ndarray, b: Box) -> np.ndarray:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from services.common.geometry import look_at
 from services.sim.config import SimConfig
 
 _SEG_MASK = (1 << 24) - 1
@@ -60,15 +61,7 @@ class RangeCamera:
 
         Private to sim (tests and evaluation only): perception must calibrate.
         """
-        eye = np.asarray(self.cfg.camera_eye, dtype=float)
-        z = np.asarray(self.cfg.camera_target, dtype=float) - eye
-        z /= np.linalg.norm(z)
-        x = np.cross(z, [0.0, 0.0, 1.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        t = np.eye(4)
-        t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, z, eye
-        return t
+        return look_at(self.cfg.camera_eye, self.cfg.camera_target)
 
     def render(self, emitters: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
         """One frame: (range f32[H,W] metres, amplitude u16[H,W]); keeps the segmentation.

@@ -5,26 +5,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from services.common import robot_model as rm
 from services.force_control.config import ForceControlConfig
 from services.force_control.controller import Controller
 from services.force_control.kinematics import (
     DlsIk,
-    Kinematics,
     LinkSurfaces,
-    RobotSpec,
     retarget,
     solve_ik,
 )
-
-
-@pytest.fixture(scope="module")
-def kin():
-    k = Kinematics(RobotSpec.from_robot_model())
-    yield k
-    k.close()
 
 
 def test_surface_points_lie_on_the_touching_links(kin):

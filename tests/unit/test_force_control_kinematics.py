@@ -8,9 +8,7 @@ import pytest
 
 from services.force_control.kinematics import (
     DlsIk,
-    Kinematics,
     MinJerkPose,
-    RobotSpec,
     matrix_to_quat,
     matrix_to_rotvec,
     min_jerk,
@@ -19,13 +17,6 @@ from services.force_control.kinematics import (
     rotvec_to_matrix,
     solve_ik,
 )
-
-
-@pytest.fixture(scope="module")
-def kin():
-    k = Kinematics(RobotSpec.from_robot_model())
-    yield k
-    k.close()
 
 
 def test_rotation_helpers_roundtrip():
