@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from services.common.errors import Impossible
-from services.sim.assets.make_objects import SETS
+from services.common.demo import check_shape
+from services.common.errors import BadRequest, Impossible
+from services.sim.assets.make_objects import SETS, primitive
 
 OBJECTS_DIR = Path(__file__).with_name("assets") / "objects"
 SET_NAMES = ("training", "novel", "shape")
@@ -47,3 +50,28 @@ def resolve(obj: str) -> tuple[str, Path]:
         raise Impossible(f"{obj!r} is neither a bundled object ({names}) nor a URDF file",
                          "object")
     return path.stem, path.resolve()
+
+
+def write_shape(spec: dict, name: str, out_dir: Path) -> tuple[str, Path]:
+    """Write the URDF of a shape spec {shape, size, mass, lying} under out_dir; (name, path).
+
+    The file name carries a hash of the spec, so two shapes under one name never share a
+    file (a URDF already loaded is never rewritten under pybullet's feet).
+    """
+    if spec.get("shape") not in ("sphere", "cylinder", "box"):
+        raise BadRequest("must be sphere, cylinder or box", "shape.shape")
+    spec = check_shape(spec, "shape")
+    mass = float(spec.get("mass") or 0.1)
+    lying = bool(spec.get("lying"))
+    size = tuple(float(v) for v in spec["size"])
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name or spec["shape"])[:60] or spec["shape"]
+    text = primitive(safe, spec["shape"], size, mass, lying)
+    digest = hashlib.sha1(text.encode()).hexdigest()[:10]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{safe}_{digest}.urdf"
+    if not path.is_file():
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    return name or spec["shape"], path

@@ -20,7 +20,14 @@ import zenoh
 
 from services.common import robot_model as rm
 from services.common.codec import decode
-from services.common.errors import BadRequest, CodecError, ConfigError, RequestError
+from services.common.demo import validate_demo
+from services.common.errors import (
+    BadRequest,
+    CodecError,
+    ConfigError,
+    Impossible,
+    RequestError,
+)
 from services.common.schemas import sim as S
 from services.common.service import Request, Service
 from services.sim.config import SimConfig
@@ -55,6 +62,7 @@ class SimService(Service):
         self._epoch = 0
         self._next_frame_tick = 0
         self._rate_mark = (0, time.perf_counter())
+        self._play_req: Request | None = None  # the deferred sim/tutor/play
 
     @staticmethod
     def add_args(parser: argparse.ArgumentParser) -> None:
@@ -66,7 +74,7 @@ class SimService(Service):
 
     # ---- lifecycle ------------------------------------------------------------------------
     def setup(self) -> None:
-        self.world = World(self.config)
+        self.world = World(self.config, data_dir=self.data_dir)
         self._restart_clock()
         self._state_pub = self.publisher("robot/state")
         self._frame_pub = self.publisher("camera/range", express=False)
@@ -91,8 +99,12 @@ class SimService(Service):
                        S.GT_LIFTED_IN)
         self.add_query("hand/led", lambda r: {"on": self.world.set_led(r.payload["on"])}, S.LED_IN)
         self.add_query("clock", self._q_clock, S.CLOCK_IN)
+        self.add_query("tutor/play", self._q_tutor_play, S.TUTOR_PLAY_IN)
+        self.add_query("tutor/state", lambda _r: self.world.tutor.state(self.world.t), S.EMPTY)
+        self.add_query("tutor/stop", self._q_tutor_stop, S.EMPTY)
 
     def teardown(self) -> None:
+        self._fail_play("the sim is shutting down")
         if self.world is not None:
             self.world.close()
             self.world = None
@@ -105,6 +117,7 @@ class SimService(Service):
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
             "frames": self.frames, "pushing": w.pushing, "led": w.led_on,
+            "tutor": w.tutor.state(w.t),
             "caregiver": {"enabled": w.caregiver.cfg.enabled, "stage": w.caregiver.stage.value,
                           "pushes": w.caregiver.pushes},
             "lockstep_wait_s": self.wait_s, "lockstep_latency": self.latency,
@@ -220,6 +233,11 @@ class SimService(Service):
         self._tick_mark = now
         if self.camera_rate > 0.0 and w.tick >= self._next_frame_tick:
             self._publish_frame()
+        if self._play_req is not None and not w.tutor.active:
+            if w.tutor.result is not None:
+                self._finish_play()
+            else:
+                self._fail_play("the demonstration ended early (its object was removed)")
         if w.tick & 255 == 0:
             now = time.perf_counter()
             t0, p0 = self._rate_mark
@@ -275,9 +293,34 @@ class SimService(Service):
 
     def _q_spawn(self, req: Request) -> dict:
         p = req.payload
-        return self.world.spawn(p["object"], np.asarray(p["xy"], dtype=float), p["yaw_deg"])
+        return self.world.spawn(p["object"], np.asarray(p["xy"], dtype=float), p["yaw_deg"],
+                                shape=p.get("shape"))
+
+    def _q_tutor_play(self, req: Request) -> None:
+        p = req.payload
+        demo = validate_demo(p["demo"], prefix="demo.")
+        self.world.tutor.play(self.world, demo, p["object_id"], seed=p["seed"],
+                              tremor_m=p["tremor_m"])
+        self._play_req = req
+        return None  # deferred: _finish_play answers when the demonstration has ended
+
+    def _finish_play(self) -> None:
+        req, self._play_req = self._play_req, None
+        res, self.world.tutor.result = self.world.tutor.result, None
+        req.reply(res)
+
+    def _fail_play(self, why: str) -> None:
+        if self._play_req is not None:
+            req, self._play_req = self._play_req, None
+            req.fail(Impossible(why, "demo"))
+
+    def _q_tutor_stop(self, _req: Request) -> dict:
+        stopped = self.world.tutor.stop(self.world)
+        self._fail_play("stopped by sim/tutor/stop")
+        return {"stopped": stopped}
 
     def _q_reset(self, req: Request) -> dict:
+        self._fail_play("the scene was reset during the demonstration")
         seed = self.world.reset(req.payload.get("seed"))
         self._restart_clock()
         self._publish_state()

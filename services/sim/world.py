@@ -7,12 +7,15 @@ getLinkState for the cable model, one getContactPoints) because this is the cont
 hot path. Reset rebuilds the whole simulation so a seed gives the same run every time.
 
 Honesty rules kept here: joints are only ever reset at `reset()`; the caregiver acts by
-external forces on the palm; grasps are friction only (no constraints are ever created).
+external forces on the palm; grasps are friction only (nothing ever attaches an object to
+the robot). The one constraint the world creates is the simulated tutor's hand on the
+object it demonstrates with (bounded force, services/sim/tutor.py).
 """
 
 from __future__ import annotations
 
 import math
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,8 +28,9 @@ from services.sim import config as C
 from services.sim.camera import RangeCamera
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
 from services.sim.config import SimConfig
-from services.sim.objects import resolve
+from services.sim.objects import resolve, write_shape
 from services.sim.sensors import CableModel, NoiseBlock, TouchMap
+from services.sim.tutor import Tutor
 
 LED_ON_RGBA = (1.0, 1.0, 1.0, 1.0)
 LED_OFF_RGBA = (0.03, 0.03, 0.03, 1.0)
@@ -64,8 +68,12 @@ class SpawnedObject:
 class World:
     """One simulated scene; use as a context manager or call close()."""
 
-    def __init__(self, cfg: SimConfig | None = None) -> None:
+    def __init__(self, cfg: SimConfig | None = None, data_dir: Path | None = None) -> None:
         self.cfg = cfg or SimConfig()
+        self._tmp = None if data_dir is not None else tempfile.TemporaryDirectory(
+            prefix="scaffold_sim_")
+        self.data_dir = Path(data_dir) if data_dir is not None else Path(self._tmp.name)
+        self.tutor = Tutor()
         self.client = pb.connect(pb.GUI if self.cfg.gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to pybullet")
@@ -78,6 +86,9 @@ class World:
         if self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def __enter__(self) -> World:
         return self
@@ -109,6 +120,7 @@ class World:
         self._push_ticks = 0
         self.led_on = False
         self.caregiver.new_episode()
+        self.tutor.forget()
         self.cable = CableModel(cfg.cable_force, cfg.cable_torque, cfg.cable_quad, cfg.ft_bias)
         sigma = np.array([cfg.ft_noise_force] * 3 + [cfg.ft_noise_torque] * 3)
         self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
@@ -225,6 +237,8 @@ class World:
             self._push_ticks -= 1
         if self.caregiver.cfg.enabled:
             self.caregiver.step(self)
+        if self.tutor.active:
+            self.tutor.step(self)
         pb.stepSimulation(physicsClientId=cid)
         self.tick += 1
         self.t = self.tick * self.cfg.dt
@@ -280,10 +294,17 @@ class World:
 
     # ---- objects --------------------------------------------------------------------------
     def spawn(self, obj: str, xy: tuple[float, float] | np.ndarray = (0.0, 0.0),
-              yaw_deg: float = 0.0) -> dict:
-        """Place an object (bundled name or URDF path) on the table at spot + xy, yaw."""
+              yaw_deg: float = 0.0, shape: dict | None = None) -> dict:
+        """Place an object on the table at spot + xy, yaw.
+
+        ``obj`` is a bundled name or URDF path; with ``shape`` ({shape, size, mass?,
+        lying?}) it is just a name and the URDF is generated under data_dir/objects.
+        """
         cid = self.client
-        name, path = resolve(obj)
+        if shape is not None:
+            name, path = write_shape(shape, obj, self.data_dir / "objects")
+        else:
+            name, path = resolve(obj)
         xy = np.asarray(xy, dtype=float).reshape(2)
         if not (np.isfinite(xy).all() and math.isfinite(yaw_deg)):
             raise BadRequest("must be finite", "xy")
@@ -322,6 +343,8 @@ class World:
         rec = self.objects.pop(object_id, None)
         if rec is None:
             raise Impossible(f"no object {object_id}", "id")
+        if self.tutor.active and self.tutor.rec is rec:
+            self.tutor.stop(self)
         pb.removeBody(rec.uid, physicsClientId=self.client)
         self._luts = None
 

@@ -47,13 +47,28 @@ CAMERA_CONFIG_IN = Schema(
     [Field("rate_hz", "float", finite=True, min=0.0, max=1000.0, doc="sim-time rate; 0 = off")],
 )
 CAMERA_CONFIG_OUT = Schema("sim.camera_config", [Field("rate_hz", "float")])
+SHAPE_SPEC = Schema(
+    "sim.shape_spec",
+    [
+        Field("shape", "str", choices=("sphere", "cylinder", "box")),
+        Field("size", "array", dtype="float64", shape=(None,), finite=True,
+              doc="sphere [r], cylinder [r, length], box [x, y, z]; metres"),
+        Field("mass", "float", required=False, default=0.1, finite=True, min=0.01, max=3.0,
+              doc="kg"),
+        Field("lying", "bool", required=False, default=False,
+              doc="cylinder only: axis horizontal (rolls)"),
+    ],
+)
 SPAWN_IN = Schema(
     "sim.spawn_in",
     [
-        Field("object", "str", doc="bundled name (sim/scene/catalog) or URDF path"),
+        Field("object", "str",
+              doc="bundled name (sim/scene/catalog) or URDF path; with shape: a name"),
         Field("xy", "array", required=False, default=(0.0, 0.0), dtype="float64", shape=(2,),
               finite=True, doc="offset from the default object spot, m"),
         Field("yaw_deg", "float", required=False, default=0.0, finite=True),
+        Field("shape", "map", required=False, item=SHAPE_SPEC,
+              doc="a primitive: the sim writes its URDF under the data dir"),
     ],
 )
 SPAWN_OUT = Schema("sim.spawn", [Field("id", "int"), Field("name", "str"), Field("path", "str")])
@@ -146,6 +161,40 @@ CLOCK_IN = Schema(
     ],
 )
 CLOCK_OUT = Schema("sim.clock", [Field("mode", "str"), Field("timeout_ms", "float")])
+TUTOR_PLAY_IN = Schema("sim.tutor_play_in", [
+    Field("demo", "map", doc="a demo file's map (services/common/demo.py validates it)"),
+    Field("object_id", "int", min=0, doc="the object the tutor moves (where it is now)"),
+    Field("seed", "int", required=False, default=0, min=0, max=2**32 - 1,
+          doc="seeds the tremor"),
+    Field("tremor_m", "float", required=False, default=0.0, finite=True, min=0.0, max=0.01,
+          doc="hand tremor amplitude (default off)"),
+])
+TUTOR_PAUSE = Schema("sim.tutor_pause", [
+    Field("t0", "float"), Field("t1", "float"),
+    Field("kind", "str", choices=("initial", "subgoal", "final")),
+])
+TUTOR_WAYPOINT = Schema("sim.tutor_waypoint", [
+    Field("t", "float", doc="sim time the motion to this waypoint ended"),
+    Field("position", "array", **V3, doc="ground-truth object centre (bounding box)"),
+    Field("visible", "bool", doc="centre inside the camera frustum and the workspace box"),
+])
+TUTOR_PLAY_OUT = Schema("sim.tutor_play", [
+    Field("t_start", "float"), Field("t_end", "float"), Field("duration_s", "float"),
+    Field("pauses", "list", item=TUTOR_PAUSE, doc="true pauses, sim time"),
+    Field("waypoints", "list", item=TUTOR_WAYPOINT),
+    Field("tracking_error_m", "float", required=False,
+          doc="largest distance of a waypoint's object centre from where the tutor aimed"),
+    Field("robot_contact", "bool", required=False,
+          doc="the object touched the robot during the demo (the arm was in the way)"),
+])
+TUTOR_STATE_OUT = Schema("sim.tutor_state", [
+    Field("playing", "bool"), Field("t", "float", doc="sim time now"),
+    Field("segment", "int", doc="waypoint being moved to or paused at; -1 initial pause; "
+          "n_segments when done"),
+    Field("n_segments", "int"),
+])
+TUTOR_STOP_OUT = Schema("sim.tutor_stop", [
+    Field("stopped", "bool", doc="a demo was playing (the tutor let go where it was)")])
 
 register(
     KeyDoc("sim", "robot/state", "pub", None, ROBOT_STATE, "every tick"),
@@ -174,4 +223,9 @@ register(
            "whether it pushes, pushes per episode, impulse, its current aim"),
     KeyDoc("sim", "hand/led", "query", LED_IN, LED_OUT, "the calibration LED on the hand"),
     KeyDoc("sim", "clock", "query", CLOCK_IN, CLOCK_OUT, "lockstep / realtime, timeout"),
+    KeyDoc("sim", "tutor/play", "query", TUTOR_PLAY_IN, TUTOR_PLAY_OUT,
+           "deferred: the simulated tutor demonstrates with an object; replies at the end"),
+    KeyDoc("sim", "tutor/state", "query", EMPTY, TUTOR_STATE_OUT, "the tutor's progress"),
+    KeyDoc("sim", "tutor/stop", "query", EMPTY, TUTOR_STOP_OUT,
+           "end a demo now (the tutor lets go; a pending play gets an error)"),
 )
