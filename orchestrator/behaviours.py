@@ -301,6 +301,13 @@ class Compute(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
 
+class Condition(Compute):
+    """A Compute used as a test (a Selector's "already so?"): its FAILURE is an answer, not
+    an error, so the live display does not print it and it is never a tree's reason."""
+
+    quiet_failure = True
+
+
 def request(name: str, service: str, path: str, payload: Payload | None = None, *,
             namespace: str, timeout_s: float = 30.0, retries: int = 0,
             **kwargs: Any) -> py_trees.behaviour.Behaviour:

@@ -214,3 +214,218 @@ class FakeStack:
     def _affordance_lookup(self, p: dict) -> dict:
         return {"experience_id": 1, "key": np.array([0.08, 0.0, 0.0]), "distance_m": 0.01,
                 "trajectory": np.zeros((50, 23)), "object": "mug", "orientation_deg": 0.0}
+
+
+# --- the imitation half: shapes that move, a tutor, an observer, a planner -------------------
+
+
+SPOT = np.array([0.60, 0.0])
+
+
+def cube_voxels(center: np.ndarray, half: np.ndarray, step: float = 0.01) -> np.ndarray:
+    axes = [np.arange(-h, h + 1e-9, step) for h in half]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return (g + center).astype(np.float32)
+
+
+class FakeImitationStack(FakeStack):
+    """Objects that behaviours move, a tutor that carries one along a demo, an observer that
+    finds its pauses, a planner that plans straight to each goal, an effect store.
+
+    ``miss`` lists behaviour calls (0-based) that land 6 cm beside their aim (a re-plan
+    must follow); ``infeasible`` names plan modes that find no plan; ``effects`` says
+    whether an effect model is trained.
+    """
+
+    def __init__(self, *, miss: tuple[int, ...] = (), infeasible: tuple[str, ...] = (),
+                 effects: bool = True, grasp_ok: bool = True, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.objs: dict[int, dict] = {}
+        self.next_id = 1
+        self.miss = set(miss)
+        self.infeasible = set(infeasible)
+        self.effects_trained = effects
+        self.grasp_ok = grasp_ok
+        self.behaviours = 0
+        self.effect_samples: list[dict] = []
+        self.last_demo: dict | None = None
+        self.recording = False
+
+    # sim
+    def _sim_scene_reset(self, p: dict) -> dict:
+        self.objs.clear()
+        return {"seed": p.get("seed", 0)}
+
+    def _sim_scene_spawn(self, p: dict) -> dict:
+        shape = p.get("shape")
+        if shape is None:
+            return super()._sim_scene_spawn(p)
+        size = np.asarray(shape["size"], dtype=np.float64)
+        if shape["shape"] == "sphere":
+            half = np.full(3, size[0])
+        elif shape["shape"] == "cylinder":
+            half = (np.array([size[0], size[1] / 2, size[0]]) if shape.get("lying")
+                    else np.array([size[0], size[0], size[1] / 2]))
+        else:
+            half = size / 2
+        oid = self.next_id
+        self.next_id += 1
+        xy = SPOT + np.asarray(p.get("xy", (0.0, 0.0)), dtype=np.float64)
+        self.objs[oid] = {"pos": np.array([xy[0], xy[1], half[2]]), "half": half,
+                          "visible": True, "in_hand": False, "name": p["object"],
+                          "rolls": shape["shape"] == "sphere" or bool(shape.get("lying"))}
+        return {"id": oid, "name": p["object"], "path": f"/x/{p['object']}.urdf"}
+
+    def _sim_gt_objects(self, _p: dict) -> dict:
+        return {"objects": [{"id": i, "name": o["name"], "position": o["pos"].copy(),
+                             "orientation": np.array([0, 0, 0, 1.0]), "yaw_deg": 0.0,
+                             "visible": o["visible"]} for i, o in self.objs.items()]}
+
+    def _sim_tutor_play(self, p: dict) -> dict:
+        from services.common.demo import true_subgoals
+
+        demo = p["demo"]
+        o = self.objs[int(p["object_id"])]
+        start = o["pos"].copy()
+        nominal = true_subgoals(demo, tuple(SPOT))
+        t = float(demo["initial_pause"])
+        pauses = [{"t0": 0.0, "t1": t, "kind": "initial"}]
+        wps = []
+        n = len(demo["waypoints"])
+        for k, (wp, sg) in enumerate(zip(demo["waypoints"], nominal[1:], strict=True)):
+            t += float(wp["duration"])
+            pos = sg["position"] + [0, 0, start[2] - nominal[0]["position"][2]]
+            wps.append({"t": t, "position": pos, "visible": not wp["out_of_view"]})
+            pause = float(wp["pause"])
+            if k == n - 1:
+                pauses.append({"t0": t, "t1": t + float(demo["final_pause"]), "kind": "final"})
+            elif pause > 0:
+                pauses.append({"t0": t, "t1": t + pause, "kind": "subgoal"})
+                t += pause
+        o["pos"], o["visible"] = wps[-1]["position"].copy(), wps[-1]["visible"]
+        self.last_demo = {"demo": demo, "pauses": pauses, "waypoints": wps, "start": start}
+        return {"t_start": 0.0, "t_end": t + float(demo["final_pause"]),
+                "duration_s": t + float(demo["final_pause"]), "pauses": pauses,
+                "waypoints": wps}
+
+    # perception
+    def _perception_snapshot(self, _p: dict) -> dict:
+        if not self.objs:
+            return super()._perception_snapshot(_p)
+        out = []
+        for i, o in self.objs.items():
+            if not o["visible"]:
+                continue
+            vox = cube_voxels(o["pos"], o["half"])
+            out.append({"id": 100 + i, "center": o["pos"].copy(), "centroid": o["pos"].copy(),
+                        "extent": 2 * o["half"], "min": vox.min(0).astype(np.float64),
+                        "max": vox.max(0).astype(np.float64), "n_points": len(vox),
+                        "n_voxels": len(vox), "visible": True, "missing": 0, "points": vox,
+                        "voxels": vox})
+        return {"tick": 1, "t": 0.0, "frame": "robot", "viewpoint": np.array([0.6, -0.95, 0.8]),
+                "objects": out}
+
+    # imitation
+    def _imitation_observe_start(self, p: dict) -> dict:
+        self.recording = True
+        return {"recording": True}
+
+    def _imitation_observe_stop(self, _p: dict) -> dict:
+        self.recording = False
+        d = self.last_demo or {"pauses": [], "waypoints": [], "demo": {}}
+        subs = [{"t": w["t"], "position": w["position"], "visible": w["visible"]}
+                for w, pz in zip(d["waypoints"], self._wp_pauses(d), strict=True) if pz]
+        fallback = None
+        if len(subs) < len(d["waypoints"]):
+            fallback = None if len(subs) > 1 else "no sub-goal pause: goal only"
+        return {"demo_id": 1, "name": "fake", "n_frames": 300, "rate_hz": 30.0,
+                "duration_s": 10.0, "pauses": d["pauses"], "subgoals": subs,
+                "fallback": fallback}
+
+    @staticmethod
+    def _wp_pauses(d: dict) -> list[bool]:
+        wps = d["demo"].get("waypoints", [])
+        return [float(w["pause"]) > 0 or k == len(wps) - 1 for k, w in enumerate(wps)]
+
+    def _imitation_demo_get(self, _p: dict) -> dict:
+        t = np.linspace(0.0, 10.0, 50)
+        return {"demo_id": 1, "track": {"t": t, "position": np.zeros((50, 3)),
+                                        "visible": np.ones(50, bool)}}
+
+    def _imitation_plan(self, p: dict) -> dict:
+        from services.common import effects
+
+        if p["mode"] in self.infeasible:
+            return {"plan": [], "plan_time_s": 0.001, "feasible": False}
+        names = list(effects.FEATURES)
+        vi, xi = names.index("visible"), names.index("x")
+        state = np.asarray(p["state"], dtype=np.float64)
+        cur = state[0].copy()
+        in_hand = cur[xi + 2] > 0.08
+        plan = []
+        for gi, g in enumerate(p["goals"]):
+            goal = np.asarray(g, dtype=np.float64)[0]
+            if goal[vi] < 0.5:
+                b, rho = "push", np.array([0.0, -0.12, 0.0])
+            elif goal[xi + 2] < 0.06 and in_hand:
+                b = "release"
+                rho = goal[xi:xi + 3] - cur[xi:xi + 3]
+            else:
+                b = "grasp"
+                rho = goal[xi:xi + 3] - cur[xi:xi + 3]
+            in_hand = b == "grasp"
+            nxt = cur.copy()
+            nxt[xi:xi + 3] += rho
+            nxt[vi] = goal[vi]
+            plan.append({"behavior": b, "object": 0, "rho_f": rho,
+                         "params_cm": [100 * rho[1], 100 * rho[2], 100 * rho[0]],
+                         "predicted": np.asarray(state).copy(), "goal_index": gi, "cost": 0.0})
+            cur = nxt
+        return {"plan": plan, "plan_time_s": 0.002, "feasible": True}
+
+    # force_control
+    def _force_control_behavior(self, p: dict) -> dict:
+        k = self.behaviours
+        self.behaviours += 1
+        c = np.asarray(p["center"], dtype=np.float64)
+        oid = min(self.objs, key=lambda i: float(np.linalg.norm(self.objs[i]["pos"] - c)))
+        o = self.objs[oid]
+        before = o["in_hand"]
+        rho = np.asarray(p["rho_f"], dtype=np.float64)
+        aim = c + rho + (np.array([0.0, 0.06, 0.0]) if k in self.miss else 0.0)
+        b = p["behavior"]
+        if b == "grasp" and self.grasp_ok:
+            o["pos"], o["in_hand"] = aim, True
+        elif b == "release":
+            o["pos"], o["in_hand"] = np.array([aim[0], aim[1], o["half"][2]]), False
+        elif b == "push":
+            o["in_hand"] = False
+            if o["rolls"]:
+                o["visible"] = False
+                o["pos"] = np.array([aim[0], aim[1] - 0.5, -0.3])
+            else:
+                o["pos"] = np.array([aim[0], aim[1], o["half"][2]])
+        return {"behavior": b, "in_hand_before": before, "in_hand_after": o["in_hand"],
+                "skipped_initial": before, "touched": True, "hand_final": aim,
+                "final_error_m": 0.0, "duration_s": 1.0}
+
+    # affordance: effects
+    def _affordance_effect_add(self, p: dict) -> dict:
+        assert p["f0"].shape == p["f1"].shape and p["rho_f"].shape == (3,)
+        self.effect_samples.append(p)
+        return {"id": len(self.effect_samples)}
+
+    def _affordance_effect_train(self, p: dict) -> dict:
+        self.effects_trained = True
+        by: dict[str, int] = {}
+        for s in self.effect_samples:
+            by[s["behavior"]] = by.get(s["behavior"], 0) + 1
+        return {"n": len(self.effect_samples), "n_by_behavior": by, "version": 1,
+                "metrics": {b: {"position_rmse_m": 0.02, "visibility_accuracy": 1.0,
+                                "n_test": 1} for b in by}}
+
+    def _affordance_effect_model(self, _p: dict) -> dict:
+        if not self.effects_trained:
+            raise RemoteError("not_ready", "no effect model: run `scaffold run explore`",
+                              "model")
+        return {"version": 1, "features": [], "model": {"kind": "fake"}}

@@ -117,7 +117,8 @@ class LiveDisplay:
         if node is root:
             return node.status != Status.RUNNING
         if node.status == Status.FAILURE:
-            return not isinstance(node, py_trees.decorators.Decorator)
+            return not (isinstance(node, py_trees.decorators.Decorator)
+                        or getattr(node, "quiet_failure", False))
         return not node.children and node.status == Status.SUCCESS
 
 
@@ -125,6 +126,8 @@ def failure_reason(root: py_trees.behaviour.Behaviour) -> str:
     """The deepest failed node's feedback: what went wrong, in its own words."""
     reason = ""
     for node in root.iterate():
+        if getattr(node, "quiet_failure", False):
+            continue
         if node.status == Status.FAILURE and node.feedback_message and not node.children:
             reason = f"{node.name}: {node.feedback_message}"
     if not reason:

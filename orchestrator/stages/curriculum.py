@@ -1,0 +1,99 @@
+"""The whole curriculum as one tree: every stage of both halves in order, resumable.
+
+Each stage is a Selector: "the data directory already holds its result" (asked of the
+services that keep it, or read from the curriculum's own marker file for stages whose
+result is a measurement rather than stored state), else run the stage and mark it done.
+A stage that fails fails the curriculum, with its own reason.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import py_trees
+
+from orchestrator.behaviours import Compute, Condition, StepFailed, View
+
+Node = py_trees.behaviour.Behaviour
+ORDER = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "explore",
+         "observe-demo", "imitate")
+
+
+@dataclass
+class StagePlan:
+    """One stage: its tree (built in its own blackboard namespace) and its done-check."""
+
+    name: str
+    ns: str
+    build: Callable[[str], Node]
+    done: Callable[[str], Node] | None = None  # None: the marker file decides
+    initial: dict[str, Any] = field(default_factory=dict)
+    keys: list[str] = field(default_factory=list)  # read back from its board afterwards
+
+
+def read_marker(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def write_marker(path: Path, stage: str, entry: dict[str, Any]) -> None:
+    """Atomically add one stage to the marker (a crash never leaves half a file)."""
+    doc = read_marker(path)
+    doc[stage] = entry
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def marker_done(ns: str, marker: Path, stage: str) -> Compute:
+    def step(_v: View) -> str:
+        entry = read_marker(marker).get(stage)
+        if not entry:
+            raise StepFailed(f"{stage}: not in {marker.name} yet")
+        return f"{stage}: done at {entry.get('at', '?')}"
+
+    return Condition(f"{stage} marked done?", step, namespace=ns)
+
+
+def build_curriculum(ns: str, stages: list[StagePlan], marker: Path) -> Node:
+    """Sequence of Selector(already done?, Sequence(start clock, stage, mark done))."""
+    children: list[Node] = []
+    for st in stages:
+        def begin(v: View, name: str = st.name) -> str:
+            v["clock"][name] = time.monotonic()
+            return f"{name}: running"
+
+        def finish(v: View, name: str = st.name) -> str:
+            wall = time.monotonic() - v["clock"][name]
+            v["ran"][name] = wall
+            write_marker(marker, name, {"at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                        "wall_s": round(wall, 1)})
+            return f"{name}: done in {wall:.0f} s"
+
+        def skipped(v: View, name: str = st.name) -> str:
+            v["skipped"].append(name)
+            return f"{name}: the data directory holds its result; skipped"
+
+        check = st.done(ns) if st.done is not None else marker_done(ns, marker, st.name)
+        children.append(py_trees.composites.Selector(st.name, memory=True, children=[
+            py_trees.composites.Sequence(f"{st.name} done already?", memory=True, children=[
+                check, Compute(f"skip {st.name}", skipped, namespace=ns, reads=["skipped"])]),
+            py_trees.composites.Sequence(f"run {st.name}", memory=True, children=[
+                Compute(f"start {st.name}", begin, namespace=ns, reads=["clock"]),
+                st.build(st.ns),
+                Compute(f"mark {st.name} done", finish, namespace=ns,
+                        reads=["clock", "ran"])])]))
+    return py_trees.composites.Sequence("curriculum", memory=True, children=children)
+
+
+def curriculum_initial() -> dict[str, Any]:
+    return {"clock": {}, "ran": {}, "skipped": []}

@@ -1,0 +1,235 @@
+"""Behaviour exploration (the paper's earlier stage, 3.1 and 3.5.1): learn the effects.
+
+Episodes over simple convex objects (sphere, upright cylinder, lying cylinder, box) in
+seeded poses. An episode pushes an object on the table, or grasps it from the table and
+then applies a second behaviour from the hand (grasp again, release, push). Each behaviour
+execution gives one sample (f0, b, rho_f, f1) from what perception saw before and after,
+stored with affordance/effect/add; the end trains the effect model (affordance/effect/train)
+and shows its held-out metrics. Whether the object is in the hand comes from the behaviour's
+reply (the robot's own finger sensors), never from ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import py_trees
+
+from orchestrator.behaviours import Compute, Condition, StepFailed, View, request
+from orchestrator.stages.calibrate import ensure_calibrated
+from orchestrator.stages.imitation import SPOT, first_rows, next_rows, params_cm
+from orchestrator.trees import Timeouts, loop, perceive
+from services.common.errors import ConfigError
+
+Node = py_trees.behaviour.Behaviour
+
+SHAPES: tuple[dict[str, Any], ...] = (
+    {"shape": "sphere", "size": [0.035], "mass": 0.1},
+    {"shape": "cylinder", "size": [0.03, 0.10], "mass": 0.1, "lying": False},
+    {"shape": "cylinder", "size": [0.03, 0.10], "mass": 0.1, "lying": True},
+    {"shape": "box", "size": [0.06, 0.06, 0.08], "mass": 0.1},
+)
+# what an episode does; pushes and releases are as frequent as the demonstrations need them
+KINDS: tuple[tuple[str, ...], ...] = (
+    ("push",), ("grasp", "release"), ("grasp", "grasp"), ("grasp", "push"),
+    ("push",), ("grasp", "release"))
+
+# rho_f ranges (metres, robot frame x, y, z offsets from the perceived centre) per situation
+RANGES: dict[str, tuple[tuple[float, float], ...]] = {
+    "push@table": ((-0.05, 0.10), (-0.05, 0.15), (0.0, 0.05)),
+    "grasp@table": ((-0.05, 0.05), (-0.10, 0.10), (0.08, 0.30)),
+    "grasp@hand": ((-0.06, 0.06), (-0.22, 0.22), (-0.08, 0.15)),
+    "release@hand": ((-0.05, 0.05), (-0.05, 0.05), (-0.30, 0.03)),
+    "push@hand": ((-0.05, 0.10), (-0.05, 0.15), (-0.30, 0.05)),
+}
+
+
+def shape_name(spec: dict[str, Any]) -> str:
+    return ("lying_" if spec.get("lying") else "") + str(spec["shape"])
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    trials: int = 16
+    seed: int = 0
+    xy_jitter_m: float = 0.05
+    settle_s: float = 0.6
+    holdout: float = 0.25
+    timeouts: Timeouts = field(default_factory=Timeouts)
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ConfigError("trials", "must be >= 1")
+        if not 0.0 <= self.xy_jitter_m <= 0.1:
+            raise ConfigError("xy_jitter_m", "must be in [0, 0.1] m")
+        if not 0.0 < self.holdout < 1.0:
+            raise ConfigError("holdout", "must be in (0, 1)")
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """Seeded episode plans: object, pose, and the behaviours with their rho_f."""
+        out = []
+        for k in range(self.trials):
+            rng = np.random.default_rng([self.seed, k])
+            spec = SHAPES[k % len(SHAPES)]
+            kinds = KINDS[(k // len(SHAPES) + k) % len(KINDS)]
+            xy = rng.uniform(-self.xy_jitter_m, self.xy_jitter_m, 2)
+            acts = []
+            for i, b in enumerate(kinds):
+                lo, hi = np.array(RANGES[f"{b}@{'table' if i == 0 else 'hand'}"]).T
+                acts.append({"behavior": b, "rho_f": rng.uniform(lo, hi)})
+            out.append({"k": k, "shape": dict(spec), "name": shape_name(spec), "xy": xy,
+                        "yaw_deg": float(rng.uniform(0.0, 180.0)), "acts": acts})
+        return out
+
+    def initial(self) -> dict[str, Any]:
+        return {"plans": self.episodes(), "episode": -1, "samples": [], "outcomes": []}
+
+
+def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
+    """Behaviour i of the episode (skipped when the episode has none, or the object is not
+    in the hand for an in-hand behaviour), then its effect sample."""
+    t = cfg.timeouts
+
+    def skip(v: View) -> str:
+        acts = v["plan"]["acts"]
+        if i >= len(acts):
+            return "no such behaviour in this episode"
+        if i > 0 and not v.get("in_hand"):
+            v["outcomes"].append({"k": v["plan"]["k"], "i": i, "skipped": "not in hand"})
+            return "the object is not in the hand: no in-hand behaviour"
+        raise StepFailed(f"{acts[i]['behavior']} {params_cm(acts[i]['rho_f'])} to do")
+
+    def payload(v: View) -> dict:
+        a = v["plan"]["acts"][i]
+        obj = v["target"]
+        if obj is None:
+            raise StepFailed("the object is not in view")
+        return {"behavior": a["behavior"], "center": np.asarray(obj["center"], np.float64),
+                "extent": np.asarray(obj["extent"], np.float64),
+                "rho_f": np.asarray(a["rho_f"], np.float64)}
+
+    def refused(v: View) -> str:
+        v["act"] = None
+        return "the behaviour did not run: no sample"
+
+    def effect(v: View) -> str:
+        rows = next_rows(v["snap"], v["rows"])
+        f0 = np.asarray(v["rows"].state[0], dtype=np.float64)
+        f1 = np.asarray(rows.state[0], dtype=np.float64)
+        a = v["plan"]["acts"][i]
+        act = v.get("act")
+        v["rows"] = rows
+        v["target"] = _visible_obj(v["snap"], rows.ids[0]) if rows.state[0, 0] > 0.5 else None
+        v["in_hand"] = bool(act.get("in_hand_after")) if act else False
+        if act is None:
+            v["sample"] = None
+            return "no sample"
+        v["sample"] = {"behavior": a["behavior"], "object": v["plan"]["name"], "f0": f0,
+                       "rho_f": np.asarray(a["rho_f"], np.float64), "f1": f1,
+                       "meta": {"episode": int(v["plan"]["k"]), "step": i,
+                                "in_hand_before": bool(act.get("in_hand_before", False)),
+                                "in_hand_after": bool(act.get("in_hand_after", False))}}
+        d = f1 - f0
+        return (f"{a['behavior']}: visible {f0[0]:.0f} -> {f1[0]:.0f}, moved "
+                f"{100 * float(np.linalg.norm(d[1:4])):.1f} cm"
+                + (", in hand" if v["in_hand"] else ""))
+
+    def nothing(v: View) -> str:
+        if v["sample"] is not None:
+            raise StepFailed("a sample to store")
+        return "nothing to store"
+
+    def add(v: View) -> dict:
+        return dict(v["sample"])
+
+    def keep(v: View) -> str:
+        s = v["sample"]
+        v["samples"].append({**s, "id": (v.get("added") or {}).get("id")})
+        return f"{len(v['samples'])} samples stored"
+
+    return py_trees.composites.Selector(f"behaviour {i + 1}", memory=True, children=[
+        Condition(f"skip behaviour {i + 1}?", skip, namespace=ns,
+                reads=["plan", "in_hand", "outcomes"]),
+        py_trees.composites.Sequence(f"behaviour {i + 1} and its effect", memory=True,
+                                     children=[
+            py_trees.composites.Selector("behave", memory=True, children=[
+                request(f"behaviour {i + 1}", "force_control", "behavior", payload,
+                        namespace=ns, reads=["plan", "target"], result_key="act",
+                        timeout_s=t.motion_s, cancel=("force_control", "cancel")),
+                Compute("behaviour refused", refused, namespace=ns, writes=["act"])]),
+            py_trees.timers.Timer("settle", duration=cfg.settle_s),
+            perceive(ns, t, "snap", "perceive after"),
+            Compute("effect", effect, namespace=ns, reads=["snap", "rows", "plan", "act"],
+                    writes=["rows", "target", "in_hand", "sample"]),
+            py_trees.composites.Selector("store", memory=True, children=[
+                Condition("nothing to store?", nothing, namespace=ns, reads=["sample"]),
+                py_trees.composites.Sequence("store sample", memory=True, children=[
+                    request("store effect", "affordance", "effect/add", add, namespace=ns,
+                            reads=["sample"], result_key="added", timeout_s=t.query_s),
+                    Compute("keep sample", keep, namespace=ns,
+                            reads=["sample", "added", "samples"])])])])])
+
+
+def _visible_obj(snap: dict, obj_id: int | None) -> dict | None:
+    return next((o for o in snap.get("objects", []) if obj_id is not None
+                 and int(o["id"]) == obj_id and o.get("visible", True)), None)
+
+
+def build_explore(ns: str, cfg: ExploreConfig) -> Node:
+    t = cfg.timeouts
+
+    def spawn(v: View) -> dict:
+        p = v["plan"]
+        return {"object": f"explore_{p['name']}", "shape": dict(p["shape"]),
+                "xy": np.asarray(p["xy"], np.float64), "yaw_deg": float(p["yaw_deg"])}
+
+    def see(v: View) -> str:
+        p = v["plan"]
+        rows = first_rows(v["snap"], (SPOT + np.asarray(p["xy"]))[None, :])
+        if rows.ids[0] is None:
+            raise StepFailed(f"perception does not see the {p['name']}")
+        v["rows"], v["in_hand"] = rows, False
+        v["target"] = _visible_obj(v["snap"], rows.ids[0])
+        return f"{p['name']} seen at {np.round(rows.state[0, 1:4], 3).tolist()}"
+
+    def take(v: View) -> str:
+        k = int(v["episode"])
+        v["plan"] = v["plans"][k]
+        p = v["plan"]
+        return (f"episode {k + 1} of {len(v['plans'])}: {p['name']}, "
+                + " then ".join(a["behavior"] for a in p["acts"]))
+
+    body: list[Node] = [
+        Compute("episode plan", take, namespace=ns, reads=["plans", "episode"],
+                writes=["plan"]),
+        request("reset", "sim", "scene/reset", lambda v: {"seed": cfg.seed + int(v["episode"])},
+                namespace=ns, reads=["episode"], timeout_s=t.query_s),
+        request("spawn", "sim", "scene/spawn", spawn, namespace=ns, reads=["plan"],
+                result_key="spawned", timeout_s=t.query_s),
+        py_trees.timers.Timer("settle", duration=max(t.settle_s, 0.5)),
+        perceive(ns, t, "snap", "perceive before"),
+        Compute("f0", see, namespace=ns, reads=["snap", "plan"],
+                writes=["rows", "in_hand", "target"]),
+        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 1)]
+
+    def index(v: View) -> None:
+        v["indices"] = list(range(len(v["plans"])))
+
+    def metrics(v: View) -> str:
+        tr = v["trained"]
+        parts = [f"{b}: RMSE {m.get('position_rmse_m', float('nan')) * 100:.1f} cm, vis acc "
+                 f"{m.get('visibility_accuracy', float('nan')):.2f} (n_test "
+                 f"{m.get('n_test')})" for b, m in (tr.get("metrics") or {}).items()]
+        return f"effect model v{tr.get('version')} on {tr.get('n')} samples; " + "; ".join(parts)
+
+    return py_trees.composites.Sequence("explore", memory=True, children=[
+        ensure_calibrated(ns, t),
+        Compute("episode indices", index, namespace=ns, reads=["plans"], writes=["indices"]),
+        loop("behaviour exploration", ns, cfg.trials, body, items="indices", item="k",
+             label="episode"),
+        request("train the effect model", "affordance", "effect/train",
+                {"holdout": cfg.holdout, "seed": cfg.seed}, namespace=ns,
+                result_key="trained", timeout_s=t.train_s),
+        Compute("held-out metrics", metrics, namespace=ns, reads=["trained"])])

@@ -1,0 +1,616 @@
+"""Observing a demonstration and imitating it (paper section 3.4-3.5), as py_trees trees.
+
+``observe-demo``: reset, spawn the demo's objects, imitation/observe/start, sim/tutor/play
+(the tutor moves the object; deferred), imitation/observe/stop -> pauses and sub-goals. The
+tutor's true pauses are kept beside them, for evaluation only (pause F1).
+
+``imitate``: respawn the objects where the demonstration started, perceive S0, turn every
+sub-goal into a goal state, then loop: plan from the *observed* state (imitation/plan), run
+plan[0] (force_control/behavior), perceive, check the sub-goal (state_distance, 3 cm). A
+missed sub-goal is re-planned from what was seen, a bounded number of times. ``auto`` is a
+Selector: imitation first, goal emulation (from wherever imitation left the object) when
+imitation fails, with the reason on the board and in the log.
+
+The robot decides from perception only. Ground truth (sim/gt/objects, the tutor's reply)
+is read after each step for the evaluation columns of the report and the JSON.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import py_trees
+from scipy.optimize import linear_sum_assignment
+
+from orchestrator.behaviours import (
+    BusLike,
+    Compute,
+    Condition,
+    Procedure,
+    StepFailed,
+    View,
+    request,
+)
+from orchestrator.stages.calibrate import ensure_calibrated
+from orchestrator.trees import Timeouts, perceive
+from services.common.errors import ConfigError
+
+Node = py_trees.behaviour.Behaviour
+MODES = ("imitation", "emulation", "auto")
+BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
+TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
+MATCH_M = 0.12  # a perceived object this near a row's last position is that row's object
+
+
+def _effects() -> Any:
+    from services.common import effects  # the effects engineer's module (features, goals)
+
+    return effects
+
+
+# --- pure helpers (tested without a bus) --------------------------------------------------------
+
+
+def params_cm(rho_f: Any) -> list[float]:
+    """The paper's printed parameters: [lateral, vertical, frontal] = 100 * [y, z, x]."""
+    r = np.asarray(rho_f, dtype=np.float64).reshape(3)
+    return [round(float(100.0 * r[1]), 1), round(float(100.0 * r[2]), 1),
+            round(float(100.0 * r[0]), 1)]
+
+
+def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
+    """Row order of every state: the demonstrated object first, then the scene objects."""
+    from services.common.demo import spawn_requests  # the sim engineer's: one spawn rule
+
+    return spawn_requests(dict(demo))
+
+
+def visible_objects(snapshot: Mapping[str, Any]) -> list[dict]:
+    return [o for o in snapshot.get("objects", []) if o.get("visible", True)
+            and int(o.get("n_voxels", 1)) > 0]
+
+
+def assign(centres: np.ndarray, anchors: np.ndarray, max_m: float) -> list[int | None]:
+    """One object per anchor (min total distance); None where the nearest is too far."""
+    if len(centres) == 0 or len(anchors) == 0:
+        return [None] * len(anchors)
+    d = np.linalg.norm(anchors[:, None, :] - centres[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(d)
+    out: list[int | None] = [None] * len(anchors)
+    for r, c in zip(rows, cols, strict=True):
+        if d[r, c] <= max_m:
+            out[int(r)] = int(c)
+    return out
+
+
+@dataclass
+class Rows:
+    """Which perceived object is which state row, carried from one snapshot to the next."""
+
+    ids: list[int | None]
+    state: np.ndarray  # f64[m, D]
+
+
+def first_rows(snapshot: Mapping[str, Any], anchors_xy: np.ndarray) -> Rows:
+    """S0: the visible object nearest each row's intended start (where it was put)."""
+    fx = _effects()
+    objs = visible_objects(snapshot)
+    centres = np.array([np.asarray(o["center"], dtype=np.float64)[:2] for o in objs]
+                       ).reshape(-1, 2)
+    pick = assign(centres, np.asarray(anchors_xy, dtype=np.float64).reshape(-1, 2), 0.15)
+    ids: list[int | None] = []
+    state = []
+    for k in pick:
+        if k is None:
+            ids.append(None)
+            state.append(fx.invisible_features(None))
+        else:
+            ids.append(int(objs[k]["id"]))
+            state.append(fx.object_features(objs[k]))
+    if all(i is None for i in ids):
+        raise StepFailed("perception sees none of the demonstration's objects")
+    return Rows(ids, np.asarray(state, dtype=np.float64))
+
+
+def next_rows(snapshot: Mapping[str, Any], prev: Rows) -> Rows:
+    """Rows by perception's track id, else the nearest unclaimed object to the last
+    position, else invisible (features kept from the last sighting)."""
+    fx = _effects()
+    pos = position_slice()
+    objs = visible_objects(snapshot)
+    by_id = {int(o["id"]): o for o in objs}
+    chosen: list[dict | None] = [by_id.get(i) if i is not None else None for i in prev.ids]
+    claimed = {id(o) for o in chosen if o is not None}
+    free = [o for o in objs if id(o) not in claimed]
+    lost = [r for r, o in enumerate(chosen) if o is None]
+    if free and lost:
+        centres = np.array([np.asarray(o["center"], dtype=np.float64) for o in free])
+        anchors = prev.state[lost][:, pos]
+        for r, k in zip(lost, assign(centres, anchors, MATCH_M), strict=True):
+            if k is not None:
+                chosen[r] = free[k]
+    ids: list[int | None] = []
+    state = []
+    for r, o in enumerate(chosen):
+        if o is None:
+            ids.append(prev.ids[r])
+            state.append(fx.invisible_features(prev.state[r]))
+        else:
+            ids.append(int(o["id"]))
+            state.append(fx.object_features(o))
+    return Rows(ids, np.asarray(state, dtype=np.float64))
+
+
+def position_slice() -> slice:
+    names = list(_effects().FEATURES)
+    i = names.index("x")
+    if names[i:i + 3] != ["x", "y", "z"]:
+        raise StepFailed("effects.FEATURES has no x, y, z run")
+    return slice(i, i + 3)
+
+
+def visible_index() -> int:
+    return list(_effects().FEATURES).index("visible")
+
+
+def reached(state: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> tuple[bool, float]:
+    """(every object at its goal?, the worst error in metres; inf = visibility wrong)."""
+    errs = np.asarray(_effects().state_distance(state, goal), dtype=np.float64).reshape(-1)
+    worst = float(errs.max()) if errs.size else 0.0
+    return bool(np.all(errs <= tol_m)), worst
+
+
+def intervals_overlap(a0: float, a1: float, b0: float, b1: float) -> float:
+    return max(0.0, min(a1, b1) - max(a0, b0))
+
+
+def pause_f1(detected: Sequence[Mapping[str, Any]], true: Sequence[Mapping[str, Any]]
+             ) -> dict[str, Any]:
+    """Detected against true pauses. Rule: a detected pause matches a true one when their
+    time intervals overlap; pairs are taken one-to-one by largest overlap first (a detected
+    pause spanning two true ones matches only one of them)."""
+    d = [(float(p["t0"]), float(p["t1"])) for p in detected]
+    t = [(float(p["t0"]), float(p["t1"])) for p in true]
+    pairs = sorted(((intervals_overlap(*a, *b), i, j) for i, a in enumerate(d)
+                    for j, b in enumerate(t)), reverse=True)
+    used_d: set[int] = set()
+    used_t: set[int] = set()
+    matches = []
+    for ov, i, j in pairs:
+        if ov <= 0.0 or i in used_d or j in used_t:
+            continue
+        used_d.add(i)
+        used_t.add(j)
+        matches.append((i, j))
+    tp = len(matches)
+    fp, fn = len(d) - tp, len(t) - tp
+    p = tp / (tp + fp) if tp + fp else (1.0 if not t else 0.0)
+    r = tp / (tp + fn) if tp + fn else 1.0
+    f1 = 2 * p * r / (p + r) if p + r else 0.0
+    return {"tp": tp, "fp": fp, "fn": fn, "precision": p, "recall": r, "f1": f1,
+            "matches": sorted(matches), "rule": "interval overlap, one-to-one"}
+
+
+def subgoal_references(subgoals: Sequence[Mapping[str, Any]], tutor: Mapping[str, Any] | None,
+                       ) -> list[dict]:
+    """Evaluation: where the object truly was at each detected sub-goal.
+
+    The tutor reports the ground-truth centre at the end of every waypoint (where it then
+    pauses, if it does); a sub-goal takes the waypoint whose end is nearest its time. Without
+    the tutor's reply the perceived position stands in (source "perceived").
+    """
+    wps = list((tutor or {}).get("waypoints") or [])
+    times = np.array([float(w["t"]) for w in wps])
+    out = []
+    for sg in subgoals:
+        vis = bool(sg.get("visible", True))
+        if len(times):
+            k = int(np.argmin(np.abs(times - float(sg.get("t", times[-1])))))
+            out.append({"position": np.asarray(wps[k]["position"], dtype=np.float64),
+                        "visible": bool(wps[k].get("visible", vis)), "source": "tutor",
+                        "waypoint": k})
+        else:
+            out.append({"position": np.asarray(sg["position"], dtype=np.float64),
+                        "visible": vis, "source": "perceived", "waypoint": None})
+    return out
+
+
+def score_run(references: Sequence[Mapping[str, Any]], achieved: Sequence[Mapping[str, Any]],
+              mode: str, tol_m: float = TOL_M) -> dict[str, Any]:
+    """errors_cm (one per visible sub-goal) and success, from ground truth.
+
+    Sub-goals are matched to the executed steps in order: each takes the nearest achieved
+    state after the previous sub-goal's (an invisible sub-goal: the first step that left the
+    object out of view). Imitation succeeds when every sub-goal is met in order; emulation
+    only has to end in the goal state.
+    """
+    pos = [np.asarray(a["position"], dtype=np.float64) for a in achieved]
+    vis = [bool(a["visible"]) for a in achieved]
+    errors, met, k0 = [], [], 0
+    for ref in references:
+        if not ref["visible"]:
+            hit = next((k for k in range(k0, len(vis)) if not vis[k]), None)
+            met.append(hit is not None)
+            k0 = hit + 1 if hit is not None else k0
+            continue
+        cand = [k for k in range(k0, len(pos)) if vis[k]]
+        if not cand:
+            errors.append(None)
+            met.append(False)
+            continue
+        d = [float(np.linalg.norm(pos[k] - ref["position"])) for k in cand]
+        j = int(np.argmin(d))
+        errors.append(round(100.0 * d[j], 2))
+        met.append(d[j] <= tol_m)
+        k0 = cand[j] + 1
+    goal_ok = False
+    if references and achieved:
+        last, ref = achieved[-1], references[-1]
+        if not ref["visible"]:
+            goal_ok = not bool(last["visible"])
+        else:
+            goal_ok = bool(last["visible"]) and float(np.linalg.norm(
+                np.asarray(last["position"]) - ref["position"])) <= tol_m
+    success = goal_ok if mode == "emulation" else (bool(met) and all(met) and goal_ok)
+    return {"errors_cm": errors, "met": met, "goal_reached": goal_ok, "success": success}
+
+
+# --- configuration ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """One observation / imitation run."""
+
+    demo: Mapping[str, Any] = field(default_factory=dict)  # a loaded demo (demo.load_demo)
+    mode: str = "imitation"
+    seed: int = 0
+    retries: int = 2  # re-plans of one missed sub-goal before moving on
+    tol_m: float = TOL_M
+    settle_s: float = 0.6  # after a behaviour: let a released or pushed object come to rest
+    observe: bool = True  # False: reuse the observation already on the board
+    timeouts: Timeouts = field(default_factory=Timeouts)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("mode", f"must be one of {MODES}, not {self.mode!r}")
+        if self.retries < 0:
+            raise ConfigError("retries", "must be >= 0")
+        if not 0.0 < self.tol_m <= 0.2:
+            raise ConfigError("tol_m", "must be in (0, 0.2] m")
+        if self.settle_s < 0:
+            raise ConfigError("settle_s", "must be >= 0")
+
+    def demo_seconds(self) -> float:
+        d = self.demo
+        return float(d.get("initial_pause", 0.0)) + float(d.get("final_pause", 0.0)) + sum(
+            float(w.get("duration", 0.0)) + float(w.get("pause", 0.0))
+            for w in d.get("waypoints", []))
+
+    def initial(self) -> dict[str, Any]:
+        spawns = demo_spawns(self.demo)
+        return {"demo": dict(self.demo), "spawns": spawns, "steps": [], "log": [],
+                "attempts": [], "anchors": np.array([s["xy"] for s in spawns]) + SPOT}
+
+
+SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
+
+
+# --- trees --------------------------------------------------------------------------------------
+
+
+def spawn_objects(ns: str, t: Timeouts, seed: int, key: str = "spawned") -> list[Node]:
+    """Reset (robot home, tutor idle), spawn every demo object, let them settle."""
+
+    def spawn_all(bus: BusLike, v: View, say: Any) -> list[dict]:
+        out = []
+        for k, body in enumerate(v["spawns"]):
+            say(f"spawn {k + 1} of {len(v['spawns'])}: {body['object']}")
+            out.append(bus.request("sim", "scene/spawn", dict(body), timeout=t.query_s))
+        return out
+
+    return [
+        request("reset", "sim", "scene/reset", {"seed": int(seed)}, namespace=ns,
+                timeout_s=t.query_s),
+        py_trees.decorators.Timeout(f"spawn objects (<= {t.query_s:g} s)", Procedure(
+            "spawn objects", spawn_all, namespace=ns, result_key=key, reads=["spawns"]),
+            duration=t.query_s),
+        py_trees.timers.Timer("settle", duration=max(t.settle_s, 0.5)),
+    ]
+
+
+def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
+    """Spawn, record, let the tutor play, stop: ``observed`` and ``tutor`` on the board."""
+    t = cfg.timeouts
+    play_s = max(60.0, 4.0 * cfg.demo_seconds() + 30.0)  # the sim runs at least real time
+    name = str(cfg.demo.get("name") or "demo")
+
+    def play(v: View) -> dict:
+        return {"demo": dict(v["demo"]), "object_id": int(v["spawned"][0]["id"]),
+                "seed": int(cfg.seed)}
+
+    def evaluate(v: View) -> str:
+        obs, tut = v["observed"], v["tutor"]
+        ev = pause_f1(obs.get("pauses", []), tut.get("pauses", []))
+        v["pause_eval"] = ev
+        fb = obs.get("fallback")
+        return (f"{len(obs.get('subgoals', []))} sub-goals, {len(obs.get('pauses', []))} pauses"
+                f" detected ({len(tut.get('pauses', []))} true): F1 {ev['f1']:.2f}"
+                + (f"; fallback: {fb}" if fb else ""))
+
+    return [
+        *spawn_objects(ns, t, cfg.seed),
+        request("observe: start", "imitation", "observe/start", {"name": name}, namespace=ns,
+                timeout_s=t.query_s),
+        request("tutor plays the demonstration", "sim", "tutor/play", play, namespace=ns,
+                reads=["demo", "spawned"], result_key="tutor", timeout_s=play_s,
+                cancel=("sim", "tutor/stop")),
+        request("observe: stop", "imitation", "observe/stop", {}, namespace=ns,
+                result_key="observed", timeout_s=t.train_s),
+        py_trees.decorators.FailureIsSuccess("track optional", request(
+            "the recorded track", "imitation", "demo/get",
+            lambda v: {"demo_id": v["observed"]["demo_id"]}, namespace=ns,
+            reads=["observed"], result_key="track_record", timeout_s=t.query_s)),
+        Compute("pauses against the tutor's (evaluation)", evaluate, namespace=ns,
+                reads=["observed", "tutor"], writes=["pause_eval"]),
+    ]
+
+
+def goal_states(ns: str) -> Compute:
+    """S0 from the first perception; one goal state per sub-goal (effects.goal_state)."""
+
+    def step(v: View) -> str:
+        rows = first_rows(v["snap"], v["anchors"])
+        fx = _effects()
+        subgoals = list(v["observed"].get("subgoals") or [])
+        if not subgoals:
+            raise StepFailed("the observation found no sub-goal or goal state")
+        goals = [np.asarray(fx.goal_state(rows.state, sg), dtype=np.float64)
+                 for sg in subgoals]
+        cands = [np.asarray(fx.goal_state(rows.state, c), dtype=np.float64)
+                 for c in (v["observed"].get("candidates") or [])]
+        v["rows"], v["s0"], v["goals"], v["candidates"] = rows, rows.state, goals, cands
+        v["steps"], v["attempts"] = [], []
+        return f"S0 of {len(rows.ids)} object(s); {len(goals)} goal state(s)"
+
+    return Compute("S0 and goal states", step, namespace=ns,
+                   reads=["snap", "anchors", "observed"],
+                   writes=["rows", "s0", "goals", "candidates", "steps", "attempts"])
+
+
+def gt_lookup(gt: Mapping[str, Any], sim_id: int) -> dict | None:
+    return next((o for o in gt.get("objects", []) if int(o.get("id", -1)) == sim_id), None)
+
+
+def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> Node:
+    """One way of reaching the goal: plan from what is seen, act, check, re-plan."""
+    t = cfg.timeouts
+    p = f"{mode}_"
+
+    def start(v: View) -> str:
+        goals = list(v["goals"])
+        v[p + "goals"] = goals if mode == "imitation" else goals[-1:]
+        v[p + "k"], v[p + "misses"], v[p + "done"], v[p + "why"] = 0, 0, False, ""
+        v[p + "first_step"] = len(v["steps"])
+        v[p + "replans"] = 0
+        v["attempts"].append(mode)
+        return f"{mode}: {len(v[p + 'goals'])} goal state(s) to reach"
+
+    def observe_state(v: View) -> str:
+        v["rows"] = next_rows(v["snap"], v["rows"])
+        return f"observed state of {len(v['rows'].ids)} object(s)"
+
+    def done(v: View) -> str:
+        if not v[p + "done"]:
+            raise StepFailed(f"{mode}: goal {int(v[p + 'k']) + 1} of {len(v[p + 'goals'])}"
+                             " to go")
+        return f"{mode} finished"
+
+    def plan_payload(v: View) -> dict:
+        goals = v[p + "goals"][int(v[p + "k"]):]
+        body = {"state": np.asarray(v["rows"].state, dtype=np.float64),
+                "goals": [np.asarray(g, dtype=np.float64) for g in goals],
+                "mode": "imitation" if mode == "imitation" else "emulation"}
+        if mode == "imitation" and v.get("candidates") and int(v[p + "k"]) == 0:
+            body["candidates"] = list(v["candidates"])
+        return body
+
+    def no_plan(v: View) -> str:
+        plan = v["plan"]
+        steps = plan.get("plan") or []
+        if plan.get("feasible", bool(steps)) and steps:
+            s = steps[0]
+            raise StepFailed(f"planned {len(steps)} step(s) in {plan.get('plan_time_s', 0):.3f}"
+                             f" s; next: {s['behavior']} {params_cm(s['rho_f'])}")
+        v[p + "done"] = True
+        v[p + "why"] = (f"no feasible plan to goal {int(v[p + 'k']) + 1} of "
+                        f"{len(v[p + 'goals'])} from the observed state")
+        return v[p + "why"]
+
+    def behave(v: View) -> dict:
+        s = v["plan"]["plan"][0]
+        row = int(s.get("object", 0))
+        obj_id = v["rows"].ids[row]
+        objs = {int(o["id"]): o for o in visible_objects(v["snap"])}
+        v["acting"] = {"row": row, **s}
+        if obj_id not in objs:
+            raise StepFailed(f"object {row} is not in view: nothing to act on")
+        o = objs[obj_id]
+        return {"behavior": str(s["behavior"]), "center": np.asarray(o["center"], np.float64),
+                "extent": np.asarray(o["extent"], np.float64),
+                "rho_f": np.asarray(s["rho_f"], np.float64)}
+
+    def refused(v: View) -> str:
+        v["act"] = None
+        return "the behaviour did not run; the step counts as a miss"
+
+    def check(v: View) -> str:
+        prev = v["rows"]
+        rows = next_rows(v["snap"], prev)
+        v["rows"] = rows
+        goals, k = v[p + "goals"], int(v[p + "k"])
+        ok, worst = reached(rows.state, goals[k], cfg.tol_m)
+        s = v["acting"]
+        row = int(s["row"])
+        sim_id = int(v["spawned"][row]["id"])
+        truth = gt_lookup(v["gt"], sim_id) or {}
+        vis_gt = truth.get("visible")
+        if vis_gt is None:  # the sim gave no view flag: perception's own, as a stand-in
+            vis_gt = bool(rows.state[row, visible_index()] > 0.5)
+        goal_index = (k if mode == "imitation" else len(v["goals"]) - 1)
+        plan = v["plan"]["plan"]
+        last_for_goal = len(plan) < 2 or int(plan[1].get("goal_index", 1)) > 0
+        rec = {"mode": mode, "behavior": str(s["behavior"]),
+               "id": BEHAVIOR_IDS.get(str(s["behavior"]), -1),
+               "params_cm": params_cm(s["rho_f"]),
+               "rho_f": np.asarray(s["rho_f"], dtype=np.float64), "object": row,
+               "goal_index": goal_index, "reached": ok, "error_m": worst,
+               "perceived": np.asarray(rows.state[row, position_slice()], dtype=np.float64),
+               "perceived_visible": bool(rows.state[row, visible_index()] > 0.5),
+               "predicted": np.asarray(s.get("predicted", []), dtype=np.float64),
+               "achieved": {"position": np.asarray(truth.get("position", np.full(3, np.nan)),
+                                                   dtype=np.float64),
+                            "visible": bool(vis_gt)},
+               "act": {k2: v2 for k2, v2 in (v.get("act") or {}).items()
+                       if k2 != "trajectory"},
+               "in_hand_after": bool((v.get("act") or {}).get("in_hand_after", False))}
+        v["steps"].append(rec)
+        label = f"goal {k + 1} of {len(goals)}"
+        if ok:
+            v[p + "k"], v[p + "misses"] = k + 1, 0
+            msg = f"{label} reached ({rec['behavior']}, error {worst * 100:.1f} cm)"
+        elif not last_for_goal:
+            msg = f"{label}: on the way ({len(plan) - 1} more planned); re-planning"
+        else:
+            v[p + "misses"] = int(v[p + "misses"]) + 1
+            if int(v[p + "misses"]) > cfg.retries:
+                v[p + "k"], v[p + "misses"] = k + 1, 0
+                msg = (f"{label} missed {cfg.retries + 1} times (error "
+                       f"{worst * 100:.1f} cm); going on to the next")
+                v["log"].append(f"{mode}: {msg}")
+            else:
+                v[p + "replans"] = int(v[p + "replans"]) + 1
+                msg = f"{label} missed by {worst * 100:.1f} cm: re-planning from the observed state"
+                v["log"].append(f"{mode}: {msg}")
+        if int(v[p + "k"]) >= len(goals):
+            v[p + "done"] = True
+        return msg
+
+    def verdict(v: View) -> str:
+        steps = v["steps"][int(v[p + "first_step"]):]
+        goals = v[p + "goals"]
+        hit = [s for s in steps if s["reached"]]
+        met = len({s["goal_index"] for s in hit})
+        ok = (not v[p + "why"]) and met == len(goals) and bool(steps)
+        msg = (f"{mode}: {met} of {len(goals)} goal state(s) reached by perception in "
+               f"{len(steps)} step(s), {int(v[p + 'replans'])} re-plan(s)"
+               + (f"; {v[p + 'why']}" if v[p + "why"] else ""))
+        v[p + "ok"] = ok
+        v["log"].append(msg)
+        if must_succeed and not ok:
+            v["log"].append(f"{mode} failed: " + (v[p + "why"] or "sub-goals missed")
+                            + ("; falling back to goal emulation" if mode == "imitation"
+                               else ""))
+            raise StepFailed(msg)
+        return msg
+
+    keys = [p + s for s in ("goals", "k", "misses", "done", "why", "first_step", "replans",
+                            "ok")]
+    max_iter = 2 * (len(cfg.demo.get("waypoints", [])) + 2) * (cfg.retries + 1) + 2
+    act = py_trees.composites.Selector("behave", memory=True, children=[
+        request("behaviour", "force_control", "behavior", behave, namespace=ns,
+                reads=["plan", "rows", "snap"], writes=["acting"], result_key="act",
+                timeout_s=t.motion_s, cancel=("force_control", "cancel")),
+        Compute("behaviour refused", refused, namespace=ns, writes=["act"])])
+    one_step = py_trees.composites.Sequence("one step", memory=True, children=[
+        request("plan", "imitation", "plan", plan_payload, namespace=ns,
+                reads=["rows", "candidates", *keys], result_key="plan", timeout_s=t.query_s),
+        py_trees.composites.Selector("plan usable?", memory=True, children=[
+            Condition("no feasible plan?", no_plan, namespace=ns, reads=["plan", *keys],
+                    writes=keys),
+            py_trees.composites.Sequence("execute", memory=True, children=[
+                act, py_trees.timers.Timer("settle", duration=cfg.settle_s),
+                perceive(ns, t, "snap", "perceive after"),
+                request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
+                        result_key="gt", timeout_s=t.query_s),
+                Compute("check the sub-goal", check, namespace=ns,
+                        reads=["snap", "rows", "gt", "acting", "act", "spawned", "plan",
+                               "goals", "steps", "log", *keys],
+                        writes=["rows", "steps", "log", *keys])])])])
+    steps = py_trees.decorators.Repeat(f"{mode} steps (<= {max_iter})",
+                                       py_trees.composites.Selector(
+                                           "done or step", memory=True, children=[
+                                               Condition(f"{mode} done?", done, namespace=ns,
+                                                       reads=keys),
+                                               one_step]), max_iter)
+    return py_trees.composites.Sequence(mode, memory=True, children=[
+        Compute(f"start {mode}", start, namespace=ns, reads=["goals", "steps", "attempts"],
+                writes=[*keys, "attempts"]),
+        perceive(ns, t, "snap", f"perceive ({mode})"),
+        Compute("observed state", observe_state, namespace=ns, reads=["snap", "rows"],
+                writes=["rows"]),
+        steps,
+        Compute(f"verdict ({mode})", verdict, namespace=ns, reads=["steps", "log", *keys],
+                writes=[*keys, "log"])])
+
+
+def summarise(ns: str, cfg: ImitationConfig) -> Compute:
+    """The contract's JSON fields from the run (ground truth only for the evaluation)."""
+
+    def step(v: View) -> str:
+        obs = v["observed"]
+        subgoals = [{"position": np.asarray(s["position"], dtype=np.float64),
+                     "visible": bool(s.get("visible", True))} for s in obs["subgoals"]]
+        refs = subgoal_references(obs["subgoals"], v.get("tutor"))
+        steps = v["steps"]
+        used = steps[-1]["mode"] if steps else ("imitation" if cfg.mode != "emulation"
+                                                 else "emulation")
+        achieved = [s["achieved"] for s in steps]
+        scored = score_run(refs, achieved, used, cfg.tol_m)
+        v["result"] = {
+            "subgoals": subgoals,
+            "plan": [{"behavior": s["behavior"], "id": s["id"], "params_cm": s["params_cm"]}
+                     for s in steps],
+            "achieved": [{"position": a["position"], "visible": a["visible"]}
+                         for a in achieved],
+            "errors_cm": scored["errors_cm"], "success": bool(scored["success"]),
+            "mode": cfg.mode}
+        v["evaluation"] = {**scored, "references": refs, "used": used,
+                           "attempts": list(v["attempts"])}
+        return (f"{'SUCCESS' if scored['success'] else 'failure'} ({used}): "
+                f"{len(steps)} step(s), errors (cm) {scored['errors_cm']}")
+
+    return Compute("evaluate against ground truth", step, namespace=ns,
+                   reads=["observed", "tutor", "steps", "attempts"],
+                   writes=["result", "evaluation"])
+
+
+def build_observe(ns: str, cfg: ImitationConfig) -> Node:
+    t = cfg.timeouts
+    return py_trees.composites.Sequence("observe-demo", memory=True, children=[
+        ensure_calibrated(ns, t), *observe_nodes(ns, cfg)])
+
+
+def build_imitate(ns: str, cfg: ImitationConfig) -> Node:
+    """Observe (unless reusing), respawn at the start, S0 and goals, then the mode."""
+    t = cfg.timeouts
+    children: list[Node] = [ensure_calibrated(ns, t)]
+    if cfg.observe:
+        children += observe_nodes(ns, cfg)
+    children += [*spawn_objects(ns, t, cfg.seed + 1),
+                 perceive(ns, t, "snap", "perceive S0"), goal_states(ns),
+                 request("ground truth at the start (evaluation)", "sim", "gt/objects", {},
+                         namespace=ns, result_key="start_gt_objects", timeout_s=t.query_s)]
+    if cfg.mode == "auto":
+        children.append(py_trees.composites.Selector("auto: imitation, else emulation",
+                                                     memory=True, children=[
+            attempt(ns, cfg, "imitation", must_succeed=True),
+            attempt(ns, cfg, "emulation", must_succeed=False)]))
+    else:
+        children.append(attempt(ns, cfg, cfg.mode, must_succeed=False))
+    children.append(summarise(ns, cfg))
+    return py_trees.composites.Sequence(f"imitate ({cfg.mode})", memory=True,
+                                        children=children)
