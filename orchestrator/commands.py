@@ -49,7 +49,7 @@ NEEDS = {
 }
 EPISODE_KEYS = ("yaw_deg", "success", "lifted", "lift_height_m", "gt_touching", "rise_m",
                 "touched",
-                "experience", "region_offset", "reason")
+                "experience", "region_offset", "reason", "plan")
 
 
 class StageFailed(ScaffoldError):
@@ -200,8 +200,7 @@ def run_guided(args: argparse.Namespace, out: TextIO) -> int:
     def figs(d: Path) -> list[Path]:
         out_figs = [report.fig_first_contacts(recs, d / "first_contacts.png")]
         if results["curve"]:
-            out_figs.append(report.fig_learning_curve({"scaffolded": results["curve"]},
-                                                      d / "learning_curve.png"))
+            out_figs += _curve_figures(args, "scaffolded", results["curve"], d)
         return out_figs
 
     text = (f"guided grasps of {cfg.object}: {results['successes']}/{results['n']} lifted "
@@ -282,8 +281,18 @@ def run_self_explore(args: argparse.Namespace, out: TextIO) -> int:
     text = (f"self-exploration on {cfg.object}: {results['successes']}/{results['n']} "
             f"reaches lifted it; curve {[(p['trials'], p['rate']) for p in results['curve']]}")
     return _finish(args, out, "self-explore", res, results,
-                   lambda d: [report.fig_learning_curve({"self-explored": results["curve"]},
-                                                        d / "learning_curve.png")], text)
+                   lambda d: _curve_figures(args, "self-explored", results["curve"], d), text)
+
+
+def _curve_figures(args: argparse.Namespace, label: str, curve: list[dict],
+                   d: Path) -> list[Path]:
+    """This run's curve; beside it, the newest curve of the other kind under --runs-dir."""
+    figs = [report.fig_learning_curve({label: curve}, d / "learning_curve.png")]
+    others = {k: v for k, v in report.latest_curves(Path(args.runs_dir)).items() if k != label}
+    if others:
+        figs.append(report.fig_learning_curve({**others, label: curve},
+                                              d / "learning_curves_compared.png"))
+    return figs
 
 
 RUNNERS: dict[str, Callable[[argparse.Namespace, TextIO], int]] = {

@@ -165,6 +165,8 @@ def fig_learning_curve(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: 
         y = [p["rate"] for p in pts]
         ax.plot(x, y, marker="o", label=name)
     ax.axhline(level, color="0.5", ls="--", lw=1, label=f"{level:.0%}")
+    if any(pts for pts in curves.values()):
+        ax.set_xlim(left=0)
     ax.set_xlabel("trials (grasp attempts)")
     ax.set_ylabel("autonomous grasp success")
     ax.set_ylim(-0.05, 1.05)
@@ -193,8 +195,22 @@ def latest_results(runs_dir: Path) -> dict[str, dict]:
             continue
         if doc.get("status") != "SUCCESS" or "tree" not in doc:
             continue
-        out[stage_key(doc["tree"], doc.get("results", {}))] = {**doc, "dir": p.parent.name}
+        entry = {**doc, "dir": p.parent.name}
+        out[stage_key(doc["tree"], doc.get("results", {}))] = entry
+        if doc.get("results", {}).get("curve"):
+            # a later run of the same tree without a curve must not hide the last curve
+            out[f"{doc['tree']}:curve"] = entry
     return out
+
+
+CURVE_TREES = {"guided-grasp": "scaffolded", "self-explore": "self-explored"}
+
+
+def latest_curves(runs_dir: Path) -> dict[str, list[dict]]:
+    """The newest learning curve of each kind under the runs directory, by label."""
+    latest = latest_results(runs_dir)
+    return {label: latest[f"{tree}:curve"]["results"]["curve"]
+            for tree, label in CURVE_TREES.items() if f"{tree}:curve" in latest}
 
 
 def _frac(ok: int | None, n: int | None) -> str:
@@ -232,7 +248,7 @@ def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
                      _frac(ar.get("successes"), ar.get("n")) + (
                          f" (ground truth {_frac(ar.get('lifted'), ar.get('n'))})"
                          if ar else ""), a.get("dir", "-")))
-    s_run, e_run = latest.get("guided-grasp", {}), latest.get("self-explore", {})
+    s_run, e_run = latest.get("guided-grasp:curve", {}), latest.get("self-explore:curve", {})
     s_cur = s_run.get("results", {}).get("curve") or []
     e_cur = e_run.get("results", {}).get("curve") or []
     n_s = trials_to_reach([(p["trials"], p["rate"]) for p in s_cur])
@@ -250,7 +266,8 @@ def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
     if n_s and n_e:
         ratio = f"{n_e / n_s:.1f}x fewer with scaffolding"
     elif n_s and e_cur:
-        ratio = f"> {e_cur[-1]['trials'] / n_s:.1f}x fewer with scaffolding"
+        ratio = (f">= {e_cur[-1]['trials'] / n_s:.1f}x fewer with scaffolding (self-exploration"
+                 f" did not reach 80 % in {e_cur[-1]['trials']} trials)")
     else:
         ratio = "-"
     rows.append(("scaffolding against self-exploration", "goal >= 5x fewer trials", ratio, "-"))

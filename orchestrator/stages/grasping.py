@@ -29,6 +29,7 @@ from orchestrator.stages.judge import (
     wrap_angle,
 )
 from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
+from services.affordance.detector import regions as connected_regions
 from services.common.errors import ConfigError
 
 MODES = ("lookup", "retarget")
@@ -93,6 +94,10 @@ class GraspConfig:
     tau: float | None = None
     # admittance needs the wrench model; a quick run may follow pushes on a tare instead
     require_wrench_model: bool = True
+    # no voxel under tau (a handle seen from a side no training grasp showed): take the
+    # largest connected set of this lowest-scoring fraction of the voxels (0 = give up)
+    fallback_fraction: float = 0.1
+    voxel_m: float = 0.01
 
     def __post_init__(self) -> None:
         if not self.yaws:
@@ -105,6 +110,8 @@ class GraspConfig:
             raise ConfigError("explore_radius_m", "must be in (0, 0.3] m")
         if self.eval_every < 0:
             raise ConfigError("eval_every", "must be >= 0")
+        if not 0.0 <= self.fallback_fraction < 0.5:
+            raise ConfigError("fallback_fraction", "must be in [0, 0.5)")
         if self.lift_m is not None and not 0.0 < self.lift_m <= 0.5:
             raise ConfigError("lift_m", "must be in (0, 0.5] m")
         if not self.object:
@@ -115,7 +122,7 @@ class GraspConfig:
         return {"object": self.object, "xy": np.asarray(self.xy, dtype=np.float64),
                 "yaws": list(self.yaws), "eval_yaws": list(self.eval_yaws), "episode": -1,
                 "eval_k": -1, "episodes": [], "evaluation": [], "curve": [], "learner":
-                self.learner}
+                self.learner, "plan": None}
 
 
 # --- steps ------------------------------------------------------------------------------------
@@ -174,14 +181,16 @@ def first_touch_fk(ns: str, cfg: GraspConfig) -> Node:
 def judge(ns: str, cfg: GraspConfig) -> Compute:
     def step(v: View) -> str:
         act = v["act"]
-        verdict = judge_lift(v["target"], v["after"], cfg.judge)
+        verdict = judge_lift(v["target"], v["after"], cfg.judge, felt=act)
         pts = touch_points(act.get("first_touch") if act.get("touched", True) else None,
                            v.get("fk"))
         verdict["touch_points"] = pts
         v["verdict"] = verdict
         rise = verdict["rise_m"]
         return (f"{'LIFTED' if verdict['success'] else 'not lifted'} (perceived rise "
-                f"{'-' if rise is None else f'{rise * 100:.1f} cm'}), {len(pts)} touch points")
+                f"{'-' if rise is None else f'{rise * 100:.1f} cm'}"
+                f"{'; hidden, wrist load' if verdict['by_load'] else ''}), "
+                f"{len(pts)} touch points")
 
     return Compute("judge by perception", step, namespace=ns,
                    reads=["act", "target", "after", "fk"], writes=["verdict"])
@@ -314,6 +323,26 @@ def require_experiences(ns: str, cfg: GraspConfig, kind: str) -> Node:
 # --- the autonomous act -----------------------------------------------------------------------
 
 
+def fallback_regions(target: dict, classified: dict, cfg: GraspConfig) -> list[dict]:
+    """Regions of the most handle-like voxels when none passes tau (beyond the paper).
+
+    tau is fitted on the training views; a handle turned to a side no guided grasp saw can
+    score a little above it everywhere while still scoring lowest on the object. The
+    lowest-scoring ``fallback_fraction`` of the voxels, connected, largest first.
+    """
+    score = np.asarray(classified.get("score", []), dtype=np.float64)
+    voxels = np.asarray(target["voxels"], dtype=np.float64).reshape(-1, 3)
+    ok = np.isfinite(score)
+    if cfg.fallback_fraction <= 0 or len(score) != len(voxels) or ok.sum() < 3:
+        return []
+    mask = ok & (score <= np.quantile(score[ok], cfg.fallback_fraction))
+    if mask.sum() > 2 * cfg.fallback_fraction * ok.sum():
+        return []  # tied scores (a flat score map) single nothing out
+    _, regs = connected_regions(voxels, mask, np.asarray(target["center"], dtype=np.float64),
+                                cfg.voxel_m, min_voxels=2)
+    return [{**r.to_dict(), "fallback": True} for r in regs]
+
+
 def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> list[Node]:
     """classify -> largest handle region -> lookup -> (retarget) -> replay, close on touch."""
     t = cfg.timeouts
@@ -328,12 +357,17 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
 
     def region(v: View) -> str:
         regions = v["classified"].get("regions") or []
+        how = "largest handle region"
+        if not regions:
+            regions = fallback_regions(v["target"], v["classified"], cfg)
+            how = f"no voxel under tau; largest region of the lowest-scoring " \
+                  f"{cfg.fallback_fraction:.0%}"
         if not regions:
             v["reason"] = "no handle region found"
             raise StepFailed("no handle region found on the perceived object")
         v["region"] = regions[0]
         o = np.asarray(regions[0]["offset"], dtype=np.float64)
-        return f"largest handle region: {int(regions[0]['n'])} voxels at offset " \
+        return f"{how}: {int(regions[0]['n'])} voxels at offset " \
                f"[{o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}]"
 
     def lookup(v: View) -> dict:
@@ -347,14 +381,26 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
 
     def replay(v: View) -> dict:
         src = v.get("retargeted") if cfg.mode == "retarget" else None
-        traj = (src or v["looked_up"])["trajectory"]
+        looked = v["looked_up"]
+        traj = (src or looked)["trajectory"]
+        reg = v["region"]
+        # what was chosen, for the report (the robot's own quantities only)
+        v["plan"] = {"region_n": int(reg["n"]), "region_offset": np.asarray(reg["offset"]),
+                     "fallback": bool(reg.get("fallback", False)),
+                     "entry": looked.get("experience_id"),
+                     "entry_yaw_deg": looked.get("orientation_deg"),
+                     "key_distance_m": looked.get("distance_m"),
+                     "turn_deg": (math.degrees(wrap_angle(handle_yaw(reg["offset"])
+                                                          - handle_yaw(looked["key"])))
+                                  if src else None),
+                     "ik_error_m": src.get("max_error_m") if src else None}
         return {"trajectory": np.asarray(traj, dtype=np.float64), "close_on_touch": True}
 
     nodes: list[Node] = [
         request("classify voxels", "affordance", "classify", classify, namespace=ns,
                 reads=["target", learner_key], result_key="classified", timeout_s=t.query_s),
-        Compute("largest handle region", region, namespace=ns, reads=["classified"],
-                writes=["region", "reason"]),
+        Compute("largest handle region", region, namespace=ns,
+                reads=["classified", "target"], writes=["region", "reason"]),
         request("lookup trajectory", "affordance", "lookup", lookup, namespace=ns,
                 reads=["region", learner_key], result_key="looked_up", timeout_s=t.query_s),
     ]
@@ -363,7 +409,8 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
                              namespace=ns, reads=["region", "looked_up", "target"],
                              result_key="retargeted", timeout_s=t.query_s))
     nodes.append(request("replay, close on touch", "force_control", "replay", replay,
-                         namespace=ns, reads=["looked_up", "retargeted"], result_key="act",
+                         namespace=ns, reads=["looked_up", "retargeted", "region"],
+                         writes=["plan"], result_key="act",
                          timeout_s=t.motion_s, cancel=("force_control", "cancel")))
     return nodes
 
@@ -385,9 +432,13 @@ def autonomous_attempt(ns: str, cfg: GraspConfig, *, counter: str, into: str,
     attempt = py_trees.composites.Selector("grasp or give up", memory=True, children=[
         act, Compute("gave up", gave_up, namespace=ns, reads=["reason"],
                      writes=["verdict", "act"])])
+    def clear(v: View) -> None:
+        v["plan"] = None
+
     return [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
+            Compute("clear plan", clear, namespace=ns, writes=["plan"]),
             perceive(ns, t, "before"), attend(ns), attempt, ground_truth(ns, cfg),
-            record(ns, into, extra=[learner_key])]
+            record(ns, into, extra=[learner_key, "plan"])]
 
 
 def evaluation(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> Node:

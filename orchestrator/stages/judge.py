@@ -49,8 +49,9 @@ def pick_object(snapshot: dict) -> dict:
     return max(objs, key=lambda o: int(o.get("n_voxels", 0)))
 
 
-def judge_lift(before: dict, after: dict, cfg: JudgeConfig | None = None) -> dict:
-    """Did the attended object leave the table? From two perceived snapshots only.
+def judge_lift(before: dict, after: dict, cfg: JudgeConfig | None = None,
+               felt: dict | None = None) -> dict:
+    """Did the attended object leave the table? From two perceived snapshots (and the wrist).
 
     ``before`` is the attended object before the reach; ``after`` the snapshot once the
     hand has lifted. Success needs something visible near the old place whose lowest and
@@ -58,6 +59,11 @@ def judge_lift(before: dict, after: dict, cfg: JudgeConfig | None = None) -> dic
     visible still resting there (so the rising hand beside a mug left standing is no
     success). An
     object knocked over or pushed along the table keeps its bottom near the table and fails.
+
+    ``felt`` is the grasp's reply (force_control): when nothing at all is visible near the
+    old place after the lift (the raised object hidden by the hand or above the view), the
+    spot is empty and the robot's own wrist decides: grasped and carrying a load
+    (``lifted_by_force``). Whatever perception still sees there always decides.
     """
     cfg = cfg or JudgeConfig()
     base_z = float(np.asarray(before["min"], dtype=np.float64)[2])
@@ -77,10 +83,15 @@ def judge_lift(before: dict, after: dict, cfg: JudgeConfig | None = None) -> dic
     resting = any(r < cfg.rise_m / 2 for r in rises)
     success = (best is not None and best >= cfg.rise_m and top >= cfg.rise_m
                and not resting)
+    rule = (f"perceived bottom and top rose >= {cfg.rise_m:g} m within {cfg.near_m:g} m, "
+            "nothing left resting there")
+    by_load = bool(not rises and felt and felt.get("grasped") and felt.get("lifted_by_force"))
+    if by_load:
+        success = True
+        rule = (f"nothing visible within {cfg.near_m:g} m of where it stood; the wrist "
+                "carries the grasped load")
     return {"success": bool(success), "rise_m": best, "top_rise_m": top, "seen": bool(rises),
-            "resting": bool(resting),
-            "rule": f"perceived bottom and top rose >= {cfg.rise_m:g} m within "
-                    f"{cfg.near_m:g} m, nothing left resting there"}
+            "resting": bool(resting), "by_load": by_load, "rule": rule}
 
 
 def touch_points(first_touch: dict | None, fk: dict | None = None) -> np.ndarray:

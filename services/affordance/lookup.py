@@ -1,7 +1,13 @@
 """The lookup table of paper 2.5.3: handle position relative to the object centre -> trajectory.
 
-Keys are 3-vectors (metres, robot frame); retrieval is the nearest key (Euclidean). Only
-successful experiences become entries: a failed trajectory is nothing to repeat.
+Keys are 3-vectors (metres, robot frame); retrieval is the nearest key. Only successful
+experiences become entries: a failed trajectory is nothing to repeat.
+
+The distance weighs the vertical difference by ``z_weight`` (0.25): objects stand upright,
+so where the handle points about the vertical decides the reach, while the height of a
+detected region's centroid mostly says which part of the handle one view showed (measured:
+4-6 cm apart at neighbouring yaws of one mug), which made plain Euclidean retrieval pick a
+grasp 20 deg away over the one 5 deg away.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ class LookupEntry:
 @dataclass
 class LookupTable:
     entries: list[LookupEntry] = field(default_factory=list)
+    z_weight: float = 0.25
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -47,7 +54,8 @@ class LookupTable:
         if not self.entries:
             raise ValueError("the lookup table is empty")
         keys = np.stack([e.key for e in self.entries])
-        d = np.linalg.norm(keys - np.asarray(offset, dtype=np.float64)[None, :], axis=1)
+        w = np.array([1.0, 1.0, self.z_weight])
+        d = np.linalg.norm((keys - np.asarray(offset, dtype=np.float64)[None, :]) * w, axis=1)
         k = int(np.argmin(d))
         return self.entries[k], float(d[k])
 

@@ -73,3 +73,18 @@ def test_lookup_nearest() -> None:
         pass
     else:
         raise AssertionError("empty table must refuse")
+
+
+def test_lookup_weighs_the_handle_direction_over_the_region_height() -> None:
+    """A region 5 deg from one key but 4 cm lower goes to it, not to a level key 20 deg off."""
+    t = LookupTable()
+    r = 0.06
+    for k, (yaw, z) in enumerate(((150.0, 0.0), (165.0, -0.045))):
+        a = np.radians(yaw)
+        t.add(LookupEntry(k + 1, "mug", yaw, np.array([r * np.cos(a), r * np.sin(a), z]),
+                          np.zeros((5, 23))))
+    a = np.radians(170.0)
+    e, d = t.nearest(np.array([r * np.cos(a), r * np.sin(a), -0.005]))
+    assert e.experience_id == 2
+    assert LookupTable(t.entries, z_weight=1.0).nearest(
+        np.array([r * np.cos(a), r * np.sin(a), -0.005]))[0].experience_id == 1

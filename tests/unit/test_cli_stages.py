@@ -133,3 +133,28 @@ def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
     rc, _ = run(["run", "train-handles", "--no-report"])
     err = capsys.readouterr().err
     assert rc == 1 and "scaffold run guided-grasp" in err
+
+
+def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
+                                                       tmp_path: Path) -> None:
+    rc, out = run(["run", "guided-grasp", "--orientations", "2", "--eval-every", "1",
+                   "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(out)
+    assert [p["trials"] for p in doc["curve"]] == [1, 2]
+    assert all(0.0 <= p["rate"] <= 1.0 and p["n"] == 1 for p in doc["curve"])
+    assert (Path(doc["run_dir"]) / "learning_curve.png").stat().st_size > 1000
+    # a later guided run without a curve does not hide the measured one
+    assert run(["run", "guided-grasp", "--orientations", "1", "--json", "--runs-dir",
+                str(tmp_path)])[0] == 0
+    rc, out = run(["run", "self-explore", "--trials", "2", "--eval-every", "1",
+                   "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
+    assert rc == 0
+    self_doc = json.loads(out)
+    run_dir = Path(self_doc["run_dir"])
+    assert (run_dir / "learning_curves_compared.png").stat().st_size > 1000
+    md = (run_dir / "report.md").read_text()
+    # the fake grasps every time: both reach 80 % after one trial
+    assert "| trials to 80 % autonomous success, scaffolded | (not measured) | 1 |" in md
+    assert "| trials to 80 % autonomous success, self-explored | (not measured) | 1 |" in md
+    assert "| 1.0x fewer with scaffolding |" in md

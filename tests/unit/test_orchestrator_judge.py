@@ -95,3 +95,34 @@ def test_prf_and_trials_to_reach() -> None:
     assert prf(np.zeros(3), np.zeros(3))["f1"] == 0.0
     assert trials_to_reach([(10, 0.2), (20, 0.8), (30, 1.0)]) == 20
     assert trials_to_reach([(10, 0.2)]) is None
+
+
+def test_a_hidden_lift_is_judged_by_the_wrist_only_when_the_spot_is_empty() -> None:
+    before = obj([0.6, 0.0, 0.05], 0.0)
+    held = {"grasped": True, "lifted_by_force": True}
+    hidden = judge_lift(before, {"objects": []}, felt=held)
+    assert hidden["success"] and hidden["by_load"]
+    assert not judge_lift(before, {"objects": []}, felt={"grasped": True,
+                                                          "lifted_by_force": False})["success"]
+    assert not judge_lift(before, {"objects": []}, felt={"grasped": False,
+                                                          "lifted_by_force": True})["success"]
+    # what perception still sees at the old place decides, whatever the wrist feels
+    stayed = judge_lift(before, {"objects": [obj([0.6, 0.0, 0.05], 0.0)]}, felt=held)
+    assert not stayed["success"] and not stayed["by_load"]
+
+
+def test_fallback_region_is_the_lowest_scoring_connected_set() -> None:
+    from orchestrator.stages.grasping import GraspConfig, fallback_regions
+
+    body = np.stack(np.meshgrid(np.arange(10), np.arange(10), [0]), -1).reshape(-1, 3) * 0.01
+    bar = np.c_[np.full(12, 0.2), np.arange(12) * 0.01, np.zeros(12)]
+    speck = np.array([[0.05, 0.05, 0.05]])
+    vox = np.r_[body, bar, speck]
+    score = np.r_[np.linspace(0.2, 0.5, len(body)), np.linspace(0.12, 0.13, len(bar)), [0.11]]
+    target = {"voxels": vox, "center": np.zeros(3)}
+    regs = fallback_regions(target, {"score": score}, GraspConfig())
+    assert len(regs) == 1 and regs[0]["fallback"]  # the bar; the lone speck is no region
+    assert regs[0]["n"] >= 10 and np.isclose(regs[0]["offset"][0], 0.2)
+    assert fallback_regions(target, {"score": score}, GraspConfig(fallback_fraction=0)) == []
+    flat = fallback_regions(target, {"score": np.zeros(len(vox))}, GraspConfig())
+    assert flat == []  # a flat score map singles nothing out
