@@ -235,7 +235,7 @@ RANDOM_OBJECTS = (
     {"shape": "cylinder", "size": [0.035, 0.12], "mass": 0.1},
 )
 LATERAL_M = 0.15  # lifted moves stay within +-15 cm lateral of the start
-FORWARD_M = 0.08  # and +-8 cm forward/back
+FORWARD_M = 0.06  # and +-6 cm forward/back (start +-4 cm: x stays in 0.50-0.70)
 LIFT_M = (0.10, 0.25)  # height of the object bottom when lifted (the camera sees it whole)
 MIN_MOVE_M = 0.07  # every move long enough to be seen as one
 SPEED_MPS = (0.12, 0.20)  # average speed of a move (human-like, unhurried)
@@ -246,7 +246,7 @@ END_PAUSE_S = (2.0, 2.6)  # initial and final pauses: longer than sub-goal ones
 def random_demo(seed: int, pauses: bool = True) -> dict:
     """A seeded demo of 2-5 reachable waypoints; the same path whether or not it pauses.
 
-    Lifted moves stay within +-15 cm lateral, +-8 cm forward and 10-25 cm up; put-downs
+    Lifted moves stay within +-15 cm lateral, +-6 cm forward and 10-25 cm up; put-downs
     land on the table (a put-down in the middle is followed by a lift). With ``pauses``
     every waypoint but the last has a sub-goal pause of 0.8-1.2 s; without, none (the
     initial and final 2.0-2.6 s pauses stay: they mark the initial and goal states).

@@ -145,7 +145,9 @@ class Tutor:
     def _plan(self, t: float, p: np.ndarray, demo: dict) -> None:
         """Absolute sim-time phases from the demo; out-of-view targets made really so."""
         self.t_start = t
-        self.z_rest = C.TABLE_TOP_Z + self.half[2]
+        # the centre's height when resting (the AABB carries Bullet's collision margin, so
+        # an object that starts on the table knows it better from where it is)
+        self.z_rest = min(float(p[2]), C.TABLE_TOP_Z + float(self.half[2]))
         phases: list[Phase] = []
         if demo["initial_pause"] > 0:
             phases.append(Phase("pause", t, t + demo["initial_pause"], p, p, -1, "initial"))
