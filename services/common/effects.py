@@ -1,0 +1,456 @@
+"""Object features, states and the learned effect predictor (paper section 3.1-3.2, Eq. 4-5).
+
+A feature vector f (``FEATURES``) is what perception gives of one object: visibility, the
+bounding-box centre and extent, and three shape cues from the one oblique range view (see
+``shape_cues``). Rolling is what a round resting surface does; a round body shows round
+flanks to the camera, whose normals point 20-70 deg up, while a box or an upright cylinder
+shows only horizontal and vertical faces. Measured on real perceived voxels (the sim's
+camera at (0.60, -0.95, 0.80) through the perception pipeline, 4-5 poses per kind): slant
+0.78-0.97 for a 4 cm ball, 0.59-0.94 for a lying cylinder, 0.16-0.29 for an upright one,
+0.21-0.33 for a box. The exception: a lying cylinder whose axis points at the camera
+(within about 20 deg) shows its flat end disk and a curved top seen edge-on that the
+range filter flattens into one voxel layer: 0.21-0.31, i.e. it looks like a box, and its
+rollability is not predictable from this view.
+
+``EffectModel`` maps (f0, behaviour, rho_f) to the change delta f (Eq. 4). Per behaviour it
+is a kernel ridge regression on normalised inputs [f0 without visibility, rho_f] whose kernel
+is an explicit basis (bias, linear terms, and every rho_f x feature interaction, so a grasp's
+"object follows the hand" extrapolates linearly in rho_f) plus an RBF term for the
+non-linear rest (a push that rolls a ball off the table). Its hyper-parameters (RBF length,
+ridge, basis weight) are picked by the closed-form leave-one-out error, which is what makes a
+few dozen samples per behaviour enough without a held-out split. Visibility after the
+behaviour is a second kernel ridge on the 0/1 outcome (a least-squares classifier, 0.5
+threshold) with its own leave-one-out choice. Predictions are vectorised: one call scores K
+candidate rho_f.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from services.common.errors import BadRequest
+
+CUE_NAMES: tuple[str, ...] = ("slant", "rdir_c", "rdir_s")
+FEATURES: tuple[str, ...] = ("visible", "x", "y", "z", "ex", "ey", "ez") + CUE_NAMES
+D = len(FEATURES)
+VIS, POS, EXT, CUES = 0, slice(1, 4), slice(4, 7), slice(7, 7 + len(CUE_NAMES))
+BEHAVIORS: tuple[str, ...] = ("grasp", "release", "push")
+TOL_M = 0.03
+INVISIBLE_PENALTY = 1.0  # error (m-equivalent) of a visibility mismatch
+NORMAL_K = 20  # neighbours per normal: about a 2.5 cm patch of 1 cm voxels (12 saw staircases)
+MIN_VOXELS = 8
+
+
+# ---- features -------------------------------------------------------------------------------
+
+def shape_cues(voxels: np.ndarray, k: int = NORMAL_K) -> np.ndarray:
+    """(slant, rdir_c, rdir_s) of the perceived surface; zeros when too few voxels.
+
+    Normals by PCA over each voxel's k nearest neighbours (KD-tree, batched eigh). slant =
+    mean of sin^2(2 elevation): 0 where the surface is horizontal or vertical (faces of a
+    box, an upright cylinder's top and side), 1 at 45 deg (a ball's or a lying cylinder's
+    round flank). (rdir_c, rdir_s) = the anisotropy of the slanted normals' horizontal
+    directions as (cos, sin) of twice their main angle: the direction a lying cylinder
+    rolls in (0 for a ball: it rolls every way).
+    """
+    v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(CUE_NAMES))
+    if len(v) < MIN_VOXELS:
+        return out
+    _, idx = cKDTree(v).query(v, k=min(k, len(v)))
+    nb = v[idx]
+    nb -= nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vec = np.linalg.eigh(cov)
+    n = vec[:, :, 0]  # smallest eigenvalue: the normal (sign irrelevant below)
+    nz2 = np.clip(n[:, 2] ** 2, 0.0, 1.0)
+    w = 4.0 * nz2 * (1.0 - nz2)
+    out[0] = w.mean()
+    h = n[:, :2]
+    hn = np.linalg.norm(h, axis=1)
+    ok = hn > 1e-9
+    if w[ok].sum() > 1e-9:
+        u = h[ok] / hn[ok, None]
+        ww = w[ok] / w[ok].sum()
+        c2 = ww @ (u[:, 0] ** 2 - u[:, 1] ** 2)
+        s2 = ww @ (2.0 * u[:, 0] * u[:, 1])
+        out[1], out[2] = c2, s2
+    return out
+
+
+def _vec(obj: dict, name: str) -> np.ndarray:
+    try:
+        v = np.asarray(obj[name], dtype=np.float64).reshape(3)
+    except KeyError as exc:
+        raise BadRequest("missing", name) from exc
+    except (TypeError, ValueError) as exc:
+        raise BadRequest(f"expected 3 numbers: {exc}", name) from exc
+    if not np.isfinite(v).all():
+        raise BadRequest("must be finite", name)
+    return v
+
+
+def object_features(obj: dict) -> np.ndarray:
+    """f64[D] from a perception/snapshot object (center, extent, voxels, visible).
+
+    An object perception reports as not visible (occluded, its last values kept) has
+    visible 0 and keeps the reported geometry.
+    """
+    if not isinstance(obj, dict):
+        raise BadRequest(f"expected a map, got {type(obj).__name__}", "object")
+    f = np.zeros(D)
+    f[VIS] = 1.0 if bool(obj.get("visible", True)) else 0.0
+    f[POS] = _vec(obj, "center")
+    f[EXT] = _vec(obj, "extent")
+    vox = obj.get("voxels")
+    if vox is not None:
+        vox = np.asarray(vox, dtype=np.float64)
+        if vox.ndim != 2 or vox.shape[1] != 3:
+            raise BadRequest(f"expected [N,3], got {vox.shape}", "voxels")
+        f[CUES] = shape_cues(vox)
+    return f
+
+
+def invisible_features(last: np.ndarray | None = None) -> np.ndarray:
+    """An unseen object: visible 0, everything else kept from its last sighting (or 0)."""
+    f = np.zeros(D) if last is None else np.array(last, dtype=np.float64).reshape(D)
+    f[VIS] = 0.0
+    return f
+
+
+def check_state(s: np.ndarray, field: str = "state") -> np.ndarray:
+    """f64[m, D] or BadRequest naming the field."""
+    a = np.asarray(s, dtype=np.float64)
+    if a.ndim == 1 and a.size == D:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != D:
+        raise BadRequest(f"expected [m, {D}] ({', '.join(FEATURES)}), got {a.shape}", field)
+    if not np.isfinite(a).all():
+        raise BadRequest("contains NaN or infinity", field)
+    return a
+
+
+def goal_state(s0: np.ndarray, obj_index: int, position: np.ndarray, visible: bool
+               ) -> np.ndarray:
+    """S0 with one object moved to ``position`` (and shown or hidden): a sub-goal state."""
+    s = check_state(s0, "s0").copy()
+    if not 0 <= obj_index < len(s):
+        raise BadRequest(f"object {obj_index} not in 0..{len(s) - 1}", "obj_index")
+    s[obj_index, POS] = np.asarray(position, dtype=np.float64).reshape(3)
+    s[obj_index, VIS] = 1.0 if visible else 0.0
+    return s
+
+
+def state_distance(s: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Per-object error (m) of states s [..., m, D] against goal [m, D].
+
+    A hidden goal needs only visible = 0; a visible goal needs visible = 1 (else
+    INVISIBLE_PENALTY) and is then the centre distance.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    g = np.asarray(goal, dtype=np.float64)
+    s_vis = s[..., VIS] >= 0.5
+    g_vis = g[..., VIS] >= 0.5
+    dist = np.linalg.norm(s[..., POS] - g[..., POS], axis=-1)
+    return np.where(g_vis, np.where(s_vis, dist, INVISIBLE_PENALTY),
+                    np.where(s_vis, INVISIBLE_PENALTY, 0.0))
+
+
+def reached(s: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> np.ndarray:
+    """Every object within tol_m of its goal (and visible as the goal says)."""
+    return np.all(state_distance(s, goal) <= tol_m, axis=-1)
+
+
+# ---- the effect model -----------------------------------------------------------------------
+
+# input floors for normalisation: a feature that hardly varied in training must not turn a
+# small difference at prediction time into a huge normalised one
+_IN_FLOOR = np.array([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.05, 0.1, 0.1,
+                      0.02, 0.02, 0.02, 0.02, 0.02])
+_LENGTHS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+_RIDGES = (1e-3, 1e-2, 1e-1, 1.0)
+_BASIS_W = (0.0, 0.1, 1.0)
+
+
+N_RHO_IN = 5  # rho_f (3), its horizontal length, its length: how far the hand travels
+
+
+def _inputs(f0: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    return np.concatenate([f0[:, 1:], rho, np.linalg.norm(rho[:, :2], axis=1)[:, None],
+                           np.linalg.norm(rho, axis=1)[:, None]], axis=1)
+
+
+def _basis(u: np.ndarray) -> np.ndarray:
+    """[1, u, rho_n x f_n]: bias, linear and every parameter-by-feature interaction."""
+    f, r = u[:, :-N_RHO_IN], u[:, -N_RHO_IN:]
+    inter = (r[:, :, None] * f[:, None, :]).reshape(len(u), -1)
+    return np.concatenate([np.ones((len(u), 1)), u, inter], axis=1)
+
+
+def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    return np.maximum(d, 0.0)
+
+
+@dataclass
+class _KRR:
+    """Kernel ridge with kernel w * basis.basis' + exp(-d^2 / 2 l^2) on normalised inputs."""
+
+    u: np.ndarray  # training inputs, normalised [N, P]
+    alpha: np.ndarray  # [N, T]
+    y_mean: np.ndarray  # [T]
+    length: float
+    ridge: float
+    basis_w: float
+    loo: float
+
+    def kernel(self, a: np.ndarray) -> np.ndarray:
+        k = np.exp(-_sqdist(a, self.u) / (2.0 * self.length ** 2))
+        if self.basis_w > 0:
+            k += self.basis_w * (_basis(a) @ _basis(self.u).T)
+        return k
+
+    def predict(self, a: np.ndarray) -> np.ndarray:
+        return self.y_mean + self.kernel(a) @ self.alpha
+
+    @classmethod
+    def fit(cls, u: np.ndarray, y: np.ndarray, score: str) -> _KRR:
+        """Pick (length, ridge, basis weight) by closed-form leave-one-out, then solve."""
+        y_mean = y.mean(axis=0)
+        yc = y - y_mean
+        d2 = _sqdist(u, u)
+        bb = _basis(u) @ _basis(u).T
+        n = len(u)
+        best: tuple[float, float, float, float, np.ndarray] | None = None
+        for length in _LENGTHS:
+            rbf = np.exp(-d2 / (2.0 * length ** 2))
+            for bw in _BASIS_W:
+                k = rbf + bw * bb
+                for lam in _RIDGES:
+                    try:
+                        h = np.linalg.inv(k + lam * np.eye(n))
+                    except np.linalg.LinAlgError:
+                        continue
+                    alpha = h @ yc
+                    res = alpha / np.diag(h)[:, None]  # y_i - prediction without sample i
+                    if score == "position":
+                        s = float(np.mean(np.sum(res[:, :3] ** 2, axis=1)))
+                    else:  # visibility: misclassifications, then Brier score
+                        pred = y[:, 0] - res[:, 0]
+                        s = float(np.mean((pred >= 0.5) != (y[:, 0] >= 0.5))
+                                  + 0.1 * np.mean(res[:, 0] ** 2))
+                    if best is None or s < best[0] - 1e-12:
+                        best = (s, length, lam, bw, alpha)
+        if best is None:
+            raise ValueError("no hyper-parameter gave a solvable system")
+        s, length, lam, bw, alpha = best
+        return cls(u, alpha, y_mean, length, lam, bw, s)
+
+    def to_dict(self) -> dict:
+        return {"u": self.u, "alpha": self.alpha, "y_mean": self.y_mean,
+                "length": self.length, "ridge": self.ridge, "basis_w": self.basis_w,
+                "loo": self.loo}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> _KRR:
+        return cls(np.asarray(d["u"], dtype=np.float64), np.asarray(d["alpha"], np.float64),
+                   np.asarray(d["y_mean"], dtype=np.float64), float(d["length"]),
+                   float(d["ridge"]), float(d["basis_w"]), float(d["loo"]))
+
+
+@dataclass
+class _BehaviorModel:
+    mu: np.ndarray
+    sd: np.ndarray
+    effect: _KRR | None  # delta f[1:] on samples whose object stayed visible
+    vis: _KRR | None  # visible after (None: constant)
+    vis_const: float
+    rho_lo: np.ndarray
+    rho_hi: np.ndarray
+    n: int
+    mean_delta: np.ndarray  # [D-1] mean visible-outcome effect (the baseline)
+
+    def norm(self, f0: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        return (_inputs(f0, rho) - self.mu) / self.sd
+
+    def to_dict(self) -> dict:
+        return {"mu": self.mu, "sd": self.sd, "effect": None if self.effect is None
+                else self.effect.to_dict(), "vis": None if self.vis is None
+                else self.vis.to_dict(), "vis_const": self.vis_const, "rho_lo": self.rho_lo,
+                "rho_hi": self.rho_hi, "n": self.n, "mean_delta": self.mean_delta}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> _BehaviorModel:
+        arr = lambda k: np.asarray(d[k], dtype=np.float64)  # noqa: E731
+        return cls(arr("mu"), arr("sd"),
+                   None if d.get("effect") is None else _KRR.from_dict(d["effect"]),
+                   None if d.get("vis") is None else _KRR.from_dict(d["vis"]),
+                   float(d["vis_const"]), arr("rho_lo"), arr("rho_hi"), int(d["n"]),
+                   arr("mean_delta"))
+
+
+def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
+    try:
+        x = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise BadRequest(f"not numeric: {exc}", field) from exc
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2 or x.shape[1] != cols:
+        raise BadRequest(f"expected [N, {cols}], got {np.shape(a)}", field)
+    if not np.isfinite(x).all():
+        raise BadRequest("contains NaN or infinity", field)
+    return x
+
+
+class EffectModel:
+    """Learned (f0, behaviour, rho_f) -> delta f, one kernel ridge pair per behaviour."""
+
+    MIN_SAMPLES = 4
+
+    def __init__(self) -> None:
+        self.models: dict[str, _BehaviorModel] = {}
+        self.features: tuple[str, ...] = FEATURES
+
+    @property
+    def behaviors(self) -> list[str]:
+        return sorted(self.models)
+
+    def _check(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho: np.ndarray,
+               f1: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                               np.ndarray | None]:
+        f0 = _as2d(f0, D, "f0")
+        rho = _as2d(rho, 3, "rho_f")
+        b = np.asarray(behavior, dtype=object).reshape(-1)
+        if len(b) != len(f0) or len(rho) != len(f0):
+            raise BadRequest(f"f0 has {len(f0)} rows, behavior {len(b)}, rho_f {len(rho)}",
+                             "behavior" if len(b) != len(f0) else "rho_f")
+        for i, v in enumerate(b):
+            if v not in BEHAVIORS:
+                raise BadRequest(f"must be one of {list(BEHAVIORS)}, got {v!r}",
+                                 f"behavior[{i}]")
+        if f1 is not None:
+            f1 = _as2d(f1, D, "f1")
+            if len(f1) != len(f0):
+                raise BadRequest(f"{len(f1)} rows, f0 has {len(f0)}", "f1")
+        return f0, b, rho, f1
+
+    def fit(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
+            f1: np.ndarray) -> EffectModel:
+        """Fit every behaviour with >= MIN_SAMPLES samples (the others stay unknown)."""
+        f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
+        assert f1 is not None
+        models: dict[str, _BehaviorModel] = {}
+        for name in BEHAVIORS:
+            sel = b == name
+            if sel.sum() < self.MIN_SAMPLES:
+                continue
+            x0, r, x1 = f0[sel], rho[sel], f1[sel]
+            raw = _inputs(x0, r)
+            mu = raw.mean(axis=0)
+            sd = np.maximum(raw.std(axis=0), _IN_FLOOR)
+            u = (raw - mu) / sd
+            vis1 = (x1[:, VIS] >= 0.5).astype(np.float64)
+            keep = vis1 > 0
+            delta = x1[:, 1:] - x0[:, 1:]
+            effect = _KRR.fit(u[keep], delta[keep], "position") if keep.sum() >= 3 else None
+            mean_delta = delta[keep].mean(axis=0) if keep.any() else np.zeros(D - 1)
+            const = float(vis1.mean())
+            vis = None
+            if 0 < vis1.sum() < len(vis1):
+                vis = _KRR.fit(u, vis1[:, None], "visibility")
+            models[name] = _BehaviorModel(mu, sd, effect, vis, const, r.min(axis=0),
+                                          r.max(axis=0), int(sel.sum()), mean_delta)
+        if not models:
+            raise BadRequest(f"need >= {self.MIN_SAMPLES} samples of some behaviour",
+                             "behavior")
+        self.models = models
+        return self
+
+    def _model(self, behavior: str) -> _BehaviorModel:
+        m = self.models.get(behavior)
+        if m is None:
+            raise BadRequest(f"no model for {behavior!r} (have {self.behaviors})", "behavior")
+        return m
+
+    def _pair(self, f0: np.ndarray, rho_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f0 = _as2d(f0, D, "f0")
+        rho = _as2d(rho_f, 3, "rho_f")
+        if len(f0) == 1 and len(rho) > 1:
+            f0 = np.broadcast_to(f0, (len(rho), D))
+        elif len(f0) != len(rho):
+            raise BadRequest(f"{len(rho)} rows, f0 has {len(f0)}", "rho_f")
+        return f0, rho
+
+    def visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
+        """Score in [0, 1] that the object is visible after (>= 0.5 = visible)."""
+        m = self._model(behavior)
+        f0, rho = self._pair(f0, rho_f)
+        if m.vis is None:
+            return np.full(len(rho), m.vis_const)
+        return np.clip(m.vis.predict(m.norm(f0, rho))[:, 0], 0.0, 1.0)
+
+    def predict(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
+        """delta f64[K, D] for one f0 [D] and K candidate rho_f [K, 3] (or paired rows)."""
+        m = self._model(behavior)
+        f0, rho = self._pair(f0, rho_f)
+        u = m.norm(f0, rho)
+        out = np.empty((len(rho), D))
+        out[:, 1:] = m.mean_delta if m.effect is None else m.effect.predict(u)
+        vis = m.vis_const if m.vis is None else np.clip(m.vis.predict(u)[:, 0], 0, 1)
+        out[:, VIS] = (np.asarray(vis) >= 0.5).astype(np.float64) - f0[:, VIS]
+        return out
+
+    def rho_bounds(self, behavior: str) -> tuple[np.ndarray, np.ndarray]:
+        """The rho_f box the behaviour was explored in (the planner searches inside it)."""
+        m = self._model(behavior)
+        return m.rho_lo.copy(), m.rho_hi.copy()
+
+    def evaluate(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
+                 f1: np.ndarray) -> dict:
+        """Per behaviour: position-effect RMSE (m, on samples that stayed visible),
+        visibility accuracy, and the mean-effect baseline RMSE for scale."""
+        f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
+        assert f1 is not None
+        out: dict = {}
+        for name in sorted(set(b.tolist())):
+            if name not in self.models:
+                continue
+            sel = b == name
+            x0, r, x1 = f0[sel], rho[sel], f1[sel]
+            pred = self.predict(x0, name, r)
+            vis_true = x1[:, VIS] >= 0.5
+            vis_pred = (x0[:, VIS] + pred[:, VIS]) >= 0.5
+            err = (x0[:, POS] + pred[:, POS]) - x1[:, POS]
+            base = (x0[:, POS] + self.models[name].mean_delta[:3]) - x1[:, POS]
+            k = vis_true
+            out[name] = {
+                "n_test": int(sel.sum()),
+                "position_rmse_m": float(np.sqrt(np.mean(np.sum(err[k] ** 2, 1))))
+                if k.any() else None,
+                "baseline_rmse_m": float(np.sqrt(np.mean(np.sum(base[k] ** 2, 1))))
+                if k.any() else None,
+                "visibility_accuracy": float(np.mean(vis_pred == vis_true)),
+            }
+        return out
+
+    def to_dict(self) -> dict:
+        return {"kind": "krr-basis-rbf", "features": list(self.features),
+                "behaviors": {k: m.to_dict() for k, m in self.models.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EffectModel:
+        if not isinstance(d, dict) or "behaviors" not in d:
+            raise BadRequest("expected an EffectModel.to_dict() map", "model")
+        feats = tuple(d.get("features", FEATURES))
+        if feats != FEATURES:
+            raise BadRequest(f"features {list(feats)} != {list(FEATURES)}", "model.features")
+        m = cls()
+        try:
+            m.models = {k: _BehaviorModel.from_dict(v) for k, v in d["behaviors"].items()}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BadRequest(f"damaged model: {exc}", "model") from exc
+        return m

@@ -1,0 +1,173 @@
+"""The effect learner: features, state distance, recovery of a known effect function."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.common import effects as E
+from services.common.codec import decode, encode
+from services.common.errors import BadRequest
+from services.common.geometry import look_at
+from services.imitation import synthetic as sy
+from services.perception.config import PerceptionConfig
+from services.perception.core import PerceptionCore
+from services.sim.assets import objects
+from services.sim.config import SimConfig
+from services.sim.world import World
+
+
+def _ball(rng: np.random.Generator) -> np.ndarray:
+    """1 cm voxels of the camera-facing upper part of a 4 cm ball's surface."""
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[(d[:, 2] > 0.25) & (d[:, 1] < 0.3)] * 0.04  # what one view keeps of it
+    return (np.unique(np.floor(d / 0.01), axis=0) + 0.5) * 0.01
+
+
+def _box() -> np.ndarray:
+    """Top and camera-facing side of a 7 x 7 x 10 cm box (1 cm grid)."""
+    xs = np.arange(7) * 0.01
+    top = np.array([(x, y, 0.095) for x in xs for y in xs])
+    side = np.array([(x, 0.0, z) for x in xs for z in np.arange(10) * 0.01])
+    return np.vstack([top, side])
+
+
+def test_shape_cue_separates_round_from_flat() -> None:
+    rng = np.random.default_rng(0)
+    ball = E.shape_cues(_ball(rng))
+    box = E.shape_cues(_box())
+    assert ball[0] > 0.5 > box[0]
+    assert E.shape_cues(np.zeros((3, 3))).tolist() == [0.0, 0.0, 0.0]  # too few voxels
+
+
+def _lying_cylinder(tmp_path: Path) -> str:
+    src = (Path(objects.__file__).parent / "cylinder.urdf").read_text()
+    urdf = src.replace('<origin xyz="0 0 0.065" rpy="0 0 0"/><geometry><cylinder',
+                       '<origin xyz="0 0 0.035" rpy="1.5708 0 0"/><geometry><cylinder')
+    assert urdf != src
+    path = tmp_path / "lying_cylinder.urdf"
+    path.write_text(urdf)
+    return str(path)
+
+
+def test_shape_cue_on_real_perceived_voxels(tmp_path: Path) -> None:
+    """The sim's one oblique range view through the perception pipeline: round vs flat."""
+    cfg = SimConfig(camera_rate_hz=0.0)
+    core = PerceptionCore(PerceptionConfig())
+    core.set_calibration({"transform": look_at(cfg.camera_eye, cfg.camera_target),
+                          "rms_m": 0.0})
+    slant = {}
+    with World(cfg) as w:
+        for name, obj, yaw in (("sphere", "sphere", 0.0), ("cylinder", "cylinder", 0.0),
+                               ("box", "box", 30.0), ("lying", _lying_cylinder(tmp_path), 60.0)):
+            w.reset(0)
+            w.spawn(obj, (0.0, 0.0), yaw)
+            for _ in range(60):
+                w.step()
+            core.set_calibration(core.fit)
+            core.process(w.render())
+            objs = core.message(clouds=True)["objects"]
+            assert len(objs) == 1, name
+            slant[name] = E.object_features(objs[0])[E.CUES.start]
+    assert min(slant["sphere"], slant["lying"]) > 0.5 > max(slant["cylinder"], slant["box"]), \
+        slant
+
+
+def test_object_features_and_invisible() -> None:
+    obj = {"center": [0.6, 0.0, 0.05], "extent": [0.07, 0.07, 0.1], "voxels": _box(),
+           "visible": True}
+    f = E.object_features(obj)
+    assert f.shape == (E.D,) and f[E.VIS] == 1.0 and f[E.POS].tolist() == [0.6, 0.0, 0.05]
+    hidden = E.invisible_features(f)
+    assert hidden[E.VIS] == 0.0 and np.array_equal(hidden[1:], f[1:])
+    assert E.invisible_features(None).tolist() == [0.0] * E.D
+    with pytest.raises(BadRequest) as info:
+        E.object_features({"center": [0.6, 0.0], "extent": [0.1, 0.1, 0.1]})
+    assert info.value.field == "center"
+    with pytest.raises(BadRequest) as info:
+        E.object_features({"center": [0, 0, 0], "extent": [0, 0, 0], "voxels": np.zeros((4, 2))})
+    assert info.value.field == "voxels"
+
+
+def test_state_distance_and_goal_state() -> None:
+    s0 = np.stack([sy.features("sphere"), sy.features("box", (0.6, 0.2))])
+    g = E.goal_state(s0, 0, s0[0, E.POS] + [0, 0, 0.2], True)
+    d = E.state_distance(s0, g)
+    assert d[0] == pytest.approx(0.2) and d[1] == 0.0
+    hidden = E.goal_state(s0, 1, s0[1, E.POS], False)
+    assert E.state_distance(s0, hidden)[1] == E.INVISIBLE_PENALTY
+    gone = s0.copy()
+    gone[1, E.VIS] = 0.0
+    assert E.state_distance(gone, hidden)[1] == 0.0 and E.reached(gone, hidden)
+    assert E.state_distance(gone, s0)[1] == E.INVISIBLE_PENALTY  # hidden but wanted in view
+    with pytest.raises(BadRequest) as info:
+        E.goal_state(s0, 5, [0, 0, 0], True)
+    assert info.value.field == "obj_index"
+
+
+def test_learner_recovers_known_effects_from_few_samples() -> None:
+    train = sy.samples(40, seed=1)
+    test = sy.samples(40, seed=2)
+    m = E.EffectModel().fit(*train)
+    assert m.behaviors == ["grasp", "push", "release"]
+    ev = m.evaluate(*test)
+    for b in ("grasp", "release", "push"):
+        assert ev[b]["n_test"] == 40
+        # noise floor: 0.5 cm per axis (0.9 cm 3-D); the mean-effect baseline is far worse
+        assert ev[b]["position_rmse_m"] < 0.02, (b, ev[b])
+        assert ev[b]["position_rmse_m"] < 0.3 * ev[b]["baseline_rmse_m"], (b, ev[b])
+    assert ev["push"]["visibility_accuracy"] >= 0.85
+    assert ev["grasp"]["visibility_accuracy"] == 1.0
+    # the qualitative effects (paper 3.5.3): a hard push rolls the ball out of view, the
+    # same push slides the box; a grasp carries the object with the hand
+    rho = np.array([[0.0, -0.11, 0.02]])
+    ball, box = sy.features("sphere"), sy.features("box")
+    assert m.predict(ball, "push", rho)[0, E.VIS] == -1.0
+    assert m.predict(box, "push", rho)[0, E.VIS] == 0.0
+    d = m.predict(ball, "grasp", np.array([[0.0, 0.05, 0.2]]))[0]
+    assert np.linalg.norm(d[E.POS] - [0.0, 0.05, 0.2]) < 0.03
+
+
+def test_predict_is_vectorised_and_round_trips() -> None:
+    m = E.EffectModel().fit(*sy.samples(30, seed=3))
+    rho = np.random.default_rng(0).uniform(-0.1, 0.1, (64, 3))
+    f0 = sy.features("cylinder")
+    d = m.predict(f0, "grasp", rho)
+    assert d.shape == (64, E.D)
+    one = np.array([m.predict(f0, "grasp", r[None])[0] for r in rho[:5]])
+    np.testing.assert_allclose(d[:5], one, atol=1e-9)
+    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    np.testing.assert_allclose(back.predict(f0, "grasp", rho), d, atol=1e-12)
+    lo, hi = back.rho_bounds("push")
+    assert (lo < hi).all()
+
+
+@pytest.mark.parametrize("change,field", [
+    ({"f0": np.zeros((5, 4))}, "f0"),
+    ({"rho_f": np.zeros((5, 2))}, "rho_f"),
+    ({"behavior": ["grasp"] * 4 + ["fly"]}, "behavior[4]"),
+    ({"f1": np.full((5, E.D), np.nan)}, "f1"),
+    ({"behavior": ["grasp"] * 3}, "behavior"),
+])
+def test_bad_input_names_the_field(change: dict, field: str) -> None:
+    args = {"f0": np.zeros((5, E.D)), "behavior": ["grasp"] * 5, "rho_f": np.zeros((5, 3)),
+            "f1": np.zeros((5, E.D))}
+    args.update(change)
+    with pytest.raises(BadRequest) as info:
+        E.EffectModel().fit(args["f0"], args["behavior"], args["rho_f"], args["f1"])
+    assert info.value.field == field
+
+
+def test_unknown_behaviour_and_damaged_model() -> None:
+    f0, b, r, f1 = sy.samples(10, seed=4)
+    keep = b != "push"
+    m = E.EffectModel().fit(f0[keep], b[keep], r[keep], f1[keep])
+    with pytest.raises(BadRequest) as info:
+        m.predict(f0[0], "push", np.zeros((1, 3)))
+    assert info.value.field == "behavior"
+    with pytest.raises(BadRequest) as info:
+        E.EffectModel.from_dict({"behaviors": {"grasp": {"mu": [1]}}})
+    assert info.value.field == "model"

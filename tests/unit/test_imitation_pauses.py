@@ -1,0 +1,87 @@
+"""Pause detection on synthetic demonstrations: minimum-jerk moves, 1 cm noise, 30 Hz."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.errors import BadRequest
+from services.imitation import synthetic as sy
+from services.imitation.pauses import PauseParams, match_pauses, segment
+
+FIG8 = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.0, -0.39),
+        (0.0, -0.6, 0.0)]
+
+
+def _random(seed: int, pauses: bool) -> tuple:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 6))
+    moves = []
+    for _ in range(n):
+        d = rng.normal(size=3)
+        moves.append(tuple(d / np.linalg.norm(d) * rng.uniform(0.08, 0.25)))
+    hold = [float(rng.uniform(0.6, 1.5)) if pauses else 0.0 for _ in range(n)]
+    return sy.track(moves, hold, seg_s=float(rng.uniform(1.2, 2.0)), seed=seed,
+                    out_of_view_end=bool(rng.integers(2)))
+
+
+def test_fig8_five_subgoals_last_one_hidden() -> None:
+    t, p, v, truth = sy.track(FIG8, [1.0, 1.0, 1.0, 1.0, 0.0], out_of_view_end=True, seed=3)
+    out = segment(t, p, v)
+    kinds = [q["kind"] for q in out["pauses"]]
+    assert kinds == ["initial", "subgoal", "subgoal", "subgoal", "subgoal", "final"]
+    assert out["pauses"][-1]["visible"] is False and out["fallback"] is None
+    subs = out["subgoals"]
+    assert len(subs) == 5 and [s["visible"] for s in subs] == [True] * 4 + [False]
+    want = np.cumsum(np.array(FIG8), axis=0)[:4] + [0.6, 0.0, 0.058]
+    got = np.array([s["position"] for s in subs[:4]])
+    assert np.abs(got - want).max() < 0.01  # the median of a held pause beats the noise
+    m = match_pauses([(q["t0"], q["t1"]) for q in out["pauses"]], [(a, b) for a, b, _ in truth])
+    assert m["f1"] == 1.0
+
+
+def test_pause_f1_over_seeded_tracks_and_no_false_subgoals_without_pauses() -> None:
+    f1, false_sub = [], 0
+    for seed in range(25):
+        t, p, v, truth = _random(seed, True)
+        out = segment(t, p, v)
+        f1.append(match_pauses([(q["t0"], q["t1"]) for q in out["pauses"]],
+                               [(a, b) for a, b, _ in truth])["f1"])
+        t, p, v, _ = _random(seed, False)  # the hand still stops at each waypoint
+        cont = segment(t, p, v)
+        false_sub += sum(q["kind"] == "subgoal" for q in cont["pauses"])
+        assert cont["fallback"] is not None and cont["candidates"]
+    assert np.mean(f1) >= 0.95, f1
+    assert false_sub <= 1
+
+
+def test_noise_needs_the_smoothing() -> None:
+    """Without the window fit the 1 cm noise breaks every pause apart: the test can fail."""
+    t, p, v, truth = sy.track(FIG8[:3], [1.0, 1.0, 0.0], seed=5)
+    raw = segment(t, p, v, PauseParams(smooth_s=0.1))
+    assert len(raw["pauses"]) < len(truth)
+    assert len(segment(t, p, v)["pauses"]) == len(truth)
+
+
+def test_no_pause_falls_back_to_an_intermediate_state() -> None:
+    t, p, v, _ = sy.track([(0.0, 0.1, 0.15), (0.0, -0.2, 0.0)], [0.0, 0.0], seed=1)
+    out = segment(t, p, v, PauseParams(seed=4, n_candidates=5))
+    assert [q["kind"] for q in out["pauses"]] == ["initial", "final"]
+    assert len(out["candidates"]) == 5 and "random" in out["fallback"]
+    assert len(out["subgoals"]) == 2
+    assert any(out["subgoals"][0] is c for c in out["candidates"])
+    ts = [c["t"] for c in out["candidates"]]
+    assert out["pauses"][0]["t1"] < ts[0] < ts[-1] < out["pauses"][1]["t0"]
+
+
+def test_bad_tracks_name_the_field() -> None:
+    t = np.arange(10) / 30
+    with pytest.raises(BadRequest) as info:
+        segment(t, np.zeros((10, 2)), np.ones(10, bool))
+    assert info.value.field == "position"
+    with pytest.raises(BadRequest) as info:
+        segment(t[::-1], np.zeros((10, 3)), np.ones(10, bool))
+    assert info.value.field == "t"
+    with pytest.raises(BadRequest) as info:
+        segment(t, np.zeros((10, 3)), np.ones(9, bool))
+    assert info.value.field == "visible"

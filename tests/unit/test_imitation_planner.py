@@ -1,0 +1,135 @@
+"""The planner on hand-made effect models: Eq. 6 search, forward chaining, Eq. 7 chaining."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.common.effects import POS, VIS, EffectModel, goal_state, reached
+from services.common.errors import BadRequest
+from services.imitation import synthetic as sy
+from services.imitation.planner import PlannerParams, plan
+
+TABLE_Z = {"sphere": 0.058, "box": 0.06}
+
+
+class HandMade:
+    """grasp: the object follows the hand to centre + rho_f (not below the table); release:
+    it drops to the table under the hand; push: an object on the table slides by 0.7 rho_f,
+    and a rollable one pushed further than 7 cm rolls out of view."""
+
+    behaviors = ["grasp", "release", "push"]
+
+    def __init__(self, rollable: bool = True, push_only: bool = False) -> None:
+        self.rollable = rollable
+        if push_only:
+            self.behaviors = ["push"]
+
+    def predict(self, f0: np.ndarray, behavior: str, rho: np.ndarray) -> np.ndarray:
+        rho = np.atleast_2d(rho)
+        d = np.zeros((len(rho), len(f0)))
+        z, rest = f0[POS.start + 2], TABLE_Z["sphere"]
+        if behavior == "grasp":
+            d[:, POS] = rho
+            d[:, POS.start + 2] = np.maximum(z + rho[:, 2], rest) - z
+        elif behavior == "release":
+            d[:, POS.start:POS.start + 2] = rho[:, :2]
+            d[:, POS.start + 2] = rest - z
+        else:
+            on_table = z < rest + 0.03
+            d[:, POS.start:POS.start + 2] = 0.7 * rho[:, :2] * on_table
+            if self.rollable and on_table:
+                d[:, VIS] = -(np.linalg.norm(rho[:, :2], axis=1) > 0.07).astype(float)
+        return d
+
+
+def _fig8() -> tuple[np.ndarray, list[np.ndarray]]:
+    s0 = sy.features("sphere")[None, :]
+    p = s0[0, POS].copy()
+    p1 = p + [0.0, -0.03, 0.21]
+    p2 = p1 + [0.0, 0.09, 0.13]
+    p3 = p2 + [0.0, -0.21, 0.05]
+    p4 = np.r_[p3[:2], p[2]]
+    goals = [goal_state(s0, 0, q, True) for q in (p1, p2, p3, p4)]
+    return s0, goals + [goal_state(s0, 0, p4, False)]
+
+
+def test_fig8_chain_is_grasp_grasp_grasp_release_push() -> None:
+    s0, goals = _fig8()
+    out = plan(HandMade(), s0, goals, "imitation")
+    assert out["feasible"]
+    assert [s["behavior"] for s in out["plan"]] == ["grasp", "grasp", "grasp", "release", "push"]
+    assert [s["goal_index"] for s in out["plan"]] == [0, 1, 2, 3, 4]
+    for step, g in zip(out["plan"], goals, strict=True):
+        assert reached(step["predicted"], g)
+    lat, vert, front = out["plan"][0]["params_cm"]  # Table I: (-3, +21, -1)
+    assert abs(lat + 3) < 3 and abs(vert - 21) < 3 and abs(front) < 3
+    assert np.linalg.norm(out["plan"][4]["rho_f"][:2]) > 0.07
+    assert out["plan_time_s"] < 0.5
+
+
+def test_emulation_goes_straight_to_the_goal() -> None:
+    s0, goals = _fig8()
+    out = plan(HandMade(), s0, goals, "emulation")
+    assert out["feasible"] and [s["behavior"] for s in out["plan"]] == ["push"]
+    assert out["plan"][0]["goal_index"] == 4
+
+
+def test_multi_step_plan_for_a_far_push() -> None:
+    """A box slides 0.7 x the hand's travel: 30 cm needs two or three pushes."""
+    s0 = sy.features("box")[None, :]
+    goal = goal_state(s0, 0, s0[0, POS] + [0.0, 0.30, 0.0], True)
+    out = plan(HandMade(rollable=False, push_only=True), s0, [goal], "emulation",
+               params=PlannerParams(rho_lo=(-0.2, -0.2, 0.0), rho_hi=(0.2, 0.2, 0.05)))
+    assert out["feasible"] and 2 <= len(out["plan"]) <= 3
+    assert all(s["behavior"] == "push" for s in out["plan"])
+    one = plan(HandMade(rollable=False, push_only=True), s0, [goal], "emulation",
+               params=PlannerParams(max_depth=1, rho_lo=(-0.2, -0.2, 0.0),
+                                    rho_hi=(0.2, 0.2, 0.05)))
+    assert not one["feasible"]  # depth 1 cannot: the multi-step search is what reaches it
+
+
+def test_unrollable_object_cannot_be_made_to_disappear() -> None:
+    s0, goals = _fig8()
+    out = plan(HandMade(rollable=False), s0, [goals[-1]], "emulation")
+    assert not out["feasible"]
+
+
+def test_two_objects_only_the_moved_one_acts() -> None:
+    s0 = np.vstack([sy.features("sphere"), sy.features("box", (0.6, 0.2))])
+    goal = goal_state(s0, 1, s0[1, POS] + [0.0, 0.0, 0.15], True)
+    out = plan(HandMade(), s0, [goal], "imitation")
+    assert out["feasible"] and [(s["behavior"], s["object"]) for s in out["plan"]] == \
+        [("grasp", 1)]
+
+
+def test_fallback_picks_the_reachable_candidate() -> None:
+    s0, goals = _fig8()
+    unreachable = goal_state(s0, 0, s0[0, POS] + [0.0, 0.0, -0.2], True)  # below the table
+    reachable = goals[0]
+    out = plan(HandMade(), s0, [reachable, goals[-1]], "imitation",
+               candidates=[unreachable, reachable])
+    assert out["fallback"]["index"] == 1 and out["feasible"]
+    assert "lowest predicted plan cost" in out["fallback"]["reason"]
+
+
+def test_learned_model_plans_fig8() -> None:
+    m = EffectModel().fit(*sy.samples(40, seed=1))
+    s0, goals = _fig8()
+    out = plan(m, s0, goals, "imitation")
+    assert [s["behavior"] for s in out["plan"]] == ["grasp", "grasp", "grasp", "release", "push"]
+    assert out["feasible"] and out["plan_time_s"] < 0.5
+
+
+@pytest.mark.parametrize("kw,field", [
+    ({"state": np.zeros((1, 4))}, "state"),
+    ({"goals": []}, "goals"),
+    ({"goals": [np.zeros((2, 10))]}, "goals[0]"),
+    ({"mode": "copy"}, "mode"),
+])
+def test_bad_requests_name_the_field(kw: dict, field: str) -> None:
+    s0, goals = _fig8()
+    args = {"state": s0, "goals": goals, "mode": "imitation", **kw}
+    with pytest.raises(BadRequest) as info:
+        plan(HandMade(), args["state"], args["goals"], args["mode"])
+    assert info.value.field == field
