@@ -13,8 +13,11 @@ import numpy as np
 
 from services.affordance import detector as det
 from services.affordance.config import AffordanceConfig
+from services.affordance.effects_store import FILE_NAME as EFFECTS_FILE
+from services.affordance.effects_store import EffectStore
 from services.affordance.lookup import LookupEntry, LookupTable
 from services.affordance.store import Experience, ExperienceStore
+from services.common.effects import FEATURES, EffectModel
 from services.common.errors import BadRequest, Impossible, NotReady
 from services.common.schemas import affordance as S
 from services.common.service import Request, Service
@@ -68,6 +71,7 @@ class AffordanceService(Service):
         self.add_query("train", self._train, S.TRAIN)
         self.add_query("classify", self._classify, S.CLASSIFY)
         self.add_query("lookup", self._lookup, S.LOOKUP)
+        self._setup_effects()
 
     # ---- experiences ----------------------------------------------------------------------
     def _add(self, req: Request) -> dict:
@@ -200,6 +204,86 @@ class AffordanceService(Service):
                 "trajectory": entry.trajectory, "object": entry.object,
                 "orientation_deg": entry.orientation_deg, "key_source": entry.key_source}
 
+    # ---- effects (issue 4) ----------------------------------------------------------------
+    def _setup_effects(self) -> None:
+        self.effects = EffectStore(self.data_dir / EFFECTS_FILE)
+        self.effect_model: EffectModel | None = None
+        self.effect_version = 0
+        self.effect_info: dict = {}
+        latest = self.effects.latest_model()
+        if latest is not None:
+            try:
+                self.effect_model = EffectModel.from_dict(latest[1]["model"])
+                self.effect_version = latest[0]
+                self.effect_info = dict(latest[1].get("info", {}))
+            except (BadRequest, KeyError, TypeError) as exc:  # a damaged row: keep serving
+                self.log.error("effect model v%d could not be loaded: %s", latest[0], exc)
+        self.add_query("effect/add", self._effect_add, S.EFFECT_ADD)
+        self.add_query("effect/train", self._effect_train, S.EFFECT_TRAIN)
+        self.add_query("effect/model", self._effect_model_reply, S.EFFECT_MODEL)
+        self.add_query("effect/predict", self._effect_predict, S.EFFECT_PREDICT)
+
+    def _effect_add(self, req: Request) -> dict:
+        p = req.payload
+        if not p["object"]:
+            raise BadRequest("empty object name", "object")
+        for name in ("f0", "f1"):
+            if p[name][0] not in (0.0, 1.0):
+                raise BadRequest(f"{FEATURES[0]} must be 0 or 1, got {p[name][0]}", name)
+        return {"id": self.effects.add(p["behavior"], p["object"], p["f0"], p["rho_f"],
+                                       p["f1"], p["meta"])}
+
+    def _effect_train(self, req: Request) -> dict:
+        p = req.payload
+        data = self.effects.load()
+        beh = data["behavior"]
+        n_by = {b: int((beh == b).sum()) for b in sorted(set(beh.tolist()))}
+        if not any(n >= EffectModel.MIN_SAMPLES for n in n_by.values()):
+            raise NotReady(f"need >= {EffectModel.MIN_SAMPLES} effect experiences of a"
+                           f" behaviour (have {n_by or 'none'}): run scaffold run explore",
+                           "behavior")
+        rng = np.random.default_rng(p["seed"])
+        test = np.zeros(len(beh), dtype=bool)
+        for b, n in n_by.items():  # hold out per behaviour, keeping enough to fit
+            k = int(round(p["holdout"] * n))
+            if n - k >= EffectModel.MIN_SAMPLES and k > 0:
+                test[rng.permutation(np.flatnonzero(beh == b))[:k]] = True
+        cols = (data["f0"], beh, data["rho_f"], data["f1"])
+        metrics: dict = {}
+        if test.any():
+            held = EffectModel().fit(*(c[~test] for c in cols))
+            metrics = held.evaluate(*(c[test] for c in cols))
+        model = EffectModel().fit(*cols)  # the served model learns from every sample
+        info = {"n": int(len(beh)), "n_by_behavior": n_by, "metrics": metrics,
+                "holdout": p["holdout"], "seed": p["seed"], "trained_at": time.time(),
+                "model_kind": "kernel ridge (basis + RBF), leave-one-out hyper-parameters"}
+        version = self.effects.put_model({"model": model.to_dict(), "info": info})
+        self.effect_model, self.effect_version, self.effect_info = model, version, info
+        return {"n": info["n"], "n_by_behavior": n_by, "metrics": metrics, "version": version,
+                "behaviors": model.behaviors}
+
+    def _trained(self) -> EffectModel:
+        if self.effect_model is None:
+            raise NotReady("no effect model yet: run scaffold run explore (it trains one)",
+                           "version")
+        return self.effect_model
+
+    def _effect_model_reply(self, req: Request) -> dict:
+        model = self._trained()
+        out: dict = {"version": self.effect_version, "features": list(FEATURES),
+                     "behaviors": model.behaviors}
+        if req.payload["version"] == self.effect_version:
+            out["unchanged"] = True
+        else:
+            out["model"] = model.to_dict()
+        return out
+
+    def _effect_predict(self, req: Request) -> dict:
+        p = req.payload
+        model = self._trained()
+        return {"delta": model.predict(p["f0"], p["behavior"], p["rho_f"]),
+                "visibility": model.visibility(p["f0"], p["behavior"], p["rho_f"])}
+
     # ---- state ----------------------------------------------------------------------------
     def state(self) -> dict:
         learners = {}
@@ -218,7 +302,10 @@ class AffordanceService(Service):
                            for e in ln.lookup.entries],
             }
         cfg = self.config
-        return {"experiences": self.store.counts(), "learners": learners,
+        effects = dict(self.effects.counts(), version=self.effect_version,
+                       metrics=self.effect_info.get("metrics", {}),
+                       behaviors=self.effect_model.behaviors if self.effect_model else [])
+        return {"experiences": self.store.counts(), "learners": learners, "effects": effects,
                 "db": str(self.store.path),
                 "defaults": {"delta_m": cfg.delta_m, "bins": cfg.bins, "tau_rule": cfg.tau_rule,
                              "smooth_m": cfg.smooth_m, "touch_radius_m": cfg.touch_radius_m,
@@ -226,3 +313,4 @@ class AffordanceService(Service):
 
     def teardown(self) -> None:
         self.store.close()
+        self.effects.close()

@@ -1,5 +1,7 @@
-"""affordance keys: the experience store, handle-detector training, classification, lookup."""
+"""affordance keys: the experience store, handle-detector training, classification, lookup;
+the effect experiences and the effect model (issue 4)."""
 
+from services.common.effects import BEHAVIORS, FEATURES
 from services.common.schemas import Field, KeyDoc, Schema, register
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
@@ -103,4 +105,57 @@ register(
            "handle voxels (sim_H - sim_B < tau) and their connected regions"),
     KeyDoc("affordance", "lookup", "query", LOOKUP, LOOKUP_OUT,
            "nearest lookup key -> learned hand-arm trajectory"),
+)
+
+# ---- effects (issue 4: Eq. 4's effect predictor) ---------------------------------------------
+FVEC = dict(dtype="float64", shape=(len(FEATURES),), finite=True)
+EFFECT_ADD = Schema("affordance.effect_add", [
+    Field("behavior", "str", choices=BEHAVIORS),
+    Field("object", "str"),
+    Field("f0", "array", **FVEC, doc="features before (services.common.effects.FEATURES)"),
+    Field("rho_f", "array", **V3, doc="final hand offset from the object centre (m)"),
+    Field("f1", "array", **FVEC, doc="features after (visible 0 = out of view)"),
+    Field("meta", "map", required=False, default=None),
+])
+EFFECT_ADD_OUT = Schema("affordance.effect_add_out", [Field("id", "int")])
+EFFECT_TRAIN = Schema("affordance.effect_train", [
+    Field("holdout", "float", required=False, default=0.25, min=0.0, max=0.9, finite=True,
+          doc="share of each behaviour's samples held out for the metrics"),
+    Field("seed", "int", required=False, default=0),
+])
+EFFECT_TRAIN_OUT = Schema("affordance.effect_train_out", [
+    Field("n", "int"), Field("n_by_behavior", "map"),
+    Field("metrics", "map", doc="{behavior: {position_rmse_m, visibility_accuracy, n_test,"
+          " baseline_rmse_m}}"),
+    Field("version", "int"),
+], allow_extra=True)
+EFFECT_MODEL = Schema("affordance.effect_model", [
+    Field("version", "int", required=False,
+          doc="the caller's cached version: the same one is answered without the model"),
+])
+EFFECT_MODEL_OUT = Schema("affordance.effect_model_out", [
+    Field("version", "int"), Field("features", "list"),
+    Field("model", "map", required=False, doc="EffectModel.to_dict(); absent if unchanged"),
+    Field("unchanged", "bool", required=False),
+], allow_extra=True)
+EFFECT_PREDICT = Schema("affordance.effect_predict", [
+    Field("behavior", "str", choices=BEHAVIORS),
+    Field("f0", "array", **FVEC),
+    Field("rho_f", "array", dtype="float64", shape=(None, 3), finite=True,
+          doc="K candidate parameters"),
+])
+EFFECT_PREDICT_OUT = Schema("affordance.effect_predict_out", [
+    Field("delta", "array", dtype="float64", shape=(None, len(FEATURES))),
+    Field("visibility", "array", dtype="float64", shape=(None,), required=False),
+])
+
+register(
+    KeyDoc("affordance", "effect/add", "query", EFFECT_ADD, EFFECT_ADD_OUT,
+           "store one behaviour's effect (f0, rho_f, f1); one SQLite transaction"),
+    KeyDoc("affordance", "effect/train", "query", EFFECT_TRAIN, EFFECT_TRAIN_OUT,
+           "fit the effect model (Eq. 4), held-out metrics, persisted as a new version"),
+    KeyDoc("affordance", "effect/model", "query", EFFECT_MODEL, EFFECT_MODEL_OUT,
+           "the trained effect model (cached by version); not_ready before training"),
+    KeyDoc("affordance", "effect/predict", "query", EFFECT_PREDICT, EFFECT_PREDICT_OUT,
+           "delta f for K candidate rho_f"),
 )
