@@ -70,7 +70,13 @@ def _command(args: argparse.Namespace) -> str:
 
 def _timeouts(args: argparse.Namespace) -> Timeouts:
     return Timeouts(query_s=max(float(args.timeout), 1.0),
-                    motion_s=float(getattr(args, "motion_timeout", 180.0)))
+                    motion_s=float(getattr(args, "motion_timeout", 180.0)),
+                    settle_s=_settle(args))
+
+
+def _settle(args: argparse.Namespace) -> float:
+    return float(getattr(args, "settle_s", None) if getattr(args, "settle_s", None)
+                 is not None else 0.6)
 
 
 def load_demo(spec: str) -> dict:
@@ -159,7 +165,7 @@ def explore_trials(args: argparse.Namespace) -> int:
 
 def explore_config(args: argparse.Namespace) -> ExploreConfig:
     return ExploreConfig(trials=explore_trials(args), seed=int(args.seed),
-                         timeouts=_timeouts(args))
+                         settle_s=_settle(args), timeouts=_timeouts(args))
 
 
 def run_explore(args: argparse.Namespace, out: TextIO) -> int:
@@ -225,7 +231,7 @@ def imitation_config(args: argparse.Namespace, demo: dict, *, observe: bool = Tr
                      mode: str | None = None) -> ImitationConfig:
     return ImitationConfig(demo=demo, mode=mode or getattr(args, "imitate_mode", None)
                            or "imitation", seed=int(args.seed), retries=int(args.retries),
-                           observe=observe, timeouts=_timeouts(args))
+                           observe=observe, settle_s=_settle(args), timeouts=_timeouts(args))
 
 
 def require_effect_model(ns: str, t: Timeouts) -> Any:
@@ -418,7 +424,10 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
                     continue
                 ev = v.get("pause_eval") or {}
                 r = v["result"]
-                rows.append({"seed": seed, "pauses": pauses, "success": bool(r["success"]),
+                follows = (v["evaluation"].get("demo_score") or {}).get("success")
+                rows.append({"seed": seed, "pauses": pauses,
+                             "success": bool(r["success"] if follows is None else follows),
+                             "subgoals_met": bool(r["success"]),
                              "n_subgoals": len(r["subgoals"]),
                              "n_true_subgoals": sum(1 for w in demo["waypoints"]
                                                     if float(w.get("pause", 0)) > 0) + 1,
@@ -456,6 +465,9 @@ def eval_summary(rows: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
     pooled = pause_f1_counts(tp, fp, fn)
     return {"n_demos": len({r["seed"] for r in rows}), "success_with_pauses": rate(True),
             "success_continuous": rate(False), "pause_f1_pooled": pooled,
+            "success_rule": "the object, by ground truth after each step, passed every true "
+                            "waypoint of the tutor in order (visible ones within 3 cm, hidden "
+                            "ones out of view)",
             "pause_rule": "a detected pause matches a true one when their intervals overlap "
                           "(one-to-one, largest overlap first); pooled over the demonstrations "
                           "with pauses", "rows": rows, "wall_s": round(wall_s, 1)}
@@ -682,6 +694,9 @@ def _imitation_args(p: argparse.ArgumentParser, *, demo_required: bool,
                    help="re-plans of a missed sub-goal before going on")
     p.add_argument("--reuse", action="store_true",
                    help="imitate the cached observation of this demo instead of observing again")
+    p.add_argument("--settle-s", type=float, default=None, metavar="S",
+                   help="wall seconds to let objects come to rest after a spawn or a behaviour "
+                        "(default 0.6)")
 
 
 def extend_run(run: argparse.ArgumentParser) -> None:

@@ -208,7 +208,7 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
                 namespace=ns, reads=["episode"], timeout_s=t.query_s),
         request("spawn", "sim", "scene/spawn", spawn, namespace=ns, reads=["plan"],
                 result_key="spawned", timeout_s=t.query_s),
-        py_trees.timers.Timer("settle", duration=max(t.settle_s, 0.5)),
+        py_trees.timers.Timer("settle", duration=t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
         Compute("f0", see, namespace=ns, reads=["snap", "plan"],
                 writes=["rows", "in_hand", "target"]),

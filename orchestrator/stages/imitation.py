@@ -318,7 +318,7 @@ def spawn_objects(ns: str, t: Timeouts, seed: int, key: str = "spawned") -> list
         py_trees.decorators.Timeout(f"spawn objects (<= {t.query_s:g} s)", Procedure(
             "spawn objects", spawn_all, namespace=ns, result_key=key, reads=["spawns"]),
             duration=t.query_s),
-        py_trees.timers.Timer("settle", duration=max(t.settle_s, 0.5)),
+        py_trees.timers.Timer("settle", duration=t.settle_s),
     ]
 
 
@@ -359,26 +359,35 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
     ]
 
 
+def as_goal(s0: np.ndarray, sg: Mapping[str, Any]) -> np.ndarray:
+    """A sub-goal {position, visible, object?} as a state: S0 with that object moved."""
+    return np.asarray(_effects().goal_state(s0, int(sg.get("object", 0)),
+                                            np.asarray(sg["position"], dtype=np.float64),
+                                            bool(sg.get("visible", True))), dtype=np.float64)
+
+
 def goal_states(ns: str) -> Compute:
     """S0 from the first perception; one goal state per sub-goal (effects.goal_state)."""
 
     def step(v: View) -> str:
         rows = first_rows(v["snap"], v["anchors"])
-        fx = _effects()
         subgoals = list(v["observed"].get("subgoals") or [])
         if not subgoals:
             raise StepFailed("the observation found no sub-goal or goal state")
-        goals = [np.asarray(fx.goal_state(rows.state, sg), dtype=np.float64)
-                 for sg in subgoals]
-        cands = [np.asarray(fx.goal_state(rows.state, c), dtype=np.float64)
-                 for c in (v["observed"].get("candidates") or [])]
-        v["rows"], v["s0"], v["goals"], v["candidates"] = rows, rows.state, goals, cands
+        cands = list(v["observed"].get("candidates") or [])
+        v["rows"], v["s0"] = rows, rows.state
+        v["goals"] = [as_goal(rows.state, sg) for sg in subgoals]
+        v["candidates"] = [as_goal(rows.state, c) for c in cands]
+        v["subgoals"], v["candidate_subgoals"] = subgoals, cands
         v["steps"], v["attempts"] = [], []
-        return f"S0 of {len(rows.ids)} object(s); {len(goals)} goal state(s)"
+        return f"S0 of {len(rows.ids)} object(s); {len(subgoals)} goal state(s)" + (
+            f"; {len(cands)} candidate intermediate states (no sub-goal pause)" if cands
+            else "")
 
     return Compute("S0 and goal states", step, namespace=ns,
                    reads=["snap", "anchors", "observed"],
-                   writes=["rows", "s0", "goals", "candidates", "steps", "attempts"])
+                   writes=["rows", "s0", "goals", "candidates", "steps", "attempts",
+                           "subgoals", "candidate_subgoals"])
 
 
 def gt_lookup(gt: Mapping[str, Any], sim_id: int) -> dict | None:
@@ -421,6 +430,15 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
     def no_plan(v: View) -> str:
         plan = v["plan"]
         steps = plan.get("plan") or []
+        fb = plan.get("fallback")
+        if fb and mode == "imitation" and int(v[p + "k"]) == 0 and v.get("candidates"):
+            # no sub-goal pause: the planner chose the intermediate state it reaches best
+            i = int(fb["index"])
+            v[p + "goals"][0] = v["candidates"][i]
+            v["subgoals"][0] = v["candidate_subgoals"][i]
+            msg = f"{mode}: {fb.get('reason', f'intermediate state {i} chosen')}"
+            if not v["log"] or v["log"][-1] != msg:
+                v["log"].append(msg)
         if plan.get("feasible", bool(steps)) and steps:
             s = steps[0]
             raise StepFailed(f"planned {len(steps)} step(s) in {plan.get('plan_time_s', 0):.3f}"
@@ -529,8 +547,9 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         request("plan", "imitation", "plan", plan_payload, namespace=ns,
                 reads=["rows", "candidates", *keys], result_key="plan", timeout_s=t.query_s),
         py_trees.composites.Selector("plan usable?", memory=True, children=[
-            Condition("no feasible plan?", no_plan, namespace=ns, reads=["plan", *keys],
-                    writes=keys),
+            Condition("no feasible plan?", no_plan, namespace=ns,
+                      reads=["plan", "candidates", "candidate_subgoals", *keys],
+                      writes=[*keys, "subgoals", "log"]),
             py_trees.composites.Sequence("execute", memory=True, children=[
                 act, py_trees.timers.Timer("settle", duration=cfg.settle_s),
                 perceive(ns, t, "snap", "perceive after"),
@@ -561,10 +580,10 @@ def summarise(ns: str, cfg: ImitationConfig) -> Compute:
     """The contract's JSON fields from the run (ground truth only for the evaluation)."""
 
     def step(v: View) -> str:
-        obs = v["observed"]
+        chosen = list(v.get("subgoals") or v["observed"]["subgoals"])
         subgoals = [{"position": np.asarray(s["position"], dtype=np.float64),
-                     "visible": bool(s.get("visible", True))} for s in obs["subgoals"]]
-        refs = subgoal_references(obs["subgoals"], v.get("tutor"))
+                     "visible": bool(s.get("visible", True))} for s in chosen]
+        refs = subgoal_references(chosen, v.get("tutor"))
         steps = v["steps"]
         used = steps[-1]["mode"] if steps else ("imitation" if cfg.mode != "emulation"
                                                  else "emulation")
@@ -578,13 +597,20 @@ def summarise(ns: str, cfg: ImitationConfig) -> Compute:
                          for a in achieved],
             "errors_cm": scored["errors_cm"], "success": bool(scored["success"]),
             "mode": cfg.mode}
+        # beside it: did the object follow the whole demonstration (every true waypoint of
+        # the tutor, paused at or not)? This is what motionese vs continuous compares.
+        true_refs = [{"position": np.asarray(w["position"], dtype=np.float64),
+                      "visible": bool(w.get("visible", True)), "source": "tutor"}
+                     for w in (v.get("tutor") or {}).get("waypoints", [])]
+        demo_score = score_run(true_refs, achieved, "imitation", cfg.tol_m) if true_refs \
+            else None
         v["evaluation"] = {**scored, "references": refs, "used": used,
-                           "attempts": list(v["attempts"])}
+                           "attempts": list(v["attempts"]), "demo_score": demo_score}
         return (f"{'SUCCESS' if scored['success'] else 'failure'} ({used}): "
                 f"{len(steps)} step(s), errors (cm) {scored['errors_cm']}")
 
     return Compute("evaluate against ground truth", step, namespace=ns,
-                   reads=["observed", "tutor", "steps", "attempts"],
+                   reads=["observed", "tutor", "steps", "attempts", "subgoals"],
                    writes=["result", "evaluation"])
 
 

@@ -1,0 +1,265 @@
+"""The imitation half's trees and commands against a fake stack at the bus seam."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from py_trees.common import Status
+
+from orchestrator import cli
+from orchestrator import imitation_commands as ic
+from orchestrator.fake import FakeImitationStack
+from orchestrator.stages.curriculum import StagePlan, build_curriculum, curriculum_initial
+from orchestrator.stages.explore import ExploreConfig, build_explore
+from orchestrator.stages.imitation import (
+    ImitationConfig,
+    params_cm,
+    pause_f1,
+    score_run,
+)
+from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
+from services.common.demo import load_demo
+
+FAST = Timeouts(settle_s=0.0)
+
+
+def run(build, initial: dict, fake: FakeImitationStack, keys: list[str]):
+    ns = new_namespace("t")
+    board(ns, initial)
+    res = run_tree(build(ns), fake, out=io.StringIO(), period_s=0.001, tty=False)
+    return res, read_board(ns, keys)
+
+
+def imitate(fake: FakeImitationStack, demo: str = "fig8", mode: str = "imitation"):
+    cfg = ImitationConfig(demo=load_demo(demo), mode=mode, settle_s=0.0, timeouts=FAST)
+    return run(ic.imitate_tree(cfg), cfg.initial(), fake, ic.IMITATE_KEYS)
+
+
+# --- pure parts -----------------------------------------------------------------------------
+
+
+def test_params_cm_is_lateral_vertical_frontal() -> None:
+    assert params_cm([0.04, -0.03, 0.21]) == [-3.0, 21.0, 4.0]
+
+
+def test_pause_f1_matches_by_interval_overlap_one_to_one() -> None:
+    true = [{"t0": 0, "t1": 2}, {"t0": 4, "t1": 5}, {"t0": 8, "t1": 10}]
+    assert pause_f1(true, true)["f1"] == 1.0
+    # one detected pause spanning two true ones matches only one; a spurious one is an FP
+    det = [{"t0": 0.5, "t1": 4.5}, {"t0": 6.0, "t1": 6.5}, {"t0": 9, "t1": 11}]
+    ev = pause_f1(det, true)
+    assert (ev["tp"], ev["fp"], ev["fn"]) == (2, 1, 1)
+    assert ev["f1"] == pytest.approx(2 / 3)
+    # touching intervals do not overlap
+    assert pause_f1([{"t0": 2, "t1": 3}], [{"t0": 0, "t1": 2}])["tp"] == 0
+
+
+def test_score_run_needs_every_subgoal_in_order() -> None:
+    refs = [{"position": np.array([0.6, 0, 0.2]), "visible": True},
+            {"position": np.array([0.6, 0, 0.04]), "visible": True},
+            {"position": np.array([0.6, -0.5, 0.1]), "visible": False}]
+    good = [{"position": np.array([0.6, 0.01, 0.2]), "visible": True},
+            {"position": np.array([0.6, 0.0, 0.05]), "visible": True},
+            {"position": np.array([0.6, -0.6, -0.3]), "visible": False}]
+    s = score_run(refs, good, "imitation")
+    assert s["success"] and s["errors_cm"] == [1.0, 1.0]
+    skipped = [good[1], good[2]]  # never lifted: the first sub-goal is missed
+    s = score_run(refs, skipped, "imitation")
+    assert not s["success"] and s["errors_cm"][0] > 3.0
+    assert score_run(refs, skipped, "emulation")["success"]  # emulation: the goal only
+
+
+# --- trees on the fake stack -----------------------------------------------------------------
+
+
+def test_fig8_imitation_reaches_every_subgoal_with_the_papers_behaviours() -> None:
+    fake = FakeImitationStack()
+    res, v = imitate(fake)
+    assert res.status == Status.SUCCESS, res.reason
+    r = v["result"]
+    assert [p["behavior"] for p in r["plan"]] == ["grasp", "grasp", "grasp", "release", "push"]
+    assert [p["id"] for p in r["plan"]] == [0, 0, 0, 2, 1]
+    assert len(r["subgoals"]) == 5 and [s["visible"] for s in r["subgoals"]][-1] is False
+    assert r["success"] and len(r["errors_cm"]) == 4 and max(r["errors_cm"]) < 3.0
+    assert r["achieved"][-1]["visible"] is False
+    paths = fake.paths()
+    # observed first, then the robot acts; the tutor's play lies between start and stop
+    assert paths.index("imitation/observe/start") < paths.index("sim/tutor/play") \
+        < paths.index("imitation/observe/stop") < paths.index("force_control/behavior")
+    assert v["pause_eval"]["f1"] == 1.0
+    # the behaviour acts on the perceived centre, never on ground truth
+    first = next(c[2] for c in fake.calls if c[1] == "behavior")
+    assert np.allclose(first["center"], [0.60, -0.07, 0.04])
+
+
+def test_a_missed_step_is_replanned_from_the_observed_state() -> None:
+    fake = FakeImitationStack(miss=(1,))  # the second behaviour lands 6 cm off
+    res, v = imitate(fake)
+    assert res.status == Status.SUCCESS, res.reason
+    steps = v["steps"]
+    assert len(steps) == 6 and steps[1]["reached"] is False and steps[2]["reached"]
+    assert any("re-planning from the observed state" in m for m in v["log"])
+    plans = [c[2] for c in fake.calls if c[1] == "plan"]
+    # the re-plan starts from where the object was seen after the miss
+    seen = np.asarray(plans[2]["state"])[0]
+    assert seen[2] == pytest.approx(-0.07 + 0.09 + 0.06, abs=1e-6)  # aimed 9 cm left, 6 more
+    assert v["result"]["success"]
+
+
+def test_a_subgoal_missed_every_time_is_given_up_after_the_retries() -> None:
+    fake = FakeImitationStack(miss=tuple(range(1, 10)))
+    cfg = ImitationConfig(demo=load_demo("fig8"), retries=1, settle_s=0.0, timeouts=FAST)
+    res, v = run(ic.imitate_tree(cfg), cfg.initial(), fake, ic.IMITATE_KEYS)
+    assert res.status == Status.SUCCESS, res.reason
+    assert v["result"]["success"] is False
+    assert any("missed 2 times" in m for m in v["log"])
+
+
+def test_auto_falls_back_to_goal_emulation_when_imitation_fails() -> None:
+    fake = FakeImitationStack(infeasible=("imitation",))
+    res, v = imitate(fake, mode="auto")
+    assert res.status == Status.SUCCESS, res.reason
+    assert v["attempts"] == ["imitation", "emulation"]
+    assert any("falling back to goal emulation" in m for m in v["log"])
+    assert [s["mode"] for s in v["steps"]] == ["emulation"]
+    assert v["result"]["mode"] == "auto" and v["evaluation"]["used"] == "emulation"
+    # and when imitation works, auto never emulates
+    fake = FakeImitationStack()
+    res, v = imitate(fake, mode="auto")
+    assert v["attempts"] == ["imitation"] and v["result"]["success"]
+
+
+def test_emulation_plans_the_goal_only() -> None:
+    fake = FakeImitationStack()
+    res, v = imitate(fake, mode="emulation")
+    assert res.status == Status.SUCCESS, res.reason
+    plans = [c[2] for c in fake.calls if c[1] == "plan"]
+    assert all(len(p["goals"]) == 1 and p["mode"] == "emulation" for p in plans)
+    assert [p["behavior"] for p in v["result"]["plan"]] == ["push"]
+
+
+def test_imitation_without_an_effect_model_names_explore() -> None:
+    fake = FakeImitationStack(effects=False)
+    res, _ = imitate(fake)
+    assert res.status == Status.FAILURE and "scaffold run explore" in res.reason
+    assert "sim/tutor/play" not in fake.paths()
+
+
+def test_explore_stores_one_sample_per_behaviour_and_trains() -> None:
+    fake = FakeImitationStack()
+    cfg = ExploreConfig(trials=6, settle_s=0.0, timeouts=FAST)
+    res, v = run(lambda ns: build_explore(ns, cfg), cfg.initial(), fake,
+                 ["samples", "trained"])
+    assert res.status == Status.SUCCESS, res.reason
+    plans = cfg.episodes()
+    want = [a["behavior"] for p in plans for a in p["acts"]]
+    assert [s["behavior"] for s in fake.effect_samples] == want
+    assert {p["name"] for p in plans[:4]} == {"sphere", "cylinder", "lying_cylinder", "box"}
+    assert "affordance/effect/train" in fake.paths() and v["trained"]["version"] == 1
+    s = fake.effect_samples[1]  # grasp from the table: the object went up with the hand
+    assert s["behavior"] == "grasp" and s["f1"][3] > s["f0"][3] + 0.05
+    spawn = next(c[2] for c in fake.calls if c[1] == "scene/spawn")
+    assert spawn["shape"]["shape"] == "sphere"
+
+
+def test_explore_skips_in_hand_behaviours_when_the_grasp_did_not_hold() -> None:
+    fake = FakeImitationStack(grasp_ok=False)
+    cfg = ExploreConfig(trials=2, settle_s=0.0, timeouts=FAST)
+    res, v = run(lambda ns: build_explore(ns, cfg), cfg.initial(), fake, ["samples"])
+    assert res.status == Status.SUCCESS, res.reason
+    assert [s["behavior"] for s in fake.effect_samples] == ["push", "grasp"]
+
+
+def test_curriculum_skips_what_is_done_and_marks_what_it_ran(tmp_path: Path) -> None:
+    from orchestrator.behaviours import Compute
+
+    ran: list[str] = []
+
+    def stage(name: str):
+        def build(ns: str):
+            return Compute(f"do {name}", lambda _v: ran.append(name), namespace=ns)
+        return build
+
+    marker = tmp_path / "curriculum.json"
+    marker.write_text(json.dumps({"b": {"at": "earlier"}}))
+    plans = [StagePlan(n, new_namespace(n), stage(n)) for n in ("a", "b", "c")]
+    res, v = run(lambda ns: build_curriculum(ns, plans, marker), curriculum_initial(),
+                 FakeImitationStack(), ["ran", "skipped"])
+    assert res.status == Status.SUCCESS, res.reason
+    assert ran == ["a", "c"] and v["skipped"] == ["b"]
+    assert set(json.loads(marker.read_text())) == {"a", "b", "c"}
+    ran.clear()
+    run(lambda ns: build_curriculum(ns, plans, marker), curriculum_initial(),
+        FakeImitationStack(), [])
+    assert ran == []  # everything resumed
+
+
+# --- commands ----------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def fake_services(monkeypatch: pytest.MonkeyPatch) -> FakeImitationStack:
+    fake = FakeImitationStack()
+
+    @contextlib.contextmanager
+    def services(_args, _needs):
+        yield fake
+
+    monkeypatch.setattr(cli, "services", services)
+    return fake
+
+
+def test_scaffold_imitate_json_is_exactly_the_contract(fake_services, tmp_path: Path) -> None:
+    out = io.StringIO()
+    rc = cli.main(["imitate", "--demo", "short", "--json", "--no-report", "--settle-s", "0",
+                   "--data-dir", str(tmp_path)], out=out)
+    assert rc == 0
+    doc = json.loads(out.getvalue())
+    assert set(doc) == {"subgoals", "plan", "achieved", "errors_cm", "success", "mode"}
+    assert doc["mode"] == "imitation" and doc["success"] is True
+    assert [set(s) for s in doc["subgoals"]] == [{"position", "visible"}] * 2
+    assert [p["behavior"] for p in doc["plan"]] == ["grasp", "release"]
+    assert all(set(p) == {"behavior", "id", "params_cm"} and len(p["params_cm"]) == 3
+               for p in doc["plan"])
+    assert len(doc["achieved"]) == len(doc["plan"])
+    assert len(doc["errors_cm"]) == 2 and all(isinstance(e, float) for e in doc["errors_cm"])
+    # the observation is cached: --reuse imitates it without the tutor
+    assert (tmp_path / "observations" / "short.json").is_file()
+    fake_services.calls.clear()
+    out = io.StringIO()
+    cli.main(["imitate", "--demo", "short", "--json", "--no-report", "--reuse", "--mode",
+              "auto", "--settle-s", "0", "--data-dir", str(tmp_path)], out=out)
+    assert "sim/tutor/play" not in fake_services.paths()
+    assert json.loads(out.getvalue())["mode"] == "auto"
+
+
+def test_run_imitate_writes_the_report(fake_services, tmp_path: Path) -> None:
+    out = io.StringIO()
+    rc = cli.main(["run", "imitate", "--demo", "fig8", "--runs-dir", str(tmp_path / "runs"),
+                   "--settle-s", "0", "--data-dir", str(tmp_path)], out=out)
+    assert rc == 0, out.getvalue()
+    run_dir = next((tmp_path / "runs").iterdir())
+    md = (run_dir / "report.md").read_text()
+    assert "| Step | Beh. Id | Beh. Label | Beh. Param. | Explanation |" in md
+    assert "| 1 | 0 | grasp | (+0, +21, +0) |" in md
+    assert (run_dir / "fig8_paths.png").stat().st_size > 1000
+    assert (run_dir / "pauses.png").stat().st_size > 1000
+
+
+def test_bad_demo_and_missing_demo_are_clear_errors(fake_services, capsys) -> None:
+    assert cli.main(["imitate", "--demo", "nosuch"], out=io.StringIO()) == 1
+    assert "neither a bundled demo" in capsys.readouterr().err
+    assert cli.main(["run", "imitate"], out=io.StringIO()) == 1
+    assert "needs --demo" in capsys.readouterr().err
+
+
+def test_scaffold_demos_lists_the_bundled_ones() -> None:
+    out = io.StringIO()
+    assert cli.main(["demos"], out=out) == 0
+    names = [line.split()[0] for line in out.getvalue().splitlines()[1:]]
+    assert {"fig8", "short"} <= set(names)
