@@ -1,10 +1,63 @@
-"""imitation service: watches perception for demonstrations; planners arrive with section 3."""
+"""imitation service: records demonstrations from perception, finds their pauses, plans.
+
+While observing, every perception/objects frame is kept (time, and per tracked object its
+centre, extent and visibility). On stop the moved object's track (the object that travelled
+furthest) is segmented by its pauses and the demo is stored in SQLite. Plans use the effect
+model the affordance service learned, fetched over the bus and cached by version; the fetch
+has a timeout, so a missing affordance service never blocks this one's main thread for long.
+"""
 
 from __future__ import annotations
 
-from services.common.service import Service
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from services.common.effects import EffectModel, check_state
+from services.common.errors import BadRequest, BusTimeout, Impossible, NotReady, RemoteError
+from services.common.schemas import imitation as S
+from services.common.service import Request, Service
 from services.common.store import KVStore
+from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
+from services.imitation.planner import PlannerParams, plan
+
+EXPLORE = "scaffold run explore"
+
+
+def _track_arrays(frames: list[tuple[float, list[tuple[int, np.ndarray, np.ndarray, bool]]]]
+                  ) -> tuple[np.ndarray, list[dict]]:
+    """Frame list -> (t f64[N], per object {object_id, position, extent, visible})."""
+    t = np.array([f[0] for f in frames], dtype=np.float64)
+    ids = sorted({o[0] for f in frames for o in f[1]})
+    col = {i: k for k, i in enumerate(ids)}
+    n, m = len(frames), len(ids)
+    pos = np.full((m, n, 3), np.nan)
+    ext = np.full((m, n, 3), np.nan)
+    vis = np.zeros((m, n), dtype=bool)
+    for j, (_, objs) in enumerate(frames):  # per frame (the objects: a handful)
+        for oid, c, e, v in objs:
+            k = col[oid]
+            pos[k, j], ext[k, j], vis[k, j] = c, e, v
+    tracks = []
+    for k, oid in enumerate(ids):
+        have = np.isfinite(pos[k, :, 0])
+        first = int(np.argmax(have))
+        idx = np.where(have, np.arange(n), first)
+        idx = np.maximum.accumulate(idx)  # unseen frames keep the last known values
+        tracks.append({"object_id": int(oid), "position": pos[k, idx], "extent": ext[k, idx],
+                       "visible": vis[k] & have})
+    return t, tracks
+
+
+def _travel(track: dict) -> float:
+    """How far an object went from where it started (visible frames, robust to noise)."""
+    p = track["position"][track["visible"]]
+    if len(p) < 3:
+        return 0.0
+    start = np.median(p[: max(3, len(p) // 20)], axis=0)
+    return float(np.percentile(np.linalg.norm(p - start, axis=1), 90))
 
 
 class ImitationService(Service):
@@ -14,17 +67,155 @@ class ImitationService(Service):
     def setup(self) -> None:
         self.store = KVStore(self.data_dir / "imitation.sqlite")
         self.frames_seen = 0
-        self.add_subscription("perception", "objects", self._on_objects, latest=True)
+        self.frames_bad = 0
+        self.recording: dict | None = None
+        self.model: EffectModel | None = None
+        self.model_version = 0
+        self.last_plan: dict | None = None
+        # every frame, not only the latest: a demonstration is recorded at the camera rate
+        self.add_subscription("perception", "objects", self._on_objects)
+        self.add_query("observe/start", self._start, S.OBSERVE_START)
+        self.add_query("observe/stop", self._stop, S.EMPTY)
+        self.add_query("segment", self._segment, S.SEGMENT)
+        self.add_query("demos", self._demos, S.EMPTY)
+        self.add_query("demo/get", self._demo_get, S.DEMO_GET)
+        self.add_query("plan", self._plan, S.PLAN)
 
-    def _on_objects(self, _msg: dict) -> None:
+    # ---- recording ------------------------------------------------------------------------
+    def _params(self, p: dict | None = None) -> P.PauseParams:
+        c = self.config
+        base = P.PauseParams(c.pause_speed_mps, c.pause_min_s, c.smooth_s, c.n_candidates)
+        if p:
+            over = {k: p[k] for k in ("pause_speed_mps", "pause_min_s", "smooth_s", "seed")
+                    if p.get(k) is not None}
+            base = replace(base, **over)
+        return base
+
+    def _on_objects(self, msg: dict) -> None:
         self.frames_seen += 1
+        rec = self.recording
+        if rec is None:
+            return
+        try:
+            t = float(msg["t"])
+            objs = [(int(o["id"]), np.asarray(o["center"], dtype=np.float64).reshape(3),
+                     np.asarray(o["extent"], dtype=np.float64).reshape(3), bool(o["visible"]))
+                    for o in msg["objects"]]
+        except (KeyError, TypeError, ValueError):  # a malformed frame: drop, count
+            self.frames_bad += 1
+            return
+        if rec["frames"] and t <= rec["frames"][-1][0]:
+            return  # a repeated or older frame
+        if rec["frames"] and t - rec["frames"][0][0] > self.config.max_record_s:
+            rec["truncated"] = True
+            return
+        rec["frames"].append((t, objs))
+
+    def _start(self, req: Request) -> dict:
+        name = req.payload["name"] or time.strftime("demo-%Y%m%d-%H%M%S")
+        self.recording = {"name": name, "frames": [], "started": time.time(),
+                          "truncated": False}
+        return {"recording": True, "name": name}
+
+    def _stop(self, _req: Request) -> dict:
+        rec = self.recording
+        if rec is None:
+            raise NotReady("not recording: call imitation/observe/start first", "recording")
+        self.recording = None
+        frames = rec["frames"]
+        if len(frames) < 2:
+            raise Impossible(f"only {len(frames)} perception frame(s) arrived while observing"
+                             " (is perception running and the camera on?)", "frames")
+        t, tracks = _track_arrays(frames)
+        if not tracks:
+            raise Impossible("perception saw no object while observing", "frames")
+        moved = max(tracks, key=_travel)
+        seg = P.segment(t, moved["position"], moved["visible"], self._params())
+        demo_id = int(self.store.get("meta/next_demo_id", 1))
+        duration = float(t[-1] - t[0])
+        record = {"demo_id": demo_id, "name": rec["name"], "created": time.time(),
+                  "n_frames": len(t), "rate_hz": (len(t) - 1) / duration if duration else 0.0,
+                  "duration_s": duration, "object_id": moved["object_id"],
+                  "truncated": rec["truncated"], "t": t, "tracks": tracks, **seg}
+        self.store.put(f"demo/{demo_id:06d}", record)  # committed before the reply
+        self.store.put("meta/next_demo_id", demo_id + 1)
+        return {k: v for k, v in record.items() if k not in ("t", "tracks", "created")}
+
+    def _segment(self, req: Request) -> dict:
+        p = req.payload
+        return P.segment(p["t"], p["position"], p["visible"], self._params(p))
+
+    def _demos(self, _req: Request) -> dict:
+        out = []
+        for key in self.store.keys("demo/"):
+            d = self.store.get(key)
+            out.append({"demo_id": d["demo_id"], "name": d["name"], "n_frames": d["n_frames"],
+                        "n_subgoals": len(d["subgoals"]), "duration_s": d["duration_s"]})
+        return {"demos": out}
+
+    def _demo_get(self, req: Request) -> dict:
+        d = self.store.get(f"demo/{req.payload['demo_id']:06d}")
+        if d is None:
+            raise Impossible(f"no demonstration {req.payload['demo_id']}", "demo_id")
+        return d
+
+    # ---- planning -------------------------------------------------------------------------
+    def _fetch_model(self) -> EffectModel:
+        ask = {"version": self.model_version} if self.model is not None else {}
+        try:
+            rep = self.bus.request("affordance", "effect/model", ask,
+                                   timeout=self.config.model_timeout_s)
+        except RemoteError as exc:
+            if exc.code == "not_ready":
+                raise NotReady(f"no effect model yet: run {EXPLORE}", "model") from exc
+            raise Impossible(f"affordance/effect/model failed: {exc}", "model") from exc
+        except BusTimeout as exc:
+            if self.model is not None:
+                self.log.warning("affordance silent; planning with cached model v%d",
+                                 self.model_version)
+                return self.model
+            raise NotReady(f"affordance/effect/model did not answer in"
+                           f" {self.config.model_timeout_s:g} s: start the stack, then run"
+                           f" {EXPLORE}", "model") from exc
+        if not rep.get("unchanged") or self.model is None:
+            self.model = EffectModel.from_dict(rep["model"])
+            self.model_version = int(rep["version"])
+        return self.model
+
+    def _plan(self, req: Request) -> dict:
+        p = req.payload
+        state = check_state(p["state"], "state")
+        goals = [check_state(g, f"goals[{i}]") for i, g in enumerate(p["goals"])]
+        cands = [check_state(c, f"candidates[{i}]") for i, c in enumerate(p["candidates"] or [])]
+        if p["candidates"] is not None and p["mode"] != "imitation":
+            raise BadRequest("candidates only make sense in imitation mode", "candidates")
+        model = self._fetch_model()
+        c = self.config
+        params = PlannerParams(n_samples=c.n_samples, beam=c.beam, seed=p["seed"],
+                               max_depth=p["max_depth"] or c.max_depth)
+        out = plan(model, state, goals, p["mode"], cands or None, params)
+        out["model_version"] = self.model_version
+        self.last_plan = {"mode": p["mode"], "feasible": out["feasible"],
+                          "plan_time_s": out["plan_time_s"], "n_goals": len(goals),
+                          "behaviors": [s["behavior"] for s in out["plan"]],
+                          "params_cm": [s["params_cm"] for s in out["plan"]],
+                          "fallback": out.get("fallback"), "model_version": self.model_version}
+        return out
 
     def state(self) -> dict:
+        rec = self.recording
         return {
             "demonstrations": len(self.store.keys("demo/")),
+            "recording": None if rec is None else {"name": rec["name"],
+                                                   "frames": len(rec["frames"]),
+                                                   "truncated": rec["truncated"]},
             "perception_frames_seen": self.frames_seen,
+            "perception_frames_bad": self.frames_bad,
+            "model_version": self.model_version,
+            "last_plan": self.last_plan,
             "pause_speed_mps": self.config.pause_speed_mps,
             "pause_min_s": self.config.pause_min_s,
+            "smooth_s": self.config.smooth_s,
         }
 
     def teardown(self) -> None:

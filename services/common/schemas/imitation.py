@@ -1,0 +1,81 @@
+"""imitation keys: demonstration recording, pause segmentation, goal emulation / imitation plans."""
+
+from services.common.effects import FEATURES
+from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+
+_STATE_DOC = f"f64[m, {len(FEATURES)}] object feature rows ({', '.join(FEATURES)})"
+_PAUSE_FIELDS = [
+    Field("pause_speed_mps", "float", required=False, min=1e-4, max=1.0, finite=True),
+    Field("pause_min_s", "float", required=False, min=0.05, max=30.0, finite=True),
+    Field("smooth_s", "float", required=False, min=0.05, max=5.0, finite=True),
+    Field("seed", "int", required=False, doc="the no-pause fallback's random pick"),
+]
+
+OBSERVE_START = Schema("imitation.observe_start", [
+    Field("name", "str", required=False, default="", doc="a label for the demonstration"),
+])
+OBSERVE_START_OUT = Schema("imitation.observe_start_out", [
+    Field("recording", "bool"), Field("name", "str"),
+], allow_extra=True)
+SEGMENTATION = [
+    Field("pauses", "list", doc="{t0, t1, kind: initial|subgoal|final, visible}"),
+    Field("subgoals", "list", doc="{t, position, visible} in order; the last is the goal"),
+    Field("fallback", "str", required=False, doc="why an intermediate state stands in"),
+    Field("candidates", "list", required=False,
+          doc="intermediate states (no sub-goal pause): for imitation/plan's candidates"),
+    Field("initial", "map", required=False),
+]
+OBSERVE_STOP_OUT = Schema("imitation.observe_stop_out", [
+    Field("demo_id", "int"), Field("name", "str"), Field("n_frames", "int"),
+    Field("rate_hz", "float"), Field("duration_s", "float"),
+    Field("object_id", "int", required=False, doc="perception's id of the moved object"),
+] + SEGMENTATION, allow_extra=True)
+SEGMENT = Schema("imitation.segment", [
+    Field("t", "array", dtype="float64", shape=(None,), finite=True, doc="sim time (s)"),
+    Field("position", "array", dtype="float64", shape=(None, 3), finite=True),
+    Field("visible", "array", dtype=("bool", "uint8"), shape=(None,)),
+] + _PAUSE_FIELDS)
+SEGMENT_OUT = Schema("imitation.segment_out", SEGMENTATION, allow_extra=True)
+DEMOS_OUT = Schema("imitation.demos_out", [
+    Field("demos", "list", doc="{demo_id, name, n_frames, n_subgoals, duration_s}"),
+])
+DEMO_GET = Schema("imitation.demo_get", [Field("demo_id", "int", min=1)])
+DEMO_GET_OUT = Schema("imitation.demo_get_out", [
+    Field("demo_id", "int"), Field("name", "str"),
+    Field("t", "array", dtype="float64", shape=(None,)),
+    Field("tracks", "list", doc="{object_id, position f64[N,3], visible bool[N],"
+          " extent f64[N,3]} per perceived object"),
+] + SEGMENTATION, allow_extra=True)
+PLAN = Schema("imitation.plan", [
+    Field("state", "array", dtype="float64", shape=(None, len(FEATURES)), finite=True,
+          doc=_STATE_DOC),
+    Field("goals", "list", doc="sub-goal states in order (each like state); last = goal"),
+    Field("mode", "str", required=False, default="imitation",
+          choices=("imitation", "emulation")),
+    Field("candidates", "list", required=False, default=None,
+          doc="intermediate states for the no-pause fallback"),
+    Field("seed", "int", required=False, default=0),
+    Field("max_depth", "int", required=False, min=1, max=5,
+          doc="behaviours per sub-goal (default 3)"),
+])
+PLAN_OUT = Schema("imitation.plan_out", [
+    Field("plan", "list", doc="{behavior, object, rho_f, params_cm [lateral, vertical,"
+          " frontal], predicted, goal_index, cost}"),
+    Field("plan_time_s", "float"), Field("feasible", "bool"),
+    Field("fallback", "map", required=False, doc="{index, reason, costs}"),
+    Field("model_version", "int", required=False),
+], allow_extra=True)
+
+register(
+    KeyDoc("imitation", "observe/start", "query", OBSERVE_START, OBSERVE_START_OUT,
+           "record every perception/objects frame from now"),
+    KeyDoc("imitation", "observe/stop", "query", EMPTY, OBSERVE_STOP_OUT,
+           "stop, segment the moved object's track by its pauses, store the demo (SQLite)"),
+    KeyDoc("imitation", "segment", "query", SEGMENT, SEGMENT_OUT,
+           "the pure pause segmenter on one track"),
+    KeyDoc("imitation", "demos", "query", EMPTY, DEMOS_OUT, "recorded demonstrations"),
+    KeyDoc("imitation", "demo/get", "query", DEMO_GET, DEMO_GET_OUT,
+           "one demonstration with its track arrays"),
+    KeyDoc("imitation", "plan", "query", PLAN, PLAN_OUT,
+           "goal emulation / imitation plan (Eq. 5-7) against affordance/effect/model"),
+)
