@@ -31,6 +31,7 @@ from orchestrator.stages.grasping import (
 from orchestrator.stages.handles import (
     DetectConfig,
     build_detect,
+    by_object,
     build_train,
     detect_initial,
     summarise,
@@ -214,9 +215,17 @@ def _scoring_objects(args: argparse.Namespace, bus: Any) -> tuple[dict, ...]:
     exps = bus.request("affordance", "experiences", {"kind": "guided"}, timeout=args.timeout)
     trained = {e["object"] for e in exps.get("experiences", [])}
     names = args.objects or [o["name"] for o in cat.get("objects", []) if o.get("handled")]
+    # the catalog's novel set stays novel; a training-set object no guided grasp touched yet
+    # is neither (it would blur both figures)
+    listed = {o["name"]: o.get("set") for o in cat.get("objects", [])}
+
+    def which(n: str) -> str:
+        if n in trained:
+            return "training"
+        return "unseen training-set" if listed.get(n) == "training" else "novel"
+
     yaws = args.detect_yaws or (30.0,)
-    return tuple({"object": n, "set": "training" if n in trained else "novel", "yaw": y}
-                 for n in names for y in yaws)
+    return tuple({"object": n, "set": which(n), "yaw": y} for n in names for y in yaws)
 
 
 def run_train(args: argparse.Namespace, out: TextIO) -> int:
@@ -237,7 +246,8 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
     sets = summarise(dets) if dets else {}
     per = [{k: d.get(k) for k in ("object", "set", "yaw_deg", "tau", "precision", "recall",
                                   "f1", "compare")} for d in dets]
-    results = {"learner": cfg.learner, "trained": trained, "sets": sets, "detections": per}
+    results = {"learner": cfg.learner, "trained": trained, "sets": sets, "detections": per,
+               "by_object": by_object(dets) if dets else {}}
 
     def figs(d: Path) -> list[Path]:
         out_figs = [report.fig_histograms(trained, d / "histograms.png")]
@@ -247,6 +257,11 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
 
     lines = [f"trained {cfg.learner}: tau {float(trained.get('tau', float('nan'))):.3f} "
              f"({trained.get('tau_rule', '')}), {trained.get('n_experiences')} experiences"]
+    for name, o in results["by_object"].items():
+        if len(o["yaws"]) > 1:
+            lines.append(f"{name} ({o['set']}): F1 {o['f1']:.2f} over yaws "
+                         f"{','.join(f'{y:g}' for y in o['yaws'])} (per yaw "
+                         f"{', '.join(f'{f:.2f}' for f in o['f1_per_yaw'])})")
     for name, s in sets.items():
         lines.append(f"{name}: F1 {s['f1']:.2f} (P {s['precision']:.2f}, R {s['recall']:.2f})"
                      + (f"; at tau {s['compare']['tau']:g}: P {s['compare']['precision']:.2f}"

@@ -338,9 +338,11 @@ class FakeImitationStack(FakeStack):
         fallback = None
         if len(subs) < len(d["waypoints"]):
             fallback = None if len(subs) > 1 else "no sub-goal pause: goal only"
+        start = d.get("start")
         return {"demo_id": 1, "name": "fake", "n_frames": 300, "rate_hz": 30.0,
                 "duration_s": 10.0, "pauses": d["pauses"], "subgoals": subs,
-                "fallback": fallback}
+                "initial": {"t": 1.0, "position": start, "visible": True},
+                "fallback": fallback, "candidates": []}
 
     @staticmethod
     def _wp_pauses(d: dict) -> list[bool]:
@@ -349,8 +351,9 @@ class FakeImitationStack(FakeStack):
 
     def _imitation_demo_get(self, _p: dict) -> dict:
         t = np.linspace(0.0, 10.0, 50)
-        return {"demo_id": 1, "track": {"t": t, "position": np.zeros((50, 3)),
-                                        "visible": np.ones(50, bool)}}
+        return {"demo_id": 1, "t": t, "object_id": 101, "tracks": [
+            {"object_id": 101, "position": np.zeros((50, 3)), "extent": np.zeros((50, 3)),
+             "visible": np.ones(50, bool)}]}
 
     def _imitation_plan(self, p: dict) -> dict:
         from services.common import effects

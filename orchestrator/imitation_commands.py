@@ -128,16 +128,21 @@ def load_observation(path: Path) -> dict[str, Any]:
 
 
 def track_of(record: dict | None) -> dict | None:
-    """The recorded track of imitation/demo/get (arrays at the top or under 'track')."""
-    if not record:
+    """The moved object's track from imitation/demo/get ({t, tracks: [{object_id, position,
+    visible}], object_id}; or arrays at the top level)."""
+    if not record or "t" not in record:
         return None
-    src = record.get("track") if isinstance(record.get("track"), dict) else record
-    if "t" not in src:
+    t = np.asarray(record["t"], dtype=np.float64)
+    src: dict = record
+    tracks = record.get("tracks")
+    if isinstance(tracks, list) and tracks:
+        src = next((tr for tr in tracks if tr.get("object_id") == record.get("object_id")),
+                   tracks[0])
+    pos = src.get("position")
+    if pos is None:
         return None
-    pos = src.get("position", src.get("positions"))
-    return {"t": np.asarray(src["t"], dtype=np.float64),
-            "position": np.asarray(pos, dtype=np.float64).reshape(-1, 3),
-            "visible": np.asarray(src.get("visible", np.ones(len(src["t"]), bool)), bool)}
+    return {"t": t, "position": np.asarray(pos, dtype=np.float64).reshape(-1, 3),
+            "visible": np.asarray(src.get("visible", np.ones(len(t), bool)), bool)}
 
 
 def report_values(v: dict[str, Any], demo: dict) -> dict[str, Any]:

@@ -311,6 +311,17 @@ def write_report(run_dir: Path, tree: str, status: str, results: Mapping[str, An
                          f"| {_num(d['f1'])} | {_num(c.get('precision'))} / "
                          f"{_num(c.get('recall'))} |")
         lines.append("")
+    objs = results.get("by_object") or {}
+    if any(len(o.get("yaws", [])) > 1 for o in objs.values()):
+        lines += ["| object | set | yaws | pooled precision | pooled recall | pooled F1 | F1 per "
+                  "yaw | true handle voxels per yaw |", "| --- | --- | --- | --- | --- | --- | "
+                  "--- | --- |"]
+        for name, o in objs.items():
+            lines.append(f"| {name} | {o.get('set')} | {', '.join(f'{y:g}' for y in o['yaws'])}"
+                         f" | {_num(o['precision'])} | {_num(o['recall'])} | {_num(o['f1'])} | "
+                         f"{', '.join(f'{f:.2f}' for f in o['f1_per_yaw'])} | "
+                         f"{', '.join(str(n) for n in o['gt_voxels_per_yaw'])} |")
+        lines.append("")
     for p in figures:
         lines += [f"![{p.stem}]({p.name})", ""]
     (run_dir / "report.md").write_text("\n".join(lines))

@@ -187,3 +187,21 @@ def summarise(detections: Sequence[dict]) -> dict[str, Any]:
                                 "f1": 2 * p * r / (p + r) if p + r else 0.0}
         out[name] = entry
     return out
+
+
+def by_object(detections: Sequence[dict]) -> dict[str, dict]:
+    """Per object, voxel-level precision/recall/F1 pooled over the yaws it was scored at.
+
+    One view hides a handle behind its body at some yaws (the pitcher's at 30): scoring an
+    object at one yaw says more about that view than about the detector.
+    """
+    out: dict[str, dict] = {}
+    for name in sorted({d["object"] for d in detections}):
+        ds = [d for d in detections if d["object"] == name]
+        pred = np.concatenate([np.asarray(d["handle"], bool) for d in ds])
+        gt = np.concatenate([np.asarray(d["gt_handle"], bool) for d in ds])
+        out[name] = {"set": ds[0].get("set", "training"), "yaws": [d["yaw_deg"] for d in ds],
+                     "f1_per_yaw": [round(float(d["f1"]), 3) for d in ds],
+                     "gt_voxels_per_yaw": [int(np.sum(d["gt_handle"])) for d in ds],
+                     **prf(pred, gt)}
+    return out

@@ -359,9 +359,19 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
     ]
 
 
-def as_goal(s0: np.ndarray, sg: Mapping[str, Any]) -> np.ndarray:
+def moved_row(observed: Mapping[str, Any], anchors: np.ndarray) -> int:
+    """Which state row the tutor moved: the one that starts where its track started."""
+    initial = (observed.get("initial") or {}).get("position")
+    if initial is None or len(anchors) < 2:
+        return 0
+    d = np.linalg.norm(np.asarray(anchors, np.float64)[:, :2]
+                       - np.asarray(initial, np.float64)[:2], axis=1)
+    return int(np.argmin(d))
+
+
+def as_goal(s0: np.ndarray, sg: Mapping[str, Any], row: int = 0) -> np.ndarray:
     """A sub-goal {position, visible, object?} as a state: S0 with that object moved."""
-    return np.asarray(_effects().goal_state(s0, int(sg.get("object", 0)),
+    return np.asarray(_effects().goal_state(s0, int(sg.get("object", row)),
                                             np.asarray(sg["position"], dtype=np.float64),
                                             bool(sg.get("visible", True))), dtype=np.float64)
 
@@ -375,9 +385,10 @@ def goal_states(ns: str) -> Compute:
         if not subgoals:
             raise StepFailed("the observation found no sub-goal or goal state")
         cands = list(v["observed"].get("candidates") or [])
+        row = moved_row(v["observed"], v["anchors"])
         v["rows"], v["s0"] = rows, rows.state
-        v["goals"] = [as_goal(rows.state, sg) for sg in subgoals]
-        v["candidates"] = [as_goal(rows.state, c) for c in cands]
+        v["goals"] = [as_goal(rows.state, sg, row) for sg in subgoals]
+        v["candidates"] = [as_goal(rows.state, c, row) for c in cands]
         v["subgoals"], v["candidate_subgoals"] = subgoals, cands
         v["steps"], v["attempts"] = [], []
         return f"S0 of {len(rows.ids)} object(s); {len(subgoals)} goal state(s)" + (
