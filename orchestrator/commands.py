@@ -31,8 +31,8 @@ from orchestrator.stages.grasping import (
 from orchestrator.stages.handles import (
     DetectConfig,
     build_detect,
-    by_object,
     build_train,
+    by_object,
     detect_initial,
     summarise,
 )

@@ -158,3 +158,15 @@ def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
     assert "| trials to 80 % autonomous success, scaffolded | (not measured) | 1 |" in md
     assert "| trials to 80 % autonomous success, self-explored | (not measured) | 1 |" in md
     assert "| 1.0x fewer with scaffolding |" in md
+
+
+def test_train_handles_pools_each_object_over_its_yaws(fake: FakeStack, tmp_path: Path) -> None:
+    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"])[0] == 0
+    rc, out = run(["run", "train-handles", "--objects", "pan", "--detect-yaws", "30,90",
+                   "--json", "--runs-dir", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads(out)
+    pan = doc["by_object"]["pan"]
+    assert pan["set"] == "novel" and pan["yaws"] == [30.0, 90.0]
+    assert len(pan["f1_per_yaw"]) == 2 and 0.0 <= pan["f1"] <= 1.0
+    assert "| pan | novel | 30, 90 |" in (Path(doc["run_dir"]) / "report.md").read_text()
