@@ -207,10 +207,17 @@ class _KRR:
     basis_w: float
     loo: float
 
+    def __post_init__(self) -> None:
+        # training-side terms of the kernel, computed once (predict runs in the planner's loop)
+        self._u_sq = (self.u * self.u).sum(1)
+        self._u_basis_t = _basis(self.u).T.copy() if self.basis_w > 0 else None
+
     def kernel(self, a: np.ndarray) -> np.ndarray:
-        k = np.exp(-_sqdist(a, self.u) / (2.0 * self.length ** 2))
-        if self.basis_w > 0:
-            k += self.basis_w * (_basis(a) @ _basis(self.u).T)
+        d2 = np.maximum((a * a).sum(1)[:, None] + self._u_sq[None, :] - 2.0 * a @ self.u.T,
+                        0.0)
+        k = np.exp(d2 * (-0.5 / self.length ** 2))
+        if self._u_basis_t is not None:
+            k += self.basis_w * (_basis(a) @ self._u_basis_t)
         return k
 
     def predict(self, a: np.ndarray) -> np.ndarray:
@@ -395,14 +402,20 @@ class EffectModel:
 
     def predict(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
         """delta f64[K, D] for one f0 [D] and K candidate rho_f [K, 3] (or paired rows)."""
+        return self.predict_with_visibility(f0, behavior, rho_f)[0]
+
+    def predict_with_visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray]:
+        """(delta f64[K, D], visibility score f64[K]) from one pass (the planner's call)."""
         m = self._model(behavior)
         f0, rho = self._pair(f0, rho_f)
         u = m.norm(f0, rho)
         out = np.empty((len(rho), D))
         out[:, 1:] = m.mean_delta if m.effect is None else m.effect.predict(u)
-        vis = m.vis_const if m.vis is None else np.clip(m.vis.predict(u)[:, 0], 0, 1)
-        out[:, VIS] = (np.asarray(vis) >= 0.5).astype(np.float64) - f0[:, VIS]
-        return out
+        vis = (np.full(len(rho), m.vis_const) if m.vis is None
+               else np.clip(m.vis.predict(u)[:, 0], 0.0, 1.0))
+        out[:, VIS] = (vis >= 0.5).astype(np.float64) - f0[:, VIS]
+        return out, vis
 
     def rho_bounds(self, behavior: str) -> tuple[np.ndarray, np.ndarray]:
         """The rho_f box the behaviour was explored in (the planner searches inside it)."""
