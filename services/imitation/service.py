@@ -138,6 +138,9 @@ class ImitationService(Service):
                   "duration_s": duration, "object_id": moved["object_id"],
                   "truncated": rec["truncated"], "t": t, "tracks": tracks, **seg}
         self.store.put(f"demo/{demo_id:06d}", record)  # committed before the reply
+        self.store.put(f"summary/{demo_id:06d}", {
+            "demo_id": demo_id, "name": rec["name"], "n_frames": len(t),
+            "n_subgoals": len(seg["subgoals"]), "duration_s": duration})
         self.store.put("meta/next_demo_id", demo_id + 1)
         return {k: v for k, v in record.items() if k not in ("t", "tracks", "created")}
 
@@ -146,11 +149,14 @@ class ImitationService(Service):
         return P.segment(p["t"], p["position"], p["visible"], self._params(p))
 
     def _demos(self, _req: Request) -> dict:
+        have = set(self.store.keys("summary/"))
         out = []
-        for key in self.store.keys("demo/"):
-            d = self.store.get(key)
+        for key in self.store.keys("demo/"):  # a demo killed before its summary: read it
+            summary = f"summary/{key[len('demo/'):]}"
+            d = self.store.get(summary if summary in have else key)
             out.append({"demo_id": d["demo_id"], "name": d["name"], "n_frames": d["n_frames"],
-                        "n_subgoals": len(d["subgoals"]), "duration_s": d["duration_s"]})
+                        "n_subgoals": d.get("n_subgoals", len(d.get("subgoals", []))),
+                        "duration_s": d["duration_s"]})
         return {"demos": out}
 
     def _demo_get(self, req: Request) -> dict:
@@ -206,6 +212,7 @@ class ImitationService(Service):
         rec = self.recording
         return {
             "demonstrations": len(self.store.keys("demo/")),
+            "demos": [self.store.get(k) for k in self.store.keys("summary/")[-20:]],
             "recording": None if rec is None else {"name": rec["name"],
                                                    "frames": len(rec["frames"]),
                                                    "truncated": rec["truncated"]},
