@@ -387,6 +387,10 @@ class FakeImitationStack(FakeStack):
         return {"plan": plan, "plan_time_s": 0.002, "feasible": True}
 
     # force_control
+    def _force_control_move_to(self, p: dict) -> dict:
+        return {"position": np.asarray(p["position"]), "error_m": 0.0,
+                "orientation_error_rad": 0.0, "reached": True}
+
     def _force_control_behavior(self, p: dict) -> dict:
         k = self.behaviours
         self.behaviours += 1

@@ -297,6 +297,10 @@ class ImitationConfig:
 
 
 SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
+# Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
+# right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
+# the left it blocks neither the tutor nor the camera (which looks from the robot's right).
+WATCH_POSITION = np.array([0.30, 0.30, 0.45])
 
 
 # --- trees --------------------------------------------------------------------------------------
@@ -341,8 +345,12 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
                 f" detected ({len(tut.get('pauses', []))} true): F1 {ev['f1']:.2f}"
                 + (f"; fallback: {fb}" if fb else ""))
 
+    clear = request("hand out of the tutor's way", "force_control", "move_to",
+                    {"position": WATCH_POSITION, "duration_s": 2.0}, namespace=ns,
+                    timeout_s=t.motion_s, cancel=("force_control", "cancel"))
     return [
         *spawn_objects(ns, t, cfg.seed),
+        py_trees.decorators.FailureIsSuccess("watch pose optional", clear),
         request("observe: start", "imitation", "observe/start", {"name": name}, namespace=ns,
                 timeout_s=t.query_s),
         request("tutor plays the demonstration", "sim", "tutor/play", play, namespace=ns,
