@@ -1,19 +1,22 @@
 """Object features, states and the learned effect predictor (paper section 3.1-3.2, Eq. 4-5).
 
 A feature vector f (``FEATURES``) is what perception gives of one object: visibility, the
-bounding-box centre and extent, and three shape cues from the one oblique range view (see
+bounding-box centre and extent, and a shape cue from the one oblique range view (see
 ``shape_cues``). Rolling is what a round resting surface does; a round body shows round
 flanks to the camera, whose normals point 20-70 deg up, while a box or an upright cylinder
 shows only horizontal and vertical faces. Measured on real perceived voxels (the sim's
-camera at (0.60, -0.95, 0.80) through the perception pipeline, 4-5 poses per kind): slant
-0.78-0.97 for a 4 cm ball, 0.59-0.94 for a lying cylinder, 0.16-0.29 for an upright one,
-0.21-0.33 for a box. The exception: a lying cylinder whose axis points at the camera
+camera at (0.60, -0.95, 0.80) through the perception pipeline, 6 poses per kind, yaw 0-150
+deg): slant 0.78-0.97 for a 4 cm ball, 0.59-0.94 for a lying cylinder, 0.17-0.24 for an
+upright one, 0.21-0.33 for a box. The exception: a lying cylinder whose axis points at the camera
 (within about 20 deg) shows its flat end disk and a curved top seen edge-on that the
 range filter flattens into one voxel layer: 0.21-0.31, i.e. it looks like a box, and its
-rollability is not predictable from this view.
+rollability is not predictable from this view. (The direction of the slanted normals was
+tried as a roll-direction cue and dropped: from one view it mostly points at the camera, for
+a ball as much as for a lying cylinder, and a few dozen samples cannot use a noisy input.)
 
 ``EffectModel`` maps (f0, behaviour, rho_f) to the change delta f (Eq. 4). Per behaviour it
-is a kernel ridge regression on normalised inputs [f0 without visibility, rho_f] whose kernel
+is a kernel ridge regression on normalised inputs [f0 without visibility, rho_f, |rho_f xy|,
+|rho_f|] (the last two: how far the hand travels, which decides a roll-off) whose kernel
 is an explicit basis (bias, linear terms, and every rho_f x feature interaction, so a grasp's
 "object follows the hand" extrapolates linearly in rho_f) plus an RBF term for the
 non-linear rest (a push that rolls a ball off the table). Its hyper-parameters (RBF length,
@@ -33,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from services.common.errors import BadRequest
 
-CUE_NAMES: tuple[str, ...] = ("slant", "rdir_c", "rdir_s")
+CUE_NAMES: tuple[str, ...] = ("slant",)
 FEATURES: tuple[str, ...] = ("visible", "x", "y", "z", "ex", "ey", "ez") + CUE_NAMES
 D = len(FEATURES)
 VIS, POS, EXT, CUES = 0, slice(1, 4), slice(4, 7), slice(7, 7 + len(CUE_NAMES))
@@ -47,14 +50,12 @@ MIN_VOXELS = 8
 # ---- features -------------------------------------------------------------------------------
 
 def shape_cues(voxels: np.ndarray, k: int = NORMAL_K) -> np.ndarray:
-    """(slant, rdir_c, rdir_s) of the perceived surface; zeros when too few voxels.
+    """(slant,) of the perceived surface; 0 when too few voxels.
 
     Normals by PCA over each voxel's k nearest neighbours (KD-tree, batched eigh). slant =
     mean of sin^2(2 elevation): 0 where the surface is horizontal or vertical (faces of a
     box, an upright cylinder's top and side), 1 at 45 deg (a ball's or a lying cylinder's
-    round flank). (rdir_c, rdir_s) = the anisotropy of the slanted normals' horizontal
-    directions as (cos, sin) of twice their main angle: the direction a lying cylinder
-    rolls in (0 for a ball: it rolls every way).
+    round flank).
     """
     v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(len(CUE_NAMES))
@@ -65,19 +66,8 @@ def shape_cues(voxels: np.ndarray, k: int = NORMAL_K) -> np.ndarray:
     nb -= nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", nb, nb)
     _, vec = np.linalg.eigh(cov)
-    n = vec[:, :, 0]  # smallest eigenvalue: the normal (sign irrelevant below)
-    nz2 = np.clip(n[:, 2] ** 2, 0.0, 1.0)
-    w = 4.0 * nz2 * (1.0 - nz2)
-    out[0] = w.mean()
-    h = n[:, :2]
-    hn = np.linalg.norm(h, axis=1)
-    ok = hn > 1e-9
-    if w[ok].sum() > 1e-9:
-        u = h[ok] / hn[ok, None]
-        ww = w[ok] / w[ok].sum()
-        c2 = ww @ (u[:, 0] ** 2 - u[:, 1] ** 2)
-        s2 = ww @ (2.0 * u[:, 0] * u[:, 1])
-        out[1], out[2] = c2, s2
+    nz2 = np.clip(vec[:, 2, 0] ** 2, 0.0, 1.0)  # smallest eigenvalue's vector: the normal
+    out[0] = float(np.mean(4.0 * nz2 * (1.0 - nz2)))
     return out
 
 
@@ -168,7 +158,7 @@ def reached(s: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> np.ndarray
 
 # input floors for normalisation: a feature that hardly varied in training must not turn a
 # small difference at prediction time into a huge normalised one
-_IN_FLOOR = np.array([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.05, 0.1, 0.1,
+_IN_FLOOR = np.array([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.05,
                       0.02, 0.02, 0.02, 0.02, 0.02])
 _LENGTHS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 _RIDGES = (1e-3, 1e-2, 1e-1, 1.0)

@@ -33,7 +33,7 @@ def features(kind: str, xy: tuple[float, float] = (0.6, 0.0), lift: float = 0.0,
     f[VIS] = 1.0
     f[POS] = (xy[0], xy[1], z + lift)
     f[EXT] = ext
-    f[CUES] = (slant, 0.0, 0.0)
+    f[CUES.start] = slant
     if rng is not None:
         f[POS] += rng.normal(0, 0.003, 3)
         f[EXT] += rng.normal(0, 0.003, 3)

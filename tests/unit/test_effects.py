@@ -40,7 +40,7 @@ def test_shape_cue_separates_round_from_flat() -> None:
     ball = E.shape_cues(_ball(rng))
     box = E.shape_cues(_box())
     assert ball[0] > 0.5 > box[0]
-    assert E.shape_cues(np.zeros((3, 3))).tolist() == [0.0, 0.0, 0.0]  # too few voxels
+    assert E.shape_cues(np.zeros((3, 3))).tolist() == [0.0]  # too few voxels
 
 
 def _lying_cylinder(tmp_path: Path) -> str:
