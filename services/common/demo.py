@@ -31,6 +31,11 @@ SIZE_RANGE = {"radius": (0.01, 0.15), "length": (0.01, 0.40), "x": (0.01, 0.40),
 MASS_RANGE = (0.01, 3.0)
 START_RANGE = ((-0.30, 0.40), (-0.45, 0.45))  # keeps spot + start on the table
 MAX_WAYPOINTS = 20
+#: where the robot's arm waits while the tutor demonstrates: HOME with the base joint turned
+#: +90 deg (palm at (0, 0.6, 0.3), every link off the table, outside the camera's view).
+#: At HOME the palm hangs at (0.60, 0, 0.30), right where fig8/detour carry the object
+#: (measured: 17 of 20 random demos hit it). Send it with force_control/move_joints.
+WATCH_ARM_Q = (1.997, 0.604, -0.583, -1.70, 0.511, 0.709, 1.186)
 
 OBJECT = Schema("demo.object", [
     Field("shape", "str", choices=(*SHAPES, "urdf"), doc="a primitive, or a URDF file"),

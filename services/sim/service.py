@@ -307,6 +307,10 @@ class SimService(Service):
     def _finish_play(self) -> None:
         req, self._play_req = self._play_req, None
         res, self.world.tutor.result = self.world.tutor.result, None
+        if res["robot_contact"]:
+            self.log.warning("the demonstrated object touched the robot (tracking error %.3f m):"
+                             " move the arm out of the way first (demo.WATCH_ARM_Q)",
+                             res["tracking_error_m"])
         req.reply(res)
 
     def _fail_play(self, why: str) -> None:

@@ -8,7 +8,15 @@ import pytest
 
 from services.common import robot_model as rm
 from services.common.config import BusConfig
-from services.common.demo import load_demo, spawn_requests, validate_demo
+from services.common.demo import (
+    WATCH_ARM_Q,
+    bundled_demos,
+    load_demo,
+    rest_height,
+    spawn_requests,
+    true_subgoals,
+    validate_demo,
+)
 from services.common.errors import BadRequest, Busy, Impossible, RequestError
 from services.common.schemas import sim as S
 from services.sim.config import SimConfig
@@ -16,8 +24,7 @@ from services.sim.service import SimService
 from services.sim.tutor import min_jerk, visible_mask
 from services.sim.world import World
 
-AWAY = np.array(rm.HOME_Q)
-AWAY[0] += 1.57  # the arm turned to the left, out of the tutor's way
+AWAY = np.concatenate([WATCH_ARM_Q, rm.HAND_OPEN_Q])  # the arm out of the tutor's way
 
 
 @pytest.fixture(scope="module")
@@ -272,3 +279,24 @@ def test_service_play_is_deferred_and_stop_fails_it(tmp_path):
         assert isinstance(req2.failed, Impossible) and req2.replied is None
     finally:
         svc.teardown()
+
+
+def test_watch_pose_keeps_the_arm_out_of_view_and_out_of_the_demos(world):
+    world.reset(0)
+    for _ in range(480):
+        world.step(AWAY)
+    n = pb.getNumJoints(world.robot, physicsClientId=world.client)
+    boxes = np.array([pb.getAABB(world.robot, i, physicsClientId=world.client)
+                      for i in range(n)])  # (n, 2, 3)
+    corners = boxes[:, [[0, 0, 0], [1, 1, 1], [0, 1, 0], [1, 0, 1]], [0, 1, 2]]
+    assert not visible_mask(corners.reshape(-1, 3), world.cfg, world.camera.pose()).any()
+    for d in bundled_demos():
+        demo = load_demo(d["path"])
+        r = rest_height(demo["object"])
+        path = np.array([s["position"] for s in true_subgoals(demo)])
+        seg = path[:-1, None] + np.linspace(0, 1, 20)[None, :, None] * np.diff(path, axis=0)[
+            :, None]
+        pts = seg.reshape(-1, 3)
+        lo, hi = boxes[:, 0] - r - 0.02, boxes[:, 1] + r + 0.02
+        inside = ((pts[:, None] >= lo[None]) & (pts[:, None] <= hi[None])).all(axis=2)
+        assert not inside.any(), d["name"]
