@@ -30,7 +30,13 @@ from orchestrator.stages.curriculum import (
     build_curriculum,
     curriculum_initial,
 )
-from orchestrator.stages.explore import ExploreConfig, build_explore
+from orchestrator.stages.explore import (
+    KINDS,
+    SHAPE_NAMES,
+    ExploreConfig,
+    build_explore,
+    parse_acts,
+)
 from orchestrator.stages.imitation import (
     MODES,
     ImitationConfig,
@@ -169,8 +175,10 @@ def explore_trials(args: argparse.Namespace) -> int:
 
 
 def explore_config(args: argparse.Namespace) -> ExploreConfig:
-    return ExploreConfig(trials=explore_trials(args), seed=int(args.seed),
-                         settle_s=_settle(args), timeouts=_timeouts(args))
+    shapes = tuple(x for x in (args.explore_shapes or "").split(",") if x) or SHAPE_NAMES
+    kinds = parse_acts(args.explore_acts) if args.explore_acts else KINDS
+    return ExploreConfig(trials=explore_trials(args), seed=int(args.seed), shapes=shapes,
+                         kinds=kinds, settle_s=_settle(args), timeouts=_timeouts(args))
 
 
 def run_explore(args: argparse.Namespace, out: TextIO) -> int:
@@ -717,6 +725,11 @@ def extend_run(run: argparse.ArgumentParser) -> None:
                            "imitation-eval: imitation|emulation|auto")
     _imitation_args(run, demo_required=False, mode=False)
     run.add_argument("--n", type=int, default=10, help="imitation-eval: random demos (x2)")
+    run.add_argument("--explore-shapes", metavar="S1,S2,...",
+                     help=f"explore: objects, cycled (default {','.join(SHAPE_NAMES)})")
+    run.add_argument("--explore-acts", metavar="A,B+C,...",
+                     help="explore: what an episode does, cycled (default "
+                          + ",".join("+".join(k) for k in KINDS) + ")")
     previous = run.get_default("func")
 
     def dispatch(args: argparse.Namespace, out: TextIO) -> int:

@@ -50,6 +50,28 @@ def shape_name(spec: dict[str, Any]) -> str:
     return ("lying_" if spec.get("lying") else "") + str(spec["shape"])
 
 
+SHAPE_NAMES = tuple(shape_name(s) for s in SHAPES)
+
+
+def parse_acts(text: str) -> tuple[tuple[str, ...], ...]:
+    """'push,grasp+release' -> (("push",), ("grasp", "release")); the first from the table,
+    the second from the hand."""
+    out = []
+    for item in (x.strip() for x in text.split(",") if x.strip()):
+        acts = tuple(a.strip() for a in item.split("+"))
+        if not 1 <= len(acts) <= 2 or any(a not in ("grasp", "release", "push") for a in acts):
+            raise ConfigError("kinds", f"{item!r}: one or two of grasp, release, push "
+                                       "joined by +")
+        if acts[0] == "release":
+            raise ConfigError("kinds", f"{item!r}: nothing to release from the table")
+        if len(acts) == 2 and acts[0] != "grasp":
+            raise ConfigError("kinds", f"{item!r}: an in-hand behaviour needs a grasp first")
+        out.append(acts)
+    if not out:
+        raise ConfigError("kinds", "empty")
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class ExploreConfig:
     trials: int = 16
@@ -57,9 +79,16 @@ class ExploreConfig:
     xy_jitter_m: float = 0.05
     settle_s: float = 0.6
     holdout: float = 0.25
+    shapes: tuple[str, ...] = SHAPE_NAMES  # which of SHAPES, cycled
+    kinds: tuple[tuple[str, ...], ...] = KINDS  # what episodes do, cycled
     timeouts: Timeouts = field(default_factory=Timeouts)
 
     def __post_init__(self) -> None:
+        bad = [s for s in self.shapes if s not in SHAPE_NAMES]
+        if bad or not self.shapes:
+            raise ConfigError("shapes", f"{bad or 'none'}: choose from {list(SHAPE_NAMES)}")
+        if not self.kinds:
+            raise ConfigError("kinds", "empty")
         if self.trials < 1:
             raise ConfigError("trials", "must be >= 1")
         if not 0.0 <= self.xy_jitter_m <= 0.1:
@@ -72,8 +101,8 @@ class ExploreConfig:
         out = []
         for k in range(self.trials):
             rng = np.random.default_rng([self.seed, k])
-            spec = SHAPES[k % len(SHAPES)]
-            kinds = KINDS[(k // len(SHAPES) + k) % len(KINDS)]
+            spec = SHAPES[SHAPE_NAMES.index(self.shapes[k % len(self.shapes)])]
+            kinds = self.kinds[(k // len(self.shapes) + k) % len(self.kinds)]
             xy = rng.uniform(-self.xy_jitter_m, self.xy_jitter_m, 2)
             acts = []
             for i, b in enumerate(kinds):
