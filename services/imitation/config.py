@@ -15,7 +15,7 @@ class ImitationConfig:
     main thread (the cached model is used if the affordance service is silent).
     """
 
-    pause_speed_mps: float = 0.03
+    pause_speed_mps: float = 0.04
     pause_min_s: float = 0.6
     smooth_s: float = 1.0
     n_candidates: int = 5

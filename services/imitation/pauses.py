@@ -5,9 +5,12 @@ by cumulative sums, so uneven frame times and dropped frames are fine and nothin
 frames); a pause is a stretch of at least ``pause_min_s`` where that speed stays below
 ``pause_speed_mps``. With 1 cm position noise at 30 Hz a finite-difference speed is noise
 (about 0.4 m/s); the fit over ``smooth_s`` = 1 s brings it to about 0.01 m/s. The defaults
-(0.03 m/s, 0.6 s, 1 s) were chosen on 100 seeded synthetic tracks (2-5 minimum-jerk moves of
-8-25 cm in 1.2-2 s, pauses of 0.6-1.5 s, 1 cm noise): pause F1 0.99, and no false sub-goal on
-the same tracks without pauses, although the hand stops for an instant at every waypoint. The
+(0.04 m/s, 0.6 s, 1 s) were chosen on seeded synthetic tracks at 1 cm noise and 30 Hz, where
+each move is one minimum-jerk segment (so the hand stops for an instant at every waypoint
+even without a pause): on tracks with services.common.demo.random_demo's moves, speeds and
+0.8-1.2 s pauses (40 seeds) pause F1 1.00 and no false sub-goal on the same paths without
+pauses; on slower moves (8-25 cm in 1.2-2 s, pauses 0.6-1.5 s) F1 0.995 and 3 false
+sub-goals over 40 continuous tracks. The
 first pause is the initial state, the last the goal, the ones between sub-goals. A track
 that ends out of view (for at least ``pause_min_s``) has a hidden goal. With no sub-goal
 pause the paper picks an intermediate state at random; here the candidates are returned
@@ -25,7 +28,7 @@ from services.common.errors import BadRequest
 
 @dataclass(frozen=True)
 class PauseParams:
-    pause_speed_mps: float = 0.03
+    pause_speed_mps: float = 0.04
     pause_min_s: float = 0.6
     smooth_s: float = 1.0
     n_candidates: int = 5

@@ -113,7 +113,8 @@ def min_jerk(p0: np.ndarray, p1: np.ndarray, n: int) -> np.ndarray:
 
 
 def track(moves: list[tuple[float, float, float]], pauses: list[float], *, rate_hz: float = 30.0,
-          initial: float = 2.0, final: float = 2.0, seg_s: float = 1.5, noise_m: float = 0.01,
+          initial: float = 2.0, final: float = 2.0, seg_s: float | list[float] = 1.5,
+          noise_m: float = 0.01,
           start: tuple[float, float, float] = (0.6, 0.0, 0.058), out_of_view_end: bool = False,
           seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float,
                                                                                    str]]]:
@@ -132,7 +133,7 @@ def track(moves: list[tuple[float, float, float]], pauses: list[float], *, rate_
     vis = [np.ones(len(pos[0]), bool)]
     for i, mv in enumerate(moves):
         nxt = cur + np.asarray(mv, dtype=float)
-        n = int(round(seg_s / dt))
+        n = int(round((seg_s[i] if isinstance(seg_s, list) else seg_s) / dt))
         seg = min_jerk(cur, nxt, n + 1)[1:]
         pos.append(seg)
         last = i == len(moves) - 1

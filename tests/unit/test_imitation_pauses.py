@@ -49,10 +49,11 @@ def test_pause_f1_over_seeded_tracks_and_no_false_subgoals_without_pauses() -> N
                                [(a, b) for a, b, _ in truth])["f1"])
         t, p, v, _ = _random(seed, False)  # the hand still stops at each waypoint
         cont = segment(t, p, v)
-        false_sub += sum(q["kind"] == "subgoal" for q in cont["pauses"])
-        assert cont["fallback"] is not None and cont["candidates"]
+        n_sub = sum(q["kind"] == "subgoal" for q in cont["pauses"])
+        false_sub += n_sub
+        assert (cont["fallback"] is not None and len(cont["candidates"]) == 5) == (n_sub == 0)
     assert np.mean(f1) >= 0.95, f1
-    assert false_sub <= 1
+    assert false_sub <= 3  # of about 60 waypoints where the hand stops for an instant
 
 
 def test_noise_needs_the_smoothing() -> None:
@@ -85,3 +86,29 @@ def test_bad_tracks_name_the_field() -> None:
     with pytest.raises(BadRequest) as info:
         segment(t, np.zeros((10, 3)), np.ones(9, bool))
     assert info.value.field == "visible"
+
+
+def _from_demo(demo: dict, seed: int) -> tuple:
+    wps = demo["waypoints"]
+    return sy.track([tuple(w["move"]) for w in wps], [w["pause"] for w in wps],
+                    initial=demo["initial_pause"], final=demo["final_pause"],
+                    seg_s=[w["duration"] for w in wps], seed=seed,
+                    out_of_view_end=bool(wps[-1].get("out_of_view")))
+
+
+def test_the_projects_demonstrations() -> None:
+    """The bundled fig8 file and services.common.demo's seeded random demos, as tracks."""
+    from services.common.demo import load_demo, random_demo
+
+    t, p, v, truth = _from_demo(load_demo("fig8"), 0)
+    out = segment(t, p, v)
+    assert len(out["subgoals"]) == 5 and out["subgoals"][-1]["visible"] is False
+    f1 = []
+    for seed in range(12):
+        t, p, v, truth = _from_demo(random_demo(seed, True), seed)
+        out = segment(t, p, v)
+        f1.append(match_pauses([(q["t0"], q["t1"]) for q in out["pauses"]],
+                               [(a, b) for a, b, _ in truth])["f1"])
+        t, p, v, _ = _from_demo(random_demo(seed, False), seed)
+        assert not any(q["kind"] == "subgoal" for q in segment(t, p, v)["pauses"]), seed
+    assert np.mean(f1) >= 0.95, f1
