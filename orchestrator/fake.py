@@ -277,7 +277,9 @@ class FakeImitationStack(FakeStack):
         return {"id": oid, "name": p["object"], "path": f"/x/{p['object']}.urdf"}
 
     def _sim_gt_objects(self, _p: dict) -> dict:
-        return {"objects": [{"id": i, "name": o["name"], "position": o["pos"].copy(),
+        # like the sim: the URDF origin, the bottom point of a generated shape
+        return {"objects": [{"id": i, "name": o["name"],
+                             "position": o["pos"] - [0.0, 0.0, o["half"][2]],
                              "orientation": np.array([0, 0, 0, 1.0]), "yaw_deg": 0.0,
                              "visible": o["visible"]} for i, o in self.objs.items()]}
 

@@ -42,6 +42,7 @@ from orchestrator.stages.imitation import (
     ImitationConfig,
     build_imitate,
     build_observe,
+    gt_center,
     gt_lookup,
 )
 from orchestrator.trees import RunResult, Timeouts, board, new_namespace, read_board, run_tree
@@ -159,7 +160,7 @@ def report_values(v: dict[str, Any], demo: dict) -> dict[str, Any]:
     if v.get("start_gt_objects") and v.get("spawned"):
         obj = gt_lookup(v["start_gt_objects"], int(v["spawned"][0]["id"]))
         if obj is not None:
-            start = np.asarray(obj["position"], dtype=np.float64)
+            start = gt_center(obj, demo["object"])
     out["start_gt"] = start
     return out
 

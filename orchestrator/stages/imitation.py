@@ -413,6 +413,29 @@ def gt_lookup(gt: Mapping[str, Any], sim_id: int) -> dict | None:
     return next((o for o in gt.get("objects", []) if int(o.get("id", -1)) == sim_id), None)
 
 
+def row_spec(demo: Mapping[str, Any], row: int) -> Mapping[str, Any]:
+    return demo["object"] if row == 0 else demo["scene"][row - 1]["object"]
+
+
+def gt_center(obj: Mapping[str, Any], spec: Mapping[str, Any] | None) -> np.ndarray:
+    """Evaluation: the object's true centre. sim/gt/objects gives the URDF origin, which for
+    the generated shapes is the bottom point (it turns with the object: a rolled ball's
+    origin is anywhere on its surface); the centre is that origin plus the rotated rest
+    height. The tutor's waypoints are centres too, so both compare like with like."""
+    if obj.get("center") is not None:
+        return np.asarray(obj["center"], dtype=np.float64)
+    from scipy.spatial.transform import Rotation
+
+    from services.common.demo import rest_height
+
+    pos = np.asarray(obj["position"], dtype=np.float64)
+    h = rest_height(dict(spec)) if spec is not None else None
+    if not h:
+        return pos
+    q = np.asarray(obj.get("orientation", (0.0, 0.0, 0.0, 1.0)), dtype=np.float64)
+    return pos + Rotation.from_quat(q).apply([0.0, 0.0, float(h)])
+
+
 def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> Node:
     """One way of reaching the goal: plan from what is seen, act, check, re-plan."""
     t = cfg.timeouts
@@ -494,6 +517,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         row = int(s["row"])
         sim_id = int(v["spawned"][row]["id"])
         truth = gt_lookup(v["gt"], sim_id) or {}
+        centre = (gt_center(truth, row_spec(v["demo"], row)) if truth
+                  else np.full(3, np.nan))
         vis_gt = truth.get("visible")
         if vis_gt is None:  # the sim gave no view flag: perception's own, as a stand-in
             vis_gt = bool(rows.state[row, visible_index()] > 0.5)
@@ -508,9 +533,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                "perceived": np.asarray(rows.state[row, position_slice()], dtype=np.float64),
                "perceived_visible": bool(rows.state[row, visible_index()] > 0.5),
                "predicted": np.asarray(s.get("predicted", []), dtype=np.float64),
-               "achieved": {"position": np.asarray(truth.get("position", np.full(3, np.nan)),
-                                                   dtype=np.float64),
-                            "visible": bool(vis_gt)},
+               "achieved": {"position": centre, "visible": bool(vis_gt)},
                "act": {k2: v2 for k2, v2 in (v.get("act") or {}).items()
                        if k2 != "trajectory"},
                "in_hand_after": bool((v.get("act") or {}).get("in_hand_after", False))}
@@ -575,7 +598,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                 request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
                         result_key="gt", timeout_s=t.query_s),
                 Compute("check the sub-goal", check, namespace=ns,
-                        reads=["snap", "rows", "gt", "acting", "act", "spawned", "plan",
+                        reads=["snap", "rows", "gt", "acting", "act", "spawned", "plan", "demo",
                                "goals", "steps", "log", *keys],
                         writes=["rows", "steps", "log", *keys])])])])
     steps = py_trees.decorators.Repeat(f"{mode} steps (<= {max_iter})",
