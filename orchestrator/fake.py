@@ -256,6 +256,13 @@ class FakeImitationStack(FakeStack):
         self.objs.clear()
         return {"seed": p.get("seed", 0)}
 
+    def _sim_camera_config(self, p: dict) -> dict:
+        self.camera_hz = float(p["rate_hz"])
+        return {"rate_hz": self.camera_hz}
+
+    def _sim_state(self, _p: dict) -> dict:
+        return {"camera_rate_hz": getattr(self, "camera_hz", 30.0)}
+
     def _sim_scene_spawn(self, p: dict) -> dict:
         shape = p.get("shape")
         if shape is None:

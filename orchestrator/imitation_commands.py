@@ -10,11 +10,12 @@ demonstration seen earlier without the tutor showing it again.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shlex
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -98,12 +99,28 @@ def run_one(bus: BusLike, out: TextIO | None, tree: str, build: Callable[[str], 
     ns = new_namespace(tree)
     board(ns, initial)
     root = build(ns)
-    result = run_tree(root, bus, out=out)
+    with camera_restored(bus):
+        result = run_tree(root, bus, out=out)
     values = read_board(ns, keys)
     py_trees.blackboard.Blackboard.clear()
     if result.status != py_trees.common.Status.SUCCESS:
         raise StageFailed(result.reason or f"{tree} failed")
     return result, values
+
+
+@contextlib.contextmanager
+def camera_restored(bus: BusLike) -> Iterator[None]:
+    """The trees lower the camera rate while the robot acts: give the stack back as found."""
+    try:
+        rate = float(bus.request("sim", "state", {}, timeout=5.0).get("camera_rate_hz"))
+    except (ScaffoldError, TypeError, ValueError):
+        rate = None
+    try:
+        yield
+    finally:
+        if rate is not None:
+            with contextlib.suppress(ScaffoldError):
+                bus.request("sim", "camera/config", {"rate_hz": rate}, timeout=5.0)
 
 
 # --- observations cached in the data directory -------------------------------------------------
@@ -621,7 +638,7 @@ def run_curriculum(args: argparse.Namespace, out: TextIO) -> int:
     ns = new_namespace("curriculum")
     board(ns, curriculum_initial())
     t0 = time.monotonic()
-    with _cli().services(args, ALL) as bus:
+    with _cli().services(args, ALL) as bus, camera_restored(bus):
         root = build_curriculum(ns, plans, marker)
         result = run_tree(root, bus, out=_display(args, out))
     wall = time.monotonic() - t0

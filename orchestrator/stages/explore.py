@@ -19,7 +19,14 @@ import py_trees
 
 from orchestrator.behaviours import Compute, Condition, StepFailed, View, request
 from orchestrator.stages.calibrate import ensure_calibrated
-from orchestrator.stages.imitation import SPOT, first_rows, next_rows, params_cm
+from orchestrator.stages.imitation import (
+    ACT_HZ,
+    SPOT,
+    camera_rate,
+    first_rows,
+    next_rows,
+    params_cm,
+)
 from orchestrator.trees import Timeouts, loop, perceive
 from services.common.errors import ConfigError
 
@@ -79,6 +86,7 @@ class ExploreConfig:
     xy_jitter_m: float = 0.05
     settle_s: float = 0.6
     holdout: float = 0.25
+    act_hz: float = ACT_HZ  # camera rate while acting (perceives before and after only)
     shapes: tuple[str, ...] = SHAPE_NAMES  # which of SHAPES, cycled
     kinds: tuple[tuple[str, ...], ...] = KINDS  # what episodes do, cycled
     timeouts: Timeouts = field(default_factory=Timeouts)
@@ -254,7 +262,7 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         return f"effect model v{tr.get('version')} on {tr.get('n')} samples; " + "; ".join(parts)
 
     return py_trees.composites.Sequence("explore", memory=True, children=[
-        ensure_calibrated(ns, t),
+        ensure_calibrated(ns, t), camera_rate(ns, t, cfg.act_hz),
         Compute("episode indices", index, namespace=ns, reads=["plans"], writes=["indices"]),
         loop("behaviour exploration", ns, cfg.trials, body, items="indices", item="k",
              label="episode"),

@@ -43,6 +43,19 @@ MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
 MATCH_M = 0.12  # a perceived object this near a row's last position is that row's object
+SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
+# Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
+# right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
+# the left it blocks neither the tutor nor the camera (which looks from the robot's right).
+WATCH_POSITION = np.array([0.30, 0.30, 0.45])
+OBSERVE_HZ = 30.0  # the demonstration is recorded at the camera's full rate (>= 30 Hz)
+ACT_HZ = 5.0  # while the robot acts it perceives only before and after: frames cost physics
+
+
+def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
+    """sim/camera/config: rendering a frame costs about 10 ms of the sim's loop."""
+    return request(f"camera at {hz:g} Hz", "sim", "camera/config", {"rate_hz": float(hz)},
+                   namespace=ns, timeout_s=t.query_s)
 
 
 def _effects() -> Any:
@@ -272,6 +285,7 @@ class ImitationConfig:
     tol_m: float = TOL_M
     settle_s: float = 0.6  # after a behaviour: let a released or pushed object come to rest
     observe: bool = True  # False: reuse the observation already on the board
+    act_hz: float = ACT_HZ  # camera rate while acting
     timeouts: Timeouts = field(default_factory=Timeouts)
 
     def __post_init__(self) -> None:
@@ -296,11 +310,7 @@ class ImitationConfig:
                 "attempts": [], "anchors": np.array([s["xy"] for s in spawns]) + SPOT}
 
 
-SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
-# Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
-# right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
-# the left it blocks neither the tutor nor the camera (which looks from the robot's right).
-WATCH_POSITION = np.array([0.30, 0.30, 0.45])
+
 
 
 # --- trees --------------------------------------------------------------------------------------
@@ -351,6 +361,7 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
     return [
         *spawn_objects(ns, t, cfg.seed),
         py_trees.decorators.FailureIsSuccess("watch pose optional", clear),
+        camera_rate(ns, t, OBSERVE_HZ),
         request("observe: start", "imitation", "observe/start", {"name": name}, namespace=ns,
                 timeout_s=t.query_s),
         request("tutor plays the demonstration", "sim", "tutor/play", play, namespace=ns,
@@ -358,6 +369,7 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
                 cancel=("sim", "tutor/stop")),
         request("observe: stop", "imitation", "observe/stop", {}, namespace=ns,
                 result_key="observed", timeout_s=t.train_s),
+        camera_rate(ns, t, cfg.act_hz),
         py_trees.decorators.FailureIsSuccess("track optional", request(
             "the recorded track", "imitation", "demo/get",
             lambda v: {"demo_id": v["observed"]["demo_id"]}, namespace=ns,
@@ -668,7 +680,7 @@ def build_imitate(ns: str, cfg: ImitationConfig) -> Node:
     children: list[Node] = [ensure_calibrated(ns, t)]
     if cfg.observe:
         children += observe_nodes(ns, cfg)
-    children += [*spawn_objects(ns, t, cfg.seed + 1),
+    children += [camera_rate(ns, t, cfg.act_hz), *spawn_objects(ns, t, cfg.seed + 1),
                  perceive(ns, t, "snap", "perceive S0"), goal_states(ns),
                  request("ground truth at the start (evaluation)", "sim", "gt/objects", {},
                          namespace=ns, result_key="start_gt_objects", timeout_s=t.query_s)]
