@@ -24,6 +24,7 @@ class ActivityKind(enum.Enum):
     REPLAY = "replay"
     RELEASE = "release"
     CALIBRATE = "compensation_calibrate"
+    BEHAVIOR = "behavior"
 
 
 class Status(enum.Enum):

@@ -58,6 +58,27 @@ class ForceControlConfig:
     replay_lead_speed: float = 0.6  # rad/s for the move to the first row
     creep_m: float = 0.03  # replay with close_on_touch: go on this far seeking contact
     creep_speed: float = 0.02  # m/s
+    # imitation behaviours (grasp / release / push; services/force_control/behaviors.py)
+    bh_default_extent_m: float = 0.08  # object size assumed when none is perceived
+    bh_max_rho_m: float = 0.6  # largest |rho_f| component accepted
+    bh_palm_half_m: float = 0.015  # half the palm's thickness
+    bh_finger_r_m: float = 0.008
+    bh_grasp_back_m: float = 0.02  # palm centre this far behind the object's centre
+    bh_push_back_m: float = 0.085  # push: the fingers' pads meet the object
+    bh_grasp_dz_m: float = 0.01  # palm height above the object centre
+    bh_palm_min_z: float = 0.045  # lowest palm height (the little finger clears the table)
+    bh_put_clear_m: float = 0.005  # a held object's bottom stays this far above the table
+    bh_init_back_m: float = 0.04  # initial = target + (-back, -side, +up)
+    bh_init_side_m: float = 0.08
+    bh_init_up_m: float = 0.04
+    bh_clear_m: float = 0.08  # travel to the initial point this far above the object's top
+    bh_creep_m: float = 0.03  # no touch at the target: go on sideways this far
+    bh_carry_speed: float = 0.12  # m/s with the object in the hand
+    bh_push_speed: float = 0.5  # m/s mean speed of the push stroke
+    bh_retreat_up_m: float = 0.06  # release: back off up and to the right after opening
+    bh_retreat_side_m: float = 0.03
+    bh_settle_s: float = 0.4
+    bh_closed_frac: float = 0.4  # mean finger flexion (0 open, 1 closed) that counts as closed
     # compensation calibration
     calib_poses: int = 30
     calib_move_s: float = 1.2
@@ -71,7 +92,8 @@ class ForceControlConfig:
         positive = {"dt", "max_joint_speed", "move_speed", "move_rot_speed", "joint_speed",
                     "min_duration_s", "tol_m", "tol_rad", "reach_limit_m", "hand_s",
                     "reach_speed", "approach_speed", "lift_s", "calib_move_s", "calib_avg_s",
-                    "replay_lead_speed", "ik_damping"}
+                    "replay_lead_speed", "ik_damping", "bh_carry_speed",
+                    "bh_push_speed", "bh_default_extent_m", "bh_max_rho_m"}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float) and not math.isfinite(v):

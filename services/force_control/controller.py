@@ -81,7 +81,7 @@ class Controller:
 
     def __init__(self, kin: Kinematics, cfg: ForceControlConfig | None = None,
                  registry: dict[ActivityKind, type[Activity]] | None = None) -> None:
-        from services.force_control.primitives import ACTIVITIES
+        from services.force_control.behaviors import ACTIVITIES
 
         self.kin = kin
         self.cfg = cfg or ForceControlConfig()

@@ -37,6 +37,7 @@ MOTIONS: dict[str, tuple[ActivityKind, Any]] = {
     "replay": (ActivityKind.REPLAY, S.REPLAY),
     "release": (ActivityKind.RELEASE, EMPTY),
     "compensation/calibrate": (ActivityKind.CALIBRATE, S.CALIBRATE),
+    "behavior": (ActivityKind.BEHAVIOR, S.BEHAVIOR),
 }
 
 

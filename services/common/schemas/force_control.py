@@ -117,6 +117,23 @@ FK_OUT = Schema("force_control.fk_out", [
     Field("fingers", "array", dtype="float64", shape=(None, 3), doc="touch-link origins"),
     Field("touch_links", "list"),
 ])
+BEHAVIOR = Schema("force_control.behavior", [
+    Field("behavior", "str", choices=("grasp", "release", "push")),
+    Field("center", "array", **V3, doc="perceived object centre, robot frame (m)"),
+    Field("extent", "array", required=False, **V3, doc="perceived size (m); omitted = 8 cm"),
+    Field("rho_f", "array", **V3,
+          doc="final hand point offset from center (m): where the object centre should go"),
+])
+BEHAVIOR_OUT = Schema("force_control.behavior_out", [
+    Field("behavior", "str"),
+    Field("in_hand_before", "bool", doc="fingers flexed and >= 2 finger links touching"),
+    Field("in_hand_after", "bool"),
+    Field("skipped_initial", "bool", doc="held already: no re-positioning to the initial point"),
+    Field("touched", "bool", doc="the hand touched something on the way to the target"),
+    Field("hand_final", "array", **V3, doc="hand point (palm + object offset) at the end"),
+    Field("final_error_m", "float", doc="|hand_final - (center + rho_f)|, clamps included"),
+    Field("duration_s", "float", doc="sim time"),
+])
 CANCEL_OUT = Schema("force_control.cancel_out", [Field("cancelled", "bool")])
 COMMAND = Schema("force_control.command", [
     Field("tick", "int", doc="the state tick this answers"),
@@ -142,6 +159,9 @@ register(
            "rotate a trajectory's palm poses about a vertical axis, re-solve IK (hand kept)"),
     KeyDoc("force_control", "release", "query", EMPTY, RELEASE_OUT,
            "deferred: open the hand, retreat up"),
+    KeyDoc("force_control", "behavior", "query", BEHAVIOR, BEHAVIOR_OUT,
+           "deferred: grasp | release | push (paper 3.5.1): initial, target, final = center + "
+           "rho_f (kept above the table); initial skipped if the object is already held"),
     KeyDoc("force_control", "fk", "query", FK, FK_OUT, "forward kinematics of the self-model"),
     KeyDoc("force_control", "cancel", "query", EMPTY, CANCEL_OUT,
            "stop the running activity (its caller gets an error reply)"),

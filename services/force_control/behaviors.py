@@ -1,0 +1,267 @@
+"""The paper's three imitation behaviours (3.5.1): grasp, release, push, as one Activity.
+
+Each behaviour is a hand trajectory through via points given as offsets from the perceived
+object centre c: *initial* (fixed: between the object and the torso, to the robot's right),
+*target* (fixed per behaviour: the palm meets the object's right side in grasp/release, the
+fingers in push) and *final* = c + rho_f. Grasp and release close the hand on the first
+touch near the target; release opens it fully at the final point and backs off; push keeps
+the hand as it is (opening it first if something is held) and drives through the object
+toward the final point.
+
+The hand works sideways: palm facing +y (left), index side up, fingers pointing forward and
+horizontal, so the fingers wrap the object's front and the mounting tilt keeps the wrist
+above the table. The "hand point" is where the object's centre sits relative to the palm:
+measured from the perceived centre when the hand closes (or, with the object already held,
+when the behaviour starts). rho_f moves that point, so a held object moves by rho_f.
+
+Whether the object is already in the hand is decided from the robot's own sensors only:
+fingers flexed (measured joints) and at least two finger links touching.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from services.common.errors import BadRequest, Impossible
+from services.force_control.activity import Activity, ActivityKind, Status
+from services.force_control.kinematics import MinJerkPose, matrix_to_rotvec
+from services.force_control.primitives import ACTIVITIES as _PRIMITIVES
+from services.force_control.primitives import _vec
+
+BEHAVIORS = ("grasp", "release", "push")
+#: palm orientation of every behaviour (columns: palm front +y, index side +z, fingers +x)
+R_SIDE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+class Behavior(Activity):
+    """grasp | release | push on one object; see the module docstring for the via points."""
+
+    kind = ActivityKind.BEHAVIOR
+    admittance = False
+
+    def __init__(self, ctl: Any, params: dict) -> None:
+        super().__init__(ctl, params)
+        cfg = ctl.cfg
+        b = params.get("behavior")
+        if b not in BEHAVIORS:
+            raise BadRequest(f"must be one of {list(BEHAVIORS)}, got {b!r}", "behavior")
+        self.behavior: str = b
+        self.center = _vec(params, "center", 3)
+        self.rho_f = _vec(params, "rho_f", 3)
+        if params.get("extent") is None:
+            self.extent = np.full(3, cfg.bh_default_extent_m)
+        else:
+            self.extent = _vec(params, "extent", 3)
+            if (self.extent < 0.0).any() or (self.extent > 0.5).any():
+                raise BadRequest("each size must be within [0, 0.5] m", "extent")
+        if np.abs(self.rho_f).max() > cfg.bh_max_rho_m:
+            raise BadRequest(f"each component must be within +-{cfg.bh_max_rho_m} m", "rho_f")
+        shoulder = ctl.kin.shoulder_position()
+        if np.linalg.norm(self.center - shoulder) > cfg.reach_limit_m:
+            raise Impossible(f"{np.round(self.center, 3).tolist()} is out of the arm's reach",
+                             "center")
+        if np.linalg.norm(self.center + self.rho_f - shoulder) > cfg.reach_limit_m:
+            raise Impossible("center + rho_f is out of the arm's reach", "rho_f")
+        self.touched = False
+        self.in_hand_before = False
+        self.skipped_initial = False
+        self.e = np.zeros(3)  # object centre relative to the palm (the hand point offset)
+        self.final_goal = self.center + self.rho_f  # where the hand point is asked to go
+        self.palm_final = np.zeros(3)
+        self.path: MinJerkPose | None = None
+        self.legs: list[tuple[np.ndarray, float, str]] = []
+
+    # ------------------------------------------------------------------ geometry
+    def _target(self) -> np.ndarray:
+        """Palm position touching the object's right side (palm or fingers, per behaviour)."""
+        cfg = self.ctl.cfg
+        c, half = self.center, self.extent / 2
+        back = cfg.bh_push_back_m if self.behavior == "push" else cfg.bh_grasp_back_m
+        y = c[1] - half[1] - cfg.bh_palm_half_m
+        if self.behavior == "push":
+            y += cfg.bh_palm_half_m - cfg.bh_finger_r_m  # the fingers' pads, not the palm's
+        z = max(c[2] + cfg.bh_grasp_dz_m, cfg.bh_palm_min_z)
+        return np.array([c[0] - back, y, z])
+
+    def _initial(self, target: np.ndarray) -> np.ndarray:
+        cfg = self.ctl.cfg
+        return target + np.array([-cfg.bh_init_back_m, -cfg.bh_init_side_m, cfg.bh_init_up_m])
+
+    def _palm_goal(self, holding: bool) -> np.ndarray:
+        """Palm position that brings the hand point to c + rho_f, kept above the table."""
+        cfg = self.ctl.cfg
+        p = self.final_goal - self.e
+        zmin = cfg.bh_palm_min_z
+        if holding:  # the held object must not be driven into the table either
+            zmin = max(zmin, self.extent[2] / 2 + cfg.bh_put_clear_m - self.e[2])
+        p[2] = max(p[2], zmin)
+        return p
+
+    # ------------------------------------------------------------------ sensing
+    def _in_hand(self) -> bool:
+        ctl = self.ctl
+        na = ctl.n_arm
+        closed = np.asarray(ctl.kin.spec.hand_closed_q)
+        opened = np.asarray(ctl.kin.spec.hand_open_q)
+        span = np.maximum(np.abs(closed - opened), 1e-6)
+        flex = float(np.mean(np.abs(ctl.q[na:] - opened) / span))
+        return flex >= ctl.cfg.bh_closed_frac and ctl.holding()
+
+    # ------------------------------------------------------------------ path legs
+    def _queue(self, p: np.ndarray, speed: float, phase: str) -> None:
+        self.legs.append((np.asarray(p, dtype=np.float64).copy(), speed, phase))
+
+    def _next_leg(self, t: float) -> bool:
+        """Start the next queued leg from the commanded pose; False when none is left."""
+        ctl, cfg = self.ctl, self.ctl.cfg
+        while self.legs:
+            p1, speed, phase = self.legs.pop(0)
+            p0, R0 = ctl.palm_command_pose()
+            dist = float(np.linalg.norm(p1 - p0))
+            ang = float(np.linalg.norm(matrix_to_rotvec(R0.T @ R_SIDE)))
+            if dist < 1e-3 and ang < 1e-3:
+                continue
+            T = max(cfg.min_duration_s, dist / speed, ang / cfg.move_rot_speed)
+            self.path = MinJerkPose(p0, R0, p1, R_SIDE, T)
+            self.t_path = t
+            self.phase = phase
+            ctl.set_target(p0, R0)
+            return True
+        self.path = None
+        return False
+
+    def _follow(self, t: float) -> bool:
+        p, R = self.path.sample(t - self.t_path)
+        self.ctl.set_target(p, R)
+        return t - self.t_path >= self.path.duration
+
+    # ------------------------------------------------------------------ phases
+    def start(self, t: float) -> None:
+        super().start(t)
+        ctl, cfg = self.ctl, self.ctl.cfg
+        ctl.admittance.clear_offset()
+        ctl.hold_here()
+        self.in_hand_before = self._in_hand()
+        if self.in_hand_before:
+            self.skipped_initial = True
+            palm, _ = ctl.palm_command_pose()
+            self.e = self.center - palm
+            if self.behavior == "push":  # the fingers fully extend first, then the move
+                ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), cfg.hand_s)
+                self._queue(self._palm_goal(False), cfg.bh_push_speed, "push")
+            else:
+                self._queue(self._palm_goal(True), cfg.bh_carry_speed, "carry")
+            self._next_leg(t)
+            return
+        # not held: open, go round to the initial point (over the top), approach the target
+        ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), cfg.hand_s)
+        target = self._target()
+        init = self._initial(target)
+        p0, _ = ctl.palm_command_pose()
+        top = self.center[2] + self.extent[2] / 2
+        z_safe = max(init[2], top + cfg.bh_clear_m)
+        if p0[2] < z_safe - 1e-3 or np.linalg.norm((init - p0)[:2]) > 0.02:
+            self._queue(np.array([p0[0], p0[1], max(p0[2], z_safe)]), cfg.move_speed, "to_initial")
+            self._queue(np.array([init[0], init[1], max(p0[2], z_safe)]), cfg.move_speed,
+                        "to_initial")
+        self._queue(init, cfg.move_speed, "to_initial")
+        self._queue(target, cfg.reach_speed, "approach")
+        self.target = target
+        self._next_leg(t)
+        if self.path is None:
+            self.phase = "approach"
+
+    def step(self, t: float, dt: float) -> Status:
+        ctl, cfg = self.ctl, self.ctl.cfg
+        ph = self.phase
+        if ph in ("approach", "creep", "push") and not self.skipped_initial \
+                and ctl.touch.any():
+            self.touched = True
+            if self.behavior != "push":
+                return self._begin_close(t)
+        if ph == "close":
+            if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
+                self._queue(self._palm_goal(True), cfg.bh_carry_speed, "carry")
+                if not self._next_leg(t):
+                    return self._end_of_motion(t)
+            return Status.RUNNING
+        if ph == "open":
+            if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
+                p, _ = ctl.palm_command_pose()
+                self._queue(p + np.array([0.0, -cfg.bh_retreat_side_m, cfg.bh_retreat_up_m]),
+                            cfg.move_speed, "retreat")
+                self._measure_final()
+                if not self._next_leg(t):
+                    return Status.DONE
+            return Status.RUNNING
+        if ph == "settle":
+            if t - self.t_phase < cfg.bh_settle_s:
+                return Status.RUNNING
+            self._measure_final()
+            return Status.DONE
+        if self.path is None or not self._follow(t):
+            return Status.RUNNING
+        if self._next_leg(t):
+            return Status.RUNNING
+        # the queued legs are over
+        if ph == "approach":
+            if self.behavior == "push":
+                self.e = self.center - self.target
+                self._queue(self._palm_goal(False), cfg.bh_push_speed, "push")
+                self._next_leg(t)
+                return Status.RUNNING
+            p, _ = ctl.palm_command_pose()
+            self._queue(p + np.array([0.0, cfg.bh_creep_m, 0.0]), cfg.creep_speed, "creep")
+            self._next_leg(t)
+            return Status.RUNNING
+        if ph == "creep":  # nothing touched: close anyway where the object should be
+            return self._begin_close(t)
+        if ph == "retreat":
+            return Status.DONE
+        return self._end_of_motion(t)
+
+    def _begin_close(self, t: float) -> Status:
+        ctl = self.ctl
+        ctl.hold_here()
+        self.legs.clear()
+        self.path = None
+        palm, _ = ctl.palm_command_pose()
+        self.e = self.center - palm
+        ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.hand_s)
+        self.t_phase = t
+        self.phase = "close"
+        return Status.RUNNING
+
+    def _end_of_motion(self, t: float) -> Status:
+        """At the final point: release opens the hand; the others settle and finish."""
+        ctl = self.ctl
+        if self.behavior == "release":
+            ctl.hold_here()
+            ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), ctl.cfg.hand_s)
+            self.t_phase = t
+            self.phase = "open"
+            return Status.RUNNING
+        self.t_phase = t
+        self.phase = "settle"
+        return Status.RUNNING
+
+    def _measure_final(self) -> None:
+        pm, _ = self.ctl.palm_measured_pose()
+        self.hand_final = pm + self.e
+
+    def result(self) -> dict:
+        hf = getattr(self, "hand_final", None)
+        if hf is None:
+            self._measure_final()
+            hf = self.hand_final
+        return {"behavior": self.behavior, "in_hand_before": self.in_hand_before,
+                "in_hand_after": self._in_hand(), "skipped_initial": self.skipped_initial,
+                "touched": self.touched, "hand_final": hf,
+                "final_error_m": float(np.linalg.norm(hf - self.final_goal)),
+                "duration_s": max(0.0, self.ctl.t - self.t_start)}
+
+
+ACTIVITIES = {**_PRIMITIVES, ActivityKind.BEHAVIOR: Behavior}
