@@ -43,6 +43,7 @@ from orchestrator.stages.imitation import (
     ImitationConfig,
     build_imitate,
     build_observe,
+    camera_rate,
     gt_center,
     gt_lookup,
 )
@@ -639,7 +640,10 @@ def run_curriculum(args: argparse.Namespace, out: TextIO) -> int:
     board(ns, curriculum_initial())
     t0 = time.monotonic()
     with _cli().services(args, ALL) as bus, camera_restored(bus):
-        root = build_curriculum(ns, plans, marker)
+        # every stage perceives by fresh snapshots only (observe-demo raises the rate to
+        # 30 Hz for its recording): frames no one reads would halve the sim's speed
+        root = py_trees.composites.Sequence("curriculum", memory=True, children=[
+            camera_rate(ns, t, float(args.camera_hz)), build_curriculum(ns, plans, marker)])
         result = run_tree(root, bus, out=_display(args, out))
     wall = time.monotonic() - t0
     top = read_board(ns, ["ran", "skipped"])
@@ -743,6 +747,8 @@ def extend_run(run: argparse.ArgumentParser) -> None:
                            "imitation-eval: imitation|emulation|auto")
     _imitation_args(run, demo_required=False, mode=False)
     run.add_argument("--n", type=int, default=10, help="imitation-eval: random demos (x2)")
+    run.add_argument("--camera-hz", type=float, default=5.0,
+                     help="curriculum: camera rate between recordings (default 5 Hz)")
     run.add_argument("--explore-shapes", metavar="S1,S2,...",
                      help=f"explore: objects, cycled (default {','.join(SHAPE_NAMES)})")
     run.add_argument("--explore-acts", metavar="A,B+C,...",
