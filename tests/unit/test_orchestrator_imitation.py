@@ -263,3 +263,22 @@ def test_scaffold_demos_lists_the_bundled_ones() -> None:
     assert cli.main(["demos"], out=out) == 0
     names = [line.split()[0] for line in out.getvalue().splitlines()[1:]]
     assert {"fig8", "short"} <= set(names)
+
+
+def test_imitation_eval_compares_motionese_with_continuous(fake_services, tmp_path: Path
+                                                          ) -> None:
+    out = io.StringIO()
+    rc = cli.main(["run", "imitation-eval", "--n", "2", "--json", "--settle-s", "0",
+                   "--runs-dir", str(tmp_path / "runs"), "--data-dir", str(tmp_path)], out=out)
+    assert rc == 0
+    doc = json.loads(out.getvalue())
+    rows = doc["rows"]
+    assert [(r["seed"], r["pauses"]) for r in rows] == [(0, True), (0, False), (1, True),
+                                                        (1, False)]
+    # the fake observer finds only the goal in a continuous demo: the object then skips the
+    # tutor's intermediate waypoints, which the demonstration-following score catches
+    assert doc["success_with_pauses"] == 1.0 and doc["success_continuous"] == 0.0
+    assert doc["pause_f1_pooled"] == 1.0
+    run_dir = Path(doc["run_dir"])
+    assert (run_dir / "motionese_vs_continuous.png").stat().st_size > 1000
+    assert "imitation success with pauses: 100%" in (run_dir / "report.md").read_text()
