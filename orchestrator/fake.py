@@ -238,8 +238,10 @@ class FakeImitationStack(FakeStack):
     """
 
     def __init__(self, *, miss: tuple[int, ...] = (), infeasible: tuple[str, ...] = (),
-                 effects: bool = True, grasp_ok: bool = True, **kw: Any) -> None:
+                 effects: bool = True, grasp_ok: bool = True, hide_held: bool = False,
+                 **kw: Any) -> None:
         super().__init__(**kw)
+        self.hide_held = hide_held  # like the real camera: the palm hides what it holds
         self.objs: dict[int, dict] = {}
         self.next_id = 1
         self.miss = set(miss)
@@ -323,7 +325,7 @@ class FakeImitationStack(FakeStack):
             return super()._perception_snapshot(_p)
         out = []
         for i, o in self.objs.items():
-            if not o["visible"]:
+            if not o["visible"] or (self.hide_held and o["in_hand"]):
                 continue
             vox = cube_voxels(o["pos"], o["half"])
             out.append({"id": 100 + i, "center": o["pos"].copy(), "centroid": o["pos"].copy(),

@@ -24,8 +24,10 @@ from orchestrator.stages.imitation import (
     SPOT,
     camera_rate,
     first_rows,
+    held_by,
     next_rows,
     params_cm,
+    target_of,
 )
 from orchestrator.trees import Timeouts, loop, perceive
 from services.common.errors import ConfigError
@@ -140,11 +142,7 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
 
     def payload(v: View) -> dict:
         a = v["plan"]["acts"][i]
-        obj = v["target"]
-        if obj is None:
-            raise StepFailed("the object is not in view")
-        return {"behavior": a["behavior"], "center": np.asarray(obj["center"], np.float64),
-                "extent": np.asarray(obj["extent"], np.float64),
+        return {"behavior": a["behavior"], **target_of(v["rows"], 0),
                 "rho_f": np.asarray(a["rho_f"], np.float64)}
 
     def refused(v: View) -> str:
@@ -152,13 +150,12 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
         return "the behaviour did not run: no sample"
 
     def effect(v: View) -> str:
-        rows = next_rows(v["snap"], v["rows"])
+        act = v.get("act")
+        rows = next_rows(v["snap"], v["rows"], held_by(act, 0))
         f0 = np.asarray(v["rows"].state[0], dtype=np.float64)
         f1 = np.asarray(rows.state[0], dtype=np.float64)
         a = v["plan"]["acts"][i]
-        act = v.get("act")
         v["rows"] = rows
-        v["target"] = _visible_obj(v["snap"], rows.ids[0]) if rows.state[0, 0] > 0.5 else None
         v["in_hand"] = bool(act.get("in_hand_after")) if act else False
         if act is None:
             v["sample"] = None
@@ -193,13 +190,13 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
                                      children=[
             py_trees.composites.Selector("behave", memory=True, children=[
                 request(f"behaviour {i + 1}", "force_control", "behavior", payload,
-                        namespace=ns, reads=["plan", "target"], result_key="act",
+                        namespace=ns, reads=["plan", "rows"], result_key="act",
                         timeout_s=t.motion_s, cancel=("force_control", "cancel")),
                 Compute("behaviour refused", refused, namespace=ns, writes=["act"])]),
             py_trees.timers.Timer("settle", duration=cfg.settle_s),
             perceive(ns, t, "snap", "perceive after"),
             Compute("effect", effect, namespace=ns, reads=["snap", "rows", "plan", "act"],
-                    writes=["rows", "target", "in_hand", "sample"]),
+                    writes=["rows", "in_hand", "sample"]),
             py_trees.composites.Selector("store", memory=True, children=[
                 Condition("nothing to store?", nothing, namespace=ns, reads=["sample"]),
                 py_trees.composites.Sequence("store sample", memory=True, children=[
@@ -207,11 +204,6 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
                             reads=["sample"], result_key="added", timeout_s=t.query_s),
                     Compute("keep sample", keep, namespace=ns,
                             reads=["sample", "added", "samples"])])])])])
-
-
-def _visible_obj(snap: dict, obj_id: int | None) -> dict | None:
-    return next((o for o in snap.get("objects", []) if obj_id is not None
-                 and int(o["id"]) == obj_id and o.get("visible", True)), None)
 
 
 def build_explore(ns: str, cfg: ExploreConfig) -> Node:
@@ -228,7 +220,6 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         if rows.ids[0] is None:
             raise StepFailed(f"perception does not see the {p['name']}")
         v["rows"], v["in_hand"] = rows, False
-        v["target"] = _visible_obj(v["snap"], rows.ids[0])
         return f"{p['name']} seen at {np.round(rows.state[0, 1:4], 3).tolist()}"
 
     def take(v: View) -> str:
@@ -247,8 +238,7 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
                 result_key="spawned", timeout_s=t.query_s),
         py_trees.timers.Timer("settle", duration=t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
-        Compute("f0", see, namespace=ns, reads=["snap", "plan"],
-                writes=["rows", "in_hand", "target"]),
+        Compute("f0", see, namespace=ns, reads=["snap", "plan"], writes=["rows", "in_hand"]),
         _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 1)]
 
     def index(v: View) -> None:

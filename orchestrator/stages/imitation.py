@@ -128,11 +128,27 @@ def first_rows(snapshot: Mapping[str, Any], anchors_xy: np.ndarray) -> Rows:
     return Rows(ids, np.asarray(state, dtype=np.float64))
 
 
-def next_rows(snapshot: Mapping[str, Any], prev: Rows) -> Rows:
+def held_by(act: Mapping[str, Any] | None, row: int) -> dict[int, np.ndarray]:
+    """{row: hand point} when the last behaviour's reply says the hand holds the object.
+
+    in_hand_after comes from the robot's own finger sensors and hand_final from its joints:
+    the camera, which looks from the robot's right, cannot see an object the palm holds from
+    that side, but the robot still knows it has it and where.
+    """
+    if act and act.get("in_hand_after") and act.get("hand_final") is not None:
+        return {row: np.asarray(act["hand_final"], dtype=np.float64).reshape(3)}
+    return {}
+
+
+def next_rows(snapshot: Mapping[str, Any], prev: Rows,
+              held: Mapping[int, np.ndarray] | None = None) -> Rows:
     """Rows by perception's track id, else the nearest unclaimed object to the last
-    position, else invisible (features kept from the last sighting)."""
+    position, else invisible (features kept from the last sighting). An object in the hand
+    is where the hand is (``held``: row -> hand point), seen by the camera or not: visible
+    1, position the hand point, the rest from its last sighting."""
     fx = _effects()
     pos = position_slice()
+    held = dict(held or {})
     objs = visible_objects(snapshot)
     by_id = {int(o["id"]): o for o in objs}
     chosen: list[dict | None] = [by_id.get(i) if i is not None else None for i in prev.ids]
@@ -147,14 +163,33 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows) -> Rows:
                 chosen[r] = free[k]
     ids: list[int | None] = []
     state = []
+    vis = visible_index()
     for r, o in enumerate(chosen):
-        if o is None:
+        if r in held:
+            f = np.array(prev.state[r] if o is None else fx.object_features(o), np.float64)
+            if o is None:  # shape cues and extent from the last sighting
+                f = np.array(prev.state[r], np.float64)
+            f[vis], f[pos] = 1.0, held[r]
+            ids.append(prev.ids[r] if o is None else int(o["id"]))
+            state.append(f)
+        elif o is None:
             ids.append(prev.ids[r])
             state.append(fx.invisible_features(prev.state[r]))
         else:
             ids.append(int(o["id"]))
             state.append(fx.object_features(o))
     return Rows(ids, np.asarray(state, dtype=np.float64))
+
+
+def target_of(rows: Rows, row: int) -> dict[str, np.ndarray]:
+    """A behaviour's object: the centre and extent the robot believes (seen or held)."""
+    f = rows.state[row]
+    if f[visible_index()] < 0.5:
+        raise StepFailed(f"object {row} is neither in view nor in the hand: nothing to act on")
+    names = list(_effects().FEATURES)
+    e = names.index("ex")
+    return {"center": np.array(f[position_slice()], np.float64),
+            "extent": np.array(f[e:e + 3], np.float64)}
 
 
 def position_slice() -> slice:
@@ -463,7 +498,9 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         return f"{mode}: {len(v[p + 'goals'])} goal state(s) to reach"
 
     def observe_state(v: View) -> str:
-        v["rows"] = next_rows(v["snap"], v["rows"])
+        last = v["steps"][-1] if v["steps"] else None
+        held = held_by(last["act"], int(last["object"])) if last else {}
+        v["rows"] = next_rows(v["snap"], v["rows"], held)
         return f"observed state of {len(v['rows'].ids)} object(s)"
 
     def done(v: View) -> str:
@@ -505,14 +542,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
     def behave(v: View) -> dict:
         s = v["plan"]["plan"][0]
         row = int(s.get("object", 0))
-        obj_id = v["rows"].ids[row]
-        objs = {int(o["id"]): o for o in visible_objects(v["snap"])}
         v["acting"] = {"row": row, **s}
-        if obj_id not in objs:
-            raise StepFailed(f"object {row} is not in view: nothing to act on")
-        o = objs[obj_id]
-        return {"behavior": str(s["behavior"]), "center": np.asarray(o["center"], np.float64),
-                "extent": np.asarray(o["extent"], np.float64),
+        return {"behavior": str(s["behavior"]), **target_of(v["rows"], row),
                 "rho_f": np.asarray(s["rho_f"], np.float64)}
 
     def refused(v: View) -> str:
@@ -521,7 +552,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
 
     def check(v: View) -> str:
         prev = v["rows"]
-        rows = next_rows(v["snap"], prev)
+        rows = next_rows(v["snap"], prev, held_by(v.get("act"), int(v["acting"]["row"])))
         v["rows"] = rows
         goals, k = v[p + "goals"], int(v[p + "k"])
         ok, worst = reached(rows.state, goals[k], cfg.tol_m)
@@ -548,6 +579,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                "achieved": {"position": centre, "visible": bool(vis_gt)},
                "act": {k2: v2 for k2, v2 in (v.get("act") or {}).items()
                        if k2 != "trajectory"},
+               "held": row in held_by(v.get("act"), row),
                "in_hand_after": bool((v.get("act") or {}).get("in_hand_after", False))}
         v["steps"].append(rec)
         label = f"goal {k + 1} of {len(goals)}"
@@ -623,8 +655,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         Compute(f"start {mode}", start, namespace=ns, reads=["goals", "steps", "attempts"],
                 writes=[*keys, "attempts"]),
         perceive(ns, t, "snap", f"perceive ({mode})"),
-        Compute("observed state", observe_state, namespace=ns, reads=["snap", "rows"],
-                writes=["rows"]),
+        Compute("observed state", observe_state, namespace=ns,
+                reads=["snap", "rows", "steps"], writes=["rows"]),
         steps,
         Compute(f"verdict ({mode})", verdict, namespace=ns, reads=["steps", "log", *keys],
                 writes=[*keys, "log"])])

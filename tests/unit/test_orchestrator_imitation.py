@@ -97,6 +97,18 @@ def test_fig8_imitation_reaches_every_subgoal_with_the_papers_behaviours() -> No
     assert np.allclose(first["center"], [0.60, -0.07, 0.04])
 
 
+def test_an_object_the_palm_hides_is_where_the_hand_is() -> None:
+    fake = FakeImitationStack(hide_held=True)  # the camera never sees the held object
+    res, v = imitate(fake)
+    assert res.status == Status.SUCCESS, res.reason
+    assert [s["held"] for s in v["steps"]] == [True, True, True, False, False]
+    assert [s["perceived_visible"] for s in v["steps"]][:3] == [True] * 3
+    assert v["result"]["success"]
+    # the in-hand behaviours act on the hand point the previous reply gave
+    calls = [c[2] for c in fake.calls if c[1] == "behavior"]
+    assert np.allclose(calls[1]["center"], [0.60, -0.07, 0.25])
+
+
 def test_a_missed_step_is_replanned_from_the_observed_state() -> None:
     fake = FakeImitationStack(miss=(1,))  # the second behaviour lands 6 cm off
     res, v = imitate(fake)
