@@ -153,12 +153,13 @@ def _fmt(r: dict) -> dict:
 
 
 def grasp_trials(h: Harness, shape: str, trials: int, noise: float, mass: float,
-                 friction: float, lift: float = 0.21, verbose: bool = True) -> dict:
+                 friction: float, lift: float = 0.21, verbose: bool = True,
+                 yaw: float = 0.0) -> dict:
     rng = np.random.default_rng(0)
     ok, errs, heights = 0, [], []
     for i in range(trials):
         h.reset(i)
-        oid = h.spawn(shape, mass=mass, friction=friction)
+        oid = h.spawn(shape, mass=mass, friction=friction, yaw=yaw)
         h.settle(0.3)
         r = h.behave("grasp", oid, np.array([0.0, 0.0, lift]), noise, rng)
         h.settle(1.0)
@@ -246,6 +247,7 @@ def main() -> None:
     ap.add_argument("--mass", type=float, default=0.1)
     ap.add_argument("--friction", type=float, default=0.6)
     ap.add_argument("--rho", default="0,0.3,0")
+    ap.add_argument("--yaw", type=float, default=0.0)
     ap.add_argument("--size", default="", help="comma-separated sizes (m), else the default")
     ap.add_argument("--set", action="append", default=[], help="ForceControlConfig key=value")
     a = ap.parse_args()
@@ -254,7 +256,8 @@ def main() -> None:
     if a.size:
         SHAPES[a.shape] = (SHAPES[a.shape][0], [float(v) for v in a.size.split(",")])
     if a.mode == "grasp":
-        print(json.dumps(grasp_trials(h, a.shape, a.trials, a.noise, a.mass, a.friction)))
+        print(json.dumps(grasp_trials(h, a.shape, a.trials, a.noise, a.mass, a.friction,
+                                      yaw=a.yaw)))
     elif a.mode == "fig8":
         fig8(h, a.shape, a.mass, a.friction)
     elif a.mode == "push":

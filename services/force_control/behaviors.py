@@ -15,7 +15,8 @@ measured from the perceived centre when the hand closes (or, with the object alr
 when the behaviour starts). rho_f moves that point, so a held object moves by rho_f.
 
 Whether the object is already in the hand is decided from the robot's own sensors only:
-fingers flexed (measured joints) and at least two finger links touching.
+fingers flexed (measured joints) and two touch links in contact, one of them a finger (a
+small object is often pinched between the thumb and the palm while the fingers close past).
 """
 
 from __future__ import annotations
@@ -108,7 +109,10 @@ class Behavior(Activity):
         opened = np.asarray(ctl.kin.spec.hand_open_q)
         span = np.maximum(np.abs(closed - opened), 1e-6)
         flex = float(np.mean(np.abs(ctl.q[na:] - opened) / span))
-        return flex >= ctl.cfg.bh_closed_frac and ctl.holding()
+        if flex < ctl.cfg.bh_closed_frac:
+            return False
+        fingers = int(ctl.touch[ctl._finger_slots].sum())
+        return fingers >= 1 and int(ctl.touch.sum()) >= 2  # e.g. thumb against palm
 
     # ------------------------------------------------------------------ path legs
     def _queue(self, p: np.ndarray, speed: float, phase: str) -> None:
@@ -183,7 +187,7 @@ class Behavior(Activity):
             if self.behavior != "push":
                 return self._begin_close(t)
         if ph == "close":
-            if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
+            if t - self.t_phase >= cfg.bh_close_s + cfg.hand_settle_s:
                 self._queue(self._palm_goal(True), cfg.bh_carry_speed, "carry")
                 if not self._next_leg(t):
                     return self._end_of_motion(t)
@@ -230,7 +234,7 @@ class Behavior(Activity):
         self.path = None
         palm, _ = ctl.palm_command_pose()
         self.e = self.center - palm
-        ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.hand_s)
+        ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.bh_close_s)
         self.t_phase = t
         self.phase = "close"
         return Status.RUNNING

@@ -78,6 +78,7 @@ class ForceControlConfig:
     bh_retreat_up_m: float = 0.06  # release: back off up and to the right after opening
     bh_retreat_side_m: float = 0.03
     bh_settle_s: float = 0.4
+    bh_close_s: float = 0.8  # finger closing time of grasp / release
     bh_closed_frac: float = 0.4  # mean finger flexion (0 open, 1 closed) that counts as closed
     # compensation calibration
     calib_poses: int = 30

@@ -126,7 +126,8 @@ BEHAVIOR = Schema("force_control.behavior", [
 ])
 BEHAVIOR_OUT = Schema("force_control.behavior_out", [
     Field("behavior", "str"),
-    Field("in_hand_before", "bool", doc="fingers flexed and >= 2 finger links touching"),
+    Field("in_hand_before", "bool",
+          doc="fingers flexed, >= 2 touch links (>= 1 a finger) in contact"),
     Field("in_hand_after", "bool"),
     Field("skipped_initial", "bool", doc="held already: no re-positioning to the initial point"),
     Field("touched", "bool", doc="the hand touched something on the way to the target"),
