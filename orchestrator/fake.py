@@ -439,8 +439,10 @@ class FakeImitationStack(FakeStack):
         for s in self.effect_samples:
             by[s["behavior"]] = by.get(s["behavior"], 0) + 1
         return {"n": len(self.effect_samples), "n_by_behavior": by, "version": 1,
-                "metrics": {b: {"position_rmse_m": 0.02, "visibility_accuracy": 1.0,
-                                "n_test": 1} for b in by}}
+                # a behaviour whose test objects all left the view has no position RMSE
+                "metrics": {b: {"position_rmse_m": None if b == "push" else 0.02,
+                                "baseline_rmse_m": None if b == "push" else 0.05,
+                                "visibility_accuracy": 1.0, "n_test": 1} for b in by}}
 
     def _affordance_effect_model(self, _p: dict) -> dict:
         if not self.effects_trained:

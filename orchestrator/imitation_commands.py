@@ -36,6 +36,8 @@ from orchestrator.stages.explore import (
     SHAPE_NAMES,
     ExploreConfig,
     build_explore,
+    cm,
+    metric_text,
     parse_acts,
 )
 from orchestrator.stages.imitation import (
@@ -228,20 +230,19 @@ def finish_explore(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
     results = explore_results(v, wall_s)
     lines = [f"- samples: {results['n_samples']} {results['by_behavior']} in "
              f"{results['wall_s']:.0f} s", "", "| behaviour | position RMSE (cm) | "
-             "visibility accuracy | n test |", "| --- | --- | --- | --- |"]
+             "mean-effect baseline (cm) | visibility accuracy | n test |",
+             "| --- | --- | --- | --- | --- |"]
     for b, m in (results["metrics"] or {}).items():
-        lines.append(f"| {b} | {100 * float(m.get('position_rmse_m') or float('nan')):.1f} | "
-                     f"{float(m.get('visibility_accuracy') or float('nan')):.2f} | "
-                     f"{m.get('n_test')} |")
+        acc = m.get("visibility_accuracy")
+        lines.append(f"| {b} | {cm(m.get('position_rmse_m'))} | {cm(m.get('baseline_rmse_m'))} "
+                     f"| {'-' if acc is None else f'{float(acc):.2f}'} | {m.get('n_test')} |")
     run_dir = None
     if not args.no_report:
         run_dir = rep.new_run_dir(args.runs_dir, "explore")
         rep.write(run_dir, "explore", res.status.value, results, [], lines, _command(args))
     text = (f"explore: {results['n_samples']} effect samples {results['by_behavior']}; "
             f"model v{results['version']}: " + "; ".join(
-                f"{b} RMSE {100 * float(m.get('position_rmse_m') or float('nan')):.1f} cm, "
-                f"visibility {float(m.get('visibility_accuracy') or float('nan')):.2f}"
-                for b, m in (results["metrics"] or {}).items()))
+                metric_text(b, m) for b, m in (results["metrics"] or {}).items()))
     _emit(args, out, "explore", res, results, run_dir, text)
     return 0
 

@@ -206,6 +206,18 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
                             reads=["sample", "added", "samples"])])])])])
 
 
+def cm(x: Any) -> str:
+    return "-" if x is None else f"{100.0 * float(x):.1f}"
+
+
+def metric_text(behavior: str, m: dict[str, Any]) -> str:
+    """One behaviour's held-out metrics (RMSE is over test samples that stayed in view)."""
+    acc = m.get("visibility_accuracy")
+    return (f"{behavior}: position RMSE {cm(m.get('position_rmse_m'))} cm (mean-effect "
+            f"baseline {cm(m.get('baseline_rmse_m'))}), visibility accuracy "
+            f"{'-' if acc is None else f'{float(acc):.2f}'}, n_test {m.get('n_test')}")
+
+
 def build_explore(ns: str, cfg: ExploreConfig) -> Node:
     t = cfg.timeouts
 
@@ -246,10 +258,8 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
 
     def metrics(v: View) -> str:
         tr = v["trained"]
-        parts = [f"{b}: RMSE {m.get('position_rmse_m', float('nan')) * 100:.1f} cm, vis acc "
-                 f"{m.get('visibility_accuracy', float('nan')):.2f} (n_test "
-                 f"{m.get('n_test')})" for b, m in (tr.get("metrics") or {}).items()]
-        return f"effect model v{tr.get('version')} on {tr.get('n')} samples; " + "; ".join(parts)
+        return (f"effect model v{tr.get('version')} on {tr.get('n')} samples; "
+                + "; ".join(metric_text(b, m) for b, m in (tr.get("metrics") or {}).items()))
 
     return py_trees.composites.Sequence("explore", memory=True, children=[
         ensure_calibrated(ns, t), camera_rate(ns, t, cfg.act_hz),
