@@ -42,7 +42,10 @@ Node = py_trees.behaviour.Behaviour
 MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
-MATCH_M = 0.12  # a perceived object this near a row's last position is that row's object
+# a perceived object this near a row's last position can be that row's object: generous,
+# because a released object drops from the hand's height (and perception, at a low camera
+# rate, may give it a new track id); rows take the nearest objects first
+MATCH_M = 0.45
 SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
 # Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
 # right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to

@@ -109,6 +109,21 @@ def test_an_object_the_palm_hides_is_where_the_hand_is() -> None:
     assert np.allclose(calls[1]["center"], [0.60, -0.07, 0.25])
 
 
+def test_a_released_object_with_a_new_track_id_is_still_the_same_row() -> None:
+    from orchestrator.stages.imitation import Rows, next_rows
+    from services.common.effects import D
+
+    fake = FakeImitationStack()
+    fake._sim_scene_spawn({"object": "b", "shape": {"shape": "box", "size": [0.06] * 3}})
+    snap = fake._perception_snapshot({})
+    snap["objects"][0]["id"] = 999  # perception lost the track while it fell
+    prev = Rows([101], np.zeros((1, D)))
+    prev.state[0, 0], prev.state[0, 1:4] = 1.0, [0.60, 0.0, 0.30]  # held 27 cm up
+    rows = next_rows(snap, prev)
+    assert rows.ids == [999] and rows.state[0, 0] == 1.0
+    assert rows.state[0, 3] == pytest.approx(0.03)
+
+
 def test_a_missed_step_is_replanned_from_the_observed_state() -> None:
     fake = FakeImitationStack(miss=(1,))  # the second behaviour lands 6 cm off
     res, v = imitate(fake)
