@@ -3,7 +3,9 @@
 In-process (no bus): a World plays a demonstration with its tutor; every 1/30 s of sim time
 a range frame goes through the perception pipeline (calibrated with the sim camera's true
 pose: this measures segmentation, not calibration); the moved object's perceived track is
-segmented by services/imitation/pauses.py and compared with the tutor's true pauses.
+segmented by services/imitation/pauses.py and compared with the tutor's true pauses. The
+arm first moves to demo.WATCH_ARM_Q: at its home pose it hides objects lifted on the far
+side of the table from the camera.
 Run: ``python scripts/measure_pauses.py [--seeds N] [--json]``.
 """
 
@@ -14,7 +16,8 @@ import json
 
 import numpy as np
 
-from services.common.demo import load_demo, random_demo, spawn_requests
+from services.common import robot_model as rm
+from services.common.demo import WATCH_ARM_Q, load_demo, random_demo, spawn_requests
 from services.common.geometry import look_at
 from services.imitation.pauses import match_pauses, segment
 from services.perception.config import PerceptionConfig
@@ -29,8 +32,9 @@ def perceived_track(world: World, core: PerceptionCore, demo: dict, seed: int) -
     world.reset(seed)
     ids = [world.spawn(r["object"], r["xy"], 0.0, r.get("shape"))["id"]
            for r in spawn_requests(demo)]
-    for _ in range(60):
-        world.step()
+    watch = np.concatenate([WATCH_ARM_Q, rm.HOME_Q[rm.N_ARM:]])
+    for _ in range(600):  # the arm swings out of the tutor's and the camera's way (2.5 s)
+        world.step(watch)
     core.set_calibration(core.fit)
     world.tutor.play(world, demo, ids[0], seed=seed)
     every = int(round(1.0 / (RATE_HZ * world.cfg.dt)))

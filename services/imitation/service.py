@@ -51,6 +51,46 @@ def _track_arrays(frames: list[tuple[float, list[tuple[int, np.ndarray, np.ndarr
     return t, tracks
 
 
+STITCH_SPEED_MPS = 1.0  # faster than a tutor carries an object: bounds a re-identification
+STITCH_SLACK_M = 0.05
+
+
+def _stitch(t: np.ndarray, tracks: list[dict]) -> list[dict]:
+    """Join tracks of one object that perception gave new ids (lost a few frames, re-found).
+
+    A track that first shows after another was last seen, near where it was last seen
+    (within STITCH_SLACK_M + STITCH_SPEED_MPS x the gap), continues it.
+    """
+    spans = []
+    for tr in tracks:
+        seen = np.flatnonzero(tr["visible"])
+        if len(seen):
+            spans.append((int(seen[0]), int(seen[-1]), tr))
+    spans.sort(key=lambda s: s[0])
+    chains: list[list] = []  # [first, last, track]
+    for first, last, tr in spans:  # per track: a handful
+        best, best_d = None, np.inf
+        for ch in chains:
+            if ch[1] >= first:
+                continue
+            gap = t[first] - t[ch[1]]
+            d = float(np.linalg.norm(tr["position"][first] - ch[2]["position"][ch[1]]))
+            if d <= STITCH_SLACK_M + STITCH_SPEED_MPS * gap and d < best_d:
+                best, best_d = ch, d
+        if best is None:
+            chains.append([first, last, {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                                         for k, v in tr.items()}])
+            continue
+        dst = best[2]
+        take = np.arange(len(t)) >= first  # from its first sighting on, the new id speaks
+        for k in ("position", "extent"):
+            dst[k][take] = tr[k][take]
+        dst["visible"] = np.where(take, tr["visible"], dst["visible"])
+        dst.setdefault("merged_ids", []).append(tr["object_id"])
+        best[1] = last
+    return [c[2] for c in chains]
+
+
 def _travel(track: dict) -> float:
     """How far an object went from where it started (visible frames, robust to noise)."""
     p = track["position"][track["visible"]]
@@ -127,6 +167,7 @@ class ImitationService(Service):
             raise Impossible(f"only {len(frames)} perception frame(s) arrived while observing"
                              " (is perception running and the camera on?)", "frames")
         t, tracks = _track_arrays(frames)
+        tracks = _stitch(t, tracks)
         if not tracks:
             raise Impossible("perception saw no object while observing", "frames")
         moved = max(tracks, key=_travel)

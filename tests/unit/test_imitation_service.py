@@ -133,3 +133,24 @@ def test_plan_rejects_bad_states(tmp_path: Path) -> None:
         S.PLAN.validate({"state": np.zeros((1, 4)), "goals": []})
     assert info.value.field == "state"
     svc.teardown()
+
+
+def test_a_re_identified_object_is_one_track(tmp_path: Path) -> None:
+    """Perception loses the carried ball for 8 frames and finds it again under a new id."""
+    svc, _ = _service(tmp_path)
+    t, p, v, _ = sy.track(FIG8, [1.0, 1.0, 1.0, 1.0, 0.0], out_of_view_end=True, seed=4)
+    _call(svc._start, S.OBSERVE_START, {})
+    cut = int(np.searchsorted(t, 5.0))  # during the second move
+    for i in range(len(t)):
+        objs = [{"id": 1, "center": np.array([0.6, 0.25, 0.05]), "extent": np.full(3, 0.07),
+                 "visible": True}]
+        if not cut <= i < cut + 8:
+            objs.append({"id": 3 if i < cut else 7, "center": p[i], "extent": np.full(3, 0.05),
+                         "visible": bool(v[i])})
+        svc._on_objects({"t": float(t[i]), "objects": objs})
+    out = _call(svc._stop, S.EMPTY, {})
+    assert out["object_id"] == 3 and len(out["subgoals"]) == 5
+    d = _call(svc._demo_get, S.DEMO_GET, {"demo_id": out["demo_id"]})
+    moved = next(tr for tr in d["tracks"] if tr["object_id"] == 3)
+    assert moved["merged_ids"] == [7] and len(d["tracks"]) == 2
+    svc.teardown()
