@@ -533,12 +533,18 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
             msg = f"{mode}: {fb.get('reason', f'intermediate state {i} chosen')}"
             if not v["log"] or v["log"][-1] != msg:
                 v["log"].append(msg)
-        if plan.get("feasible", bool(steps)) and steps:
+        if steps:
             s = steps[0]
+            if not plan.get("feasible", True):
+                # the model predicts a miss; perception will tell: try the best it found
+                msg = (f"{mode}: goal {int(v[p + 'k']) + 1}: the best plan is predicted to "
+                       f"miss (cost {float(plan.get('cost', float('nan'))):.3f}); trying it")
+                if not v["log"] or v["log"][-1] != msg:
+                    v["log"].append(msg)
             raise StepFailed(f"planned {len(steps)} step(s) in {plan.get('plan_time_s', 0):.3f}"
                              f" s; next: {s['behavior']} {params_cm(s['rho_f'])}")
         v[p + "done"] = True
-        v[p + "why"] = (f"no feasible plan to goal {int(v[p + 'k']) + 1} of "
+        v[p + "why"] = (f"no plan to goal {int(v[p + 'k']) + 1} of "
                         f"{len(v[p + 'goals'])} from the observed state")
         return v[p + "why"]
 
