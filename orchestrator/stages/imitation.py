@@ -595,15 +595,17 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         if ok:
             v[p + "k"], v[p + "misses"] = k + 1, 0
             msg = f"{label} reached ({rec['behavior']}, error {worst * 100:.1f} cm)"
-        elif not last_for_goal:
-            msg = f"{label}: on the way ({len(plan) - 1} more planned); re-planning"
         else:
+            # every step that leaves the goal unreached counts: a goal gets at most
+            # retries + 2 steps (one planned multi-step leg, then the re-plans)
             v[p + "misses"] = int(v[p + "misses"]) + 1
-            if int(v[p + "misses"]) > cfg.retries:
+            if int(v[p + "misses"]) > cfg.retries + 1:
                 v[p + "k"], v[p + "misses"] = k + 1, 0
-                msg = (f"{label} missed {cfg.retries + 1} times (error "
+                msg = (f"{label} not reached in {cfg.retries + 2} steps (error "
                        f"{worst * 100:.1f} cm); going on to the next")
                 v["log"].append(f"{mode}: {msg}")
+            elif not last_for_goal:
+                msg = f"{label}: on the way ({len(plan) - 1} more planned); re-planning"
             else:
                 v[p + "replans"] = int(v[p + "replans"]) + 1
                 msg = f"{label} missed by {worst * 100:.1f} cm: re-planning from the observed state"

@@ -144,7 +144,7 @@ def test_a_subgoal_missed_every_time_is_given_up_after_the_retries() -> None:
     res, v = run(ic.imitate_tree(cfg), cfg.initial(), fake, ic.IMITATE_KEYS)
     assert res.status == Status.SUCCESS, res.reason
     assert v["result"]["success"] is False
-    assert any("missed 2 times" in m for m in v["log"])
+    assert any("not reached in 3 steps" in m for m in v["log"])
 
 
 def test_auto_falls_back_to_goal_emulation_when_imitation_fails() -> None:
