@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 from pathlib import Path
 
@@ -203,6 +204,28 @@ def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0) ->
     return rows
 
 
+def in_view(p: np.ndarray, cfg: SimConfig | None = None) -> bool:
+    """Inside the range camera's frustum and not hidden below the table (ground truth)."""
+    from services.common.geometry import look_at
+
+    cfg = cfg or SimConfig()
+    T = look_at(np.array(cfg.camera_eye), np.array(cfg.camera_target))
+    pc = T[:3, :3].T @ (np.asarray(p) - T[:3, 3])
+    if pc[2] <= cfg.camera_near:
+        return False
+    hx = math.tan(math.radians(cfg.camera_hfov_deg / 2))
+    hy = math.tan(math.radians(cfg.camera_vfov_deg / 2))
+    if abs(pc[0] / pc[2]) > hx or abs(pc[1] / pc[2]) > hy:
+        return False
+    eye = np.array(cfg.camera_eye)
+    if p[2] < 0.0:  # below the table top: is the ray blocked by the table?
+        s = eye[2] / (eye[2] - p[2])
+        x, y = eye[:2] + s * (np.asarray(p[:2]) - eye[:2])
+        if 0.25 <= x <= 1.05 and -0.5 <= y <= 0.5:
+            return False
+    return True
+
+
 def push_trials(h: Harness, shape: str, rho: np.ndarray, mass: float, friction: float,
                 trials: int = 1, noise: float = 0.0, wait_s: float = 4.0) -> list[dict]:
     rng = np.random.default_rng(0)
@@ -216,7 +239,8 @@ def push_trials(h: Harness, shape: str, rho: np.ndarray, mass: float, friction: 
         c1, _ = h.box_of(oid)
         rows.append(_fmt({"trial": i, "rho_f": rho, "touched": r["touched"],
                           "obj_before": r["obj_before"], "obj_after": c1,
-                          "on_table": bool(c1[2] > 0), "final_error_m": r["final_error_m"],
+                          "on_table": bool(c1[2] > 0), "in_view": in_view(c1),
+                          "final_error_m": r["final_error_m"],
                           "duration_s": r["duration_s"]}))
         print(json.dumps(rows[-1]), flush=True)
     return rows

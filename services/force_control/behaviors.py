@@ -233,7 +233,7 @@ class Behavior(Activity):
         self.legs.clear()
         self.path = None
         palm, _ = ctl.palm_command_pose()
-        self.e = self.center - palm
+        self.e = self.center - palm + np.asarray(ctl.cfg.bh_close_shift_m)
         ctl.move_hand(np.array(ctl.kin.spec.hand_closed_q), ctl.cfg.bh_close_s)
         self.t_phase = t
         self.phase = "close"

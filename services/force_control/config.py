@@ -79,6 +79,10 @@ class ForceControlConfig:
     bh_retreat_side_m: float = 0.03
     bh_settle_s: float = 0.4
     bh_close_s: float = 0.8  # finger closing time of grasp / release
+    # where a grasped object ends up relative to where it was when the fingers began to
+    # close (they pull it back toward the thumb): measured with scripts/behavior_harness.py
+    # on 5 cm cubes and 7 cm spheres, -3.3 +- 0.7 cm along x; robot frame (fixed hand pose)
+    bh_close_shift_m: tuple[float, ...] = (-0.033, -0.004, 0.0)
     bh_closed_frac: float = 0.4  # mean finger flexion (0 open, 1 closed) that counts as closed
     # compensation calibration
     calib_poses: int = 30
@@ -103,6 +107,9 @@ class ForceControlConfig:
                 raise ConfigError(f.name, f"must be > 0, got {v}")
             if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
                 raise ConfigError(f.name, f"must be >= 0, got {v}")
+        if len(self.bh_close_shift_m) != 3 or not all(
+                math.isfinite(v) and abs(v) < 0.1 for v in self.bh_close_shift_m):
+            raise ConfigError("bh_close_shift_m", "expected 3 finite numbers within 0.1 m")
         if self.dt > 0.1:
             raise ConfigError("dt", f"must be <= 0.1 s, got {self.dt}")
         if not 0 < self.smoothing <= 1:
