@@ -439,6 +439,14 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
     pause_runs: list[dict[str, Any]] = []
     t0 = time.monotonic()
     disp = _display(args, out)
+    run_dir = None if args.no_report else rep.new_run_dir(args.runs_dir, "imitation-eval")
+
+    def keep(row: dict[str, Any]) -> None:
+        """One line per demonstration as it ends: a long evaluation cut short keeps them."""
+        rows.append(row)
+        if run_dir is not None:
+            with (run_dir / "rows.jsonl").open("a") as f:
+                f.write(json.dumps(jsonable(row)) + "\n")
     with _cli().services(args, ALL) as bus:
         for k in range(int(args.n)):
             seed = int(args.seed) + k
@@ -449,16 +457,27 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
                            f"{2 * int(args.n)}: seed {seed}, "
                            f"{'with pauses' if pauses else 'continuous'}\n")
                 disp.flush()
+                if args.observe_only:  # pause detection only: no imitation
+                    if not pauses:
+                        continue
+                    cfg = imitation_config(args, demo)
+                    _r, ov = run_one(bus, disp, "observe-demo", lambda ns, c=cfg: build_observe(
+                        ns, c), cfg.initial(), ["observed", "pause_eval"])
+                    ev = ov.get("pause_eval") or {}
+                    keep({"seed": seed, "pauses": True, "success": None,
+                          "n_subgoals": len(ov["observed"].get("subgoals") or []),
+                          "pause_f1": ev.get("f1"), "tp": ev.get("tp"), "fp": ev.get("fp"),
+                          "fn": ev.get("fn")})
+                    continue
                 try:
                     v = imitate_once(bus, args, disp, demo, args.imitate_mode or "imitation")
                 except StageFailed as exc:
-                    rows.append({"seed": seed, "pauses": pauses, "success": False,
-                                 "error": str(exc)})
+                    keep({"seed": seed, "pauses": pauses, "success": False, "error": str(exc)})
                     continue
                 ev = v.get("pause_eval") or {}
                 r = v["result"]
                 follows = (v["evaluation"].get("demo_score") or {}).get("success")
-                rows.append({"seed": seed, "pauses": pauses,
+                keep({"seed": seed, "pauses": pauses,
                              "success": bool(r["success"] if follows is None else follows),
                              "subgoals_met": bool(r["success"]),
                              "n_subgoals": len(r["subgoals"]),
@@ -474,9 +493,7 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
                     pause_runs.append(rep.pause_run(demo["name"], track, v["observed"],
                                                     v.get("tutor"), ev))
     results = eval_summary(rows, time.monotonic() - t0)
-    run_dir = None
-    if not args.no_report:
-        run_dir = rep.new_run_dir(args.runs_dir, "imitation-eval")
+    if run_dir is not None:
         figs = [rep.fig_comparison(rows, run_dir / "motionese_vs_continuous.png")]
         if pause_runs:
             figs.append(rep.fig_pauses(pause_runs, run_dir / "pauses.png"))
@@ -490,7 +507,7 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
 
 def eval_summary(rows: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
     def rate(p: bool) -> float | None:
-        sel = [r for r in rows if r["pauses"] is p]
+        sel = [r for r in rows if r["pauses"] is p and r["success"] is not None]
         return sum(r["success"] for r in sel) / len(sel) if sel else None
 
     with_p = [r for r in rows if r["pauses"] and r.get("tp") is not None]
@@ -533,6 +550,10 @@ def eval_lines(results: dict[str, Any]) -> list[str]:
                          f"{r['error'][:80]}) | - |")
             continue
         f = r.get("pause_f1")
+        if "plan" not in r:  # observed only
+            lines.append(f"| {r['seed']} | {r['pauses']} | {r['n_subgoals']} | - | - | - | "
+                         f"{'-' if f is None else f'{f:.2f}'} |")
+            continue
         lines.append(f"| {r['seed']} | {r['pauses']} | {r['n_subgoals']} / "
                      f"{r['n_true_subgoals']} | {' '.join(r['plan'])} | {r['errors_cm']} | "
                      f"{r['success']} | {'-' if f is None else f'{f:.2f}'} |")
@@ -748,6 +769,8 @@ def extend_run(run: argparse.ArgumentParser) -> None:
                            "imitation-eval: imitation|emulation|auto")
     _imitation_args(run, demo_required=False, mode=False)
     run.add_argument("--n", type=int, default=10, help="imitation-eval: random demos (x2)")
+    run.add_argument("--observe-only", action="store_true",
+                     help="imitation-eval: pause detection only (the demos with pauses)")
     run.add_argument("--camera-hz", type=float, default=5.0,
                      help="curriculum: camera rate between recordings (default 5 Hz)")
     run.add_argument("--explore-shapes", metavar="S1,S2,...",

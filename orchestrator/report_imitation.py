@@ -167,8 +167,10 @@ def fig_comparison(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
     seeds = sorted({int(r["seed"]) for r in rows})
     for off, pauses, colour in ((-0.2, True, "tab:green"), (0.2, False, "tab:gray")):
         ys = [next((float(bool(r["success"])) for r in rows if int(r["seed"]) == s
-                    and bool(r["pauses"]) == pauses), np.nan) for s in seeds]
-        rate = np.nanmean(ys) if ys else float("nan")
+                    and bool(r["pauses"]) == pauses and r.get("success") is not None), np.nan)
+              for s in seeds]
+        done = [y for y in ys if np.isfinite(y)]
+        rate = float(np.mean(done)) if done else float("nan")
         ax.bar(np.arange(len(seeds)) + off, ys, width=0.4, color=colour,
                label=f"{'with pauses' if pauses else 'continuous'}: {rate:.0%}")
     ax.set_xticks(np.arange(len(seeds)), [str(s) for s in seeds])

@@ -309,3 +309,17 @@ def test_imitation_eval_compares_motionese_with_continuous(fake_services, tmp_pa
     run_dir = Path(doc["run_dir"])
     assert (run_dir / "motionese_vs_continuous.png").stat().st_size > 1000
     assert "imitation success with pauses: 100%" in (run_dir / "report.md").read_text()
+
+
+def test_imitation_eval_observe_only_measures_pause_f1(fake_services, tmp_path: Path) -> None:
+    out = io.StringIO()
+    rc = cli.main(["run", "imitation-eval", "--n", "2", "--observe-only", "--json",
+                   "--settle-s", "0", "--runs-dir", str(tmp_path / "runs"), "--data-dir",
+                   str(tmp_path)], out=out)
+    assert rc == 0
+    doc = json.loads(out.getvalue())
+    assert [r["pauses"] for r in doc["rows"]] == [True, True]
+    assert doc["pause_f1_pooled"] == 1.0 and doc["success_with_pauses"] is None
+    assert "force_control/behavior" not in fake_services.paths()
+    lines = (Path(doc["run_dir"]) / "rows.jsonl").read_text().splitlines()
+    assert len(lines) == 2
