@@ -271,6 +271,12 @@ def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
     else:
         ratio = "-"
     rows.append(("scaffolding against self-exploration", "goal >= 5x fewer trials", ratio, "-"))
+    # a lower bar, beside (never instead of) the 80 % one: the first autonomous success
+    f_s = trials_to_reach([(p["trials"], p["rate"]) for p in s_cur], level=1e-9)
+    f_e = trials_to_reach([(p["trials"], p["rate"]) for p in e_cur], level=1e-9)
+    if s_cur or e_cur:
+        rows.append(("trials to the first autonomous success, scaffolded / self-explored",
+                     "(not measured)", f"{reached(f_s, s_cur)} / {reached(f_e, e_cur)}", "-"))
     return rows
 
 
