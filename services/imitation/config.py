@@ -17,7 +17,7 @@ class ImitationConfig:
 
     pause_speed_mps: float = 0.04
     pause_min_s: float = 0.6
-    smooth_s: float = 1.0
+    smooth_s: float = 0.8
     n_candidates: int = 5
     max_record_s: float = 600.0
     max_depth: int = 3

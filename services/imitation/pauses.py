@@ -4,13 +4,14 @@ The track's velocity is the slope of a local linear fit over a sliding time wind
 by cumulative sums, so uneven frame times and dropped frames are fine and nothing loops over
 frames); a pause is a stretch of at least ``pause_min_s`` where that speed stays below
 ``pause_speed_mps``. With 1 cm position noise at 30 Hz a finite-difference speed is noise
-(about 0.4 m/s); the fit over ``smooth_s`` = 1 s brings it to about 0.01 m/s. The defaults
-(0.04 m/s, 0.6 s, 1 s) were chosen on seeded synthetic tracks at 1 cm noise and 30 Hz, where
-each move is one minimum-jerk segment (so the hand stops for an instant at every waypoint
-even without a pause): on tracks with services.common.demo.random_demo's moves, speeds and
-0.8-1.2 s pauses (40 seeds) pause F1 1.00 and no false sub-goal on the same paths without
-pauses; on slower moves (8-25 cm in 1.2-2 s, pauses 0.6-1.5 s) F1 0.995 and 3 false
-sub-goals over 40 continuous tracks. The
+(about 0.4 m/s); the fit over ``smooth_s`` = 0.8 s brings it to about 0.015 m/s. The
+defaults (0.04 m/s, 0.6 s, 0.8 s) were chosen on seeded synthetic tracks at 1 cm noise and
+30 Hz, where each move is one minimum-jerk segment (so the hand stops for an instant at
+every waypoint even without a pause): on tracks with services.common.demo.random_demo's
+moves, speeds and 0.8-1.2 s pauses (40 seeds) pause F1 1.00 and no false sub-goal on the
+same paths without pauses; on slower moves (8-25 cm in 1.2-2 s, pauses 0.6-1.5 s) F1 0.995
+and 5 false sub-goals over 40 continuous tracks. A 1 s window eroded a real perceived 0.9 s
+pause below 0.6 s (scripts/measure_pauses.py, random demo 7). The
 first pause is the initial state, the last the goal, the ones between sub-goals. A track
 that ends out of view (for at least ``pause_min_s``) has a hidden goal. With no sub-goal
 pause the paper picks an intermediate state at random; here the candidates are returned
@@ -30,7 +31,7 @@ from services.common.errors import BadRequest
 class PauseParams:
     pause_speed_mps: float = 0.04
     pause_min_s: float = 0.6
-    smooth_s: float = 1.0
+    smooth_s: float = 0.8
     n_candidates: int = 5
     seed: int = 0
 
