@@ -453,13 +453,13 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
             for pauses in (True, False):
                 demo = dict(random_demo(seed, pauses=pauses))
                 demo["name"] = f"random_{seed}_{'pauses' if pauses else 'continuous'}"
+                if args.observe_only and not pauses:  # pause detection only
+                    continue
                 disp.write(f"== demonstration {2 * k + (0 if pauses else 1) + 1} of "
                            f"{2 * int(args.n)}: seed {seed}, "
                            f"{'with pauses' if pauses else 'continuous'}\n")
                 disp.flush()
-                if args.observe_only:  # pause detection only: no imitation
-                    if not pauses:
-                        continue
+                if args.observe_only:
                     cfg = imitation_config(args, demo)
                     _r, ov = run_one(bus, disp, "observe-demo", lambda ns, c=cfg: build_observe(
                         ns, c), cfg.initial(), ["observed", "pause_eval"])
