@@ -9,7 +9,8 @@ under /tmp with the size, mass and friction asked for.
     .venv/bin/python scripts/behavior_harness.py grasp --shape sphere --trials 10 --noise 0.01
     .venv/bin/python scripts/behavior_harness.py fig8 --shape sphere
     .venv/bin/python scripts/behavior_harness.py push --shape sphere --rho 0,0.25,0
-    .venv/bin/python scripts/behavior_harness.py reach
+    .venv/bin/python scripts/behavior_harness.py reach --shape cube --size 0.05,0.05,0.05
+    .venv/bin/python scripts/behavior_harness.py detour --shape cube --size 0.05,0.05,0.05
 """
 
 from __future__ import annotations
@@ -246,6 +247,29 @@ def push_trials(h: Harness, shape: str, rho: np.ndarray, mass: float, friction: 
     return rows
 
 
+def detour(h: Harness, shape: str, mass: float, friction: float, seed: int = 0) -> list[dict]:
+    """Carry an object over a 12 cm upright obstacle 14 cm to its left: lift, across, put down."""
+    h.reset(seed)
+    oid = h.spawn(shape, mass=mass, friction=friction)
+    obstacle = object_urdf("box", [0.04, 0.10, 0.12], 0.5, 0.6)
+    ob = h.world.spawn(str(obstacle), (0.0, 0.14))["id"]
+    h.settle(0.3)
+    rows = []
+    for b, rho in [("grasp", [0.0, 0.0, 0.20]), ("grasp", [0.0, 0.28, 0.0]), ("release", None)]:
+        c, ext = h.box_of(oid)
+        if rho is None:
+            rho = [0.0, 0.0, -(c[2] - ext[2] / 2)]
+        r = h.behave(b, oid, np.array(rho))
+        h.settle(1.0)
+        c1, _ = h.box_of(oid)
+        oc, _ = h.box_of(ob)
+        rows.append(_fmt({"behavior": b, "rho_f": rho, "skipped_initial": r["skipped_initial"],
+                          "in_hand_after": r["in_hand_after"], "obj_after": c1,
+                          "obj_error_m": r["obj_error_m"], "obstacle": oc}))
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
 def reach(h: Harness, shape: str, mass: float, friction: float) -> None:
     """Carry the object (grasped at the default spot, lifted 15 cm) to lateral/vertical offsets."""
     for dy, dz in [(0.3, 0.0), (0.4, 0.0), (-0.3, 0.0), (-0.4, 0.0), (0.0, 0.2), (0.0, 0.3),
@@ -264,7 +288,7 @@ def reach(h: Harness, shape: str, mass: float, friction: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("mode", choices=("grasp", "fig8", "push", "reach"))
+    ap.add_argument("mode", choices=("grasp", "fig8", "push", "reach", "detour"))
     ap.add_argument("--shape", default="sphere", choices=sorted(SHAPES))
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--noise", type=float, default=0.01)
@@ -287,6 +311,8 @@ def main() -> None:
     elif a.mode == "push":
         rho = np.array([float(v) for v in a.rho.split(",")])
         push_trials(h, a.shape, rho, a.mass, a.friction, a.trials, a.noise)
+    elif a.mode == "detour":
+        detour(h, a.shape, a.mass, a.friction)
     else:
         reach(h, a.shape, a.mass, a.friction)
 
