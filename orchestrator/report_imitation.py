@@ -110,7 +110,7 @@ def fig_paths(tutor: Mapping[str, Any] | None, subgoals: Sequence[Mapping[str, A
                        label="sub-goals (perceived)")
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
-        ax.invert_xaxis()  # the robot's view: its left on the right of the page
+        ax.invert_xaxis()  # seen from behind the robot: its left (+y) on the left of the page
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(title or "Demonstration against imitation (paper Fig. 8)")
