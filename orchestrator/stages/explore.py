@@ -126,22 +126,37 @@ class ExploreConfig:
         return {"plans": self.episodes(), "episode": -1, "samples": [], "outcomes": []}
 
 
-def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
+def _act_nodes(ns: str, cfg: ExploreConfig, i: int, *, retry: bool = False) -> Node:
     """Behaviour i of the episode (skipped when the episode has none, or the object is not
-    in the hand for an in-hand behaviour), then its effect sample."""
+    in the hand for an in-hand behaviour), then its effect sample.
+
+    ``retry``: the episode's table grasp again, when it did not hold (the fingers say so)
+    and an in-hand behaviour was to follow: one more grasp sample, and another chance at
+    the in-hand one.
+    """
     t = cfg.timeouts
+    name = "grasp again" if retry else f"behaviour {i + 1}"
+
+    def act_of(v: View) -> dict:
+        return v["plan"]["acts"][0 if retry else i]
 
     def skip(v: View) -> str:
         acts = v["plan"]["acts"]
-        if i >= len(acts):
+        if retry:
+            if len(acts) < 2 or acts[0]["behavior"] != "grasp" or v.get("in_hand"):
+                return "no grasp to retry"
+            if v["rows"].state[0, 0] < 0.5:
+                return "the object is out of view: no retry"
+        elif i >= len(acts):
             return "no such behaviour in this episode"
-        if i > 0 and not v.get("in_hand"):
+        elif i > 0 and not v.get("in_hand"):
             v["outcomes"].append({"k": v["plan"]["k"], "i": i, "skipped": "not in hand"})
             return "the object is not in the hand: no in-hand behaviour"
-        raise StepFailed(f"{acts[i]['behavior']} {params_cm(acts[i]['rho_f'])} to do")
+        a = act_of(v)
+        raise StepFailed(f"{a['behavior']} {params_cm(a['rho_f'])} to do")
 
     def payload(v: View) -> dict:
-        a = v["plan"]["acts"][i]
+        a = act_of(v)
         return {"behavior": a["behavior"], **target_of(v["rows"], 0),
                 "rho_f": np.asarray(a["rho_f"], np.float64)}
 
@@ -154,7 +169,7 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
         rows = next_rows(v["snap"], v["rows"], held_by(act, 0))
         f0 = np.asarray(v["rows"].state[0], dtype=np.float64)
         f1 = np.asarray(rows.state[0], dtype=np.float64)
-        a = v["plan"]["acts"][i]
+        a = act_of(v)
         v["rows"] = rows
         v["in_hand"] = bool(act.get("in_hand_after")) if act else False
         if act is None:
@@ -162,7 +177,7 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
             return "no sample"
         v["sample"] = {"behavior": a["behavior"], "object": v["plan"]["name"], "f0": f0,
                        "rho_f": np.asarray(a["rho_f"], np.float64), "f1": f1,
-                       "meta": {"episode": int(v["plan"]["k"]), "step": i,
+                       "meta": {"episode": int(v["plan"]["k"]), "step": i, "retry": retry,
                                 "in_hand_before": bool(act.get("in_hand_before", False)),
                                 "in_hand_after": bool(act.get("in_hand_after", False))}}
         d = f1 - f0
@@ -183,13 +198,12 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int) -> Node:
         v["samples"].append({**s, "id": (v.get("added") or {}).get("id")})
         return f"{len(v['samples'])} samples stored"
 
-    return py_trees.composites.Selector(f"behaviour {i + 1}", memory=True, children=[
-        Condition(f"skip behaviour {i + 1}?", skip, namespace=ns,
-                reads=["plan", "in_hand", "outcomes"]),
-        py_trees.composites.Sequence(f"behaviour {i + 1} and its effect", memory=True,
-                                     children=[
+    return py_trees.composites.Selector(name, memory=True, children=[
+        Condition(f"skip {name}?", skip, namespace=ns,
+                  reads=["plan", "in_hand", "outcomes", "rows"]),
+        py_trees.composites.Sequence(f"{name} and its effect", memory=True, children=[
             py_trees.composites.Selector("behave", memory=True, children=[
-                request(f"behaviour {i + 1}", "force_control", "behavior", payload,
+                request(name, "force_control", "behavior", payload,
                         namespace=ns, reads=["plan", "rows"], result_key="act",
                         timeout_s=t.motion_s, cancel=("force_control", "cancel")),
                 Compute("behaviour refused", refused, namespace=ns, writes=["act"])]),
@@ -251,7 +265,7 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         py_trees.timers.Timer("settle", duration=t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
         Compute("f0", see, namespace=ns, reads=["snap", "plan"], writes=["rows", "in_hand"]),
-        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 1)]
+        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True), _act_nodes(ns, cfg, 1)]
 
     def index(v: View) -> None:
         v["indices"] = list(range(len(v["plans"])))

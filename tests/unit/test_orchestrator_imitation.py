@@ -199,7 +199,9 @@ def test_explore_skips_in_hand_behaviours_when_the_grasp_did_not_hold() -> None:
     cfg = ExploreConfig(trials=2, settle_s=0.0, timeouts=FAST)
     res, v = run(lambda ns: build_explore(ns, cfg), cfg.initial(), fake, ["samples"])
     assert res.status == Status.SUCCESS, res.reason
-    assert [s["behavior"] for s in fake.effect_samples] == ["push", "grasp"]
+    # the grasp that did not hold is tried once more; the release never comes
+    assert [s["behavior"] for s in fake.effect_samples] == ["push", "grasp", "grasp"]
+    assert [s["meta"]["retry"] for s in fake.effect_samples] == [False, False, True]
 
 
 def test_curriculum_skips_what_is_done_and_marks_what_it_ran(tmp_path: Path) -> None:
