@@ -16,7 +16,8 @@ when the behaviour starts). rho_f moves that point, so a held object moves by rh
 
 Whether the object is already in the hand is decided from the robot's own sensors only:
 fingers flexed (measured joints) and two touch links in contact, one of them a finger (a
-small object is often pinched between the thumb and the palm while the fingers close past).
+small object is often pinched between the thumb and the palm while the fingers close past),
+with the perceived centre at the hand (so another object on the table is not taken for it).
 """
 
 from __future__ import annotations
@@ -148,10 +149,12 @@ class Behavior(Activity):
         ctl, cfg = self.ctl, self.ctl.cfg
         ctl.admittance.clear_offset()
         ctl.hold_here()
-        self.in_hand_before = self._in_hand()
+        palm, _ = ctl.palm_command_pose()
+        # held, and this is the held object (not another one elsewhere on the table)
+        self.in_hand_before = self._in_hand() and bool(
+            np.linalg.norm(self.center - palm) <= cfg.bh_held_radius_m)
         if self.in_hand_before:
             self.skipped_initial = True
-            palm, _ = ctl.palm_command_pose()
             self.e = self.center - palm
             if self.behavior == "push":  # the fingers fully extend first, then the move
                 ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), cfg.hand_s)
@@ -206,10 +209,11 @@ class Behavior(Activity):
                 return Status.RUNNING
             self._measure_final()
             return Status.DONE
-        if self.path is None or not self._follow(t):
-            return Status.RUNNING
-        if self._next_leg(t):
-            return Status.RUNNING
+        if self.path is not None:
+            if not self._follow(t):
+                return Status.RUNNING
+            if self._next_leg(t):
+                return Status.RUNNING
         # the queued legs are over
         if ph == "approach":
             if self.behavior == "push":

@@ -83,6 +83,7 @@ class ForceControlConfig:
     # close (they pull it back toward the thumb): measured with scripts/behavior_harness.py
     # on 5 cm cubes and 7 cm spheres, -3.3 +- 0.7 cm along x; robot frame (fixed hand pose)
     bh_close_shift_m: tuple[float, ...] = (-0.033, -0.004, 0.0)
+    bh_held_radius_m: float = 0.12  # a held object's centre lies this close to the palm
     bh_closed_frac: float = 0.4  # mean finger flexion (0 open, 1 closed) that counts as closed
     # compensation calibration
     calib_poses: int = 30

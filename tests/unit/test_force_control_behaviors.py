@@ -58,6 +58,13 @@ def test_release_puts_the_held_cube_down_and_opens(h):
         oid = h.spawn("cube", size=[0.05, 0.05, 0.05], mass=0.1, friction=1.0)
         h.settle(0.3)
         h.behave("grasp", oid, np.array([0.0, 0.0, 0.12]))
+    # another object elsewhere is not the one in the hand: that request starts from scratch
+    act = h.ctl.start(ActivityKind.BEHAVIOR, {"behavior": "push", "rho_f": np.zeros(3),
+                                               "center": np.array([0.6, -0.3, 0.03])})
+    h.tick()
+    assert not act.in_hand_before and not act.skipped_initial
+    assert h.ctl.cancel()
+    h.run(ActivityKind.HAND, {"action": "close"})  # it had begun to open: keep the grip
     c, ext = h.box_of(oid)
     r = h.behave("release", oid, np.array([0.0, 0.0, -(c[2] - ext[2] / 2)]))
     h.settle(0.8)
