@@ -161,7 +161,7 @@ register(
     KeyDoc("force_control", "release", "query", EMPTY, RELEASE_OUT,
            "deferred: open the hand, retreat up"),
     KeyDoc("force_control", "behavior", "query", BEHAVIOR, BEHAVIOR_OUT,
-           "deferred: grasp | release | push (paper 3.5.1): initial, target, final = center + "
+           "deferred: grasp, release or push (paper 3.5.1): initial, target, final = center + "
            "rho_f (kept above the table); initial skipped if the object is already held"),
     KeyDoc("force_control", "fk", "query", FK, FK_OUT, "forward kinematics of the self-model"),
     KeyDoc("force_control", "cancel", "query", EMPTY, CANCEL_OUT,
