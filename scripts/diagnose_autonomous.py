@@ -43,6 +43,8 @@ def main() -> None:
     ap.add_argument("--learner", default="scaffold")
     ap.add_argument("--no-act", action="store_true", help="perceive and classify only")
     ap.add_argument("--save", help="npz of the voxels, scores and ground truth per yaw")
+    ap.add_argument("--entry", type=int, help="use this lookup entry (experience id) instead "
+                                              "of the nearest one")
     a = ap.parse_args()
     saved: dict[str, np.ndarray] = {}
     with Bus(BusConfig(endpoint=a.endpoint, ns=a.ns)) as bus:
@@ -85,6 +87,16 @@ def main() -> None:
                 region = cls["regions"][0]
                 lk = bus.request("affordance", "lookup", {
                     "offset": np.asarray(region["offset"]), "learner": a.learner}, timeout=10)
+                if a.entry is not None:
+                    st = bus.request("affordance", "state", {}, timeout=10)
+                    ent = next(e for e in st["learners"][a.learner]["lookup"]
+                               if e["experience_id"] == a.entry)
+                    exp = bus.request("affordance", "experience/get", {"id": a.entry},
+                                      timeout=10)
+                    lk = {"experience_id": a.entry, "orientation_deg": ent["orientation_deg"],
+                          "key": np.asarray(ent["key"]), "trajectory": exp["trajectory"],
+                          "distance_m": float(np.linalg.norm(np.asarray(ent["key"])
+                                                             - region["offset"]))}
                 row["lookup"] = {"exp": lk["experience_id"], "yaw": lk.get("orientation_deg"),
                                  "key": np.round(lk["key"], 3).tolist(),
                                  "dist": round(float(lk["distance_m"]), 3)}
@@ -93,7 +105,7 @@ def main() -> None:
                     turn = wrap_angle(handle_yaw(region["offset"]) - handle_yaw(lk["key"]))
                     rt = bus.request("force_control", "retarget", {
                         "trajectory": traj, "yaw_rad": turn,
-                        "pivot": np.asarray(obj["center"])}, timeout=30)
+                        "pivot": np.asarray(obj["center"])}, timeout=300)
                     row["turn_deg"] = round(math.degrees(turn), 1)
                     row["ik_err_m"] = round(float(rt["max_error_m"]), 4)
                     traj = np.asarray(rt["trajectory"])

@@ -438,7 +438,9 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
     if cfg.mode == "retarget":
         nodes.append(request("retarget to the handle", "force_control", "retarget", retarget,
                              namespace=ns, reads=["region", "looked_up", "target"],
-                             result_key="retargeted", timeout_s=t.query_s))
+                             # IK re-solved for every recorded pose (thousands): a motion's
+                             # budget, not a query's, on a loaded machine
+                             result_key="retargeted", timeout_s=t.motion_s))
     nodes.append(request("replay, close on touch", "force_control", "replay", replay,
                          namespace=ns, reads=["looked_up", "retargeted", "region"],
                          writes=["plan"], result_key="act",
