@@ -182,8 +182,10 @@ def grasp_trials(h: Harness, shape: str, trials: int, noise: float, mass: float,
             "height_min_m": round(float(np.min(heights)), 3)}
 
 
-def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0) -> list[dict]:
+def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0,
+         noise: float = 0.0) -> list[dict]:
     """The Fig. 8 sequence: lift 21, up 13 + left 9, right 21, put down, push off."""
+    rng = np.random.default_rng(seed)
     h.reset(seed)
     oid = h.spawn(shape, mass=mass, friction=friction)
     h.settle(0.3)
@@ -194,10 +196,11 @@ def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0) ->
         c, ext = h.box_of(oid)
         if rho is None:  # put down: come down to the table below the current centre
             rho = [0.0, 0.0, -(c[2] - ext[2] / 2)]
-        r = h.behave(b, oid, np.array(rho))
+        r = h.behave(b, oid, np.array(rho), noise, rng)
         h.settle(1.5)
         c1, _ = h.box_of(oid)
-        rows.append(_fmt({"behavior": b, "rho_f": rho, "skipped_initial": r["skipped_initial"],
+        rows.append(_fmt({"seed": seed, "behavior": b, "rho_f": rho,
+                          "skipped_initial": r["skipped_initial"],
                           "in_hand_after": r["in_hand_after"], "final_error_m":
                           r["final_error_m"], "obj_before": r["obj_before"], "obj_after": c1,
                           "obj_error_m": r["obj_error_m"]}))
@@ -307,7 +310,8 @@ def main() -> None:
         print(json.dumps(grasp_trials(h, a.shape, a.trials, a.noise, a.mass, a.friction,
                                       yaw=a.yaw)))
     elif a.mode == "fig8":
-        fig8(h, a.shape, a.mass, a.friction)
+        for seed in range(a.trials):
+            fig8(h, a.shape, a.mass, a.friction, seed, a.noise)
     elif a.mode == "push":
         rho = np.array([float(v) for v in a.rho.split(",")])
         push_trials(h, a.shape, rho, a.mass, a.friction, a.trials, a.noise)
