@@ -35,10 +35,10 @@ from services.common.errors import ConfigError
 Node = py_trees.behaviour.Behaviour
 
 SHAPES: tuple[dict[str, Any], ...] = (
-    {"shape": "sphere", "size": [0.035], "mass": 0.1},
+    {"shape": "sphere", "size": [0.035], "mass": 0.05, "friction": 1.0},
     {"shape": "cylinder", "size": [0.03, 0.10], "mass": 0.1, "lying": False},
     {"shape": "cylinder", "size": [0.03, 0.10], "mass": 0.1, "lying": True},
-    {"shape": "box", "size": [0.06, 0.06, 0.08], "mass": 0.1},
+    {"shape": "box", "size": [0.05, 0.05, 0.05], "mass": 0.1, "friction": 1.0},
 )
 # what an episode does; pushes and releases are as frequent as the demonstrations need them
 KINDS: tuple[tuple[str, ...], ...] = (

@@ -45,6 +45,8 @@ OBJECT = Schema("demo.object", [
     Field("mass", "float", required=False, default=0.1, finite=True, min=MASS_RANGE[0],
           max=MASS_RANGE[1], doc="kg"),
     Field("lying", "bool", required=False, default=False, doc="cylinder axis horizontal"),
+    Field("friction", "float", required=False, default=0.6, finite=True, min=0.1, max=2.0,
+          doc="lateral friction of a primitive (rubber ~1.0, wood/plastic ~0.6)"),
 ])
 WAYPOINT = Schema("demo.waypoint", [
     Field("move", "array", dtype="float64", shape=(3,), finite=True,
@@ -223,7 +225,8 @@ def spawn_requests(demo: dict) -> list[dict]:
         if spec["shape"] == "urdf":
             return {"object": spec["urdf"], "xy": xy}
         shape = {"shape": spec["shape"], "size": np.asarray(spec["size"], dtype=float),
-                 "mass": float(spec["mass"]), "lying": bool(spec["lying"])}
+                 "mass": float(spec["mass"]), "lying": bool(spec["lying"]),
+                 "friction": float(spec.get("friction", 0.6))}
         return {"object": name, "xy": xy, "shape": shape}
     base = demo.get("name") or "demo"
     out = [one(demo["object"], demo["start"], f"{base}_object")]
@@ -233,11 +236,11 @@ def spawn_requests(demo: dict) -> list[dict]:
 
 
 # ---- seeded random demonstrations ------------------------------------------------------
-#: objects the random demos use: graspable convex shapes (the paper's simple objects)
+#: objects the random demos use: the convex shapes this hand grasps (scripts/behavior_harness.py:
+#: a 5 cm cube 10/10, a light rubber-like 3.5 cm ball through the whole fig8 sequence 4/4)
 RANDOM_OBJECTS = (
-    {"shape": "sphere", "size": [0.04], "mass": 0.1},
-    {"shape": "box", "size": [0.06, 0.06, 0.06], "mass": 0.1},
-    {"shape": "cylinder", "size": [0.035, 0.12], "mass": 0.1},
+    {"shape": "sphere", "size": [0.035], "mass": 0.05, "friction": 1.0},
+    {"shape": "box", "size": [0.05, 0.05, 0.05], "mass": 0.1, "friction": 1.0},
 )
 LATERAL_M = 0.15  # lifted moves stay within +-15 cm lateral of the start
 FORWARD_M = 0.06  # and +-6 cm forward/back (start +-4 cm: x stays in 0.50-0.70)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from services.common.demo import check_shape
 from services.common.errors import BadRequest, Impossible
-from services.sim.assets.make_objects import SETS, primitive
+from services.sim.assets.make_objects import SETS, SHAPE_FRICTION, primitive
 
 OBJECTS_DIR = Path(__file__).with_name("assets") / "objects"
 SET_NAMES = ("training", "novel", "shape")
@@ -53,7 +53,7 @@ def resolve(obj: str) -> tuple[str, Path]:
 
 
 def write_shape(spec: dict, name: str, out_dir: Path) -> tuple[str, Path]:
-    """Write the URDF of a shape spec {shape, size, mass, lying} under out_dir; (name, path).
+    """Write the URDF of a shape spec {shape, size, mass, lying, friction}; (name, path).
 
     The file name carries a hash of the spec, so two shapes under one name never share a
     file (a URDF already loaded is never rewritten under pybullet's feet).
@@ -63,9 +63,10 @@ def write_shape(spec: dict, name: str, out_dir: Path) -> tuple[str, Path]:
     spec = check_shape(spec, "shape")
     mass = float(spec.get("mass") or 0.1)
     lying = bool(spec.get("lying"))
+    friction = float(spec.get("friction") or SHAPE_FRICTION)
     size = tuple(float(v) for v in spec["size"])
     safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name or spec["shape"])[:60] or spec["shape"]
-    text = primitive(safe, spec["shape"], size, mass, lying)
+    text = primitive(safe, spec["shape"], size, mass, lying, friction=friction)
     digest = hashlib.sha1(text.encode()).hexdigest()[:10]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -94,7 +94,7 @@ def test_fig8_imitation_reaches_every_subgoal_with_the_papers_behaviours() -> No
     assert v["pause_eval"]["f1"] == 1.0
     # the behaviour acts on the perceived centre, never on ground truth
     first = next(c[2] for c in fake.calls if c[1] == "behavior")
-    assert np.allclose(first["center"], [0.60, -0.07, 0.04])
+    assert np.allclose(first["center"], [0.60, -0.07, 0.035])
 
 
 def test_an_object_the_palm_hides_is_where_the_hand_is() -> None:

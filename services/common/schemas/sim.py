@@ -57,6 +57,8 @@ SHAPE_SPEC = Schema(
               doc="kg"),
         Field("lying", "bool", required=False, default=False,
               doc="cylinder only: axis horizontal (rolls)"),
+        Field("friction", "float", required=False, default=0.6, finite=True, min=0.1, max=2.0,
+              doc="lateral friction (Bullet multiplies it by the hand's 1.0)"),
     ],
 )
 SPAWN_IN = Schema(
