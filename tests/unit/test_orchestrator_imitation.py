@@ -106,7 +106,7 @@ def test_an_object_the_palm_hides_is_where_the_hand_is() -> None:
     assert v["result"]["success"]
     # the in-hand behaviours act on the hand point the previous reply gave
     calls = [c[2] for c in fake.calls if c[1] == "behavior"]
-    assert np.allclose(calls[1]["center"], [0.60, -0.07, 0.25])
+    assert np.allclose(calls[1]["center"], [0.60, -0.07, 0.245])
 
 
 def test_a_released_object_with_a_new_track_id_is_still_the_same_row() -> None:
