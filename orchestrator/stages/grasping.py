@@ -30,7 +30,6 @@ from orchestrator.stages.judge import (
 )
 from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
 from services.affordance.detector import regions as connected_regions
-from services.affordance.lookup import LookupTable
 from services.common.errors import ConfigError
 
 MODES = ("lookup", "retarget")
@@ -375,27 +374,6 @@ def fallback_regions(target: dict, classified: dict, cfg: GraspConfig) -> list[d
     return [{**r.to_dict(), "fallback": True} for r in regs]
 
 
-def best_known_region(regions: Sequence[dict], entries: Sequence[dict],
-                      min_voxels: int = 3) -> int:
-    """Index of the handle region nearest to a lookup key (beyond the paper's largest one).
-
-    One view often shows a mug's thin rim as handle-like as its handle; of the regions the
-    detector found, the robot reaches for the one most like a handle it has grasped (the
-    lookup's own distance). Regions under ``min_voxels`` are specks; without keys, or with
-    one candidate, the largest region (index 0) stays.
-    """
-    keys = [np.asarray(e["key"], dtype=np.float64) for e in entries if e.get("key") is not None]
-    cand = [i for i, r in enumerate(regions) if int(r["n"]) >= min_voxels]
-    if not keys or len(cand) < 2:
-        return 0
-    table = LookupTable()
-    w = np.array([1.0, 1.0, table.z_weight])
-    kk = np.stack(keys)
-    dist = [float(np.min(np.linalg.norm((kk - np.asarray(regions[i]["offset"])) * w, axis=1)))
-            for i in cand]
-    return cand[int(np.argmin(dist))]
-
-
 def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> list[Node]:
     """classify -> largest handle region -> lookup -> (retarget) -> replay, close on touch."""
     t = cfg.timeouts
@@ -418,13 +396,9 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
         if not regions:
             v["reason"] = "no handle region found"
             raise StepFailed("no handle region found on the perceived object")
-        info = learner_info(v.get("aff_state") or {}, str(v[learner_key])) or {}
-        k = best_known_region(regions, info.get("lookup") or [])
-        if k:
-            how += f" most like a grasped handle (not the largest, {int(regions[0]['n'])})"
-        v["region"] = regions[k]
-        o = np.asarray(regions[k]["offset"], dtype=np.float64)
-        return f"{how}: {int(regions[k]['n'])} voxels at offset " \
+        v["region"] = regions[0]
+        o = np.asarray(regions[0]["offset"], dtype=np.float64)
+        return f"{how}: {int(regions[0]['n'])} voxels at offset " \
                f"[{o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}]"
 
     def lookup(v: View) -> dict:
@@ -456,11 +430,8 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
     nodes: list[Node] = [
         request("classify voxels", "affordance", "classify", classify, namespace=ns,
                 reads=["target", learner_key], result_key="classified", timeout_s=t.query_s),
-        request("lookup keys", "affordance", "state", {}, namespace=ns,
-                result_key="aff_state", timeout_s=t.query_s),
-        Compute("handle region", region, namespace=ns,
-                reads=["classified", "target", "aff_state", learner_key],
-                writes=["region", "reason"]),
+        Compute("largest handle region", region, namespace=ns,
+                reads=["classified", "target"], writes=["region", "reason"]),
         request("lookup trajectory", "affordance", "lookup", lookup, namespace=ns,
                 reads=["region", learner_key], result_key="looked_up", timeout_s=t.query_s),
     ]

@@ -147,15 +147,3 @@ def test_exploration_turns_and_tilts_the_palm_within_bounds() -> None:
     still = explore_orientation(rng, home.as_quat(), GraspConfig(explore_turn_deg=0.0,
                                                                  explore_tilt_deg=0.0))
     assert np.isclose(abs(np.dot(still, home.as_quat())), 1.0)
-
-
-def test_the_region_most_like_a_grasped_handle_wins_over_a_larger_rim() -> None:
-    from orchestrator.stages.grasping import best_known_region
-
-    rim = {"n": 29, "offset": np.array([0.025, 0.033, 0.059])}
-    handle = {"n": 20, "offset": np.array([-0.061, 0.02, -0.003])}
-    speck = {"n": 2, "offset": np.array([-0.06, 0.021, -0.01])}
-    keys = [{"key": np.array([-0.06, 0.022, -0.01])}, {"key": np.array([0.05, 0.05, 0.0])}]
-    assert best_known_region([rim, handle, speck], keys) == 1
-    assert best_known_region([rim, speck], keys) == 0  # a speck is no candidate
-    assert best_known_region([rim, handle], []) == 0  # no experience: the largest
