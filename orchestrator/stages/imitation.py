@@ -55,6 +55,28 @@ OBSERVE_HZ = 30.0  # the demonstration is recorded at the camera's full rate (>=
 ACT_HZ = 5.0  # while the robot acts it perceives only before and after: frames cost physics
 
 
+#: where an empty hand goes before the robot looks at what its behaviour did: behind and
+#: above the object spot, out of the camera's line of sight (the camera stands on the
+#: robot's right, where every behaviour ends: measured, a palm left there after a release
+#: or a push hid the object, which then read as gone)
+CLEAR_POSITION = np.array([0.35, -0.25, 0.40])
+
+
+def clear_view(ns: str, t: Timeouts) -> Node:
+    """An empty hand moves out of the camera's line of sight; a holding hand stays."""
+    def holding(v: View) -> str:
+        if (v.get("act") or {}).get("in_hand_after"):
+            return "the hand holds the object: it stays"
+        raise StepFailed("the hand is empty")
+
+    return py_trees.composites.Selector("view clear", memory=True, children=[
+        Condition("hand holds the object?", holding, namespace=ns, reads=["act"]),
+        py_trees.decorators.FailureIsSuccess("clearing is optional", request(
+            "hand out of the camera's view", "force_control", "move_to",
+            {"position": CLEAR_POSITION, "duration_s": 1.5}, namespace=ns,
+            timeout_s=t.motion_s, cancel=("force_control", "cancel")))])
+
+
 def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
     """sim/camera/config: rendering a frame costs about 10 ms of the sim's loop."""
     return request(f"camera at {hz:g} Hz", "sim", "camera/config", {"rate_hz": float(hz)},
@@ -648,7 +670,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                       reads=["plan", "candidates", "candidate_subgoals", *keys],
                       writes=[*keys, "subgoals", "log"]),
             py_trees.composites.Sequence("execute", memory=True, children=[
-                act, py_trees.timers.Timer("settle", duration=cfg.settle_s),
+                act, clear_view(ns, t), py_trees.timers.Timer("settle", duration=cfg.settle_s),
                 perceive(ns, t, "snap", "perceive after"),
                 request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
                         result_key="gt", timeout_s=t.query_s),

@@ -38,6 +38,22 @@ R_SIDE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 _UP = np.array([0.0, 0.0, 1.0])
 
 
+def rest_on_table(center: np.ndarray, extent: np.ndarray, table_z: float,
+                  resting_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Complete a perceived box that rests on the table down to the table top.
+
+    One oblique view from above misses an object's lower part, so its box centre reads
+    high (measured on the stack: a 3.5 cm ball's centre 1.6 cm high, a 5 cm cube's 0.8 cm,
+    which lifts the palm above a ball's equator). A box whose bottom is within
+    ``resting_m`` of the table is taken to stand on it.
+    """
+    top = center[2] + extent[2] / 2
+    if center[2] - extent[2] / 2 - table_z > resting_m or top <= table_z:
+        return center, extent
+    c, e = center.copy(), extent.copy()
+    c[2], e[2] = (table_z + top) / 2, top - table_z
+    return c, e
+
 class Behavior(Activity):
     """grasp | release | push on one object; see the module docstring for the via points."""
 
@@ -59,6 +75,8 @@ class Behavior(Activity):
             self.extent = _vec(params, "extent", 3)
             if (self.extent < 0.0).any() or (self.extent > 0.5).any():
                 raise BadRequest("each size must be within [0, 0.5] m", "extent")
+        self.center, self.extent = rest_on_table(self.center, self.extent, cfg.bh_table_z_m,
+                                                 cfg.bh_resting_m)
         if np.abs(self.rho_f).max() > cfg.bh_max_rho_m:
             raise BadRequest(f"each component must be within +-{cfg.bh_max_rho_m} m", "rho_f")
         shoulder = ctl.kin.shoulder_position()

@@ -67,6 +67,10 @@ class ForceControlConfig:
     bh_push_back_m: float = 0.085  # push: the fingers' pads meet the object
     bh_grasp_dz_m: float = 0.01  # palm height above the object centre
     bh_palm_min_z: float = 0.045  # lowest palm height (the little finger clears the table)
+    # an object whose perceived bottom is this near the table rests on it: its box is
+    # completed down to the table top (the camera sees it from above)
+    bh_table_z_m: float = 0.0
+    bh_resting_m: float = 0.04
     bh_put_clear_m: float = 0.005  # a held object's bottom stays this far above the table
     bh_init_back_m: float = 0.04  # initial = target + (-back, -side, +up)
     bh_init_side_m: float = 0.08
