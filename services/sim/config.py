@@ -51,7 +51,10 @@ class SimConfig:
     seed: int = 0
     # clock
     mode: str = "lockstep"
-    command_timeout_ms: float = 20.0
+    # how long a lockstep tick waits for force_control before stepping without it (a missed
+    # tick): generous, because on 2 loaded cores a 20 ms wait missed 19,991 ticks of one
+    # guided-grasp run and the grasps closed on nothing
+    command_timeout_ms: float = 200.0
     # lockstep latency: 0 = the command answering state t drives step t (strict lockstep);
     # 1 = it drives step t+1, so the controller computes while the sim steps (as KUKA FRI
     # and Franka FCI apply a command in the next cycle). Deterministic either way.
