@@ -8,7 +8,6 @@ is kept under an increasing version; the newest is what the service serves.
 
 from __future__ import annotations
 
-import sqlite3
 import time
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from services.common.codec import decode, encode
 from services.common.effects import FEATURES
+from services.common.store import open_sqlite
 
 FILE_NAME = "effects.sqlite"
 
@@ -23,10 +23,7 @@ FILE_NAME = "effects.sqlite"
 class EffectStore:
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
+        self._db = open_sqlite(self.path)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS effects (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " behavior TEXT NOT NULL, object TEXT NOT NULL, created REAL NOT NULL,"

@@ -8,7 +8,6 @@ the same database, so a restarted service resumes with counts, learners and tabl
 
 from __future__ import annotations
 
-import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from services.common.codec import decode, encode
+from services.common.store import open_sqlite
 
 SCHEMA_VERSION = 2
 _COLUMNS = {
@@ -71,10 +71,7 @@ class ExperienceStore:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
+        self._db = open_sqlite(self.path)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS experiences (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " kind TEXT NOT NULL, object TEXT NOT NULL, success INTEGER NOT NULL,"

@@ -13,13 +13,22 @@ from typing import Any
 from services.common.codec import decode, encode
 
 
+def open_sqlite(path: Path, *, durable: bool = True) -> sqlite3.Connection:
+    """One SQLite file in WAL mode, autocommit (callers open their own transactions).
+
+    ``durable`` syncs every commit to disk (synchronous=FULL): an acknowledged experience
+    survives a killed process and a lost power supply alike.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite3.connect(str(path), isolation_level=None, timeout=10.0)
+    db.execute("PRAGMA journal_mode=WAL")
+    db.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
+    return db
+
 class KVStore:
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db = open_sqlite(self.path, durable=False)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value BLOB NOT NULL,"
             " updated REAL NOT NULL)"

@@ -5,37 +5,18 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from services.affordance.config import AffordanceConfig
 from services.affordance.effects_store import FILE_NAME, EffectStore
-from services.affordance.service import AffordanceService
-from services.common.config import BusConfig
 from services.common.effects import D, EffectModel
 from services.common.errors import BadRequest, NotReady
 from services.common.schemas import affordance as S
 from services.imitation import synthetic as sy
+from tests.unit.affordance_helpers import call, make_service
 
-
-class _FakeBus:
-    session = SimpleNamespace(declare_queryable=lambda key, cb: SimpleNamespace())
-
-    def key(self, service: str, path: str) -> str:
-        return f"scaffold/t/{service}/{path}"
-
-
-def _service(tmp_path: Path) -> AffordanceService:
-    svc = AffordanceService(BusConfig(), tmp_path, AffordanceConfig())
-    svc.bus = _FakeBus()  # type: ignore[assignment]
-    svc.setup()
-    return svc
-
-
-def _call(handler, schema, msg: dict) -> dict:  # noqa: ANN001
-    return handler(SimpleNamespace(payload=schema.validate(msg)))
+_service, _call = make_service, call
 
 
 def test_add_train_model_predict_and_restart(tmp_path: Path) -> None:
