@@ -132,6 +132,10 @@ class Tutor:
         self.tremor_m = float(tremor_m)
         self._tr_f = rng.uniform(4.0, 9.0, size=(3, 3)) * 2 * math.pi  # 3 sines per axis
         self._tr_ph = rng.uniform(0, 2 * math.pi, size=(3, 3))
+        # The tutor's hand: object to world (parent -1 = the world frame), bounded force.
+        # It is never a grasp: the robot is not part of it, and the robot's grasps hold by
+        # friction alone (nothing in services/force_control or the world creates one).
+        # A demo ends (or a reset/stop comes) before the robot acts: it is removed then.
         self.constraint = pb.createConstraint(
             rec.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], self.offset.tolist(),
             centre.tolist(), [0, 0, 0, 1], orn, physicsClientId=cid)
