@@ -29,51 +29,17 @@ from services.force_control.config import ForceControlConfig
 from services.force_control.controller import Controller
 from services.force_control.kinematics import Kinematics, RobotSpec
 from services.sim.config import SimConfig
+from services.sim.objects import write_shape
 from services.sim.world import World
 
 OUT = Path(tempfile.gettempdir()) / "scaffold_behavior_objects"
 
 
 def object_urdf(shape: str, size: list[float], mass: float = 0.1, friction: float = 0.6,
-                rolling: float = 0.0005, lying: bool = False) -> Path:
-    """A one-link URDF (sphere [r], cylinder [r, length], box [x, y, z]) resting on z = 0."""
-    if shape == "sphere":
-        (r,) = size
-        geom, half_h = f'<sphere radius="{r}"/>', r
-        ixx = iyy = izz = 0.4 * mass * r * r
-    elif shape == "cylinder":
-        r, length = size
-        geom = f'<cylinder radius="{r}" length="{length}"/>'
-        half_h = r if lying else length / 2
-        ixx = iyy = mass * (3 * r * r + length * length) / 12
-        izz = 0.5 * mass * r * r
-    elif shape == "box":
-        x, y, z = size
-        geom, half_h = f'<box size="{x} {y} {z}"/>', z / 2
-        ixx, iyy, izz = (mass * (y * y + z * z) / 12, mass * (x * x + z * z) / 12,
-                         mass * (x * x + y * y) / 12)
-    else:
-        raise ValueError(shape)
-    rpy = "1.5708 0 0" if lying else "0 0 0"
-    o = f'<origin xyz="0 0 {half_h}" rpy="{rpy}"/>'
-    text = f"""<?xml version="1.0"?>
-<robot name="{shape}">
-  <link name="body">
-    <inertial>{o}<mass value="{mass}"/>
-      <inertia ixx="{ixx:.3e}" ixy="0" ixz="0" iyy="{iyy:.3e}" iyz="0" izz="{izz:.3e}"/>
-    </inertial>
-    <contact><lateral_friction value="{friction}"/><rolling_friction value="{rolling}"/>
-      <spinning_friction value="0.001"/></contact>
-    <visual>{o}<geometry>{geom}</geometry></visual>
-    <collision>{o}<geometry>{geom}</geometry></collision>
-  </link>
-</robot>
-"""
-    OUT.mkdir(parents=True, exist_ok=True)
-    tag = "_".join(f"{v:g}" for v in size)
-    path = OUT / f"{shape}_{tag}_{mass:g}_{friction:g}{'_lying' if lying else ''}.urdf"
-    path.write_text(text)
-    return path
+                lying: bool = False) -> Path:
+    """The sim's own URDF for a shape spec (services.sim.objects.write_shape), under /tmp."""
+    spec = {"shape": shape, "size": size, "mass": mass, "lying": lying, "friction": friction}
+    return write_shape(spec, shape, OUT)[1]
 
 
 SHAPES = {
