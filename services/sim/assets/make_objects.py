@@ -194,7 +194,7 @@ def primitive(name: str, shape: str, size: tuple[float, ...], mass: float,
     if shape == "box":
         x, y, z = size
         return single(name, f'<box size="{_v((x, y, z))}"/>', z / 2, mass,
-                      _box_inertia(mass, x, y, z), rgba, friction)
+                      _box_inertia(mass, x, y, z), rgba, friction, rolling=ROLLING_FRICTION)
     r, h = size
     geom = f'<cylinder radius="{_f(r)}" length="{_f(h)}"/>'
     if not lying:
