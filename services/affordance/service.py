@@ -248,7 +248,7 @@ class AffordanceService(Service):
             k = int(round(p["holdout"] * n))
             if n - k >= EffectModel.MIN_SAMPLES and k > 0:
                 test[rng.permutation(np.flatnonzero(beh == b))[:k]] = True
-        cols = (data["f0"], beh, data["rho_f"], data["f1"])
+        cols = (data["f0"], beh, data["rho_f"], data["f1"], data["held"])
         metrics: dict = {}
         if test.any():
             held = EffectModel().fit(*(c[~test] for c in cols))
@@ -256,7 +256,8 @@ class AffordanceService(Service):
         model = EffectModel().fit(*cols)  # the served model learns from every sample
         info = {"n": int(len(beh)), "n_by_behavior": n_by, "metrics": metrics,
                 "holdout": p["holdout"], "seed": p["seed"], "trained_at": time.time(),
-                "model_kind": "kernel ridge (basis + RBF), leave-one-out hyper-parameters"}
+                "model_kind": "kernel ridge (basis + RBF), leave-one-out hyper-parameters;"
+                              " held / not held split by the finger sensors"}
         version = self.effects.put_model({"model": model.to_dict(), "info": info})
         self.effect_model, self.effect_version, self.effect_info = model, version, info
         return {"n": info["n"], "n_by_behavior": n_by, "metrics": metrics, "version": version,

@@ -25,6 +25,14 @@ few dozen samples per behaviour enough without a held-out split. Visibility afte
 behaviour is a second kernel ridge on the 0/1 outcome (a least-squares classifier, 0.5
 threshold) with its own leave-one-out choice. Predictions are vectorised: one call scores K
 candidate rho_f.
+
+Whether the hand holds the object afterwards (the robot's finger sensors, recorded with each
+sample) splits an effect in two: with this hand a grasp either carries the object to
+c + rho_f or leaves it where it was, and one regression over both predicts their mean (on
+the stack it asked for a 29 cm lift to get 22 cm). Given ``held``, a behaviour whose samples
+show both outcomes gets a hold classifier (kernel ridge on 0/1, like visibility) and one
+effect regression per outcome; the prediction is the regression of the likelier outcome,
+and the planner is told how sure that is.
 """
 
 from __future__ import annotations
@@ -173,8 +181,15 @@ def _inputs(f0: np.ndarray, rho: np.ndarray) -> np.ndarray:
                            np.linalg.norm(rho, axis=1)[:, None]], axis=1)
 
 
-def _basis(u: np.ndarray) -> np.ndarray:
-    """[1, u, rho_n x f_n]: bias, linear and every parameter-by-feature interaction."""
+BASES = ("full", "linear")
+
+
+def _basis(u: np.ndarray, kind: str = "full") -> np.ndarray:
+    """[1, u, rho_n x f_n]: bias, linear and every parameter-by-feature interaction; or
+    only [1, u] ("linear": what a handful of samples can pin down, e.g. a release's drop to
+    the table, linear in the start height)."""
+    if kind == "linear":
+        return np.concatenate([np.ones((len(u), 1)), u], axis=1)
     f, r = u[:, :-N_RHO_IN], u[:, -N_RHO_IN:]
     inter = (r[:, :, None] * f[:, None, :]).reshape(len(u), -1)
     return np.concatenate([np.ones((len(u), 1)), u, inter], axis=1)
@@ -196,22 +211,49 @@ class _KRR:
     ridge: float
     basis_w: float
     loo: float
+    hand_frame: bool = False  # targets were delta - rho_f: where the object ends up relative
+    # to the hand's final point, not to where it started (see fit_effect)
+    basis: str = "full"  # which explicit basis (BASES)
 
     def __post_init__(self) -> None:
         # training-side terms of the kernel, computed once (predict runs in the planner's loop)
         self._u_sq = (self.u * self.u).sum(1)
-        self._u_basis_t = _basis(self.u).T.copy() if self.basis_w > 0 else None
+        self._u_basis_t = (_basis(self.u, self.basis).T.copy() if self.basis_w > 0
+                           else None)
 
     def kernel(self, a: np.ndarray) -> np.ndarray:
         d2 = np.maximum((a * a).sum(1)[:, None] + self._u_sq[None, :] - 2.0 * a @ self.u.T,
                         0.0)
         k = np.exp(d2 * (-0.5 / self.length ** 2))
         if self._u_basis_t is not None:
-            k += self.basis_w * (_basis(a) @ self._u_basis_t)
+            k += self.basis_w * (_basis(a, self.basis) @ self._u_basis_t)
         return k
 
-    def predict(self, a: np.ndarray) -> np.ndarray:
-        return self.y_mean + self.kernel(a) @ self.alpha
+    def predict(self, a: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
+        y = self.y_mean + self.kernel(a) @ self.alpha
+        if self.hand_frame:
+            if rho is None:
+                raise ValueError("a hand-frame effect needs rho_f")
+            y[:, :3] += rho
+        return y
+
+    @classmethod
+    def fit_effect(cls, u: np.ndarray, delta: np.ndarray, rho: np.ndarray) -> _KRR:
+        """The effect regression in whichever frame leave-one-out prefers.
+
+        An object can stay where it was (delta small: a push that missed, a failed grasp)
+        or go where the hand went (a held object, a release: delta - rho_f small). Both
+        are tried and the lower leave-one-out error is kept: with a handful of samples,
+        "it follows the hand" learnt as a constant beats relearning the identity in rho_f.
+        """
+        obj = cls.fit(u, delta, "position")
+        rel = delta.copy()
+        rel[:, :3] -= rho
+        hand = cls.fit(u, rel, "position")
+        if hand.loo < obj.loo:
+            hand.hand_frame = True
+            return hand
+        return obj
 
     @classmethod
     def fit(cls, u: np.ndarray, y: np.ndarray, score: str) -> _KRR:
@@ -219,13 +261,13 @@ class _KRR:
         y_mean = y.mean(axis=0)
         yc = y - y_mean
         d2 = _sqdist(u, u)
-        bb = _basis(u) @ _basis(u).T
+        grams = {kind: _basis(u, kind) @ _basis(u, kind).T for kind in BASES}
         n = len(u)
-        best: tuple[float, float, float, float, np.ndarray] | None = None
+        best: tuple[float, float, float, float, str, np.ndarray] | None = None
         for length in _LENGTHS:
             rbf = np.exp(-d2 / (2.0 * length ** 2))
-            for bw in _BASIS_W:
-                k = rbf + bw * bb
+            for kind, bw in [("full", 0.0)] + [(k, w) for k in BASES for w in _BASIS_W if w]:
+                k = rbf + bw * grams[kind]
                 for lam in _RIDGES:
                     try:
                         h = np.linalg.inv(k + lam * np.eye(n))
@@ -240,22 +282,23 @@ class _KRR:
                         s = float(np.mean((pred >= 0.5) != (y[:, 0] >= 0.5))
                                   + 0.1 * np.mean(res[:, 0] ** 2))
                     if best is None or s < best[0] - 1e-12:
-                        best = (s, length, lam, bw, alpha)
+                        best = (s, length, lam, bw, kind, alpha)
         if best is None:
             raise ValueError("no hyper-parameter gave a solvable system")
-        s, length, lam, bw, alpha = best
-        return cls(u, alpha, y_mean, length, lam, bw, s)
+        s, length, lam, bw, kind, alpha = best
+        return cls(u, alpha, y_mean, length, lam, bw, s, basis=kind)
 
     def to_dict(self) -> dict:
         return {"u": self.u, "alpha": self.alpha, "y_mean": self.y_mean,
                 "length": self.length, "ridge": self.ridge, "basis_w": self.basis_w,
-                "loo": self.loo}
+                "loo": self.loo, "hand_frame": self.hand_frame, "basis": self.basis}
 
     @classmethod
     def from_dict(cls, d: dict) -> _KRR:
         return cls(np.asarray(d["u"], dtype=np.float64), np.asarray(d["alpha"], np.float64),
                    np.asarray(d["y_mean"], dtype=np.float64), float(d["length"]),
-                   float(d["ridge"]), float(d["basis_w"]), float(d["loo"]))
+                   float(d["ridge"]), float(d["basis_w"]), float(d["loo"]),
+                   bool(d.get("hand_frame", False)), str(d.get("basis", "full")))
 
 
 @dataclass
@@ -269,6 +312,22 @@ class _BehaviorModel:
     rho_hi: np.ndarray
     n: int
     mean_delta: np.ndarray  # [D-1] mean visible-outcome effect (the baseline)
+    # the hold split (None: one regression for every outcome)
+    effect_held: _KRR | None = None  # delta f[1:] on samples held afterwards
+    hold: _KRR | None = None  # held afterwards (None: constant hold_const)
+    hold_const: float = 0.0
+
+    def hold_score(self, u: np.ndarray) -> np.ndarray:
+        if self.hold is None:
+            return np.full(len(u), self.hold_const)
+        return np.clip(self.hold.predict(u)[:, 0], 0.0, 1.0)
+
+    def delta(self, u: np.ndarray, rho: np.ndarray, hold: np.ndarray) -> np.ndarray:
+        free = (np.broadcast_to(self.mean_delta, (len(u), D - 1)) if self.effect is None
+                else self.effect.predict(u, rho))
+        if self.effect_held is None:
+            return free
+        return np.where((hold >= 0.5)[:, None], self.effect_held.predict(u, rho), free)
 
     def norm(self, f0: np.ndarray, rho: np.ndarray) -> np.ndarray:
         return (_inputs(f0, rho) - self.mu) / self.sd
@@ -277,7 +336,10 @@ class _BehaviorModel:
         return {"mu": self.mu, "sd": self.sd, "effect": None if self.effect is None
                 else self.effect.to_dict(), "vis": None if self.vis is None
                 else self.vis.to_dict(), "vis_const": self.vis_const, "rho_lo": self.rho_lo,
-                "rho_hi": self.rho_hi, "n": self.n, "mean_delta": self.mean_delta}
+                "rho_hi": self.rho_hi, "n": self.n, "mean_delta": self.mean_delta,
+                "effect_held": None if self.effect_held is None
+                else self.effect_held.to_dict(), "hold": None if self.hold is None
+                else self.hold.to_dict(), "hold_const": self.hold_const}
 
     @classmethod
     def from_dict(cls, d: dict) -> _BehaviorModel:
@@ -286,7 +348,22 @@ class _BehaviorModel:
                    None if d.get("effect") is None else _KRR.from_dict(d["effect"]),
                    None if d.get("vis") is None else _KRR.from_dict(d["vis"]),
                    float(d["vis_const"]), arr("rho_lo"), arr("rho_hi"), int(d["n"]),
-                   arr("mean_delta"))
+                   arr("mean_delta"),
+                   None if d.get("effect_held") is None else _KRR.from_dict(d["effect_held"]),
+                   None if d.get("hold") is None else _KRR.from_dict(d["hold"]),
+                   float(d.get("hold_const", 0.0)))
+
+
+def _held(held: np.ndarray | None, n: int) -> np.ndarray | None:
+    if held is None:
+        return None
+    h = np.asarray(held).reshape(-1)
+    if len(h) != n:
+        raise BadRequest(f"{len(h)} values, f0 has {n} rows", "held")
+    try:
+        return h.astype(bool)
+    except (TypeError, ValueError) as exc:
+        raise BadRequest(f"expected booleans: {exc}", "held") from exc
 
 
 def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
@@ -319,6 +396,7 @@ class EffectModel:
     def _check(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho: np.ndarray,
                f1: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                np.ndarray | None]:
+        """Validated (f0, behaviour, rho_f, f1), or BadRequest naming the field."""
         f0 = _as2d(f0, D, "f0")
         rho = _as2d(rho, 3, "rho_f")
         b = np.asarray(behavior, dtype=object).reshape(-1)
@@ -336,10 +414,15 @@ class EffectModel:
         return f0, b, rho, f1
 
     def fit(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
-            f1: np.ndarray) -> EffectModel:
-        """Fit every behaviour with >= MIN_SAMPLES samples (the others stay unknown)."""
+            f1: np.ndarray, held: np.ndarray | None = None) -> EffectModel:
+        """Fit every behaviour with >= MIN_SAMPLES samples (the others stay unknown).
+
+        ``held`` (bool per sample, optional): the hand held the object afterwards, by the
+        robot's own finger sensors. Without it every behaviour has one effect regression.
+        """
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
+        h = _held(held, len(f0))
         models: dict[str, _BehaviorModel] = {}
         for name in BEHAVIORS:
             sel = b == name
@@ -353,14 +436,28 @@ class EffectModel:
             vis1 = (x1[:, VIS] >= 0.5).astype(np.float64)
             keep = vis1 > 0
             delta = x1[:, 1:] - x0[:, 1:]
-            effect = _KRR.fit(u[keep], delta[keep], "position") if keep.sum() >= 3 else None
             mean_delta = delta[keep].mean(axis=0) if keep.any() else np.zeros(D - 1)
             const = float(vis1.mean())
             vis = None
             if 0 < vis1.sum() < len(vis1):
                 vis = _KRR.fit(u, vis1[:, None], "visibility")
+            hb = None if h is None else h[sel]
+            split = hb is not None and (keep & hb).sum() >= 3 and (keep & ~hb).sum() >= 3
+            if split:
+                assert hb is not None
+                free, with_hand = keep & ~hb, keep & hb
+                effect = _KRR.fit_effect(u[free], delta[free], r[free])
+                effect_held = _KRR.fit_effect(u[with_hand], delta[with_hand], r[with_hand])
+                hold = _KRR.fit(u, hb.astype(np.float64)[:, None], "visibility")
+                hold_const = float(hb.mean())
+            else:
+                effect = (_KRR.fit_effect(u[keep], delta[keep], r[keep]) if keep.sum() >= 3
+                          else None)
+                effect_held, hold = None, None
+                hold_const = float(hb.mean()) if hb is not None else 0.0
             models[name] = _BehaviorModel(mu, sd, effect, vis, const, r.min(axis=0),
-                                          r.max(axis=0), int(sel.sum()), mean_delta)
+                                          r.max(axis=0), int(sel.sum()), mean_delta,
+                                          effect_held, hold, hold_const)
         if not models:
             raise BadRequest(f"need >= {self.MIN_SAMPLES} samples of some behaviour",
                              "behavior")
@@ -396,16 +493,27 @@ class EffectModel:
 
     def predict_with_visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray
                                 ) -> tuple[np.ndarray, np.ndarray]:
-        """(delta f64[K, D], visibility score f64[K]) from one pass (the planner's call)."""
+        """(delta f64[K, D], visibility score f64[K]) from one pass."""
+        delta, vis, _ = self.predict_outcome(f0, behavior, rho_f)
+        return delta, vis
+
+    def predict_outcome(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(delta f64[K, D], visibility score, hold score f64[K]): the planner's one call.
+
+        Scores are in [0, 1], >= 0.5 meaning visible / held afterwards; a behaviour fitted
+        without the hold split reports the fraction of its samples that were held.
+        """
         m = self._model(behavior)
         f0, rho = self._pair(f0, rho_f)
         u = m.norm(f0, rho)
+        hold = m.hold_score(u)
         out = np.empty((len(rho), D))
-        out[:, 1:] = m.mean_delta if m.effect is None else m.effect.predict(u)
+        out[:, 1:] = m.delta(u, rho, hold)
         vis = (np.full(len(rho), m.vis_const) if m.vis is None
                else np.clip(m.vis.predict(u)[:, 0], 0.0, 1.0))
         out[:, VIS] = (vis >= 0.5).astype(np.float64) - f0[:, VIS]
-        return out, vis
+        return out, vis, hold
 
     def rho_bounds(self, behavior: str) -> tuple[np.ndarray, np.ndarray]:
         """The rho_f box the behaviour was explored in (the planner searches inside it)."""
@@ -413,18 +521,20 @@ class EffectModel:
         return m.rho_lo.copy(), m.rho_hi.copy()
 
     def evaluate(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
-                 f1: np.ndarray) -> dict:
+                 f1: np.ndarray, held: np.ndarray | None = None) -> dict:
         """Per behaviour: position-effect RMSE (m, on samples that stayed visible),
-        visibility accuracy, and the mean-effect baseline RMSE for scale."""
+        visibility accuracy, the mean-effect baseline RMSE for scale, and (given ``held``)
+        hold accuracy."""
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
+        h = _held(held, len(f0))
         out: dict = {}
         for name in sorted(set(b.tolist())):
             if name not in self.models:
                 continue
             sel = b == name
             x0, r, x1 = f0[sel], rho[sel], f1[sel]
-            pred = self.predict(x0, name, r)
+            pred, _, hold = self.predict_outcome(x0, name, r)
             vis_true = x1[:, VIS] >= 0.5
             vis_pred = (x0[:, VIS] + pred[:, VIS]) >= 0.5
             err = (x0[:, POS] + pred[:, POS]) - x1[:, POS]
@@ -438,6 +548,8 @@ class EffectModel:
                 if k.any() else None,
                 "visibility_accuracy": float(np.mean(vis_pred == vis_true)),
             }
+            if h is not None:
+                out[name]["hold_accuracy"] = float(np.mean((hold >= 0.5) == h[sel]))
         return out
 
     def to_dict(self) -> dict:

@@ -6,9 +6,11 @@ edge's parameters rho_f are found by the iterative search of Eq. 6: seeded unifo
 in the explored rho_f box plus the "move by the wanted displacement" guess, then a few rounds
 of Gaussian refinement around the best ones (cross-entropy style, shrinking spread); every
 round is one vectorised ``predict`` call for all its candidates. When the model scores
-visibility (EffectModel.predict_with_visibility), its doubt is added to the cost, so the
+visibility (EffectModel.predict_outcome), its doubt is added to the cost, so the
 search prefers parameters whose outcome is sure (a push well past the learned roll-off
-boundary). The tree is searched breadth first with a beam, up to ``max_depth`` behaviours
+boundary); so is its doubt whether the hand will hold the object (a grasp of a shape that
+slipped half the time costs more than a sure one).
+The tree is searched breadth first with a beam, up to ``max_depth`` behaviours
 per sub-goal, and stops at the first depth where some branch reaches the goal (every object
 within tol_m and visible as the goal says). Emulation plans S0 -> S*; imitation chains
 through the sub-goals (Eq. 7), each leg starting from the state the previous leg is
@@ -52,6 +54,8 @@ class PlannerParams:
     # weight (m) of the model's visibility doubt: a push that surely rolls the ball off
     # beats one at the edge of the learned boundary
     visibility_margin: float = 0.1
+    # weight (m) of the model's doubt whether the hand will hold the object afterwards
+    hold_margin: float = 0.05
     rho_lo: tuple[float, float, float] = (-0.25, -0.30, -0.05)
     rho_hi: tuple[float, float, float] = (0.25, 0.30, 0.40)
     seed: int = 0
@@ -103,12 +107,12 @@ def search_rho(model: Predictor, state: np.ndarray, obj: int, behavior: str, goa
     fixed = float(state_distance(state[others], goal[others]).sum()) if len(others) else 0.0
     g = goal[obj]
 
-    both = getattr(model, "predict_with_visibility", None)
+    outcome = getattr(model, "predict_outcome", None)
 
     def score(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pv = None
-        if both is not None:
-            delta, pv = both(f0, behavior, rho)
+        pv = ph = None
+        if outcome is not None:
+            delta, pv, ph = outcome(f0, behavior, rho)
         else:
             delta = model.predict(f0, behavior, rho)
         f1 = f0 + np.asarray(delta, dtype=np.float64)
@@ -116,6 +120,8 @@ def search_rho(model: Predictor, state: np.ndarray, obj: int, behavior: str, goa
         err = state_distance(f1[:, None, :], g[None, :])[:, 0] + fixed
         if pv is not None:  # prefer parameters whose visibility outcome is surest
             err = err + p.visibility_margin * (1.0 - pv if g[VIS] >= 0.5 else pv)
+        if ph is not None:  # prefer parameters whose holding outcome is surest
+            err = err + p.hold_margin * (1.0 - np.abs(2.0 * ph - 1.0))
         return err, f1
 
     wanted = np.clip(g[POS] - f0[POS], lo, hi)

@@ -171,3 +171,44 @@ def test_unknown_behaviour_and_damaged_model() -> None:
     with pytest.raises(BadRequest) as info:
         E.EffectModel.from_dict({"behaviors": {"grasp": {"mu": [1]}}})
     assert info.value.field == "model"
+
+
+def _grasp_world(n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Grasps on a table: a ball is held and goes where the hand goes (c + rho_f), an upright
+    cylinder slips and stays; held is what the finger sensors would say."""
+    rng = np.random.default_rng(seed)
+    kinds = np.where(rng.random(n) < 0.5, "sphere", "cylinder")
+    f0 = np.array([sy.features(k) for k in kinds])
+    f0[:, E.POS] += rng.uniform(-0.04, 0.04, (n, 3)) * [1, 1, 0]
+    rho = rng.uniform([-0.05, -0.1, 0.08], [0.05, 0.1, 0.3], (n, 3))
+    held = kinds == "sphere"
+    f1 = f0.copy()
+    f1[held, 1:4] += rho[held]
+    f1[:, 1:4] += rng.normal(0.0, 0.005, (n, 3))
+    return f0, np.array(["grasp"] * n, dtype=object), rho, f1, held
+
+
+def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
+    """Bimodal grasps: without the finger sensors' label the regression blurs the two
+    outcomes; with it, the held ball goes to c + rho_f and the slipping cylinder stays."""
+    f0, b, rho, f1, held = _grasp_world(24, seed=0)
+    tf0, tb, trho, tf1, theld = _grasp_world(40, seed=1)
+    plain = E.EffectModel().fit(f0, b, rho, f1)
+    split = E.EffectModel().fit(f0, b, rho, f1, held=held)
+    ev_plain = plain.evaluate(tf0, tb, trho, tf1)["grasp"]
+    ev_split = split.evaluate(tf0, tb, trho, tf1, held=theld)["grasp"]
+    assert ev_split["hold_accuracy"] >= 0.95, ev_split
+    assert ev_split["position_rmse_m"] < 0.02, ev_split
+    assert ev_split["position_rmse_m"] < 0.5 * ev_plain["position_rmse_m"], (ev_split,
+                                                                             ev_plain)
+    r = np.array([[0.0, 0.05, 0.2]])
+    d, _, hold = split.predict_outcome(sy.features("sphere"), "grasp", r)
+    assert hold[0] > 0.5 and np.linalg.norm(d[0, E.POS] - r[0]) < 0.02
+    d, _, hold = split.predict_outcome(sy.features("cylinder"), "grasp", r)
+    assert hold[0] < 0.5 and np.linalg.norm(d[0, E.POS]) < 0.02
+    back = E.EffectModel.from_dict(decode(encode(split.to_dict())))
+    np.testing.assert_allclose(back.predict(tf0, "grasp", trho), split.predict(tf0, "grasp",
+                                                                              trho), atol=1e-12)
+    with pytest.raises(BadRequest) as info:
+        E.EffectModel().fit(f0, b, rho, f1, held=held[:-1])
+    assert info.value.field == "held"

@@ -133,3 +133,29 @@ def test_bad_requests_name_the_field(kw: dict, field: str) -> None:
     with pytest.raises(BadRequest) as info:
         plan(HandMade(), args["state"], args["goals"], args["mode"])
     assert info.value.field == field
+
+
+class DoubtfulGrasp(HandMade):
+    """As HandMade, with a hold score (predict_outcome's third return): a grasp lifting more
+    than 23 cm holds only half the time, a lower one surely."""
+
+    def predict_outcome(self, f0: np.ndarray, behavior: str, rho: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.predict(f0, behavior, rho)
+        vis = (f0[VIS] + d[:, VIS] >= 0.5).astype(float)
+        rho = np.atleast_2d(rho)
+        hold = np.where(rho[:, 2] > 0.23, 0.5, 1.0) if behavior == "grasp" \
+            else np.zeros(len(rho))
+        return d, vis, hold
+
+
+def test_the_planner_prefers_a_sure_hold() -> None:
+    """A 25 cm lift, 3 cm tolerance: a sure 23 cm grasp beats an exact but doubtful one."""
+    s0 = sy.features("sphere")[None, :]
+    goal = goal_state(s0, 0, s0[0, POS] + [0.0, 0.0, 0.25], True)
+    sure = plan(DoubtfulGrasp(), s0, [goal], "emulation")
+    assert sure["feasible"] and [s["behavior"] for s in sure["plan"]] == ["grasp"]
+    assert 0.22 <= sure["plan"][0]["rho_f"][2] <= 0.23 + 1e-9, sure["plan"]
+    blind = plan(DoubtfulGrasp(), s0, [goal], "emulation",
+                 params=PlannerParams(hold_margin=0.0))
+    assert blind["plan"][0]["rho_f"][2] > 0.24, blind["plan"]
