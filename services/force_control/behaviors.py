@@ -3,7 +3,11 @@
 Each behaviour is a hand trajectory through via points given as offsets from the perceived
 object centre c: *initial* (fixed: between the object and the torso, to the robot's right),
 *target* (fixed per behaviour: the palm meets the object's right side in grasp/release, the
-fingers in push) and *final* = c + rho_f. Grasp and release close the hand on the first
+fingers in push) and *final* = c + rho_f. A push toward the robot's right (rho_f lateral
+below -bh_push_flip_m) mirrors its initial and target points to the object's left side and
+pushes with the backs of the fingers: a hand that only pushes leftwards cannot sweep an
+object off the near edge of the table, which the Fig. 8 demonstration's last step needs.
+Grasp and release close the hand on the first
 touch near the target; release opens it fully at the final point and backs off; push keeps
 the hand as it is (opening it first if something is held) and drives through the object
 toward the final point.
@@ -85,6 +89,8 @@ class Behavior(Activity):
                              "center")
         if np.linalg.norm(self.center + self.rho_f - shoulder) > cfg.reach_limit_m:
             raise Impossible("center + rho_f is out of the arm's reach", "rho_f")
+        # +1: the hand works from the object's right side (-y); -1: a rightward push
+        self.side = -1.0 if (b == "push" and self.rho_f[1] < -cfg.bh_push_flip_m) else 1.0
         self.touched = False
         self.in_hand_before = False
         self.skipped_initial = False
@@ -102,13 +108,15 @@ class Behavior(Activity):
         back = cfg.bh_push_back_m if self.behavior == "push" else cfg.bh_grasp_back_m
         y = c[1] - half[1] - cfg.bh_palm_half_m
         if self.behavior == "push":
-            y += cfg.bh_palm_half_m - cfg.bh_finger_r_m  # the fingers' pads, not the palm's
+            # the fingers' pads (or, mirrored, their backs) meet the object, not the palm
+            y = c[1] - self.side * (half[1] + cfg.bh_finger_r_m)
         z = max(c[2] + cfg.bh_grasp_dz_m, cfg.bh_palm_min_z)
         return np.array([c[0] - back, y, z])
 
     def _initial(self, target: np.ndarray) -> np.ndarray:
         cfg = self.ctl.cfg
-        return target + np.array([-cfg.bh_init_back_m, -cfg.bh_init_side_m, cfg.bh_init_up_m])
+        return target + np.array([-cfg.bh_init_back_m, -self.side * cfg.bh_init_side_m,
+                                  cfg.bh_init_up_m])
 
     def _palm_goal(self, holding: bool) -> np.ndarray:
         """Palm position that brings the hand point to c + rho_f, kept above the table."""

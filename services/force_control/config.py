@@ -79,6 +79,7 @@ class ForceControlConfig:
     bh_creep_m: float = 0.03  # no touch at the target: go on sideways this far
     bh_carry_speed: float = 0.12  # m/s with the object in the hand
     bh_push_speed: float = 0.5  # m/s mean speed of the push stroke
+    bh_push_flip_m: float = 0.02  # a push this far to the right works from the object's left
     bh_retreat_up_m: float = 0.06  # release: back off up and to the right after opening
     bh_retreat_side_m: float = 0.03
     bh_settle_s: float = 0.4

@@ -19,7 +19,7 @@ from services.common.schemas import force_control as S
 from services.force_control.activity import ActivityKind
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-from behavior_harness import Harness  # noqa: E402
+from behavior_harness import Harness, in_view  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +72,30 @@ def test_release_puts_the_held_cube_down_and_opens(h):
     assert r["skipped_initial"] and not r["in_hand_after"]
     assert abs(c1[2] - 0.025) < 0.01, c1  # resting on the table (the 5 cm cube)
     assert "hand" not in h.world.lifted(oid)["touching"]
+
+
+@pytest.mark.parametrize("rho_y,side", [(0.12, 1.0), (-0.2, -1.0)])
+def test_push_works_from_the_side_opposite_its_direction(h, rho_y, side):
+    """Leftwards the finger pads push from the ball's right; rightwards the hand works from
+    its left with the backs of the fingers and sweeps it off the near edge, out of view.
+    (A struck ball rolls on: leftwards it ends off the far edge.)"""
+    h.reset(2)
+    oid = h.spawn("sphere", xy=(0.0, -0.15), size=[0.035], mass=0.05, friction=1.0)
+    h.settle(0.3)
+    c0, _ = h.box_of(oid)
+    act = h.ctl.start(ActivityKind.BEHAVIOR, {"behavior": "push", "center": c0,
+                                               "extent": np.full(3, 0.07),
+                                               "rho_f": np.array([0.0, rho_y, 0.0])})
+    assert act.side == side
+    assert h.ctl.cancel()
+    r = h.behave("push", oid, np.array([0.0, rho_y, 0.0]))
+    h.settle(2.0)
+    c1, _ = h.box_of(oid)
+    assert r["touched"]
+    if side > 0:
+        assert c1[1] - c0[1] > 0.05, c1
+    else:
+        assert c1[1] < -0.5 and not in_view(c1), c1  # off the table's near edge (y -0.5)
 
 
 def test_bad_requests_name_the_field(h):
