@@ -58,7 +58,7 @@ ALL = ["sim", "perception", "force_control", "affordance", "imitation"]
 NEEDS = {"explore": ["sim", "perception", "force_control", "affordance"]}
 IMITATE_KEYS = ["result", "evaluation", "steps", "observed", "tutor", "pause_eval", "log",
                 "track_record", "start_gt_objects", "spawned", "attempts"]
-EXPLORE_TRIALS = 16
+EXPLORE_TRIALS = 32
 
 
 class StageFailed(ScaffoldError):

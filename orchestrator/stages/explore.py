@@ -28,6 +28,7 @@ from orchestrator.stages.imitation import (
     held_by,
     next_rows,
     params_cm,
+    settle_and_perceive,
     target_of,
 )
 from orchestrator.trees import Timeouts, loop, perceive
@@ -48,7 +49,9 @@ KINDS: tuple[tuple[str, ...], ...] = (
 
 # rho_f ranges (metres, robot frame x, y, z offsets from the perceived centre) per situation
 RANGES: dict[str, tuple[tuple[float, float], ...]] = {
-    "push@table": ((-0.05, 0.10), (-0.05, 0.15), (0.0, 0.05)),
+    # lateral: leftwards, and rightwards (toward the near edge: a push there works from the
+    # object's left side and can sweep it off the table, out of view)
+    "push@table": ((-0.05, 0.10), (-0.25, 0.15), (0.0, 0.05)),
     "grasp@table": ((-0.05, 0.05), (-0.10, 0.10), (0.08, 0.30)),
     "grasp@hand": ((-0.06, 0.06), (-0.22, 0.22), (-0.08, 0.15)),
     "release@hand": ((-0.05, 0.05), (-0.05, 0.05), (-0.40, 0.02)),  # down to the table
@@ -209,8 +212,7 @@ def _act_nodes(ns: str, cfg: ExploreConfig, i: int, *, retry: bool = False) -> N
                         timeout_s=t.motion_s, cancel=("force_control", "cancel")),
                 Compute("behaviour refused", refused, namespace=ns, writes=["act"])]),
             clear_view(ns, t),
-            py_trees.timers.Timer("settle", duration=cfg.settle_s),
-            perceive(ns, t, "snap", "perceive after"),
+            settle_and_perceive(ns, t, cfg.settle_s),
             Compute("effect", effect, namespace=ns, reads=["snap", "rows", "plan", "act"],
                     writes=["rows", "in_hand", "sample"]),
             py_trees.composites.Selector("store", memory=True, children=[

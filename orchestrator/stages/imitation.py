@@ -77,6 +77,53 @@ def clear_view(ns: str, t: Timeouts) -> Node:
             timeout_s=t.motion_s, cancel=("force_control", "cancel")))])
 
 
+STILL_M = 0.01  # an object that moved less than this between two looks has come to rest
+STILL_EVERY_S = 0.25
+STILL_MAX_S = 4.0  # a ball struck off the table takes about 2 s to leave the camera's view
+
+
+def still(a: Mapping[str, Any], b: Mapping[str, Any], tol_m: float = STILL_M) -> bool:
+    """Two snapshots show the same objects (as many, each within tol_m of one before)."""
+    pa = np.array([o["center"] for o in visible_objects(a)], dtype=np.float64).reshape(-1, 3)
+    pb = np.array([o["center"] for o in visible_objects(b)], dtype=np.float64).reshape(-1, 3)
+    if len(pa) != len(pb):
+        return False
+    if not len(pa):
+        return True
+    d = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)
+    return bool(np.all(d.min(axis=1) <= tol_m))
+
+
+def settle_and_perceive(ns: str, t: Timeouts, min_s: float, key: str = "snap",
+                        max_s: float = STILL_MAX_S) -> Node:
+    """Wait min_s, then look until the scene is still (or max_s): a released object drops
+    and a pushed ball rolls on for seconds after the hand stops; judging the effect while
+    it still moves records where it passed, not where it went. The robot's own camera
+    decides; the last snapshot goes on ``key``."""
+
+    def look(bus: BusLike, v: View, say: Any) -> dict:
+        import time
+
+        time.sleep(min_s)
+        t0 = time.monotonic()
+        snap = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
+        n = 1
+        while time.monotonic() - t0 < max_s:
+            time.sleep(STILL_EVERY_S)
+            nxt = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
+            n += 1
+            if still(snap, nxt):
+                return nxt
+            say(f"the scene still moves ({n} looks)")
+            snap = nxt
+        return snap
+
+    return py_trees.decorators.Timeout(
+        f"settle and perceive (<= {min_s + max_s + 2 * t.query_s:g} s)",
+        Procedure("settle and perceive", look, namespace=ns, result_key=key),
+        duration=min_s + max_s + 2 * t.query_s)
+
+
 def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
     """sim/camera/config: rendering a frame costs about 10 ms of the sim's loop."""
     return request(f"camera at {hz:g} Hz", "sim", "camera/config", {"rate_hz": float(hz)},
@@ -670,8 +717,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                       reads=["plan", "candidates", "candidate_subgoals", *keys],
                       writes=[*keys, "subgoals", "log"]),
             py_trees.composites.Sequence("execute", memory=True, children=[
-                act, clear_view(ns, t), py_trees.timers.Timer("settle", duration=cfg.settle_s),
-                perceive(ns, t, "snap", "perceive after"),
+                act, clear_view(ns, t), settle_and_perceive(ns, t, cfg.settle_s),
                 request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
                         result_key="gt", timeout_s=t.query_s),
                 Compute("check the sub-goal", check, namespace=ns,

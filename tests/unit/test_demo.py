@@ -56,9 +56,9 @@ def test_detour_has_an_obstacle_between_start_and_goal():
     h = 2 * rest_height(obstacle["object"])
     assert 0.10 <= h <= 0.14
     pts = np.array([s["position"] for s in true_subgoals(demo)])
-    xs = sorted([pts[0, 0], pts[-1, 0]])
-    spot_x = pts[0, 0] - demo["start"][0]
-    assert xs[0] < spot_x + obstacle["start"][0] < xs[1]  # the obstacle stands in between
+    ys = sorted([pts[0, 1], pts[-1, 1]])
+    spot_y = pts[0, 1] - demo["start"][1]
+    assert ys[0] < spot_y + obstacle["start"][1] < ys[1]  # the obstacle stands in between
     bottom = pts[:, 2] - rest_height(demo["object"])
     assert bottom.max() > h + 0.03  # carried over it
     reqs = spawn_requests(demo)
