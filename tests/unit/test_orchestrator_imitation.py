@@ -21,6 +21,7 @@ from orchestrator.stages.imitation import (
     params_cm,
     pause_f1,
     score_run,
+    still,
 )
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common.demo import load_demo
@@ -45,6 +46,18 @@ def imitate(fake: FakeImitationStack, demo: str = "fig8", mode: str = "imitation
 
 def test_params_cm_is_lateral_vertical_frontal() -> None:
     assert params_cm([0.04, -0.03, 0.21]) == [-3.0, 21.0, 4.0]
+
+
+def test_still_means_the_same_objects_within_a_centimetre() -> None:
+    def snap(*centres: list[float]) -> dict:
+        return {"objects": [{"id": i, "center": c, "visible": True, "n_voxels": 30}
+                            for i, c in enumerate(centres)]}
+
+    a = snap([0.6, 0.0, 0.03], [0.6, 0.2, 0.06])
+    assert still(a, snap([0.605, 0.2, 0.06], [0.6, 0.004, 0.03]))  # order does not matter
+    assert not still(a, snap([0.6, 0.03, 0.03], [0.6, 0.2, 0.06]))  # a ball rolls on
+    assert not still(a, snap([0.6, 0.2, 0.06]))  # one left the view since
+    assert still(snap(), snap())
 
 
 def test_pause_f1_matches_by_interval_overlap_one_to_one() -> None:
