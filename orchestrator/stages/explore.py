@@ -42,16 +42,19 @@ SHAPES: tuple[dict[str, Any], ...] = (
     {"shape": "cylinder", "size": [0.03, 0.10], "mass": 0.1, "lying": True},
     {"shape": "box", "size": [0.05, 0.05, 0.05], "mass": 0.1, "friction": 1.0},
 )
-# what an episode does; pushes and releases are as frequent as the demonstrations need them
+# what an episode does, cycled: what the demonstrations need most is a lift from the table,
+# a carry in the hand and a put-down (releases were the scarcest samples: 2-8 in 32
+# episodes), then pushes on the table; a push from the hand least
 KINDS: tuple[tuple[str, ...], ...] = (
-    ("push",), ("grasp", "release"), ("grasp", "grasp"), ("grasp", "push"),
-    ("push",), ("grasp", "release"))
+    ("push",), ("grasp", "grasp", "release"), ("grasp", "release"), ("push",),
+    ("grasp", "grasp", "release"), ("grasp", "push"))
+MAX_ACTS = 3
 
 # rho_f ranges (metres, robot frame x, y, z offsets from the perceived centre) per situation
 RANGES: dict[str, tuple[tuple[float, float], ...]] = {
     # lateral: leftwards, and rightwards (toward the near edge: a push there works from the
     # object's left side and can sweep it off the table, out of view)
-    "push@table": ((-0.05, 0.10), (-0.25, 0.15), (0.0, 0.05)),
+    "push@table": ((-0.05, 0.10), (-0.45, 0.10), (0.0, 0.05)),
     "grasp@table": ((-0.05, 0.05), (-0.10, 0.10), (0.08, 0.30)),
     "grasp@hand": ((-0.06, 0.06), (-0.22, 0.22), (-0.08, 0.15)),
     "release@hand": ((-0.05, 0.05), (-0.05, 0.05), (-0.40, 0.02)),  # down to the table
@@ -68,16 +71,17 @@ SHAPE_NAMES = tuple(shape_name(s) for s in SHAPES)
 
 def parse_acts(text: str) -> tuple[tuple[str, ...], ...]:
     """'push,grasp+release' -> (("push",), ("grasp", "release")); the first from the table,
-    the second from the hand."""
+    the others (up to MAX_ACTS in all) from the hand."""
     out = []
     for item in (x.strip() for x in text.split(",") if x.strip()):
         acts = tuple(a.strip() for a in item.split("+"))
-        if not 1 <= len(acts) <= 2 or any(a not in ("grasp", "release", "push") for a in acts):
-            raise ConfigError("kinds", f"{item!r}: one or two of grasp, release, push "
+        if not 1 <= len(acts) <= MAX_ACTS or any(a not in ("grasp", "release", "push")
+                                                 for a in acts):
+            raise ConfigError("kinds", f"{item!r}: one to {MAX_ACTS} of grasp, release, push "
                                        "joined by +")
         if acts[0] == "release":
             raise ConfigError("kinds", f"{item!r}: nothing to release from the table")
-        if len(acts) == 2 and acts[0] != "grasp":
+        if len(acts) >= 2 and acts[0] != "grasp":
             raise ConfigError("kinds", f"{item!r}: an in-hand behaviour needs a grasp first")
         out.append(acts)
     if not out:
@@ -269,7 +273,8 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         py_trees.timers.Timer("settle", duration=t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
         Compute("f0", see, namespace=ns, reads=["snap", "plan"], writes=["rows", "in_hand"]),
-        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True), _act_nodes(ns, cfg, 1)]
+        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True),
+        *(_act_nodes(ns, cfg, i) for i in range(1, MAX_ACTS))]
 
     def index(v: View) -> None:
         v["indices"] = list(range(len(v["plans"])))
