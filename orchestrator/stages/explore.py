@@ -44,9 +44,10 @@ SHAPES: tuple[dict[str, Any], ...] = (
 )
 # what an episode does, cycled: what the demonstrations need most is a lift from the table,
 # a carry in the hand and a put-down (releases were the scarcest samples: 2-8 in 32
-# episodes), then pushes on the table; a push from the hand least
+# episodes), then pushes on the table (whether one leaves the object in view is the hardest
+# outcome to learn: 2 of 11 did in 32 episodes); a push from the hand least
 KINDS: tuple[tuple[str, ...], ...] = (
-    ("push",), ("grasp", "grasp", "release"), ("grasp", "release"), ("push",),
+    ("push",), ("grasp", "grasp", "release"), ("push",), ("grasp", "release"), ("push",),
     ("grasp", "grasp", "release"), ("grasp", "push"))
 MAX_ACTS = 3
 
@@ -54,7 +55,7 @@ MAX_ACTS = 3
 RANGES: dict[str, tuple[tuple[float, float], ...]] = {
     # lateral: leftwards, and rightwards (toward the near edge: a push there works from the
     # object's left side and can sweep it off the table, out of view)
-    "push@table": ((-0.05, 0.10), (-0.45, 0.10), (0.0, 0.05)),
+    "push@table": ((-0.05, 0.10), (-0.55, 0.10), (0.0, 0.05)),
     "grasp@table": ((-0.05, 0.05), (-0.10, 0.10), (0.08, 0.30)),
     "grasp@hand": ((-0.06, 0.06), (-0.22, 0.22), (-0.08, 0.15)),
     "release@hand": ((-0.05, 0.05), (-0.05, 0.05), (-0.40, 0.02)),  # down to the table

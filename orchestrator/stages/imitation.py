@@ -217,7 +217,7 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows,
     """Rows by perception's track id, else the nearest unclaimed object to the last
     position, else invisible (features kept from the last sighting). An object in the hand
     is where the hand is (``held``: row -> hand point), seen by the camera or not: visible
-    1, position the hand point, the rest from its last sighting."""
+    1, held 1, position the hand point, the rest from its last sighting."""
     fx = _effects()
     pos = position_slice()
     held = dict(held or {})
@@ -242,6 +242,7 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows,
             if o is None:  # shape cues and extent from the last sighting
                 f = np.array(prev.state[r], np.float64)
             f[vis], f[pos] = 1.0, held[r]
+            f[held_index()] = 1.0  # the finger sensors' fact, a state feature of its own
             ids.append(prev.ids[r] if o is None else int(o["id"]))
             state.append(f)
         elif o is None:
@@ -274,6 +275,10 @@ def position_slice() -> slice:
 
 def visible_index() -> int:
     return list(_effects().FEATURES).index("visible")
+
+
+def held_index() -> int:
+    return list(_effects().FEATURES).index("held")
 
 
 def reached(state: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> tuple[bool, float]:

@@ -45,9 +45,10 @@ from scipy.spatial import cKDTree
 from services.common.errors import BadRequest
 
 CUE_NAMES: tuple[str, ...] = ("slant",)
-FEATURES: tuple[str, ...] = ("visible", "x", "y", "z", "ex", "ey", "ez") + CUE_NAMES
+FEATURES: tuple[str, ...] = ("visible", "x", "y", "z", "ex", "ey", "ez") + CUE_NAMES + ("held",)
 D = len(FEATURES)
 VIS, POS, EXT, CUES = 0, slice(1, 4), slice(4, 7), slice(7, 7 + len(CUE_NAMES))
+HELD = D - 1  # the robot's hand holds this object (its finger sensors), not perception
 BEHAVIORS: tuple[str, ...] = ("grasp", "release", "push")
 TOL_M = 0.03
 INVISIBLE_PENALTY = 1.0  # error (m-equivalent) of a visibility mismatch
@@ -92,15 +93,17 @@ def _vec(obj: dict, name: str) -> np.ndarray:
 
 
 def object_features(obj: dict) -> np.ndarray:
-    """f64[D] from a perception/snapshot object (center, extent, voxels, visible).
+    """f64[D] from a perception/snapshot object (center, extent, voxels, visible, held).
 
     An object perception reports as not visible (occluded, its last values kept) has
-    visible 0 and keeps the reported geometry.
+    visible 0 and keeps the reported geometry. ``held`` is not perception's: the caller
+    sets it from the robot's finger sensors (0 when absent).
     """
     if not isinstance(obj, dict):
         raise BadRequest(f"expected a map, got {type(obj).__name__}", "object")
     f = np.zeros(D)
     f[VIS] = 1.0 if bool(obj.get("visible", True)) else 0.0
+    f[HELD] = 1.0 if bool(obj.get("held", False)) else 0.0
     f[POS] = _vec(obj, "center")
     f[EXT] = _vec(obj, "extent")
     vox = obj.get("voxels")
@@ -113,9 +116,10 @@ def object_features(obj: dict) -> np.ndarray:
 
 
 def invisible_features(last: np.ndarray | None = None) -> np.ndarray:
-    """An unseen object: visible 0, everything else kept from its last sighting (or 0)."""
+    """An unseen object: visible 0, not in the hand, the rest kept from its last sighting."""
     f = np.zeros(D) if last is None else np.array(last, dtype=np.float64).reshape(D)
     f[VIS] = 0.0
+    f[HELD] = 0.0
     return f
 
 
@@ -166,7 +170,7 @@ def reached(s: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> np.ndarray
 
 # input floors for normalisation: a feature that hardly varied in training must not turn a
 # small difference at prediction time into a huge normalised one
-_IN_FLOOR = np.array([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.05,
+_IN_FLOOR = np.array([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.05, 0.5,
                       0.02, 0.02, 0.02, 0.02, 0.02])
 _LENGTHS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 _RIDGES = (1e-3, 1e-2, 1e-1, 1.0)
@@ -380,18 +384,51 @@ def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
     return x
 
 
+def _fit_behavior(x0: np.ndarray, r: np.ndarray, x1: np.ndarray, hb: np.ndarray
+                  ) -> _BehaviorModel:
+    """One behaviour (in one context): normalisation, visibility, the hold split."""
+    raw = _inputs(x0, r)
+    mu = raw.mean(axis=0)
+    sd = np.maximum(raw.std(axis=0), _IN_FLOOR)
+    u = (raw - mu) / sd
+    vis1 = (x1[:, VIS] >= 0.5).astype(np.float64)
+    keep = vis1 > 0
+    delta = x1[:, 1:] - x0[:, 1:]
+    mean_delta = delta[keep].mean(axis=0) if keep.any() else np.zeros(D - 1)
+    vis = None
+    if 0 < vis1.sum() < len(vis1):
+        vis = _KRR.fit(u, vis1[:, None], "visibility")
+    effect_held = hold = None
+    if (keep & hb).sum() >= 3 and (keep & ~hb).sum() >= 3:
+        free, with_hand = keep & ~hb, keep & hb
+        effect = _KRR.fit_effect(u[free], delta[free], r[free])
+        effect_held = _KRR.fit_effect(u[with_hand], delta[with_hand], r[with_hand])
+        hold = _KRR.fit(u, hb.astype(np.float64)[:, None], "visibility")
+    else:
+        effect = _KRR.fit_effect(u[keep], delta[keep], r[keep]) if keep.sum() >= 3 else None
+    return _BehaviorModel(mu, sd, effect, vis, float(vis1.mean()), r.min(axis=0),
+                          r.max(axis=0), len(x0), mean_delta, effect_held, hold,
+                          float(hb.mean()))
+
+
 class EffectModel:
     """Learned (f0, behaviour, rho_f) -> delta f, one kernel ridge pair per behaviour."""
 
     MIN_SAMPLES = 4
 
     def __init__(self) -> None:
-        self.models: dict[str, _BehaviorModel] = {}
+        self.models: dict[str, _BehaviorModel] = {}  # from the table (or every context)
+        self.models_in_hand: dict[str, _BehaviorModel] = {}  # from the hand, when apart
         self.features: tuple[str, ...] = FEATURES
 
     @property
     def behaviors(self) -> list[str]:
-        return sorted(self.models)
+        return sorted(set(self.models) | set(self.models_in_hand))
+
+    def knows(self, behavior: str, f0: np.ndarray) -> bool:
+        """Was the behaviour explored from this object's context (on the table / held)?"""
+        held = float(np.asarray(f0, dtype=np.float64).reshape(-1)[HELD]) >= 0.5
+        return behavior in (self.models_in_hand if held else self.models)
 
     def _check(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho: np.ndarray,
                f1: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -417,57 +454,37 @@ class EffectModel:
             f1: np.ndarray, held: np.ndarray | None = None) -> EffectModel:
         """Fit every behaviour with >= MIN_SAMPLES samples (the others stay unknown).
 
-        ``held`` (bool per sample, optional): the hand held the object afterwards, by the
-        robot's own finger sensors. Without it every behaviour has one effect regression.
+        ``held`` (bool per sample): the hand held the object afterwards, by the robot's own
+        finger sensors; by default f1's ``held`` feature. Each behaviour gets one model per
+        context it was tried in >= MIN_SAMPLES times, from the table and from the hand (f0's
+        ``held``): a push from the hand drops the object, a push on the table slides it, and
+        a few samples cannot untangle that inside one regression. In a context with fewer
+        tries the behaviour is unknown (``knows``), not extrapolated.
         """
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
         h = _held(held, len(f0))
+        if h is None:
+            h = f1[:, HELD] >= 0.5
+        ctx = f0[:, HELD] >= 0.5
         models: dict[str, _BehaviorModel] = {}
+        in_hand: dict[str, _BehaviorModel] = {}
         for name in BEHAVIORS:
-            sel = b == name
-            if sel.sum() < self.MIN_SAMPLES:
-                continue
-            x0, r, x1 = f0[sel], rho[sel], f1[sel]
-            raw = _inputs(x0, r)
-            mu = raw.mean(axis=0)
-            sd = np.maximum(raw.std(axis=0), _IN_FLOOR)
-            u = (raw - mu) / sd
-            vis1 = (x1[:, VIS] >= 0.5).astype(np.float64)
-            keep = vis1 > 0
-            delta = x1[:, 1:] - x0[:, 1:]
-            mean_delta = delta[keep].mean(axis=0) if keep.any() else np.zeros(D - 1)
-            const = float(vis1.mean())
-            vis = None
-            if 0 < vis1.sum() < len(vis1):
-                vis = _KRR.fit(u, vis1[:, None], "visibility")
-            hb = None if h is None else h[sel]
-            split = hb is not None and (keep & hb).sum() >= 3 and (keep & ~hb).sum() >= 3
-            if split:
-                assert hb is not None
-                free, with_hand = keep & ~hb, keep & hb
-                effect = _KRR.fit_effect(u[free], delta[free], r[free])
-                effect_held = _KRR.fit_effect(u[with_hand], delta[with_hand], r[with_hand])
-                hold = _KRR.fit(u, hb.astype(np.float64)[:, None], "visibility")
-                hold_const = float(hb.mean())
-            else:
-                effect = (_KRR.fit_effect(u[keep], delta[keep], r[keep]) if keep.sum() >= 3
-                          else None)
-                effect_held, hold = None, None
-                hold_const = float(hb.mean()) if hb is not None else 0.0
-            models[name] = _BehaviorModel(mu, sd, effect, vis, const, r.min(axis=0),
-                                          r.max(axis=0), int(sel.sum()), mean_delta,
-                                          effect_held, hold, hold_const)
-        if not models:
-            raise BadRequest(f"need >= {self.MIN_SAMPLES} samples of some behaviour",
-                             "behavior")
-        self.models = models
+            for dst, part in ((models, (b == name) & ~ctx), (in_hand, (b == name) & ctx)):
+                if part.sum() >= self.MIN_SAMPLES:
+                    dst[name] = _fit_behavior(f0[part], rho[part], f1[part], h[part])
+        if not models and not in_hand:
+            raise BadRequest(f"need >= {self.MIN_SAMPLES} samples of some behaviour from the"
+                             " table or from the hand", "behavior")
+        self.models, self.models_in_hand = models, in_hand
         return self
 
-    def _model(self, behavior: str) -> _BehaviorModel:
-        m = self.models.get(behavior)
+    def _model(self, behavior: str, held: bool = False) -> _BehaviorModel:
+        m = (self.models_in_hand if held else self.models).get(behavior)
         if m is None:
-            raise BadRequest(f"no model for {behavior!r} (have {self.behaviors})", "behavior")
+            where = "from the hand" if held else "from the table"
+            raise BadRequest(f"no model for {behavior!r} {where} (have {self.behaviors})",
+                             "behavior")
         return m
 
     def _pair(self, f0: np.ndarray, rho_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -481,11 +498,7 @@ class EffectModel:
 
     def visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
         """Score in [0, 1] that the object is visible after (>= 0.5 = visible)."""
-        m = self._model(behavior)
-        f0, rho = self._pair(f0, rho_f)
-        if m.vis is None:
-            return np.full(len(rho), m.vis_const)
-        return np.clip(m.vis.predict(m.norm(f0, rho))[:, 0], 0.0, 1.0)
+        return self.predict_outcome(f0, behavior, rho_f)[1]
 
     def predict(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
         """delta f64[K, D] for one f0 [D] and K candidate rho_f [K, 3] (or paired rows)."""
@@ -504,21 +517,36 @@ class EffectModel:
         Scores are in [0, 1], >= 0.5 meaning visible / held afterwards; a behaviour fitted
         without the hold split reports the fraction of its samples that were held.
         """
-        m = self._model(behavior)
         f0, rho = self._pair(f0, rho_f)
-        u = m.norm(f0, rho)
-        hold = m.hold_score(u)
         out = np.empty((len(rho), D))
-        out[:, 1:] = m.delta(u, rho, hold)
-        vis = (np.full(len(rho), m.vis_const) if m.vis is None
-               else np.clip(m.vis.predict(u)[:, 0], 0.0, 1.0))
+        vis = np.empty(len(rho))
+        hold = np.empty(len(rho))
+        ctx = f0[:, HELD] >= 0.5
+        for held, rows in ((False, ~ctx), (True, ctx)):
+            if not rows.any():
+                continue
+            model = self._model(behavior, held)
+            u = model.norm(f0[rows], rho[rows])
+            hold[rows] = model.hold_score(u)
+            out[rows, 1:] = model.delta(u, rho[rows], hold[rows])
+            vis[rows] = (np.full(int(rows.sum()), model.vis_const) if model.vis is None
+                         else np.clip(model.vis.predict(u)[:, 0], 0.0, 1.0))
         out[:, VIS] = (vis >= 0.5).astype(np.float64) - f0[:, VIS]
+        out[:, HELD] = (hold >= 0.5).astype(np.float64) - f0[:, HELD]
         return out, vis, hold
 
-    def rho_bounds(self, behavior: str) -> tuple[np.ndarray, np.ndarray]:
-        """The rho_f box the behaviour was explored in (the planner searches inside it)."""
-        m = self._model(behavior)
-        return m.rho_lo.copy(), m.rho_hi.copy()
+    def rho_bounds(self, behavior: str, f0: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The rho_f box the behaviour was explored in (the planner searches inside it):
+        from f0's context when given (a lift from the table and a carry in the hand were
+        tried over different ranges), else over every context."""
+        if f0 is not None:
+            m = self._model(behavior, float(np.asarray(f0).reshape(-1)[HELD]) >= 0.5)
+            return m.rho_lo.copy(), m.rho_hi.copy()
+        ms = [m for m in (self.models.get(behavior), self.models_in_hand.get(behavior)) if m]
+        if not ms:
+            self._model(behavior)  # raises, naming what is known
+        return (np.min([m.rho_lo for m in ms], axis=0), np.max([m.rho_hi for m in ms], axis=0))
 
     def evaluate(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
                  f1: np.ndarray, held: np.ndarray | None = None) -> dict:
@@ -528,17 +556,21 @@ class EffectModel:
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
         h = _held(held, len(f0))
+        if h is None:
+            h = f1[:, HELD] >= 0.5
         out: dict = {}
-        for name in sorted(set(b.tolist())):
-            if name not in self.models:
-                continue
-            sel = b == name
+        known = np.array([self.knows(str(bb), row) for bb, row in zip(b, f0, strict=True)],
+                         dtype=bool)
+        for name in sorted(set(b[known].tolist())):
+            sel = (b == name) & known
             x0, r, x1 = f0[sel], rho[sel], f1[sel]
             pred, _, hold = self.predict_outcome(x0, name, r)
             vis_true = x1[:, VIS] >= 0.5
             vis_pred = (x0[:, VIS] + pred[:, VIS]) >= 0.5
             err = (x0[:, POS] + pred[:, POS]) - x1[:, POS]
-            base = (x0[:, POS] + self.models[name].mean_delta[:3]) - x1[:, POS]
+            means = {False: self.models.get(name), True: self.models_in_hand.get(name)}
+            md = np.array([means[bool(row[HELD] >= 0.5)].mean_delta[:3] for row in x0])
+            base = (x0[:, POS] + md) - x1[:, POS]
             k = vis_true
             out[name] = {
                 "n_test": int(sel.sum()),
@@ -548,13 +580,13 @@ class EffectModel:
                 if k.any() else None,
                 "visibility_accuracy": float(np.mean(vis_pred == vis_true)),
             }
-            if h is not None:
-                out[name]["hold_accuracy"] = float(np.mean((hold >= 0.5) == h[sel]))
+            out[name]["hold_accuracy"] = float(np.mean((hold >= 0.5) == h[sel]))
         return out
 
     def to_dict(self) -> dict:
         return {"kind": "krr-basis-rbf", "features": list(self.features),
-                "behaviors": {k: m.to_dict() for k, m in self.models.items()}}
+                "behaviors": {k: m.to_dict() for k, m in self.models.items()},
+                "behaviors_in_hand": {k: m.to_dict() for k, m in self.models_in_hand.items()}}
 
     @classmethod
     def from_dict(cls, d: dict) -> EffectModel:
@@ -566,6 +598,8 @@ class EffectModel:
         m = cls()
         try:
             m.models = {k: _BehaviorModel.from_dict(v) for k, v in d["behaviors"].items()}
+            m.models_in_hand = {k: _BehaviorModel.from_dict(v)
+                                for k, v in (d.get("behaviors_in_hand") or {}).items()}
         except (KeyError, TypeError, ValueError) as exc:
             raise BadRequest(f"damaged model: {exc}", "model") from exc
         return m

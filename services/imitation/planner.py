@@ -88,11 +88,15 @@ class Leg:
     reached: bool = False
 
 
-def _bounds(model: Predictor, behavior: str, p: PlannerParams) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(model: Predictor, behavior: str, p: PlannerParams, f0: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = np.array(p.rho_lo, dtype=float), np.array(p.rho_hi, dtype=float)
     get = getattr(model, "rho_bounds", None)
     if get is not None:  # search where the behaviour was explored (no wild extrapolation)
-        blo, bhi = get(behavior)
+        try:
+            blo, bhi = get(behavior, f0)
+        except TypeError:  # a predictor whose bounds do not depend on the state
+            blo, bhi = get(behavior)
         lo, hi = np.asarray(blo, dtype=float), np.asarray(bhi, dtype=float)
     return lo, np.maximum(hi, lo + 1e-6)
 
@@ -101,8 +105,8 @@ def search_rho(model: Predictor, state: np.ndarray, obj: int, behavior: str, goa
                p: PlannerParams, rng: np.random.Generator
                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Eq. 6 for one (behaviour, object) edge: (rho_f, next state, goal error)."""
-    lo, hi = _bounds(model, behavior, p)
     f0 = state[obj]
+    lo, hi = _bounds(model, behavior, p, f0)
     others = np.delete(np.arange(len(state)), obj)
     fixed = float(state_distance(state[others], goal[others]).sum()) if len(others) else 0.0
     g = goal[obj]
@@ -155,11 +159,14 @@ def plan_leg(model: Predictor, state: np.ndarray, goal: np.ndarray, goal_index: 
     best = Leg([], state.copy(), err0, False)
     best_total = err0
     behaviors = list(model.behaviors)
+    knows = getattr(model, "knows", None)  # explored from this object's context?
     for _depth in range(p.max_depth):
         children: list[tuple[float, np.ndarray, list[Step], float, bool]] = []
         for s, steps in frontier:
             for obj in np.flatnonzero(s[:, VIS] >= 0.5).tolist():  # it can act only on what it sees
                 for b in behaviors:
+                    if knows is not None and not knows(b, s[obj]):
+                        continue  # never tried from such a state: no prediction to trust
                     rho, nxt, err = search_rho(model, s, obj, b, goal, p, rng)
                     done = bool(np.all(state_distance(nxt, goal) <= p.tol_m))
                     chain = steps + [Step(b, obj, rho, nxt, goal_index, err)]
