@@ -212,3 +212,48 @@ def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
     with pytest.raises(BadRequest) as info:
         E.EffectModel().fit(f0, b, rho, f1, held=held[:-1])
     assert info.value.field == "held"
+
+
+def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> None:
+    """Pushes on the table slide the object by about rho_f; pushes from the hand (held 1)
+    drop it to the table. Each context has its own model; a release tried only from the
+    hand is unknown from the table, and the planner is told so (knows)."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(16):
+        held = k % 2 == 1
+        f0 = sy.features("box", lift=0.2 if held else 0.0)
+        f0[E.HELD] = 1.0 if held else 0.0
+        rho = rng.uniform([-0.03, -0.3, 0.0], [0.03, 0.1, 0.03])
+        f1 = f0.copy()
+        f1[E.HELD] = 0.0
+        f1[1:3] += rho[:2]
+        if held:
+            f1[3] = sy.features("box")[3]
+        rows.append(("push", f0, rho, f1))
+    for _ in range(5):
+        f0 = sy.features("box", lift=0.2)
+        f0[E.HELD] = 1.0
+        rho = rng.uniform([-0.03, -0.03, -0.25], [0.03, 0.03, -0.15])
+        f1 = f0.copy()
+        f1[E.HELD] = 0.0
+        f1[1:3] += rho[:2]
+        f1[3] = sy.features("box")[3]
+        rows.append(("release", f0, rho, f1))
+    b = np.array([r[0] for r in rows], dtype=object)
+    f0, rho, f1 = (np.array([r[i] for r in rows]) for i in (1, 2, 3))
+    m = E.EffectModel().fit(f0, b, rho, f1)
+    assert m.behaviors == ["push", "release"]
+    table, hand = sy.features("box"), sy.features("box", lift=0.2)
+    hand[E.HELD] = 1.0
+    assert m.knows("push", table) and m.knows("push", hand)
+    assert m.knows("release", hand) and not m.knows("release", table)
+    r = np.array([[0.0, -0.1, 0.0]])
+    d_hand = m.predict(hand, "push", r)[0]
+    assert d_hand[E.POS.start + 2] < -0.15 and d_hand[E.HELD] == -1.0  # dropped, let go
+    assert abs(m.predict(table, "push", r)[0][E.POS.start + 2]) < 0.02  # slid
+    with pytest.raises(BadRequest) as info:
+        m.predict(table, "release", r)
+    assert info.value.field == "behavior" and "from the table" in str(info.value)
+    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    np.testing.assert_allclose(back.predict(hand, "push", r), m.predict(hand, "push", r))

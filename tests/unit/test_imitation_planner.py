@@ -159,3 +159,27 @@ def test_the_planner_prefers_a_sure_hold() -> None:
     blind = plan(DoubtfulGrasp(), s0, [goal], "emulation",
                  params=PlannerParams(hold_margin=0.0))
     assert blind["plan"][0]["rho_f"][2] > 0.24, blind["plan"]
+
+
+class TableOnlyPush(HandMade):
+    """As HandMade, but push was explored only on the table (knows says so), and here it
+    would (wrongly) carry a held object like a grasp; listed first, so a tie goes its way."""
+
+    behaviors = ["push", "grasp", "release"]
+
+    def knows(self, behavior: str, f0: np.ndarray) -> bool:
+        return behavior != "push" or f0[POS.start + 2] < TABLE_Z["sphere"] + 0.03
+
+    def predict(self, f0: np.ndarray, behavior: str, rho: np.ndarray) -> np.ndarray:
+        if behavior == "push" and not self.knows("push", f0):
+            return super().predict(f0, "grasp", rho)
+        return super().predict(f0, behavior, rho)
+
+
+def test_the_planner_uses_a_behaviour_only_where_it_was_explored() -> None:
+    s0, goals = _fig8()
+    out = plan(TableOnlyPush(), s0, goals, "imitation")
+    assert out["feasible"]
+    for st in out["plan"]:
+        if st["behavior"] == "push":  # only the last step, from the table
+            assert st["goal_index"] == len(goals) - 1, out["plan"]
