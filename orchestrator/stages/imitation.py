@@ -212,12 +212,29 @@ def held_by(act: Mapping[str, Any] | None, row: int) -> dict[int, np.ndarray]:
     return {}
 
 
+#: an object the robot did not act on that now looks this much smaller in some dimension
+#: (and no larger in any) is taken as partly hidden, not moved: measured on the stack, the
+#: arm lifting a cube hid the top of a 10 cm obstacle beside it, whose perceived centre then
+#: dropped 3 cm and the planner set out to "fix" it
+OCCLUDED_SHRINK = 0.7
+OCCLUDED_GROW_M = 0.01
+
+
+def partly_hidden(before: np.ndarray, after: np.ndarray) -> bool:
+    """Perceived extents (3,) before and after: shrunk, not reshaped (a toppled cylinder
+    grows along its new long side)."""
+    return bool(np.all(after <= before + OCCLUDED_GROW_M)
+                and np.any(after < OCCLUDED_SHRINK * before))
+
+
 def next_rows(snapshot: Mapping[str, Any], prev: Rows,
-              held: Mapping[int, np.ndarray] | None = None) -> Rows:
+              held: Mapping[int, np.ndarray] | None = None, acted: int | None = None) -> Rows:
     """Rows by perception's track id, else the nearest unclaimed object to the last
     position, else invisible (features kept from the last sighting). An object in the hand
     is where the hand is (``held``: row -> hand point), seen by the camera or not: visible
-    1, held 1, position the hand point, the rest from its last sighting."""
+    1, held 1, position the hand point, the rest from its last sighting. An object other
+    than ``acted`` (the row the last behaviour acted on) that perception now sees shrunk
+    (partly_hidden) keeps its last state: the arm hides part of it, it did not move."""
     fx = _effects()
     pos = position_slice()
     held = dict(held or {})
@@ -250,7 +267,12 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows,
             state.append(fx.invisible_features(prev.state[r]))
         else:
             ids.append(int(o["id"]))
-            state.append(fx.object_features(o))
+            f = fx.object_features(o)
+            ext = slice(names_index("ex"), names_index("ex") + 3)
+            if (acted is not None and r != acted and prev.state[r, vis] >= 0.5
+                    and partly_hidden(prev.state[r, ext], f[ext])):
+                f = np.array(prev.state[r], np.float64)
+            state.append(f)
     return Rows(ids, np.asarray(state, dtype=np.float64))
 
 
@@ -271,6 +293,10 @@ def position_slice() -> slice:
     if names[i:i + 3] != ["x", "y", "z"]:
         raise StepFailed("effects.FEATURES has no x, y, z run")
     return slice(i, i + 3)
+
+
+def names_index(name: str) -> int:
+    return list(_effects().FEATURES).index(name)
 
 
 def visible_index() -> int:
@@ -577,7 +603,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
     def observe_state(v: View) -> str:
         last = v["steps"][-1] if v["steps"] else None
         held = held_by(last["act"], int(last["object"])) if last else {}
-        v["rows"] = next_rows(v["snap"], v["rows"], held)
+        v["rows"] = next_rows(v["snap"], v["rows"], held,
+                              acted=int(last["object"]) if last else None)
         return f"observed state of {len(v['rows'].ids)} object(s)"
 
     def done(v: View) -> str:
@@ -635,7 +662,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
 
     def check(v: View) -> str:
         prev = v["rows"]
-        rows = next_rows(v["snap"], prev, held_by(v.get("act"), int(v["acting"]["row"])))
+        row = int(v["acting"]["row"])
+        rows = next_rows(v["snap"], prev, held_by(v.get("act"), row), acted=row)
         v["rows"] = rows
         goals, k = v[p + "goals"], int(v[p + "k"])
         ok, worst = reached(rows.state, goals[k], cfg.tol_m)

@@ -137,6 +137,29 @@ def test_a_released_object_with_a_new_track_id_is_still_the_same_row() -> None:
     assert rows.state[0, 3] == pytest.approx(0.03)
 
 
+def test_an_object_the_arm_partly_hides_keeps_its_state() -> None:
+    """The arm lifting one object hides the top of another: it looks shorter and lower but
+    did not move; a toppled one (longer in a new direction) did, and so does the acted one."""
+    from orchestrator.stages.imitation import Rows, next_rows
+    from services.common import effects as E
+
+    def obj(i: int, c: list[float], e: list[float]) -> dict:
+        return {"id": i, "center": c, "extent": e, "visible": True, "n_voxels": 40}
+
+    prev = Rows([1, 2], np.zeros((2, E.D)))
+    prev.state[:, E.VIS] = 1.0
+    prev.state[0, E.POS], prev.state[0, E.EXT] = [0.6, -0.16, 0.03], [0.05] * 3
+    prev.state[1, E.POS], prev.state[1, E.EXT] = [0.6, 0.0, 0.05], [0.05, 0.05, 0.10]
+    hidden = {"objects": [obj(1, [0.6, -0.16, 0.03], [0.05] * 3),
+                          obj(2, [0.6, -0.01, 0.027], [0.035, 0.02, 0.03])]}
+    rows = next_rows(hidden, prev, acted=0)
+    assert rows.state[1, E.POS].tolist() == [0.6, 0.0, 0.05]
+    assert next_rows(hidden, prev, acted=1).state[1, 3] == pytest.approx(0.027)
+    toppled = {"objects": [obj(1, [0.6, -0.16, 0.03], [0.05] * 3),
+                           obj(2, [0.6, 0.05, 0.025], [0.05, 0.10, 0.05])]}
+    assert next_rows(toppled, prev, acted=0).state[1, 3] == pytest.approx(0.025)
+
+
 def test_a_missed_step_is_replanned_from_the_observed_state() -> None:
     fake = FakeImitationStack(miss=(1,))  # the second behaviour lands 6 cm off
     res, v = imitate(fake)
