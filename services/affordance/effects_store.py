@@ -56,7 +56,7 @@ class EffectStore:
         rows = self._db.execute(
             "SELECT id, behavior, object, body FROM effects WHERE n_features = ? ORDER BY id",
             (len(FEATURES),)).fetchall()
-        f0, rho, f1, ids, beh, objs, held = [], [], [], [], [], [], []
+        f0, rho, f1, ids, beh, objs = [], [], [], [], [], []
         for r in rows:
             body = decode(r[3])
             if tuple(body.get("features", ())) != FEATURES:
@@ -67,15 +67,12 @@ class EffectStore:
             f0.append(body["f0"])
             rho.append(body["rho_f"])
             f1.append(body["f1"])
-            # the robot's finger sensors after the behaviour (explore records it in meta)
-            held.append(bool((body.get("meta") or {}).get("in_hand_after", False)))
         d = len(FEATURES)
         return {"id": np.array(ids, dtype=np.int64), "behavior": np.array(beh, dtype=object),
                 "object": np.array(objs, dtype=object),
                 "f0": np.array(f0, dtype=np.float64).reshape(-1, d),
                 "rho_f": np.array(rho, dtype=np.float64).reshape(-1, 3),
-                "f1": np.array(f1, dtype=np.float64).reshape(-1, d),
-                "held": np.array(held, dtype=bool)}
+                "f1": np.array(f1, dtype=np.float64).reshape(-1, d)}
 
     def counts(self) -> dict:
         rows = self._db.execute(

@@ -248,7 +248,7 @@ class AffordanceService(Service):
             k = int(round(p["holdout"] * n))
             if n - k >= EffectModel.MIN_SAMPLES and k > 0:
                 test[rng.permutation(np.flatnonzero(beh == b))[:k]] = True
-        cols = (data["f0"], beh, data["rho_f"], data["f1"], data["held"])
+        cols = (data["f0"], beh, data["rho_f"], data["f1"])
         metrics: dict = {}
         if test.any():
             held = EffectModel().fit(*(c[~test] for c in cols))

@@ -29,8 +29,8 @@ candidate rho_f.
 Whether the hand holds the object afterwards (the robot's finger sensors, recorded with each
 sample) splits an effect in two: with this hand a grasp either carries the object to
 c + rho_f or leaves it where it was, and one regression over both predicts their mean (on
-the stack it asked for a 29 cm lift to get 22 cm). Given ``held``, a behaviour whose samples
-show both outcomes gets a hold classifier (kernel ridge on 0/1, like visibility) and one
+the stack it asked for a 29 cm lift to get 22 cm). A behaviour whose samples show both
+outcomes (f1's ``held``) gets a hold classifier (kernel ridge on 0/1, like visibility) and one
 effect regression per outcome; the prediction is the regression of the likelier outcome,
 and the planner is told how sure that is.
 """
@@ -358,18 +358,6 @@ class _BehaviorModel:
                    float(d.get("hold_const", 0.0)))
 
 
-def _held(held: np.ndarray | None, n: int) -> np.ndarray | None:
-    if held is None:
-        return None
-    h = np.asarray(held).reshape(-1)
-    if len(h) != n:
-        raise BadRequest(f"{len(h)} values, f0 has {n} rows", "held")
-    try:
-        return h.astype(bool)
-    except (TypeError, ValueError) as exc:
-        raise BadRequest(f"expected booleans: {exc}", "held") from exc
-
-
 def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
     try:
         x = np.asarray(a, dtype=np.float64)
@@ -417,8 +405,8 @@ class EffectModel:
     MIN_SAMPLES = 4
 
     def __init__(self) -> None:
-        self.models: dict[str, _BehaviorModel] = {}  # from the table (or every context)
-        self.models_in_hand: dict[str, _BehaviorModel] = {}  # from the hand, when apart
+        self.models: dict[str, _BehaviorModel] = {}  # explored from the table
+        self.models_in_hand: dict[str, _BehaviorModel] = {}  # explored from the hand
         self.features: tuple[str, ...] = FEATURES
 
     @property
@@ -451,11 +439,11 @@ class EffectModel:
         return f0, b, rho, f1
 
     def fit(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
-            f1: np.ndarray, held: np.ndarray | None = None) -> EffectModel:
+            f1: np.ndarray) -> EffectModel:
         """Fit every behaviour with >= MIN_SAMPLES samples (the others stay unknown).
 
-        ``held`` (bool per sample): the hand held the object afterwards, by the robot's own
-        finger sensors; by default f1's ``held`` feature. Each behaviour gets one model per
+        f1's ``held`` says whether the hand held the object afterwards (the robot's own
+        finger sensors). Each behaviour gets one model per
         context it was tried in >= MIN_SAMPLES times, from the table and from the hand (f0's
         ``held``): a push from the hand drops the object, a push on the table slides it, and
         a few samples cannot untangle that inside one regression. In a context with fewer
@@ -463,9 +451,7 @@ class EffectModel:
         """
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
-        h = _held(held, len(f0))
-        if h is None:
-            h = f1[:, HELD] >= 0.5
+        h = f1[:, HELD] >= 0.5
         ctx = f0[:, HELD] >= 0.5
         models: dict[str, _BehaviorModel] = {}
         in_hand: dict[str, _BehaviorModel] = {}
@@ -549,15 +535,12 @@ class EffectModel:
         return (np.min([m.rho_lo for m in ms], axis=0), np.max([m.rho_hi for m in ms], axis=0))
 
     def evaluate(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
-                 f1: np.ndarray, held: np.ndarray | None = None) -> dict:
+                 f1: np.ndarray) -> dict:
         """Per behaviour: position-effect RMSE (m, on samples that stayed visible),
-        visibility accuracy, the mean-effect baseline RMSE for scale, and (given ``held``)
-        hold accuracy."""
+        visibility and hold accuracy, and the mean-effect baseline RMSE for scale."""
         f0, b, rho, f1 = self._check(f0, behavior, rho_f, f1)
         assert f1 is not None
-        h = _held(held, len(f0))
-        if h is None:
-            h = f1[:, HELD] >= 0.5
+        h = f1[:, HELD] >= 0.5
         out: dict = {}
         known = np.array([self.knows(str(bb), row) for bb, row in zip(b, f0, strict=True)],
                          dtype=bool)

@@ -184,19 +184,22 @@ def _grasp_world(n: int, seed: int) -> tuple[np.ndarray, ...]:
     held = kinds == "sphere"
     f1 = f0.copy()
     f1[held, 1:4] += rho[held]
+    f1[:, E.HELD] = held
     f1[:, 1:4] += rng.normal(0.0, 0.005, (n, 3))
-    return f0, np.array(["grasp"] * n, dtype=object), rho, f1, held
+    return f0, np.array(["grasp"] * n, dtype=object), rho, f1
 
 
 def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
     """Bimodal grasps: without the finger sensors' label the regression blurs the two
     outcomes; with it, the held ball goes to c + rho_f and the slipping cylinder stays."""
-    f0, b, rho, f1, held = _grasp_world(24, seed=0)
-    tf0, tb, trho, tf1, theld = _grasp_world(40, seed=1)
-    plain = E.EffectModel().fit(f0, b, rho, f1)
-    split = E.EffectModel().fit(f0, b, rho, f1, held=held)
+    f0, b, rho, f1 = _grasp_world(24, seed=0)
+    tf0, tb, trho, tf1 = _grasp_world(40, seed=1)
+    unlabelled = f1.copy()
+    unlabelled[:, E.HELD] = 0.0
+    plain = E.EffectModel().fit(f0, b, rho, unlabelled)
+    split = E.EffectModel().fit(f0, b, rho, f1)
     ev_plain = plain.evaluate(tf0, tb, trho, tf1)["grasp"]
-    ev_split = split.evaluate(tf0, tb, trho, tf1, held=theld)["grasp"]
+    ev_split = split.evaluate(tf0, tb, trho, tf1)["grasp"]
     assert ev_split["hold_accuracy"] >= 0.95, ev_split
     assert ev_split["position_rmse_m"] < 0.02, ev_split
     assert ev_split["position_rmse_m"] < 0.5 * ev_plain["position_rmse_m"], (ev_split,
@@ -209,9 +212,6 @@ def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
     back = E.EffectModel.from_dict(decode(encode(split.to_dict())))
     np.testing.assert_allclose(back.predict(tf0, "grasp", trho), split.predict(tf0, "grasp",
                                                                               trho), atol=1e-12)
-    with pytest.raises(BadRequest) as info:
-        E.EffectModel().fit(f0, b, rho, f1, held=held[:-1])
-    assert info.value.field == "held"
 
 
 def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> None:
