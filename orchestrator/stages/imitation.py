@@ -17,6 +17,7 @@ is read after each step for the evaluation columns of the report and the JSON.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -102,8 +103,6 @@ def settle_and_perceive(ns: str, t: Timeouts, min_s: float, key: str = "snap",
     decides; the last snapshot goes on ``key``."""
 
     def look(bus: BusLike, v: View, say: Any) -> dict:
-        import time
-
         time.sleep(min_s)
         t0 = time.monotonic()
         snap = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
@@ -253,6 +252,7 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows,
     ids: list[int | None] = []
     state = []
     vis = visible_index()
+    ext = slice(names_index("ex"), names_index("ex") + 3)
     for r, o in enumerate(chosen):
         if r in held:
             f = np.array(prev.state[r] if o is None else fx.object_features(o), np.float64)
@@ -268,7 +268,6 @@ def next_rows(snapshot: Mapping[str, Any], prev: Rows,
         else:
             ids.append(int(o["id"]))
             f = fx.object_features(o)
-            ext = slice(names_index("ex"), names_index("ex") + 3)
             if (acted is not None and r != acted and prev.state[r, vis] >= 0.5
                     and partly_hidden(prev.state[r, ext], f[ext])):
                 f = np.array(prev.state[r], np.float64)
@@ -300,11 +299,11 @@ def names_index(name: str) -> int:
 
 
 def visible_index() -> int:
-    return list(_effects().FEATURES).index("visible")
+    return names_index("visible")
 
 
 def held_index() -> int:
-    return list(_effects().FEATURES).index("held")
+    return names_index("held")
 
 
 def reached(state: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> tuple[bool, float]:
