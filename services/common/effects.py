@@ -488,13 +488,7 @@ class EffectModel:
 
     def predict(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
         """delta f64[K, D] for one f0 [D] and K candidate rho_f [K, 3] (or paired rows)."""
-        return self.predict_with_visibility(f0, behavior, rho_f)[0]
-
-    def predict_with_visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray
-                                ) -> tuple[np.ndarray, np.ndarray]:
-        """(delta f64[K, D], visibility score f64[K]) from one pass."""
-        delta, vis, _ = self.predict_outcome(f0, behavior, rho_f)
-        return delta, vis
+        return self.predict_outcome(f0, behavior, rho_f)[0]
 
     def predict_outcome(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -93,10 +93,7 @@ def _bounds(model: Predictor, behavior: str, p: PlannerParams, f0: np.ndarray
     lo, hi = np.array(p.rho_lo, dtype=float), np.array(p.rho_hi, dtype=float)
     get = getattr(model, "rho_bounds", None)
     if get is not None:  # search where the behaviour was explored (no wild extrapolation)
-        try:
-            blo, bhi = get(behavior, f0)
-        except TypeError:  # a predictor whose bounds do not depend on the state
-            blo, bhi = get(behavior)
+        blo, bhi = get(behavior, f0)  # the box of the object's context (table / hand)
         lo, hi = np.asarray(blo, dtype=float), np.asarray(bhi, dtype=float)
     return lo, np.maximum(hi, lo + 1e-6)
 
