@@ -419,7 +419,12 @@ class ImitationConfig:
     mode: str = "imitation"
     seed: int = 0
     retries: int = 2  # re-plans of one missed sub-goal before moving on
-    tol_m: float = TOL_M
+    tol_m: float = TOL_M  # the evaluation's: a visible sub-goal is met within 3 cm
+    # the robot's own: it plans and checks its steps to within 2 cm of the *perceived*
+    # sub-goal, so that perception's 1-2 cm errors (a palm-hidden object is the hand point,
+    # a put-down drifts as the fingers open) still land within tol_m of the true one;
+    # measured: with 3 cm here too, 5 of 10 random demos missed a sub-goal by 3.0-3.4 cm
+    aim_m: float = 0.02
     settle_s: float = 0.6  # after a behaviour: let a released or pushed object come to rest
     observe: bool = True  # False: reuse the observation already on the board
     act_hz: float = ACT_HZ  # camera rate while acting
@@ -432,6 +437,8 @@ class ImitationConfig:
             raise ConfigError("retries", "must be >= 0")
         if not 0.0 < self.tol_m <= 0.2:
             raise ConfigError("tol_m", "must be in (0, 0.2] m")
+        if not 0.005 <= self.aim_m <= self.tol_m:
+            raise ConfigError("aim_m", "must be in [0.005 m, tol_m]")
         if self.settle_s < 0:
             raise ConfigError("settle_s", "must be >= 0")
 
@@ -616,7 +623,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         goals = v[p + "goals"][int(v[p + "k"]):]
         body = {"state": np.asarray(v["rows"].state, dtype=np.float64),
                 "goals": [np.asarray(g, dtype=np.float64) for g in goals],
-                "mode": "imitation" if mode == "imitation" else "emulation"}
+                "mode": "imitation" if mode == "imitation" else "emulation",
+                "tol_m": float(cfg.aim_m)}
         if mode == "imitation" and v.get("candidates") and int(v[p + "k"]) == 0:
             body["candidates"] = list(v["candidates"])
         return body
@@ -665,7 +673,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         rows = next_rows(v["snap"], prev, held_by(v.get("act"), row), acted=row)
         v["rows"] = rows
         goals, k = v[p + "goals"], int(v[p + "k"])
-        ok, worst = reached(rows.state, goals[k], cfg.tol_m)
+        ok, worst = reached(rows.state, goals[k], cfg.aim_m)
         s = v["acting"]
         row = int(s["row"])
         sim_id = int(v["spawned"][row]["id"])

@@ -239,7 +239,8 @@ class ImitationService(Service):
         model = self._fetch_model()
         c = self.config
         params = PlannerParams(n_samples=c.n_samples, beam=c.beam, seed=p["seed"],
-                               max_depth=p["max_depth"] or c.max_depth)
+                               max_depth=p["max_depth"] or c.max_depth,
+                               **({"tol_m": float(p["tol_m"])} if p["tol_m"] else {}))
         out = plan(model, state, goals, p["mode"], cands or None, params)
         out["model_version"] = self.model_version
         self.last_plan = {"mode": p["mode"], "feasible": out["feasible"],

@@ -57,6 +57,8 @@ PLAN = Schema("imitation.plan", [
     Field("seed", "int", required=False, default=0),
     Field("max_depth", "int", required=False, min=1, max=5,
           doc="behaviours per sub-goal (default 3)"),
+    Field("tol_m", "float", required=False, min=0.005, max=0.2, finite=True,
+          doc="a goal is reached within this (default 0.03 m)"),
 ])
 PLAN_OUT = Schema("imitation.plan_out", [
     Field("plan", "list", doc="{behavior, object, rho_f, params_cm [lateral, vertical,"
