@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import tempfile
 from pathlib import Path
 
@@ -175,25 +174,15 @@ def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0,
 
 
 def in_view(p: np.ndarray, cfg: SimConfig | None = None) -> bool:
-    """Inside the range camera's frustum and not hidden below the table (ground truth)."""
+    """What perception can see of a point (ground truth): the sim's own rule
+    (services.sim.tutor.visible_mask: the camera's frustum and the watched volume over the
+    table; an object on the floor is outside it)."""
     from services.common.geometry import look_at
+    from services.sim.tutor import visible_mask
 
     cfg = cfg or SimConfig()
-    T = look_at(np.array(cfg.camera_eye), np.array(cfg.camera_target))
-    pc = T[:3, :3].T @ (np.asarray(p) - T[:3, 3])
-    if pc[2] <= cfg.camera_near:
-        return False
-    hx = math.tan(math.radians(cfg.camera_hfov_deg / 2))
-    hy = math.tan(math.radians(cfg.camera_vfov_deg / 2))
-    if abs(pc[0] / pc[2]) > hx or abs(pc[1] / pc[2]) > hy:
-        return False
-    eye = np.array(cfg.camera_eye)
-    if p[2] < 0.0:  # below the table top: is the ray blocked by the table?
-        s = eye[2] / (eye[2] - p[2])
-        x, y = eye[:2] + s * (np.asarray(p[:2]) - eye[:2])
-        if 0.25 <= x <= 1.05 and -0.5 <= y <= 0.5:
-            return False
-    return True
+    pose = look_at(np.array(cfg.camera_eye), np.array(cfg.camera_target))
+    return bool(visible_mask(np.asarray(p, dtype=float)[None, :], cfg, pose)[0])
 
 
 def push_trials(h: Harness, shape: str, rho: np.ndarray, mass: float, friction: float,

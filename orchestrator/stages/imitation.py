@@ -675,7 +675,6 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         goals, k = v[p + "goals"], int(v[p + "k"])
         ok, worst = reached(rows.state, goals[k], cfg.aim_m)
         s = v["acting"]
-        row = int(s["row"])
         sim_id = int(v["spawned"][row]["id"])
         truth = gt_lookup(v["gt"], sim_id) or {}
         centre = (gt_center(truth, row_spec(v["demo"], row)) if truth

@@ -282,8 +282,8 @@ class AffordanceService(Service):
     def _effect_predict(self, req: Request) -> dict:
         p = req.payload
         model = self._trained()
-        return {"delta": model.predict(p["f0"], p["behavior"], p["rho_f"]),
-                "visibility": model.visibility(p["f0"], p["behavior"], p["rho_f"])}
+        delta, vis, _ = model.predict_outcome(p["f0"], p["behavior"], p["rho_f"])
+        return {"delta": delta, "visibility": vis}
 
     # ---- state ----------------------------------------------------------------------------
     def state(self) -> dict:

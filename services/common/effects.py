@@ -321,6 +321,11 @@ class _BehaviorModel:
     hold: _KRR | None = None  # held afterwards (None: constant hold_const)
     hold_const: float = 0.0
 
+    def vis_score(self, u: np.ndarray) -> np.ndarray:
+        if self.vis is None:
+            return np.full(len(u), self.vis_const)
+        return np.clip(self.vis.predict(u)[:, 0], 0.0, 1.0)
+
     def hold_score(self, u: np.ndarray) -> np.ndarray:
         if self.hold is None:
             return np.full(len(u), self.hold_const)
@@ -482,10 +487,6 @@ class EffectModel:
             raise BadRequest(f"{len(rho)} rows, f0 has {len(f0)}", "rho_f")
         return f0, rho
 
-    def visibility(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
-        """Score in [0, 1] that the object is visible after (>= 0.5 = visible)."""
-        return self.predict_outcome(f0, behavior, rho_f)[1]
-
     def predict(self, f0: np.ndarray, behavior: str, rho_f: np.ndarray) -> np.ndarray:
         """delta f64[K, D] for one f0 [D] and K candidate rho_f [K, 3] (or paired rows)."""
         return self.predict_outcome(f0, behavior, rho_f)[0]
@@ -509,8 +510,7 @@ class EffectModel:
             u = model.norm(f0[rows], rho[rows])
             hold[rows] = model.hold_score(u)
             out[rows, 1:] = model.delta(u, rho[rows], hold[rows])
-            vis[rows] = (np.full(int(rows.sum()), model.vis_const) if model.vis is None
-                         else np.clip(model.vis.predict(u)[:, 0], 0.0, 1.0))
+            vis[rows] = model.vis_score(u)
         out[:, VIS] = (vis >= 0.5).astype(np.float64) - f0[:, VIS]
         out[:, HELD] = (hold >= 0.5).astype(np.float64) - f0[:, HELD]
         return out, vis, hold
