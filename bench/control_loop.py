@@ -85,7 +85,7 @@ def stack_rate(latency: int, seconds: float) -> dict:
         "ticks_per_s": ticks / (w1 - w0),
         "tick_p50_us": s1["tick_p50_us"],
         "tick_p99_us": s1["tick_p99_us"],
-        "missed_ticks": s1["missed_ticks"] - s0["missed_ticks"],
+        "uncommanded_steps": s1["uncommanded_steps"] - s0["uncommanded_steps"],
         "stale_commands": s1["stale_commands"] - s0["stale_commands"],
         "sim_s_per_wall_s": (s1["t"] - s0["t"]) / (w1 - w0),
         "force_control_loop": fc.get("loop"),
@@ -108,11 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"bare pybullet step: {bare['bare_steps_per_s']:.0f} steps/s; "
               f"World.step (motors + sensors): {bare['world_steps_per_s']:.0f} steps/s")
-        print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'missed':>6} "
+        print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'uncmd':>6} "
               f"{'of bare':>7} {'sim s / wall s':>14}")
         for r in runs:
             print(f"{r['latency_ticks']:7d} {r['ticks_per_s']:8.0f} {r['tick_p50_us']:7.0f} "
-                  f"{r['tick_p99_us']:7.0f} {r['missed_ticks']:6d} {r['ratio_to_bare']:7.0%} "
+                  f"{r['tick_p99_us']:7.0f} {r['uncommanded_steps']:6d} {r['ratio_to_bare']:7.0%} "
                   f"{r['sim_s_per_wall_s']:14.2f}")
     return 0
 

@@ -21,7 +21,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from deploy import compose
-from orchestrator import commands, imitation_commands
+from orchestrator import commands, imitation_commands, sweep
 from orchestrator.calibration import CameraCalibrationConfig, calibrate_camera, calibrate_wrench
 from services.common.config import add_common_args, bus_config_from_args, data_dir_from_args
 from services.common.errors import BusTimeout, RemoteError, ScaffoldError
@@ -377,6 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.set_defaults(func=cmd_demo, camera_only=True, wrench_only=False)
     commands.add_parsers(sub, _common)  # run <tree>, detect-handles, grasp
     imitation_commands.add_parsers(sub, _common)  # run explore|..., imitate, demos
+    sweep.add_parser(sub, _common)  # sweep: stages over seeds on Dask
     return parser
 
 

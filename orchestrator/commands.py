@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
@@ -17,7 +18,7 @@ from typing import Any, TextIO
 import numpy as np
 import py_trees
 
-from orchestrator import report
+from orchestrator import provenance, report
 from orchestrator.stages import calibrate as cal_stage
 from orchestrator.stages.grasping import (
     MODES,
@@ -98,10 +99,13 @@ def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[
     """Build, tick against the stack, read back the blackboard; FAILURE raises StageFailed.
 
     ``prepare(bus)`` may ask the stack something first and return the tree and its inputs
-    (the one stack serves both, embedded or not).
+    (the one stack serves both, embedded or not). While the stack is still up, the run's
+    provenance (the services' configs among it) is kept in ``args.provenance`` for
+    ``_finish``; a failed stage run writes its report (headed FAILED) before raising.
     """
     ns = new_namespace(tree)
     cli = _cli()
+    t0 = time.monotonic()
     with cli.services(args, NEEDS.get(tree, ["sim", "perception", "force_control",
                                              "affordance"])) as bus:
         if prepare is not None:
@@ -109,11 +113,51 @@ def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[
         board(ns, initial)
         root = build(ns)
         result = run_tree(root, bus, out=_display(args, out))
+        args.provenance = _provenance(args, bus, time.monotonic() - t0)
     values = read_board(ns, keys)
     py_trees.blackboard.Blackboard.clear()
     if result.status != py_trees.common.Status.SUCCESS:
-        raise StageFailed(result.reason or f"{tree} failed")
+        reason = result.reason or f"{tree} failed"
+        run_dir = _failure_report(args, tree, result, values, reason)
+        raise StageFailed(reason + (f" (report: {run_dir / 'report.md'})" if run_dir else ""))
     return result, values
+
+
+def _writes_report(args: argparse.Namespace) -> bool:
+    """`run <tree>` writes runs/<timestamp>/ unless --no-report; detect-handles, grasp never."""
+    return hasattr(args, "runs_dir") and not getattr(args, "no_report", False)
+
+
+def _command(args: argparse.Namespace) -> str:
+    return "scaffold " + " ".join(shlex.quote(a) for a in (args.argv or []))
+
+
+def _provenance(args: argparse.Namespace, bus: Any, wall_s: float) -> dict[str, Any] | None:
+    """Collected only for a run that writes a report (it costs a state request per service)."""
+    if not _writes_report(args):
+        return None
+    return provenance.collect(argv=["scaffold", *(getattr(args, "argv", None) or [])],
+                              seeds=getattr(args, "seed", None), wall_s=wall_s, bus=bus)
+
+
+def _failure_report(args: argparse.Namespace, tree: str, result: RunResult,
+                    values: dict[str, Any], reason: str) -> Path | None:
+    """A failed stage run's report: the reason, and the episodes it got through."""
+    if not _writes_report(args):
+        return None
+    run_dir = report.new_run_dir(args.runs_dir, tree)
+    results: dict[str, Any] = {"reason": reason, "ticks": result.ticks,
+                               "wall_s": round(result.wall_s, 2)}
+    for key in ("episodes", "evaluation"):
+        try:
+            if values.get(key):
+                results[key] = _outcome(values[key])
+        except (KeyError, TypeError, ValueError):  # a half-written record: the reason stands
+            pass
+    report.write_report(run_dir, tree, result.status.value, results, [], Path(args.runs_dir),
+                        _command(args), provenance=getattr(args, "provenance", None),
+                        error=reason)
+    return run_dir
 
 
 def _timeouts(args: argparse.Namespace) -> Timeouts:
@@ -162,9 +206,9 @@ def _finish(args: argparse.Namespace, out: TextIO, tree: str, result: RunResult,
     if not args.no_report:
         run_dir = report.new_run_dir(args.runs_dir, tree)
         figs = figures(run_dir)
-        command = "scaffold " + " ".join(shlex.quote(a) for a in (args.argv or []))
         report.write_report(run_dir, tree, result.status.value, results, figs,
-                            Path(args.runs_dir), command)
+                            Path(args.runs_dir), _command(args),
+                            provenance=getattr(args, "provenance", None))
     doc = {"tree": tree, "status": result.status.value, "wall_s": round(result.wall_s, 2),
            **results, "run_dir": None if run_dir is None else str(run_dir)}
     if args.json:

@@ -88,6 +88,11 @@ class FakeStack:
     def _sim_caregiver_config(self, p: dict) -> dict:
         return {"enabled": bool(p["enabled"])}
 
+    def _sim_clock(self, p: dict) -> dict:
+        self.sim_time = getattr(self, "sim_time", 0.0) + float(p.get("step_s") or 0.0)
+        return {"mode": "lockstep", "stall_limit_s": 60.0, "tick": int(self.sim_time * 240),
+                "t": self.sim_time, "held": True}
+
     def _sim_gt_lifted(self, p: dict) -> dict:
         return {"id": p.get("id", 7), "lifted": self.lifted,
                 "lift_height_m": 0.1 if self.lifted else 0.0, "touching": []}

@@ -22,6 +22,7 @@ from typing import Any, TextIO
 import numpy as np
 import py_trees
 
+from orchestrator import provenance, report
 from orchestrator import report_imitation as rep
 from orchestrator.behaviours import BusLike, Compute, StepFailed, View, request
 from orchestrator.report import jsonable
@@ -77,6 +78,45 @@ def _display(args: argparse.Namespace, out: TextIO) -> TextIO:
 
 def _command(args: argparse.Namespace) -> str:
     return "scaffold " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or []))
+
+
+def _provenance(args: argparse.Namespace, bus: Any, seeds: Any, wall_s: float
+                ) -> dict[str, Any] | None:
+    if getattr(args, "no_report", True):
+        return None
+    return provenance.collect(argv=["scaffold", *(getattr(args, "argv", None) or [])],
+                              seeds=seeds, wall_s=wall_s, bus=bus)
+
+
+def failure_report(args: argparse.Namespace, tree: str, reason: str,
+                   prov: dict[str, Any] | None, run_dir: Path | None = None) -> Path | None:
+    """A failed run still leaves its report (headed FAILED, with the reason)."""
+    if getattr(args, "no_report", True):
+        return None
+    run_dir = run_dir or rep.new_run_dir(args.runs_dir, tree)
+    rep.write(run_dir, tree, "FAILURE", {"reason": reason}, [], [], _command(args))
+    report.stamp(run_dir, provenance=prov, status="FAILURE", error=reason)
+    return run_dir
+
+
+@contextlib.contextmanager
+def reporting(args: argparse.Namespace, tree: str, needs: list[str], seeds: Any
+              ) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """The stack for one command, and a dict that gets the run's provenance on the way out
+    (the stack still up, so the services' configs are in it). A StageFailed inside writes
+    the failed run's report (into ``box["run_dir"]`` if the command made one) first."""
+    box: dict[str, Any] = {"provenance": None, "run_dir": None}
+    t0 = time.monotonic()
+    with _cli().services(args, needs) as bus:
+        try:
+            yield bus, box
+        except StageFailed as exc:
+            box["provenance"] = _provenance(args, bus, seeds, time.monotonic() - t0)
+            run_dir = failure_report(args, tree, str(exc), box["provenance"], box["run_dir"])
+            if run_dir is None:
+                raise
+            raise StageFailed(f"{exc} (report: {run_dir / 'report.md'})") from exc
+        box["provenance"] = _provenance(args, bus, seeds, time.monotonic() - t0)
 
 
 def _timeouts(args: argparse.Namespace) -> Timeouts:
@@ -205,10 +245,10 @@ def explore_config(args: argparse.Namespace) -> ExploreConfig:
 def run_explore(args: argparse.Namespace, out: TextIO) -> int:
     cfg = explore_config(args)
     t0 = time.monotonic()
-    with _cli().services(args, NEEDS["explore"]) as bus:
+    with reporting(args, "explore", NEEDS["explore"], int(args.seed)) as (bus, box):
         res, v = run_one(bus, _display(args, out), "explore", lambda ns: build_explore(ns, cfg),
                          cfg.initial(), ["trained", "samples", "outcomes"])
-    return finish_explore(args, out, res, v, time.monotonic() - t0)
+    return finish_explore(args, out, res, v, time.monotonic() - t0, box["provenance"])
 
 
 def explore_results(v: dict[str, Any], wall_s: float) -> dict[str, Any]:
@@ -226,7 +266,7 @@ def explore_results(v: dict[str, Any], wall_s: float) -> dict[str, Any]:
 
 
 def finish_explore(args: argparse.Namespace, out: TextIO, res: RunResult, v: dict[str, Any],
-                   wall_s: float) -> int:
+                   wall_s: float, prov: dict[str, Any] | None = None) -> int:
     results = explore_results(v, wall_s)
     lines = [f"- samples: {results['n_samples']} {results['by_behavior']} in "
              f"{results['wall_s']:.0f} s", "", "| behaviour | position RMSE (cm) | "
@@ -240,6 +280,7 @@ def finish_explore(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
     if not args.no_report:
         run_dir = rep.new_run_dir(args.runs_dir, "explore")
         rep.write(run_dir, "explore", res.status.value, results, [], lines, _command(args))
+        report.stamp(run_dir, provenance=prov)
     text = (f"explore: {results['n_samples']} effect samples {results['by_behavior']}; "
             f"model v{results['version']}: " + "; ".join(
                 metric_text(b, m) for b, m in (results["metrics"] or {}).items()))
@@ -316,13 +357,13 @@ def imitate_once(bus: BusLike, args: argparse.Namespace, out: TextIO | None, dem
 def run_observe(args: argparse.Namespace, out: TextIO) -> int:
     demo = load_demo(args.demo)
     cfg = imitation_config(args, demo)
-    with _cli().services(args, ALL) as bus:
+    with reporting(args, "observe-demo", ALL, int(args.seed)) as (bus, box):
         res, v = run_one(bus, _display(args, out), "observe-demo",
                          lambda ns: build_observe(ns, cfg), cfg.initial(),
                          ["observed", "tutor", "pause_eval", "track_record"])
     save_observation(observation_path(data_dir_from_args(args), str(demo.get("name") or "demo")),
                      demo, v)
-    return finish_observe(args, out, res, v, demo)
+    return finish_observe(args, out, res, v, demo, box["provenance"])
 
 
 def observe_results(v: dict[str, Any]) -> dict[str, Any]:
@@ -335,7 +376,7 @@ def observe_results(v: dict[str, Any]) -> dict[str, Any]:
 
 
 def finish_observe(args: argparse.Namespace, out: TextIO, res: RunResult, v: dict[str, Any],
-                   demo: dict) -> int:
+                   demo: dict, prov: dict[str, Any] | None = None) -> int:
     results = observe_results(v)
     ev = results["pause_eval"] or {}
     run_dir = None
@@ -354,6 +395,7 @@ def finish_observe(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
                  f"F1 {ev.get('f1', float('nan')):.2f} ({ev.get('rule')})"]
         rep.write(run_dir, "observe-demo", res.status.value, results, figs, lines,
                   _command(args))
+        report.stamp(run_dir, provenance=prov)
     text = (f"observed {demo.get('name')}: {len(results['subgoals'] or [])} sub-goal(s), "
             f"{len(results['pauses'] or [])} pause(s) (true {len(results['true_pauses'] or [])})"
             f", pause F1 {ev.get('f1', float('nan')):.2f}"
@@ -388,12 +430,13 @@ def imitation_text(v: dict[str, Any]) -> str:
 def run_imitate_cmd(args: argparse.Namespace, out: TextIO, *, contract: bool) -> int:
     demo = load_demo(args.demo)
     mode = args.imitate_mode or "imitation"
-    with _cli().services(args, ALL) as bus:
+    with reporting(args, "imitate", ALL, int(args.seed)) as (bus, box):
         v = imitate_once(bus, args, _display(args, out), demo, mode, reuse=args.reuse)
     run_dir = None
     if not args.no_report:
         run_dir = rep.imitation_report(args.runs_dir, "imitate", "SUCCESS",
                                        report_values(v, demo), _command(args))
+        report.stamp(run_dir, provenance=box["provenance"])
     if args.json:
         doc = contract_doc(v) if contract else {
             "tree": "imitate", **contract_doc(v), "log": v.get("log", []),
@@ -447,7 +490,9 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
         if run_dir is not None:
             with (run_dir / "rows.jsonl").open("a") as f:
                 f.write(json.dumps(jsonable(row)) + "\n")
-    with _cli().services(args, ALL) as bus:
+    seeds = [int(args.seed) + k for k in range(int(args.n))]
+    with reporting(args, "imitation-eval", ALL, seeds) as (bus, box):
+        box["run_dir"] = run_dir
         for k in range(int(args.n)):
             seed = int(args.seed) + k
             for pauses in (True, False):
@@ -499,6 +544,7 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
             figs.append(rep.fig_pauses(pause_runs, run_dir / "pauses.png"))
         rep.write(run_dir, "imitation-eval", "SUCCESS", results, figs, eval_lines(results),
                   _command(args))
+        report.stamp(run_dir, provenance=box["provenance"])
     text = "\n".join(eval_lines(results))
     res = RunResult(py_trees.common.Status.SUCCESS, 0, results["wall_s"])
     _emit(args, out, "imitation-eval", res, results, run_dir, text)
@@ -661,7 +707,8 @@ def run_curriculum(args: argparse.Namespace, out: TextIO) -> int:
     ns = new_namespace("curriculum")
     board(ns, curriculum_initial())
     t0 = time.monotonic()
-    with _cli().services(args, ALL) as bus, camera_restored(bus):
+    with reporting(args, "curriculum", ALL, int(args.seed)) as (bus, box), \
+            camera_restored(bus):
         # every stage perceives by fresh snapshots only (observe-demo raises the rate to
         # 30 Hz for its recording): frames no one reads would halve the sim's speed
         root = py_trees.composites.Sequence("curriculum", memory=True, children=[
@@ -672,7 +719,9 @@ def run_curriculum(args: argparse.Namespace, out: TextIO) -> int:
     stage_values = {p.name: read_board(p.ns, p.keys) for p in plans}
     py_trees.blackboard.Blackboard.clear()
     if result.status != py_trees.common.Status.SUCCESS:
-        raise StageFailed(result.reason or "curriculum failed")
+        reason = result.reason or "curriculum failed"
+        failed = failure_report(args, "curriculum", reason, box["provenance"])
+        raise StageFailed(reason + (f" (report: {failed / 'report.md'})" if failed else ""))
     results = curriculum_results(top, stage_values, wall)
     run_dir = None
     if not args.no_report:
@@ -689,6 +738,7 @@ def run_curriculum(args: argparse.Namespace, out: TextIO) -> int:
             run_dir = rep.new_run_dir(args.runs_dir, "curriculum")
             rep.write(run_dir, "curriculum", "SUCCESS", results, [], curriculum_lines(results),
                       _command(args))
+        report.stamp(run_dir, provenance=box["provenance"])
     _emit(args, out, "curriculum", RunResult(result.status, result.ticks, wall), results,
           run_dir, "\n".join(curriculum_lines(results)))
     return 0

@@ -3,7 +3,9 @@
 Every stage run writes its own ``runs/<timestamp>/`` with its figures and a report.json of
 what it measured. report.md puts the newest measurement of every stage found under the
 runs directory beside the paper's figure, so running the stages one after another builds
-the whole table.
+the whole table. report.json also carries the run's provenance (orchestrator/provenance.py);
+a failed run writes its report too, status "failure" and headed FAILED, and never counts as
+a stage's newest measurement.
 """
 
 from __future__ import annotations
@@ -193,7 +195,7 @@ def latest_results(runs_dir: Path) -> dict[str, dict]:
             doc = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if doc.get("status") != "SUCCESS" or "tree" not in doc:
+        if not is_success(str(doc.get("status"))) or "tree" not in doc:
             continue
         entry = {**doc, "dir": p.parent.name}
         out[stage_key(doc["tree"], doc.get("results", {}))] = entry
@@ -280,15 +282,70 @@ def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
     return rows
 
 
+def is_success(status: str) -> bool:
+    """A tree's "SUCCESS" and a report's "success" alike."""
+    return status.lower() == "success"
+
+
+def report_status(status: str) -> str:
+    """report.json's status: "success" or "failure" (lower case; anything else as given)."""
+    s = status.lower()
+    return s if s in ("success", "failure") else status
+
+
+def title(tree: str, status: str) -> str:
+    """report.md's first line; a run that did not succeed says FAILED where it is seen."""
+    if is_success(status):
+        return f"# scaffold run: {tree}"
+    return f"# scaffold run: {tree} — FAILED" + (
+        "" if status.lower() == "failure" else f" ({status})")
+
+
+def stamp(run_dir: Path, *, provenance: Mapping[str, Any] | None,
+          status: str | None = None, error: str | None = None) -> None:
+    """Add provenance (and a failure's heading) to a report another writer made.
+
+    For the reports of orchestrator/report_imitation.py, which have their own layout.
+    """
+    path = run_dir / "report.json"
+    doc = json.loads(path.read_text())
+    status = str(status if status is not None else doc.get("status", ""))
+    doc["status"] = report_status(status)
+    if error is not None:
+        doc["error"] = error
+    doc["provenance"] = None if provenance is None else jsonable(provenance)
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    md = run_dir / "report.md"
+    if md.is_file():
+        lines = md.read_text().split("\n")
+        if lines and lines[0].startswith("# scaffold run:"):
+            lines[0] = title(str(doc.get("tree", "")), status)
+            if error is not None and not is_success(status):
+                lines[1:1] = ["", f"**FAILED**: {error}"]
+            md.write_text("\n".join(lines))
+
+
 def write_report(run_dir: Path, tree: str, status: str, results: Mapping[str, Any],
-                 figures: Sequence[Path], runs_dir: Path, command: str = "") -> Path:
-    """report.json (this run) and report.md (this run's figures + the table so far)."""
-    doc = {"tree": tree, "status": status, "command": command, "results": jsonable(results),
-           "figures": [p.name for p in figures],
+                 figures: Sequence[Path], runs_dir: Path, command: str = "",
+                 provenance: Mapping[str, Any] | None = None,
+                 error: str | None = None) -> Path:
+    """report.json (this run) and report.md (this run's figures + the table so far).
+
+    ``provenance`` is orchestrator.provenance.collect()'s block; ``error`` a failed run's
+    reason (its report is written all the same, headed FAILED).
+    """
+    doc = {"tree": tree, "status": report_status(status), "command": command,
+           "results": jsonable(results), "figures": [p.name for p in figures],
            "written": _dt.datetime.now().isoformat(timespec="seconds")}
+    if error is not None:
+        doc["error"] = error
+    doc["provenance"] = None if provenance is None else jsonable(provenance)
     (run_dir / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
     rows = summary_rows(latest_results(runs_dir))
-    lines = [f"# scaffold run: {tree} ({status})", "", f"`{command}`" if command else "", "",
+    lines = [title(tree, status), ""]
+    if not is_success(status):
+        lines += [f"**FAILED**: {error or 'the run did not succeed'}", ""]
+    lines += [f"`{command}`" if command else "", "",
              "## Measured beside the paper (newest successful run of each stage under "
              f"`{runs_dir}`)", "", "| figure | paper / goal | measured | run |",
              "| --- | --- | --- | --- |"]

@@ -189,7 +189,7 @@ class Timeouts:
     motion_s: float = 180.0
     calibrate_s: float = 900.0
     train_s: float = 300.0
-    settle_s: float = 0.5  # after a spawn, before perceiving: let the object come to rest
+    settle_s: float = 0.5  # sim s after a spawn, before perceiving: the object comes to rest
 
     def __post_init__(self) -> None:
         if self.settle_s < 0:
@@ -241,6 +241,19 @@ def loop(name: str, ns: str, n: int, body: list[py_trees.behaviour.Behaviour], *
         py_trees.decorators.Repeat(f"{label} loop", one, n)])
 
 
+def settle_time(t: Timeouts, seconds: float) -> float:
+    """Wall seconds allowed for ``seconds`` of sim time (a loaded machine runs it slower)."""
+    return t.query_s + 20.0 * seconds
+
+
+def settle(ns: str, t: Timeouts, seconds: float, name: str = "settle"
+           ) -> py_trees.behaviour.Behaviour:
+    """Let ``seconds`` of sim time pass (sim/clock step_s): an idle sim holds still, so a
+    spawned object comes to rest only while time is let pass, and on the same tick each run."""
+    return request(f"{name} ({seconds:g} s sim time)", "sim", "clock",
+                   {"step_s": float(seconds)}, namespace=ns, timeout_s=settle_time(t, seconds))
+
+
 def spawn_scene(ns: str, t: Timeouts, *, caregiver: bool, seed: int,
                 caregiver_cfg: Mapping[str, Any] | None = None, counter: str = "episode",
                 ) -> list[py_trees.behaviour.Behaviour]:
@@ -261,7 +274,7 @@ def spawn_scene(ns: str, t: Timeouts, *, caregiver: bool, seed: int,
                 reads=["object", "xy", "yaw"], result_key="spawned", timeout_s=t.query_s),
         request("caregiver " + ("on" if caregiver else "off"), "sim", "caregiver/config", care,
                 namespace=ns, reads=[counter], timeout_s=t.query_s),
-        py_trees.timers.Timer("settle", duration=t.settle_s),
+        settle(ns, t, t.settle_s),
     ]
 
 

@@ -31,7 +31,7 @@ from orchestrator.stages.imitation import (
     settle_and_perceive,
     target_of,
 )
-from orchestrator.trees import Timeouts, loop, perceive
+from orchestrator.trees import Timeouts, loop, perceive, settle
 from services.common.errors import ConfigError
 
 Node = py_trees.behaviour.Behaviour
@@ -271,7 +271,7 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
                 namespace=ns, reads=["episode"], timeout_s=t.query_s),
         request("spawn", "sim", "scene/spawn", spawn, namespace=ns, reads=["plan"],
                 result_key="spawned", timeout_s=t.query_s),
-        py_trees.timers.Timer("settle", duration=t.settle_s),
+        settle(ns, t, t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
         Compute("f0", see, namespace=ns, reads=["snap", "plan"], writes=["rows", "in_hand"]),
         _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True),

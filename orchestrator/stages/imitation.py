@@ -17,7 +17,6 @@ is read after each step for the evaluation columns of the report and the JSON.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,7 +35,7 @@ from orchestrator.behaviours import (
     request,
 )
 from orchestrator.stages.calibrate import ensure_calibrated
-from orchestrator.trees import Timeouts, perceive
+from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
 
 Node = py_trees.behaviour.Behaviour
@@ -97,18 +96,19 @@ def still(a: Mapping[str, Any], b: Mapping[str, Any], tol_m: float = STILL_M) ->
 
 def settle_and_perceive(ns: str, t: Timeouts, min_s: float, key: str = "snap",
                         max_s: float = STILL_MAX_S) -> Node:
-    """Wait min_s, then look until the scene is still (or max_s): a released object drops
+    """Let min_s of sim time pass, then look every STILL_EVERY_S of sim time until the
+    scene is still (or max_s): a released object drops
     and a pushed ball rolls on for seconds after the hand stops; judging the effect while
     it still moves records where it passed, not where it went. The robot's own camera
     decides; the last snapshot goes on ``key``."""
 
     def look(bus: BusLike, v: View, say: Any) -> dict:
-        time.sleep(min_s)
-        t0 = time.monotonic()
+        wait = settle_time(t, STILL_EVERY_S)
+        bus.request("sim", "clock", {"step_s": float(min_s)}, timeout=settle_time(t, min_s))
         snap = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
         n = 1
-        while time.monotonic() - t0 < max_s:
-            time.sleep(STILL_EVERY_S)
+        for _ in range(int(round(max_s / STILL_EVERY_S))):
+            bus.request("sim", "clock", {"step_s": STILL_EVERY_S}, timeout=wait)
             nxt = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
             n += 1
             if still(snap, nxt):
@@ -117,10 +117,11 @@ def settle_and_perceive(ns: str, t: Timeouts, min_s: float, key: str = "snap",
             snap = nxt
         return snap
 
+    limit = settle_time(t, min_s + max_s) + (max_s / STILL_EVERY_S + 1) * t.query_s
     return py_trees.decorators.Timeout(
-        f"settle and perceive (<= {min_s + max_s + 2 * t.query_s:g} s)",
+        f"settle and perceive (<= {limit:g} s)",
         Procedure("settle and perceive", look, namespace=ns, result_key=key),
-        duration=min_s + max_s + 2 * t.query_s)
+        duration=limit)
 
 
 def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
@@ -476,7 +477,7 @@ def spawn_objects(ns: str, t: Timeouts, seed: int, key: str = "spawned") -> list
         py_trees.decorators.Timeout(f"spawn objects (<= {t.query_s:g} s)", Procedure(
             "spawn objects", spawn_all, namespace=ns, result_key=key, reads=["spawns"]),
             duration=t.query_s),
-        py_trees.timers.Timer("settle", duration=t.settle_s),
+        settle(ns, t, t.settle_s),
     ]
 
 
@@ -511,8 +512,10 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
         request("tutor plays the demonstration", "sim", "tutor/play", play, namespace=ns,
                 reads=["demo", "spawned"], result_key="tutor", timeout_s=play_s,
                 cancel=("sim", "tutor/stop")),
-        request("observe: stop", "imitation", "observe/stop", {}, namespace=ns,
-                result_key="observed", timeout_s=t.train_s),
+        request("observe: stop", "imitation", "observe/stop",
+                lambda v: {"t_start": float(v["tutor"]["t_start"]),
+                           "t_end": float(v["tutor"]["t_end"])}, namespace=ns,
+                reads=["tutor"], result_key="observed", timeout_s=t.train_s),
         camera_rate(ns, t, cfg.act_hz),
         py_trees.decorators.FailureIsSuccess("track optional", request(
             "the recorded track", "imitation", "demo/get",

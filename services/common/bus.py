@@ -102,8 +102,13 @@ class Bus:
     def key(self, service: str, path: str) -> str:
         return keyexpr(self.ns, service, path)
 
-    def publisher(self, service: str, path: str, *, express: bool = True) -> Pub:
-        return Pub(self.session.declare_publisher(self.key(service, path), express=express))
+    def publisher(self, service: str, path: str, *, express: bool = True,
+                  block: bool = False) -> Pub:
+        """``block``: congestion blocks the publisher instead of dropping the sample (a
+        stream whose every sample matters, such as a lockstep sim's camera frames)."""
+        cc = zenoh.CongestionControl.BLOCK if block else None
+        return Pub(self.session.declare_publisher(self.key(service, path), express=express,
+                                                  congestion_control=cc))
 
     def put(self, service: str, path: str, obj: Any) -> None:
         self.session.put(self.key(service, path), encode(obj))

@@ -10,6 +10,7 @@ never reaches the domain code and never stops the service.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import queue
@@ -183,8 +184,8 @@ class Service:
         self._declared.append(self.bus.subscribe(service, path, on_msg, schema=schema))
         self.subscribed.append(f"{service}/{path}")
 
-    def publisher(self, path: str, *, express: bool = True) -> Pub:
-        pub = self.bus.publisher(self.name, path, express=express)
+    def publisher(self, path: str, *, express: bool = True, block: bool = False) -> Pub:
+        pub = self.bus.publisher(self.name, path, express=express, block=block)
         self._declared.append(pub)
         return pub
 
@@ -220,6 +221,7 @@ class Service:
 
     def _state_reply(self, _req: Request) -> dict:
         out = dict(self.state())
+        out["config"] = plain_config(self.config)  # provenance: the config as it runs
         out["bus"] = {
             "queries": self.counters["queries"],
             "errors": self.counters["errors"],
@@ -279,6 +281,24 @@ class Service:
             finally:
                 self.bus.close()
                 self.log.info("%s stopped", self.name)
+
+
+def plain_config(config: Any) -> Any:
+    """A service config as plain JSON-able data (a report records it); None stays None."""
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        config = dataclasses.asdict(config)
+    if isinstance(config, dict):
+        return {str(k): plain_config(v) for k, v in config.items()}
+    if isinstance(config, (list, tuple, set, frozenset)):
+        items = sorted(config, key=repr) if isinstance(config, (set, frozenset)) else config
+        return [plain_config(v) for v in items]
+    if isinstance(config, Path):
+        return str(config)
+    if config is None or isinstance(config, (bool, int, float, str)):
+        return config
+    if hasattr(config, "tolist"):  # a numpy array or scalar
+        return plain_config(config.tolist())
+    return repr(config)
 
 
 def configure_logging(level: str) -> None:

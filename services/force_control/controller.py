@@ -139,6 +139,13 @@ class Controller:
         return self._pending is not None or (
             self.activity is not None and self.activity.kind is not ActivityKind.IDLE)
 
+    def quiescent(self) -> bool:
+        """Nothing to do: no activity, no admittance, the command no longer changes. The sim
+        may then hold still (a lockstep run is a function of its seed, not of idle time)."""
+        return (self._pending is None and self.hand_path is None
+                and (self.activity is None or self.activity.kind is ActivityKind.IDLE)
+                and (not self.cart or self._converged) and not self.admittance_active())
+
     def start(self, kind: ActivityKind, params: dict[str, Any] | None = None,
               on_done: DoneCallback | None = None) -> Activity:
         """Queue an activity for the next tick; Busy if one is running (cancel first)."""

@@ -98,7 +98,8 @@ class ForceControlService(Service):
         self.stats = TickStats()
         self.bad_states = 0
         self.last_state_wall = 0.0
-        self._cmd = {"tick": 0, "q": None}
+        self._cmd = {"tick": 0, "q": None, "idle": True}
+        self._last_state: tuple[int, float] | None = None
         self.cmd_pub = self.bus.publisher("sim", "robot/command", express=True)
         self._declared.append(self.cmd_pub)
         # every state is answered, in order: with pipelined lockstep two can be in flight
@@ -124,6 +125,14 @@ class ForceControlService(Service):
         if not self._valid_state(msg):
             self.bad_states += 1
             return
+        key = (msg["tick"], float(msg["t"]))
+        if key == self._last_state and self._cmd["q"] is not None:
+            # the sim republished a state it holds or waits on: the same command again (a
+            # repeated tick must not advance the controller), awake if work came meanwhile
+            self._cmd["idle"] = self.ctl.quiescent()
+            self.cmd_pub.put(self._cmd)
+            self.last_state_wall = time.monotonic()
+            return
         try:
             q = self.ctl.tick(msg)
         except Exception:  # noqa: BLE001 - a bad tick must not stop the loop; logged once
@@ -134,7 +143,9 @@ class ForceControlService(Service):
         cmd = self._cmd
         cmd["tick"] = msg["tick"]
         cmd["q"] = q
+        cmd["idle"] = self.ctl.quiescent()
         self.cmd_pub.put(cmd)
+        self._last_state = key
         self.last_state_wall = time.monotonic()
         self.stats.add(t0, time.perf_counter())
 
@@ -172,9 +183,17 @@ class ForceControlService(Service):
                 self.ctl.start(kind, req.payload, done)
             except ValueError as exc:
                 raise BadRequest(str(exc)) from exc
+            self._wake()
             return None
 
         return handler
+
+    def _wake(self) -> None:
+        """The sim may hold still on our last (idle) command: send it again, awake."""
+        cmd = self._cmd
+        if cmd["q"] is not None and cmd["idle"] and not self.ctl.quiescent():
+            cmd["idle"] = False
+            self.cmd_pub.put(cmd)
 
     def _on_admittance(self, req: Request) -> dict:
         p = req.payload
@@ -195,6 +214,7 @@ class ForceControlService(Service):
             self.ctl.retare()
         adm.params = params
         adm.enabled = bool(p["enabled"])
+        self._wake()  # a compliant robot must feel pushes: the sim steps while it is
         return {"enabled": adm.enabled, "k_f": params.k_f, "k_m": params.k_m,
                 "deadband_n": params.deadband_n, "deadband_nm": params.deadband_nm,
                 "smoothing": params.smoothing,

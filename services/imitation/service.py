@@ -15,7 +15,14 @@ from dataclasses import replace
 import numpy as np
 
 from services.common.effects import EffectModel, check_state
-from services.common.errors import BadRequest, BusTimeout, Impossible, NotReady, RemoteError
+from services.common.errors import (
+    BadRequest,
+    BusTimeout,
+    Impossible,
+    NotReady,
+    RemoteError,
+    RequestError,
+)
 from services.common.schemas import imitation as S
 from services.common.service import Request, Service
 from services.common.store import KVStore
@@ -100,6 +107,9 @@ def _travel(track: dict) -> float:
     return float(np.percentile(np.linalg.norm(p - start, axis=1), 90))
 
 
+STOP_WAIT_S = 30.0  # observe/stop with t_end: how long to wait for perception to catch up
+
+
 class ImitationService(Service):
     name = "imitation"
     config: ImitationConfig
@@ -115,7 +125,8 @@ class ImitationService(Service):
         # every frame, not only the latest: a demonstration is recorded at the camera rate
         self.add_subscription("perception", "objects", self._on_objects)
         self.add_query("observe/start", self._start, S.OBSERVE_START)
-        self.add_query("observe/stop", self._stop, S.EMPTY)
+        self.add_query("observe/stop", self._stop, S.OBSERVE_STOP)
+        self._stop_wait: tuple[Request, float] | None = None  # (request, wall deadline)
         self.add_query("segment", self._segment, S.SEGMENT)
         self.add_query("demos", self._demos, S.EMPTY)
         self.add_query("demo/get", self._demo_get, S.DEMO_GET)
@@ -150,6 +161,24 @@ class ImitationService(Service):
             rec["truncated"] = True
             return
         rec["frames"].append((t, objs))
+        if self._stop_wait is not None and t >= rec.get("t_end", np.inf):
+            req, self._stop_wait = self._stop_wait[0], None
+            self._answer_stop(req)
+
+    def loop(self) -> None:
+        while not self.stopping:
+            self.step(0.1)
+            if self._stop_wait is not None and time.monotonic() > self._stop_wait[1]:
+                req, self._stop_wait = self._stop_wait[0], None
+                self.log.warning("observe/stop: no frame as late as t_end arrived in %g s; "
+                                 "stopping with what was recorded", STOP_WAIT_S)
+                self._answer_stop(req)
+
+    def _answer_stop(self, req: Request) -> None:
+        try:
+            req.reply(self._finish_stop())
+        except RequestError as exc:
+            req.fail(exc)
 
     def _start(self, req: Request) -> dict:
         name = req.payload["name"] or time.strftime("demo-%Y%m%d-%H%M%S")
@@ -157,12 +186,27 @@ class ImitationService(Service):
                           "truncated": False}
         return {"recording": True, "name": name}
 
-    def _stop(self, _req: Request) -> dict:
+    def _stop(self, req: Request) -> dict | None:
+        """Stop now, or (t_end given) once a frame that late arrived: perception may still be
+        working through the frames of the demonstration's last moments."""
         rec = self.recording
-        if rec is None:
+        if rec is None or self._stop_wait is not None:
             raise NotReady("not recording: call imitation/observe/start first", "recording")
+        p = req.payload
+        if p.get("t_start") is not None:
+            rec["t_start"] = float(p["t_start"])
+        if p.get("t_end") is not None:
+            rec["t_end"] = float(p["t_end"])
+            if not rec["frames"] or rec["frames"][-1][0] < rec["t_end"]:
+                self._stop_wait = (req, time.monotonic() + STOP_WAIT_S)
+                return None
+        return self._finish_stop()
+
+    def _finish_stop(self) -> dict:
+        rec = self.recording
         self.recording = None
-        frames = rec["frames"]
+        lo, hi = rec.get("t_start", -np.inf), rec.get("t_end", np.inf)
+        frames = [f for f in rec["frames"] if lo <= f[0] <= hi]
         if len(frames) < 2:
             raise Impossible(f"only {len(frames)} perception frame(s) arrived while observing"
                              " (is perception running and the camera on?)", "frames")
@@ -268,4 +312,7 @@ class ImitationService(Service):
         }
 
     def teardown(self) -> None:
+        if self._stop_wait is not None:
+            self._stop_wait[0].fail(NotReady("imitation is stopping"))
+            self._stop_wait = None
         self.store.close()

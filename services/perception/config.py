@@ -62,6 +62,12 @@ class PerceptionConfig:
     calib_min_poses: int = 8
     # deferred replies (snapshot, marker) give up after this long without a frame
     wait_timeout_s: float = 5.0
+    # every frame in order (a lockstep sim: the tracker's history, and so a run, is then a
+    # function of the seed); false: only the newest (a real-time camera that outruns us)
+    every_frame: bool = True
+    # a fresh look waits for a held frame (the sim holds still): after this many newer
+    # frames that are not held it takes the newest instead (a sim that does not hold)
+    held_wait_frames: int = 3
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, msg: str) -> None:
@@ -104,3 +110,4 @@ class PerceptionConfig:
         need(0 < self.marker_min_fill <= 1, "marker_min_fill", "must be in (0, 1]")
         need(self.calib_min_poses >= 3, "calib_min_poses", "must be >= 3")
         need(self.wait_timeout_s > 0, "wait_timeout_s", "must be > 0")
+        need(1 <= self.held_wait_frames <= 1000, "held_wait_frames", "must be in [1, 1000]")

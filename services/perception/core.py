@@ -38,6 +38,7 @@ class PerceptionCore:
         self.cfg = cfg
         self.rays = RayCache()
         self.tracker = Tracker(cfg.track_max_dist_m, cfg.track_max_missing)
+        self.scene: int | None = None
         self.transform: np.ndarray | None = None
         self.fit: dict | None = None  # {transform, rms_m, max_m, n}
         self._last_obs: dict[int, ObjectObs] = {}
@@ -84,6 +85,13 @@ class PerceptionCore:
     # --- frames -------------------------------------------------------------------------
     def process(self, frame: dict) -> FrameResult:
         """One validated sim/camera/range message -> tracked objects (ValueError if unusable)."""
+        scene = frame.get("scene")
+        if scene is not None and scene != self.scene:
+            # the sim reset its scene: nothing seen before is there now (a held sim shows a
+            # new episode in one frame, too few for old tracks to expire on their own)
+            self.tracker.reset()
+            self._last_obs.clear()
+            self.scene = scene
         intr = (frame["fx"], frame["fy"], frame["cx"], frame["cy"])
         res = process_frame(
             frame["range"], frame["amplitude"], intr, self.cfg, self.transform, self.rays

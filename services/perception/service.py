@@ -1,9 +1,11 @@
 """perception service: sim/camera/range in, perception/objects out, calibration on request.
 
-Frames arrive through a newest-only subscription: the main thread processes the newest
-frame, so a slow frame never builds a queue (a frame replaced before it was processed is
-counted as dropped). Snapshot and marker queries are deferred replies that the next
-processed frame(s) answer.
+Frames are processed every one and in order (``every_frame``, the default for a lockstep
+sim: the tracker's history is then a function of the seed) or newest-only (a real-time
+camera; a replaced frame is counted as dropped). Snapshot and marker queries are deferred
+replies that the next processed frame(s) answer; when the sim holds still, its ``held``
+frame answers a fresh look at once, and a look asked while it moves waits for the next
+held frame, so what the robot sees never depends on how fast this process ran.
 """
 
 from __future__ import annotations
@@ -51,7 +53,9 @@ class PerceptionService(Service):
             self.config = PerceptionConfig()
         self.core = PerceptionCore(self.config)
         self.bad_frames = 0
-        self._snap_waiters: list[Request] = []
+        self._snap_waiters: list[list] = []  # [request, frames not held seen since]
+        self._last_held = False
+        self._last_frame: dict | None = None
         self._marker_waiters: list[_MarkerWait] = []
         self.store: KVStore | None = None
 
@@ -65,13 +69,14 @@ class PerceptionService(Service):
                 self.log.info("loaded calibration (rms %.4f m)", self.core.fit["rms_m"])
             except (CalibrationError, KeyError, TypeError, ValueError) as exc:
                 self.log.error("ignoring stored calibration: %s", exc)
-        self.pub = self.publisher("objects")
+        self.pub = self.publisher("objects", block=True)  # a demonstration records every one
         self.add_query("snapshot", self._q_snapshot, SNAPSHOT_IN)
         self.add_query("marker", self._q_marker, MARKER_IN)
         self.add_query("calibrate", self._q_calibrate, CALIBRATE_IN)
         self.add_query("calibration", self._q_calibration, EMPTY)
         # newest frame only: a slow frame never builds a queue (replaced frames are counted)
-        self.add_subscription("sim", "camera/range", self.handle_frame, CAMERA_FRAME, latest=True)
+        self.add_subscription("sim", "camera/range", self.handle_frame, CAMERA_FRAME,
+                              latest=not self.config.every_frame)
 
     def loop(self) -> None:
         while not self.stopping:
@@ -79,7 +84,7 @@ class PerceptionService(Service):
             self._expire(time.monotonic())
 
     def teardown(self) -> None:
-        for req in self._snap_waiters + [w.req for w in self._marker_waiters]:
+        for req in [w[0] for w in self._snap_waiters] + [w.req for w in self._marker_waiters]:
             req.fail(NotReady("perception is stopping"))
         self._snap_waiters, self._marker_waiters = [], []
         if self.store is not None:
@@ -88,6 +93,9 @@ class PerceptionService(Service):
     # --- frames ---------------------------------------------------------------------------
     def handle_frame(self, frame: dict) -> None:
         """Process one validated frame, publish, answer whoever waits for it."""
+        held = bool(frame.get("held", True))  # a frame that says nothing answers at once
+        self._last_frame = frame
+        self._last_held = False
         if self._marker_waiters:
             self._feed_markers(frame)
         try:
@@ -99,11 +107,17 @@ class PerceptionService(Service):
                                  frame.get("tick"), self.bad_frames, exc)
             return
         self.pub.put(self.core.message())
+        self._last_held = held and "held" in frame
         if self._snap_waiters:
-            snap = self.core.message(clouds=True)
-            waiters, self._snap_waiters = self._snap_waiters, []
-            for req in waiters:
-                req.reply(snap)
+            due, keep = [], []
+            for w in self._snap_waiters:
+                w[1] += 1
+                (due if held or w[1] >= self.config.held_wait_frames else keep).append(w)
+            self._snap_waiters = keep
+            if due:
+                snap = self.core.message(clouds=True)
+                for w in due:
+                    w[0].reply(snap)
 
     def _feed_markers(self, frame: dict) -> None:
         try:
@@ -111,12 +125,13 @@ class PerceptionService(Service):
         except ValueError:
             return
         done = []
+        held = bool(frame.get("held"))  # the world holds still: more frames add nothing
         for w in self._marker_waiters:  # per waiting request
             w.seen += 1
             if m.found:
                 w.xyz.append(m.camera_xyz)
                 w.px.append(m.n_pixels)
-            if w.seen >= w.frames:
+            if w.seen >= w.frames or held:
                 done.append(w)
         for w in done:
             self._marker_waiters.remove(w)
@@ -133,11 +148,11 @@ class PerceptionService(Service):
         msg = (f"no camera frame within {limit:g} s: is sim publishing sim/camera/range"
                " (sim/camera/config rate_hz > 0)?")
         keep = []
-        for req in self._snap_waiters:
-            if now - req.received > limit:
-                req.fail(NotReady(msg))
+        for w in self._snap_waiters:
+            if now - w[0].received > limit:
+                w[0].fail(NotReady(msg))
             else:
-                keep.append(req)
+                keep.append(w)
         self._snap_waiters = keep
         keep_m = []
         for w in self._marker_waiters:
@@ -149,13 +164,15 @@ class PerceptionService(Service):
 
     # --- queries --------------------------------------------------------------------------
     def _q_snapshot(self, req: Request) -> dict | None:
-        if not req.payload["fresh"] and self.core.frames > 0:
+        if self.core.frames > 0 and (not req.payload["fresh"] or self._last_held):
             return self.core.message(clouds=True)
-        self._snap_waiters.append(req)
+        self._snap_waiters.append([req, 0])
         return None
 
     def _q_marker(self, req: Request) -> None:
         self._marker_waiters.append(_MarkerWait(req, int(req.payload["frames"])))
+        if self._last_held and self._last_frame is not None:
+            self._feed_markers(self._last_frame)  # the held frame is what the camera sees
         return None
 
     def _q_calibrate(self, req: Request) -> dict:

@@ -167,8 +167,20 @@ class Caregiver:
 
     # ---- configuration and episodes ------------------------------------------------------
     def configure(self, cfg: CaregiverConfig) -> None:
+        """A new configuration starts its own episode count: the draws depend on its seed and
+        on the episodes since, never on how many resets this process did before."""
         self.cfg = cfg
+        self.restart()
+
+    def restart(self) -> None:
+        """Episode 0 of the current seed (a scene reset or a new configuration)."""
+        self._episode_seed = 0
         self.new_episode()
+
+    @property
+    def acting(self) -> bool:
+        """Reacting to a reach or guiding the hand (not waiting for one, not done)."""
+        return self.cfg.enabled and self.stage is not Stage.IDLE and self.stage is not Stage.DONE
 
     def new_episode(self) -> None:
         """Forget the current reach (scene reset, new object); draw this episode's temperament."""

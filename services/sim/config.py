@@ -51,10 +51,15 @@ class SimConfig:
     seed: int = 0
     # clock
     mode: str = "lockstep"
-    # how long a lockstep tick waits for force_control before stepping without it (a missed
-    # tick): generous, because on 2 loaded cores a 20 ms wait missed 19,991 ticks of one
-    # guided-grasp run and the grasps closed on nothing
-    command_timeout_ms: float = 200.0
+    # lockstep never steps without force_control's command for the tick: a wait longer than
+    # stall_warn_s is logged and counted (sim/state long_waits), one longer than
+    # stall_limit_s stalls the sim: time-bound requests fail naming force_control
+    stall_warn_s: float = 2.0
+    stall_limit_s: float = 60.0
+    # an idle stack holds still: lockstep steps only while something acts (a force_control
+    # activity or admittance, the caregiver, the tutor, a push, a sim/clock step request)
+    hold_when_idle: bool = True
+    heartbeat_s: float = 0.5  # while held or waiting, the current state is republished
     # lockstep latency: 0 = the command answering state t drives step t (strict lockstep);
     # 1 = it drives step t+1, so the controller computes while the sim steps (as KUKA FRI
     # and Franka FCI apply a command in the next cycle). Deterministic either way.
@@ -104,8 +109,10 @@ class SimConfig:
             raise ConfigError("solver_iterations", "must be in [1, 1000]")
         if self.mode not in MODES:
             raise ConfigError("mode", f"must be one of {MODES}, got {self.mode!r}")
-        if not 0.0 < self.command_timeout_ms <= 10_000:
-            raise ConfigError("command_timeout_ms", "must be in (0, 10000]")
+        if not 0.0 < self.stall_warn_s <= self.stall_limit_s <= 86_400:
+            raise ConfigError("stall_limit_s", "need 0 < stall_warn_s <= stall_limit_s <= 86400")
+        if not 0.01 <= self.heartbeat_s <= 60.0:
+            raise ConfigError("heartbeat_s", "must be in [0.01, 60] s")
         if self.lockstep_latency not in (0, 1):
             raise ConfigError("lockstep_latency", "must be 0 or 1 ticks")
         if not (0.0 <= self.spin_us <= 1e6 and 10.0 <= self.poll_us <= 1e5):

@@ -1,10 +1,14 @@
 """The sim service: maps the sim key space onto a World and owns the clock.
 
-Lockstep (default): publish sim/robot/state for tick t, then run queued queries and
-commands (Service.step) until the sim/robot/command for tick t arrives or the timeout
-passes (a missed tick, counted), apply it, step once. Realtime: one step per dt of wall
-time with the latest command. Queries (spawn, push, camera...) run between ticks on the
-main thread, so physics is single-threaded.
+Lockstep (default): publish sim/robot/state for tick t, then run queued queries until the
+sim/robot/command for tick t arrives, apply it, step once. It never steps without that
+command: a long wait is logged and counted, and past ``stall_limit_s`` the sim stalls and
+time-bound requests fail naming force_control. When the command says the controller is
+idle and nothing else acts (caregiver, tutor, push, a sim/clock step request), the sim
+holds still: it publishes one ``held`` frame and waits for a request or a wake command, so
+a request lands on a tick that does not depend on when it was sent, and a run is a
+function of its seed. Realtime: one step per dt of wall time with the latest command.
+Queries run between ticks on the main thread, so physics is single-threaded.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ from services.sim.config import SimConfig
 from services.sim.objects import catalog
 from services.sim.world import World
 
+HOLD_POLL_S = 0.02  # held: how often a wake command is looked for (idle CPU vs wake latency)
+
 
 class SimService(Service):
     name = "sim"
@@ -43,9 +49,15 @@ class SimService(Service):
         cfg: SimConfig = self.config
         self.world: World | None = None
         self.mode = cfg.mode
-        self.timeout_s = cfg.command_timeout_ms / 1000.0
+        self.stall_limit_s = cfg.stall_limit_s
         self.camera_rate = cfg.camera_rate_hz
-        self.missed = 0
+        self.uncommanded = 0  # lockstep steps taken without a command (latency 1's first)
+        self.long_waits = 0
+        self.stalled: dict | None = None
+        self.held = False
+        self.holds = 0
+        self.heartbeats = 0
+        self._steps: list[tuple[int, Request]] = []  # sim/clock step requests: (tick, req)
         self.stale = 0
         self.commands = 0
         self.frames = 0
@@ -77,7 +89,9 @@ class SimService(Service):
         self.world = World(self.config, data_dir=self.data_dir)
         self._restart_clock()
         self._state_pub = self.publisher("robot/state")
-        self._frame_pub = self.publisher("camera/range", express=False)
+        # every frame reaches perception (blocking, never dropped): its tracker's history,
+        # and so the run, is then the seed's
+        self._frame_pub = self.publisher("camera/range", express=False, block=True)
         # the command key is read by the main thread itself from a FIFO channel (no Python
         # callback thread, no queue hop): that is the lockstep loop's latency
         self._cmd_key = self.bus.key("sim", "robot/command")
@@ -97,7 +111,7 @@ class SimService(Service):
         self.add_query("caregiver/state", lambda _r: self.world.caregiver.state(), S.EMPTY)
         self.add_query("gt/lifted", lambda r: self.world.lifted(r.payload.get("id")),
                        S.GT_LIFTED_IN)
-        self.add_query("hand/led", lambda r: {"on": self.world.set_led(r.payload["on"])}, S.LED_IN)
+        self.add_query("hand/led", self._q_led, S.LED_IN)
         self.add_query("clock", self._q_clock, S.CLOCK_IN)
         self.add_query("tutor/play", self._q_tutor_play, S.TUTOR_PLAY_IN)
         self.add_query("tutor/state", lambda _r: self.world.tutor.state(self.world.t), S.EMPTY)
@@ -105,6 +119,9 @@ class SimService(Service):
 
     def teardown(self) -> None:
         self._fail_play("the sim is shutting down")
+        for _, r in self._steps:
+            r.fail(Impossible("the sim is shutting down", "steps"))
+        self._steps = []
         if self.world is not None:
             self.world.close()
             self.world = None
@@ -113,7 +130,11 @@ class SimService(Service):
         w = self.world
         return {
             "tick": w.tick, "t": w.t, "seed": w.seed, "mode": self.mode,
-            "timeout_ms": self.timeout_s * 1000.0, "missed_ticks": self.missed,
+            "stall_limit_s": self.stall_limit_s, "uncommanded_steps": self.uncommanded,
+            "long_waits": self.long_waits, "stalled": self.stalled, "held": self.held,
+            "holds": self.holds, "hold_when_idle": self.config.hold_when_idle,
+            "heartbeats": self.heartbeats, "acting": w.acting,
+            "pending_steps": len(self._steps),
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
             "frames": self.frames, "pushing": w.pushing, "led": w.led_on,
@@ -143,37 +164,160 @@ class SimService(Service):
                 self._realtime_tick()
 
     def _lockstep_tick(self) -> None:
-        """Wait for the command of this tick: spin briefly (the usual case), then block."""
+        """Wait for the command of this tick (never step without it); then, with the command
+        known, either hold (all idle) or answer what was asked and step."""
         epoch = self._epoch
         self._expected = self.world.tick - self.latency
         if self._expected < self._tick0:
             self._advance(self._last_cmd)  # nothing can answer yet (latency 1, first tick)
             return
         self._cmd = self._early.pop(self._expected, None)
+        if self._cmd is None and not self._wait_command(epoch):
+            return
+        if self._may_hold(self._cmd):
+            if not self._hold(epoch):
+                return
+        else:
+            # requests are served only once this tick's command is known, so one that came
+            # while the command was in flight is served exactly as one that came after it
+            self.step(0.0)
+            if self._interrupted(epoch):
+                return
+            self._answer_steps()
+        self._advance(self._cmd)
+
+    def _interrupted(self, epoch: int) -> bool:
+        return self.stopping or epoch != self._epoch or self.mode != "lockstep"
+
+    def _wait_command(self, epoch: int) -> bool:
+        """Spin briefly (the usual case), then sleep; False if stopped. Requests wait for the
+        command (microseconds), except in a long wait, where they are served (a stalled sim
+        still answers its state)."""
+        cfg = self.config
         t0 = time.perf_counter()
-        deadline = t0 + self.timeout_s
-        spin_until = t0 + self.config.spin_us * 1e-6
+        spin_until = t0 + cfg.spin_us * 1e-6
+        slow_after = t0 + 0.05  # then poll every 2 ms: a long wait costs no CPU
+        beat = t0 + cfg.heartbeat_s
+        warned = False
         while True:
             self._drain_commands()
             if self._cmd is not None:
                 break
-            if not self._events.empty():
-                self.step(0.0)
-                if self.stopping or epoch != self._epoch or self.mode != "lockstep":
-                    return  # reset or mode change: state republished, the loop re-enters
-                continue
             now = time.perf_counter()
-            if now >= deadline:
-                self.missed += 1
-                break
             if now < spin_until:
                 os.sched_yield()
-            else:
-                self.step(min(self.config.poll_us * 1e-6, deadline - now))
-                if self.stopping or epoch != self._epoch or self.mode != "lockstep":
-                    return
+                continue
+            waited = now - t0
+            if waited >= cfg.stall_warn_s:
+                if not warned:
+                    warned = True
+                    self.long_waits += 1
+                    self.log.warning("waiting %.1f s for force_control's sim/robot/command "
+                                     "for tick %d (the sim never steps without it)", waited,
+                                     self._expected)
+                if waited >= self.stall_limit_s and self.stalled is None:
+                    self._stall(waited)
+                self.step(0.0)
+                if self._interrupted(epoch):
+                    return False
+            if now >= beat:  # a restarted or late controller gets the state again
+                self._publish_state()
+                self.heartbeats += 1
+                beat = now + cfg.heartbeat_s
+            time.sleep(cfg.poll_us * 1e-6 if now < slow_after else 0.002)
+            if self.stopping:
+                return False
+        if self.stalled is not None:
+            self.log.warning("force_control answers again (tick %d)", self._expected)
+            self.stalled = None
         self.wait_s += time.perf_counter() - t0
-        self._advance(self._cmd)
+        return True
+
+    def _may_hold(self, cmd: dict) -> bool:
+        return (self.config.hold_when_idle and cmd.get("idle") is True
+                and not self.world.acting and not self._steps_pending())
+
+    def _steps_pending(self) -> bool:
+        tick = self.world.tick
+        return any(target > tick for target, _ in self._steps)
+
+    def _hold(self, epoch: int) -> bool:
+        """Hold still until woken: a controller that has work, something acting, a step
+        request. True to step on with ``self._cmd``; False after a reset, mode change, stop."""
+        cfg = self.config
+        w = self.world
+        self.held = True
+        self.holds += 1
+        self._early.clear()
+        if self.camera_rate > 0.0:
+            self._publish_frame(held=True)
+        self._answer_steps()  # after the held frame: the caller's next look sees this tick
+        beat = time.perf_counter() + cfg.heartbeat_s
+        wait = 0.0  # requests first: one that came with the command is served held, too
+        try:
+            while True:
+                self.step(wait)
+                wait = HOLD_POLL_S
+                if self._interrupted(epoch):
+                    return False
+                if w.acting or self._steps_pending():
+                    break
+                wake = self._drain_wake()
+                if wake is not None:
+                    self._cmd = wake
+                    self.commands += 1
+                    break
+                now = time.perf_counter()
+                if now >= beat:
+                    self._publish_state()
+                    self.heartbeats += 1
+                    beat = now + cfg.heartbeat_s
+        finally:
+            self.held = False
+        self._next_frame_tick = w.tick  # the first step after waking is seen moving
+        return True
+
+    def _drain_wake(self) -> dict | None:
+        """A command for the held tick that is not idle; idle echoes are ignored."""
+        sub = self._cmd_sub
+        wake = None
+        while True:
+            sample = sub.try_recv()
+            if sample is None:
+                return wake
+            msg = self._parse_command(sample.payload.to_bytes())
+            if msg is None:
+                continue
+            if self._expected <= msg["tick"] <= self.world.tick:
+                if not msg.get("idle") and wake is None:
+                    wake = msg
+            else:
+                self.stale += 1
+
+    def _answer_steps(self) -> None:
+        if not self._steps:
+            return
+        w = self.world
+        due = [r for target, r in self._steps if target <= w.tick]
+        if due:
+            self._steps = [(target, r) for target, r in self._steps if target > w.tick]
+            for r in due:
+                r.reply(self._clock_reply())
+
+    def _stall_message(self) -> str:
+        tick = self.stalled["tick"] if self.stalled else self._expected
+        return (f"force_control stopped answering: no sim/robot/command for tick {tick} in "
+                f"{self.stall_limit_s:g} s (lockstep never steps without one)")
+
+    def _stall(self, waited: float) -> None:
+        self.stalled = {"service": "force_control", "tick": self._expected,
+                        "waited_s": round(waited, 3)}
+        msg = self._stall_message()
+        self.log.error(msg)
+        self._fail_play(msg)
+        steps, self._steps = self._steps, []
+        for _, r in steps:
+            r.fail(Impossible(msg, "force_control"))
 
     def _drain_commands(self) -> None:
         sub = self._cmd_sub
@@ -224,8 +368,12 @@ class SimService(Service):
             w.step(cmd["q"], cmd.get("hand_max_force"))
             self._last_cmd = cmd
         else:
+            if self.mode == "lockstep":
+                self.uncommanded += 1
             w.step()
         self._cmd = None
+        if self.mode != "lockstep" and self._steps:
+            self._answer_steps()
         self._publish_state()
         now = time.perf_counter()
         self._tick_s[self._tick_n & 4095] = now - self._tick_mark
@@ -248,8 +396,11 @@ class SimService(Service):
     def _publish_state(self) -> None:
         self._state_pub.put(self.world.state.to_msg())
 
-    def _publish_frame(self) -> None:
-        self._frame_pub.put(self.world.render())
+    def _publish_frame(self, held: bool = False) -> None:
+        frame = self.world.render()
+        if self.mode == "lockstep" and self.config.hold_when_idle:
+            frame["held"] = held  # perception answers a fresh look from a held frame
+        self._frame_pub.put(frame)
         self.frames += 1
         period = max(1, round(1.0 / (self.camera_rate * self.config.dt)))
         self._next_frame_tick = self.world.tick + period
@@ -289,15 +440,25 @@ class SimService(Service):
     def _q_camera_config(self, req: Request) -> dict:
         self.camera_rate = float(req.payload["rate_hz"])
         self._next_frame_tick = self.world.tick
+        self._refresh_held()
         return {"rate_hz": self.camera_rate}
+
+    def _q_led(self, req: Request) -> dict:
+        on = self.world.set_led(req.payload["on"])
+        self._refresh_held()
+        return {"on": on}
 
     def _q_spawn(self, req: Request) -> dict:
         p = req.payload
-        return self.world.spawn(p["object"], np.asarray(p["xy"], dtype=float), p["yaw_deg"],
-                                shape=p.get("shape"))
+        out = self.world.spawn(p["object"], np.asarray(p["xy"], dtype=float), p["yaw_deg"],
+                               shape=p.get("shape"))
+        self._refresh_held()
+        return out
 
     def _q_tutor_play(self, req: Request) -> None:
         p = req.payload
+        if self.stalled is not None:
+            raise Impossible(self._stall_message(), "force_control")
         demo = validate_demo(p["demo"], prefix="demo.")
         self.world.tutor.play(self.world, demo, p["object_id"], seed=p["seed"],
                               tremor_m=p["tremor_m"])
@@ -325,6 +486,9 @@ class SimService(Service):
 
     def _q_reset(self, req: Request) -> dict:
         self._fail_play("the scene was reset during the demonstration")
+        steps, self._steps = self._steps, []
+        for _, r in steps:
+            r.fail(Impossible("the scene was reset while time was passing", "steps"))
         seed = self.world.reset(req.payload.get("seed"))
         self._restart_clock()
         self._publish_state()
@@ -348,12 +512,31 @@ class SimService(Service):
                 "aim_noise_m": cfg.aim_noise_m, "max_force_n": cfg.max_force_n,
                 "seed": int(cfg.seed)}
 
-    def _q_clock(self, req: Request) -> dict:
+    def _clock_reply(self) -> dict:
+        w = self.world
+        return {"mode": self.mode, "stall_limit_s": self.stall_limit_s, "tick": w.tick,
+                "t": w.t, "held": self.held}
+
+    def _q_clock(self, req: Request) -> dict | None:
         p = req.payload
-        if p.get("timeout_ms") is not None:
-            self.timeout_s = float(p["timeout_ms"]) / 1000.0
+        if p.get("stall_limit_s") is not None:
+            self.stall_limit_s = max(float(p["stall_limit_s"]), self.config.stall_warn_s)
         if p.get("mode") is not None and p["mode"] != self.mode:
             self.mode = p["mode"]
             self._restart_clock()
             self._publish_state()
-        return {"mode": self.mode, "timeout_ms": self.timeout_s * 1000.0}
+        n = p.get("steps")
+        if p.get("step_s") is not None:
+            n = max(n or 0, int(round(float(p["step_s"]) / self.config.dt)))
+        if not n:
+            return self._clock_reply()
+        if self.stalled is not None:
+            raise Impossible(self._stall_message(), "force_control")
+        self._steps.append((self.world.tick + int(n), req))
+        return None  # deferred: answered once the ticks have passed (after the held frame)
+
+    def _refresh_held(self) -> None:
+        """The scene changed while held: a new held frame before the reply, so a look that
+        follows the reply sees the change."""
+        if self.held and self.camera_rate > 0.0:
+            self._publish_frame(held=True)

@@ -78,6 +78,7 @@ class World:
         if self.client < 0:
             raise RuntimeError("could not connect to pybullet")
         self.seed = self.cfg.seed
+        self.scene = -1  # scene resets so far: a frame's ``scene`` tells a new episode
         self.caregiver = Caregiver(CaregiverConfig())
         self.reset(self.cfg.seed)
 
@@ -100,6 +101,7 @@ class World:
         """Rebuild the scene: no objects, robot at HOME_Q, caregiver idle, LED off."""
         cfg, cid = self.cfg, self.client
         self.seed = int(self.cfg.seed if seed is None else seed)
+        self.scene += 1
         ss = np.random.SeedSequence(self.seed)
         ft_ss, cam_ss = ss.spawn(2)
         pb.resetSimulation(physicsClientId=cid)
@@ -119,11 +121,12 @@ class World:
         self._push_m = np.zeros(3)
         self._push_ticks = 0
         self.led_on = False
-        self.caregiver.new_episode()
+        self.caregiver.restart()
         self.tutor.forget()
         self.cable = CableModel(cfg.cable_force, cfg.cable_torque, cfg.cable_quad, cfg.ft_bias)
         sigma = np.array([cfg.ft_noise_force] * 3 + [cfg.ft_noise_torque] * 3)
         self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
+        self._cam_seed = int(cam_ss.generate_state(1)[0])
         self.camera = RangeCamera(cid, cfg, np.random.default_rng(cam_ss))
         self._label_tick = -1
         self._luts: tuple[np.ndarray, np.ndarray] | None = None
@@ -285,6 +288,11 @@ class World:
     def pushing(self) -> bool:
         return self._push_ticks > 0
 
+    @property
+    def acting(self) -> bool:
+        """A simulated human or an external push is moving something: time must pass."""
+        return self._push_ticks > 0 or self.tutor.active or self.caregiver.acting
+
     def set_led(self, on: bool) -> bool:
         self.led_on = bool(on)
         pb.changeVisualShape(self.robot, self.marker,
@@ -406,10 +414,14 @@ class World:
     def render(self) -> dict:
         """Render one range frame now; it becomes the frame sim/gt/labels describes."""
         emitters = (self.robot + ((self.marker + 1) << 24),) if self.led_on else ()
+        # the noise is a function of the seed and the tick, not of how many frames were
+        # rendered before: an extra look (a capture, a re-rendered held frame) shifts nothing
+        self.camera.rng = np.random.default_rng([self._cam_seed, self.tick])
         rng, amp = self.camera.render(emitters)
         k = self.camera.intrinsics
         self._label_tick = self.tick
-        return {"tick": self.tick, "t": self.t, "range": rng, "amplitude": amp,
+        return {"tick": self.tick, "t": self.t, "scene": self.scene, "range": rng,
+                "amplitude": amp,
                 "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
 
     def labels(self) -> dict:

@@ -77,7 +77,8 @@ class FakeBus:
     def key(self, service: str, path: str) -> str:
         return f"{service}/{path}"
 
-    def publisher(self, service: str, path: str, *, express: bool = True) -> FakePub:
+    def publisher(self, service: str, path: str, *, express: bool = True,
+                  block: bool = False) -> FakePub:
         self.pubs[f"{service}/{path}"] = FakePub()
         return self.pubs[f"{service}/{path}"]
 
@@ -238,8 +239,52 @@ def test_malformed_frames_are_rejected_or_skipped_never_fatal(tmp_path):
     assert svc.state()["frames_processed"] == 1
 
 
-def test_frames_arriving_faster_than_processing_are_dropped_not_queued(tmp_path):
+def test_every_frame_is_processed_in_order_by_default(tmp_path):
+    """A lockstep sim's frames are all processed: the tracker's history is then the seed's."""
     svc = make(tmp_path)
+    cb, schema = svc.bus.subs["sim/camera/range"]
+    for t in range(4):
+        cb(schema.validate(frame_msg(t, MUG)), "sim/camera/range")
+    svc.step(0)
+    st = svc.state()
+    assert st["dropped_frames"] == 0 and st["frames_processed"] == 4 and st["last_tick"] == 3
+
+
+def held_msg(tick: int, held: bool) -> dict:
+    return dict(frame_msg(tick, MUG), held=held)
+
+
+def test_a_fresh_look_is_answered_by_the_held_frame(tmp_path):
+    """While the sim moves, a fresh look waits for the frame of the tick it holds at; once
+    held, a look is answered at once from that frame, however late it is asked."""
+    svc = make(tmp_path)
+    send(svc, held_msg(1, False))
+    q = query(svc, "snapshot", {"fresh": True})
+    send(svc, held_msg(2, False))
+    assert q.ok is None  # a moving frame does not answer
+    send(svc, held_msg(3, True))
+    assert q.ok is not None and q.ok["tick"] == 3
+    again = query(svc, "snapshot", {"fresh": True})
+    assert again.ok is not None and again.ok["tick"] == 3  # held: at once, the same tick
+    send(svc, held_msg(4, False))  # woken: the held frame no longer answers
+    late = query(svc, "snapshot", {"fresh": True})
+    assert late.ok is None
+    for k in range(5, 5 + PerceptionConfig().held_wait_frames):
+        send(svc, held_msg(k, False))  # a sim that never holds: the newest after a few
+    assert late.ok is not None
+    svc.teardown()
+
+
+def test_a_marker_look_on_a_held_frame_needs_one_frame(tmp_path):
+    svc = make(tmp_path)
+    send(svc, held_msg(1, True))
+    q = query(svc, "marker", {"frames": 5})
+    assert q.ok is not None and q.ok["n_frames"] <= 1
+    svc.teardown()
+
+
+def test_newest_only_drops_frames_that_arrive_faster_than_processing(tmp_path):
+    svc = make(tmp_path, every_frame=False)
     cb, schema = svc.bus.subs["sim/camera/range"]
     msgs = [schema.validate(frame_msg(t, MUG)) for t in range(4)]
     for m in msgs:
@@ -256,3 +301,16 @@ def test_corrupt_stored_calibration_is_ignored(tmp_path):
     again = make(tmp_path)
     assert not again.state()["calibrated"]
     again.teardown()
+
+
+def test_a_new_scene_forgets_the_old_tracks(tmp_path):
+    """A held sim shows a reset scene in one frame: the old object must not linger as an
+    unseen track (it would on its own for track_max_missing frames)."""
+    svc = make(tmp_path)
+    send(svc, dict(frame_msg(1, MUG), scene=0, held=True))
+    assert len(svc.core.objects) == 1
+    send(svc, dict(frame_msg(2, []), scene=0, held=True))
+    assert len(svc.core.objects) == 1  # the same scene: an unseen track lives on a while
+    send(svc, dict(frame_msg(3, []), scene=1, held=True))
+    assert svc.core.objects == []
+    svc.teardown()

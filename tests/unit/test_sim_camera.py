@@ -68,9 +68,15 @@ def test_noise_is_about_a_centimetre_on_bright_surfaces():
     cfg = SimConfig(camera_rate_hz=0.0)
     with World(cfg) as w:
         w.spawn("cylinder", xy=(0.0, 0.0))
+        for _ in range(240):  # settled: the next tick's frame differs by its noise only
+            w.step(HOME)
+        a = w.render()
+        again = w.render()
         w.step(HOME)
-        a, b = w.render(), w.render()
+        b = w.render()
         obj = w.labels()["object"] == 1
+        # the noise is the seed's and the tick's: a second look at one tick is the same
+        assert np.array_equal(a["range"], again["range"])
         diff = (a["range"] - b["range"])[obj]
         assert obj.sum() > 100
         assert 0.008 < diff.std() / math.sqrt(2) < 0.02

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -54,12 +56,31 @@ class FakeBus:
 class Req:
     def __init__(self, payload: dict) -> None:
         self.payload = payload
+        self.replies: list[dict] = []
+        self.errors: list = []
+
+    def reply(self, obj: dict) -> None:
+        self.replies.append(obj)
+
+    def fail(self, exc) -> None:
+        self.errors.append(exc)
+
+
+def later(delay_s: float, fn) -> threading.Timer:
+    """Run fn on the sim's main thread after delay_s (as a query arriving would)."""
+    t = threading.Timer(delay_s, lambda: SVC_POST[0](fn))
+    t.start()
+    return t
+
+
+SVC_POST: list = [None]
 
 
 @pytest.fixture()
 def svc(tmp_path: Path):
-    s = SimService(BusConfig(), tmp_path, SimConfig(camera_rate_hz=0.0, command_timeout_ms=5.0,
-                                                   spin_us=100.0, poll_us=50.0))
+    s = SimService(BusConfig(), tmp_path, SimConfig(camera_rate_hz=0.0, stall_warn_s=0.02,
+                                                   stall_limit_s=0.05, spin_us=100.0,
+                                                   poll_us=50.0))
     s.bus = FakeBus()
     s.world = World(s.config)
     s._restart_clock()
@@ -80,17 +101,62 @@ def test_lockstep_applies_the_command_for_its_tick(svc):
     for tick in range(200):
         svc._cmd_sub.samples.append(_cmd(tick, q))
         svc._lockstep_tick()
-    assert svc.world.tick == 200 and svc.missed == 0 and svc.commands == 200
+    assert svc.world.tick == 200 and svc.uncommanded == 0 and svc.commands == 200
     last = svc._state_pub.sent[-1]
     S.ROBOT_STATE.validate(last)
     assert last["tick"] == 200
     assert np.abs(last["q"][7:] - rm.HOME_Q[7:]).max() > 0.3  # the fingers moved
 
 
-def test_lockstep_counts_missed_and_stale(svc):
-    svc._cmd_sub.samples.append(_cmd(7))  # a stale/future tick is ignored
-    svc._lockstep_tick()  # times out after 5 ms and steps anyway
-    assert svc.missed == 1 and svc.stale == 1 and svc.world.tick == 1
+def test_lockstep_never_steps_without_its_command(svc):
+    """A stale command does not count; a long wait is reported, then a stall names
+    force_control and fails time-bound requests, and still no step is taken."""
+    svc._cmd_sub.samples.append(_cmd(7))
+    step = Req(S.CLOCK_IN.validate({"steps": 5}))
+    assert svc._q_clock(step) is None  # deferred
+    stopper = threading.Timer(0.3, svc.stop)
+    stopper.start()
+    svc._lockstep_tick()
+    stopper.join()
+    assert svc.world.tick == 0 and svc.uncommanded == 0 and svc.stale == 1
+    assert svc.long_waits == 1 and svc.stalled["service"] == "force_control"
+    assert step.errors and "force_control" in step.errors[0].message
+    assert svc.heartbeats == 0 or svc._state_pub.sent[-1]["tick"] == 0
+
+
+def test_an_idle_sim_holds_still_until_something_acts(svc):
+    """An idle command holds the sim: one held frame, no ticks, whatever the wall time; a
+    step request lets exactly its ticks pass and is answered after the held frame."""
+    SVC_POST[0] = svc.post
+    svc.camera_rate = 30.0
+    svc._cmd_sub.samples.append(_cmd(0, idle=True))
+    step = Req(S.CLOCK_IN.validate({"steps": 3}))
+    later(0.2, lambda: svc._dispatch(svc._q_clock, step))
+    t0 = time.monotonic()
+    svc._lockstep_tick()  # holds at tick 0 until the step request arrives
+    assert time.monotonic() - t0 >= 0.19 and svc.world.tick == 1 and svc.holds == 1
+    held = [f for f in svc._frame_pub.sent if f.get("held")]
+    assert [f["tick"] for f in held] == [0]
+    for tick in (1, 2):
+        svc._cmd_sub.samples.append(_cmd(tick, idle=True))
+        svc._lockstep_tick()  # time passes while the step request is pending
+    assert svc.world.tick == 3 and not step.replies
+    svc._cmd_sub.samples.append(_cmd(3, idle=True))
+    wake = _cmd(3, idle=False)
+    later(0.2, lambda: svc._cmd_sub.samples.append(wake))
+    svc._lockstep_tick()  # holds at 3, answers the step request, then woken by the command
+    assert step.replies and step.replies[0]["tick"] == 3 and step.replies[0]["held"]
+    assert svc.world.tick == 4 and svc.holds == 2
+    assert [f["tick"] for f in svc._frame_pub.sent if f.get("held")] == [0, 3]
+    moving = [f for f in svc._frame_pub.sent if f.get("held") is False]
+    assert moving and moving[-1]["tick"] == 4  # the first step after waking is seen
+
+
+def test_a_command_that_does_not_say_idle_never_holds(svc):
+    for tick in range(5):
+        svc._cmd_sub.samples.append(_cmd(tick))
+        svc._lockstep_tick()
+    assert svc.world.tick == 5 and svc.holds == 0
 
 
 def test_malformed_commands_are_dropped_and_counted(svc):
@@ -100,7 +166,7 @@ def test_malformed_commands_are_dropped_and_counted(svc):
     svc._cmd_sub.samples.append(_cmd(0, hand_max_force=2.5))
     svc._lockstep_tick()
     assert svc.bus.dropped[svc._cmd_key] == 4
-    assert svc.missed == 0 and svc.world.tick == 1 and svc.world._hand_force == 2.5
+    assert svc.uncommanded == 0 and svc.world.tick == 1 and svc.world._hand_force == 2.5
     # a well-formed command with an int force still passes (through the schema path)
     assert svc._parse_command(encode({"tick": 1, "q": np.array(rm.HOME_Q),
                                       "hand_max_force": 2})) is not None
@@ -128,6 +194,6 @@ def test_handlers(svc):
     assert st["objects"] == [{"id": 1, "name": "mug"}] and st["pushing"]
     assert svc._q_reset(Req({"seed": 9})) == {"seed": 9}
     assert svc.world.tick == 0 and not svc.world.objects and not svc.world.pushing
-    assert svc._q_clock(Req({"mode": "realtime", "timeout_ms": None})) == {
-        "mode": "realtime", "timeout_ms": 5.0}
+    out = svc._q_clock(Req({"mode": "realtime", "stall_limit_s": None}))
+    assert out["mode"] == "realtime" and out["stall_limit_s"] == 0.05 and out["tick"] == 0
     S.GT_LABELS_OUT.validate(decode(encode(svc.world.labels())))

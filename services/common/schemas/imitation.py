@@ -14,6 +14,12 @@ _PAUSE_FIELDS = [
 OBSERVE_START = Schema("imitation.observe_start", [
     Field("name", "str", required=False, default="", doc="a label for the demonstration"),
 ])
+OBSERVE_STOP = Schema("imitation.observe_stop", [
+    Field("t_start", "float", required=False, finite=True, min=0.0,
+          doc="sim time the demonstration began (sim/tutor/play's t_start): earlier frames out"),
+    Field("t_end", "float", required=False, finite=True, min=0.0,
+          doc="sim time it ended: the stop waits until a frame this late arrives, later out"),
+])
 OBSERVE_START_OUT = Schema("imitation.observe_start_out", [
     Field("recording", "bool"), Field("name", "str"),
 ], allow_extra=True)
@@ -71,8 +77,9 @@ PLAN_OUT = Schema("imitation.plan_out", [
 register(
     KeyDoc("imitation", "observe/start", "query", OBSERVE_START, OBSERVE_START_OUT,
            "record every perception/objects frame from now"),
-    KeyDoc("imitation", "observe/stop", "query", EMPTY, OBSERVE_STOP_OUT,
-           "stop, segment the moved object's track by its pauses, store the demo (SQLite)"),
+    KeyDoc("imitation", "observe/stop", "query", OBSERVE_STOP, OBSERVE_STOP_OUT,
+           "stop, segment the moved object's track by its pauses, store the demo (SQLite); "
+           "t_start/t_end: exactly the frames of that sim-time window"),
     KeyDoc("imitation", "segment", "query", SEGMENT, SEGMENT_OUT,
            "the pure pause segmenter on one track"),
     KeyDoc("imitation", "demos", "query", EMPTY, DEMOS_OUT, "recorded demonstrations"),

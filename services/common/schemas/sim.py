@@ -27,6 +27,8 @@ ROBOT_COMMAND = Schema(
               doc="joint position targets (clipped to the limits)"),
         Field("hand_max_force", "float", required=False, finite=True, min=0.0, max=20.0,
               doc="finger motor force limit, N·m"),
+        Field("idle", "bool", required=False,
+              doc="the controller has nothing to do: the sim may hold still (absent = acting)"),
     ],
 )
 CAMERA_FRAME = Schema(
@@ -40,6 +42,10 @@ CAMERA_FRAME = Schema(
         Field("fy", "float"),
         Field("cx", "float"),
         Field("cy", "float"),
+        Field("held", "bool", required=False,
+              doc="lockstep: the sim holds still at this tick (nothing acts) until woken"),
+        Field("scene", "int", required=False, min=0,
+              doc="scene resets so far: a new value is a new episode (tracks start afresh)"),
     ],
 )
 CAMERA_CONFIG_IN = Schema(
@@ -158,11 +164,18 @@ CLOCK_IN = Schema(
     "sim.clock_in",
     [
         Field("mode", "str", required=False, choices=("lockstep", "realtime")),
-        Field("timeout_ms", "float", required=False, finite=True, min=0.01, max=10_000.0,
-              doc="lockstep wait for a command before stepping anyway"),
+        Field("stall_limit_s", "float", required=False, finite=True, min=0.01, max=86_400.0,
+              doc="lockstep: how long to wait for force_control's command before stalling"),
+        Field("step_s", "float", required=False, finite=True, min=0.0, max=600.0,
+              doc="let this much sim time pass (deferred: replies when it has)"),
+        Field("steps", "int", required=False, min=0, max=10_000_000,
+              doc="let this many ticks pass (deferred: replies when they have)"),
     ],
 )
-CLOCK_OUT = Schema("sim.clock", [Field("mode", "str"), Field("timeout_ms", "float")])
+CLOCK_OUT = Schema("sim.clock", [
+    Field("mode", "str"), Field("stall_limit_s", "float"), Field("tick", "int"),
+    Field("t", "float"), Field("held", "bool", doc="the sim holds still: nothing acts"),
+])
 TUTOR_PLAY_IN = Schema("sim.tutor_play_in", [
     Field("demo", "map", doc="a demo file's map (services/common/demo.py validates it)"),
     Field("object_id", "int", min=0, doc="the object the tutor moves (where it is now)"),
@@ -201,7 +214,7 @@ TUTOR_STOP_OUT = Schema("sim.tutor_stop", [
 register(
     KeyDoc("sim", "robot/state", "pub", None, ROBOT_STATE, "every tick"),
     KeyDoc("sim", "robot/command", "sub", ROBOT_COMMAND, None,
-           "lockstep: the sim steps once the command for its tick arrives (or a timeout)",
+           "lockstep: the sim steps once the command for its tick arrives; idle lets it hold",
            extra={"owner": "force_control"}),
     KeyDoc("sim", "camera/range", "pub", None, CAMERA_FRAME, "at the camera rate, sim time"),
     KeyDoc("sim", "camera/capture", "query", EMPTY, CAMERA_FRAME, "one frame rendered now"),
@@ -224,7 +237,8 @@ register(
     KeyDoc("sim", "caregiver/state", "query", EMPTY, CAREGIVER_STATE_OUT,
            "whether it pushes, pushes per episode, impulse, its current aim"),
     KeyDoc("sim", "hand/led", "query", LED_IN, LED_OUT, "the calibration LED on the hand"),
-    KeyDoc("sim", "clock", "query", CLOCK_IN, CLOCK_OUT, "lockstep / realtime, timeout"),
+    KeyDoc("sim", "clock", "query", CLOCK_IN, CLOCK_OUT,
+           "lockstep / realtime, stall limit; step_s / steps: let sim time pass (deferred)"),
     KeyDoc("sim", "tutor/play", "query", TUTOR_PLAY_IN, TUTOR_PLAY_OUT,
            "deferred: the simulated tutor demonstrates with an object; replies at the end"),
     KeyDoc("sim", "tutor/state", "query", EMPTY, TUTOR_STATE_OUT, "the tutor's progress"),

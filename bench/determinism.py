@@ -1,0 +1,153 @@
+"""A run is a function of its seed: the same commands on fresh data dirs, idle and beside
+CPU burners, must print the same results.
+
+Each pass starts its own stack (compose, detached, its own namespace, port and data dir),
+runs the scenario's commands with ``--json``, stops the stack. The second pass runs with
+``--burners`` busy-loop processes on the machine (bounded: each stops by itself after
+``--burn-limit-s``, and is killed by its pid when the pass ends). The JSON documents are
+compared after dropping the fields that are wall-clock measurements (named in the output);
+every other number must be equal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+# fields that measure wall time or name a run's own directory, not what the robot did
+WALL_KEYS = frozenset({"wall_s", "run_dir", "written", "plan_time_s", "wall_time_s",
+                       "elapsed_wall_s", "provenance"})
+
+SCENARIOS: dict[str, list[list[str]]] = {
+    # one guided grasp (calibrating first, as the stage does on a fresh data dir) and one
+    # autonomous grasp at a yaw the training did not use
+    "grasp": [["run", "guided-grasp", "--orientations", "1"],
+              ["run", "autonomous-grasp", "--eval-yaws", "170"]],
+    # the same, shorter (the suite's): a wrench model from 12 poses instead of 30
+    "grasp-short": [["run", "calibrate", "--wrench-poses", "12"],
+                    ["run", "guided-grasp", "--orientations", "1"],
+                    ["run", "autonomous-grasp", "--eval-yaws", "170"]],
+    # a short exploration, the fig8 demonstration observed, imitated once
+    "fig8": [["run", "explore", "--trials", "8"],
+             ["imitate", "--demo", "fig8", "--mode", "imitation"]],
+}
+
+
+def strip_wall(obj: Any) -> Any:
+    """The document without wall-clock fields (recursively)."""
+    if isinstance(obj, dict):
+        return {k: strip_wall(v) for k, v in obj.items() if k not in WALL_KEYS}
+    if isinstance(obj, list):
+        return [strip_wall(v) for v in obj]
+    return obj
+
+
+def diff(a: Any, b: Any, path: str = "") -> list[str]:
+    """Every leaf where two documents differ, as 'path: a != b'."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                out.append(f"{path}/{k}: only in {'second' if k not in a else 'first'}")
+            else:
+                out += diff(a[k], b[k], f"{path}/{k}")
+        return out
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{path}: {len(a)} items != {len(b)}"]
+        out = []
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            out += diff(x, y, f"{path}[{i}]")
+        return out
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]
+
+
+def _burn(limit_s: float) -> subprocess.Popen:
+    code = f"import time\nt=time.monotonic()+{limit_s}\nwhile time.monotonic()<t: pass\n"
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def run_pass(cmds: Sequence[Sequence[str]], seed: int, *, port: int, ns: str,
+             data_dir: Path, burners: int = 0, burn_limit_s: float = 1800.0,
+             timeout_s: float = 1800.0) -> dict[str, Any]:
+    """One pass of the scenario on a fresh stack; the stages' JSON documents and timings."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--ns", ns, "--endpoint", endpoint, "--data-dir", str(data_dir)]
+    cli = [sys.executable, "-m", "orchestrator.cli"]
+    env = dict(os.environ)
+    burn = [_burn(burn_limit_s) for _ in range(burners)]
+    docs: list[Any] = []
+    t0 = time.monotonic()
+    try:
+        subprocess.run([*cli, "up", "--detach", *common], check=True, env=env,
+                       stdout=subprocess.DEVNULL, timeout=300)
+        try:
+            for cmd in cmds:
+                full = [*cli, *cmd, *common, "--no-launch", "--json", "--seed", str(seed),
+                        "--runs-dir", str(data_dir / "runs")]
+                res = subprocess.run(full, capture_output=True, text=True, env=env,
+                                     timeout=timeout_s)
+                (data_dir / f"{cmd[1]}.err").write_text(res.stderr)
+                if res.returncode != 0:
+                    docs.append({"command": cmd, "exit_code": res.returncode,
+                                 "error": res.stderr.strip().splitlines()[-1:]})
+                    continue
+                docs.append(json.loads(res.stdout))
+            sim = subprocess.run([*cli, "state", "sim", *common, "--no-launch", "--json"],
+                                 capture_output=True, text=True, env=env, timeout=60)
+            state = json.loads(sim.stdout) if sim.returncode == 0 else {}
+        finally:
+            subprocess.run([*cli, "down", *common], env=env, stdout=subprocess.DEVNULL,
+                           timeout=300)
+    finally:
+        for p in burn:
+            p.kill()
+            p.wait()
+    return {"docs": docs, "wall_s": round(time.monotonic() - t0, 1), "burners": burners,
+            "sim": {k: state.get(k) for k in ("tick", "uncommanded_steps", "long_waits",
+                                              "stalled", "holds", "stale_commands")}}
+
+
+def measure(scenario: str, seed: int, burners: int = 2, port: int = 7701,
+            keep: Path | None = None) -> dict[str, Any]:
+    cmds = SCENARIOS[scenario]
+    with tempfile.TemporaryDirectory(prefix="scaffold_det_") as tmp:
+        root = keep or Path(tmp)
+        idle = run_pass(cmds, seed, port=port, ns=f"det-{scenario}-idle",
+                        data_dir=root / "idle")
+        busy = run_pass(cmds, seed, port=port + 1, ns=f"det-{scenario}-busy",
+                        data_dir=root / "busy", burners=burners)
+    a, b = strip_wall(idle["docs"]), strip_wall(busy["docs"])
+    d = diff(a, b)
+    return {"scenario": scenario, "seed": seed, "commands": [" ".join(c) for c in cmds],
+            "identical": not d, "differences": d[:50], "n_differences": len(d),
+            "ignored_wall_clock_fields": sorted(WALL_KEYS),
+            "idle": {k: v for k, v in idle.items() if k != "docs"},
+            "busy": {k: v for k, v in busy.items() if k != "docs"},
+            "results": a}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.determinism", description=__doc__)
+    ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="grasp")
+    ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--burners", type=int, default=2)
+    ap.add_argument("--port", type=int, default=7701)
+    ap.add_argument("--keep", type=Path, help="keep both passes' data dirs here")
+    ap.add_argument("--json", action="store_true", help="(the output is always JSON)")
+    args = ap.parse_args(argv)
+    out = measure(args.scenario, args.seed, args.burners, args.port, args.keep)
+    print(json.dumps(out, indent=2))
+    return 0 if out["identical"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
