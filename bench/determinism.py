@@ -70,6 +70,15 @@ def diff(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [f"{path}: {a!r} != {b!r}"]
 
 
+def leaves(obj: Any) -> int:
+    """How many numbers, strings and flags a document holds (what the comparison covers)."""
+    if isinstance(obj, dict):
+        return sum(leaves(v) for v in obj.values())
+    if isinstance(obj, list):
+        return sum(leaves(v) for v in obj)
+    return 1
+
+
 def _burn(limit_s: float) -> subprocess.Popen:
     code = f"import time\nt=time.monotonic()+{limit_s}\nwhile time.monotonic()<t: pass\n"
     return subprocess.Popen([sys.executable, "-c", code])
@@ -129,10 +138,39 @@ def measure(scenario: str, seed: int, burners: int = 2, port: int = 7701,
     d = diff(a, b)
     return {"scenario": scenario, "seed": seed, "commands": [" ".join(c) for c in cmds],
             "identical": not d, "differences": d[:50], "n_differences": len(d),
+            "n_compared": leaves(a), "burners": burners,
             "ignored_wall_clock_fields": sorted(WALL_KEYS),
             "idle": {k: v for k, v in idle.items() if k != "docs"},
             "busy": {k: v for k, v in busy.items() if k != "docs"},
             "results": a}
+
+
+def result_doc(out: dict[str, Any], command: str) -> dict[str, Any]:
+    """The measurement as a docs/results group (bench/results.py's schema)."""
+    seed = int(out["seed"])
+    busy, idle = out["busy"], out["idle"]
+    return {
+        "id": f"determinism_{out['scenario'].replace('-', '_')}",
+        "title": f"Same seed, idle against {out['burners']} CPU burners: "
+                 + "; ".join(out["commands"]),
+        "section": "determinism", "paper": None,
+        "goal": "identical --json results (an empty diff); 0 steps without a command",
+        "command": command.replace(" --record", ""), "seeds": [seed],
+        "figures": [
+            {"name": "numbers that differ between the idle and the loaded pass", "kind": "text",
+             "text": f"{out['n_differences']} of {out['n_compared']} compared values "
+                     + ("(identical)" if out["identical"] else "(differ)"),
+             "met": bool(out["identical"])},
+            {"name": "lockstep steps without a command, loaded pass", "kind": "continuous",
+             "per_seed": [{"seed": seed, "value": float(busy["sim"]["uncommanded_steps"])}],
+             "goal": "0", "met": busy["sim"]["uncommanded_steps"] == 0},
+            {"name": "long waits for a command (> 2 s), loaded pass", "kind": "continuous",
+             "per_seed": [{"seed": seed, "value": float(busy["sim"]["long_waits"])}]},
+            {"name": "wall time idle / loaded", "kind": "text",
+             "text": f"{idle['wall_s']:g} s / {busy['wall_s']:g} s; final tick "
+                     f"{idle['sim']['tick']} / {busy['sim']['tick']}"}],
+        "notes": "Wall-clock fields are left out of the comparison: "
+                 + ", ".join(out["ignored_wall_clock_fields"]) + "."}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,9 +181,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=7701)
     ap.add_argument("--keep", type=Path, help="keep both passes' data dirs here")
     ap.add_argument("--json", action="store_true", help="(the output is always JSON)")
+    ap.add_argument("--record", action="store_true",
+                    help="store the figure as docs/results/determinism_<scenario>.json")
     args = ap.parse_args(argv)
     out = measure(args.scenario, args.seed, args.burners, args.port, args.keep)
     print(json.dumps(out, indent=2))
+    if args.record:
+        from bench.record import write
+
+        print(write(result_doc(out, " ".join(["python -m bench.determinism", *(argv or
+                                                                            sys.argv[1:])]))),
+              file=sys.stderr)
     return 0 if out["identical"] else 1
 
 

@@ -72,9 +72,37 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.idle", description=__doc__)
     ap.add_argument("--window-s", type=float, default=60.0)
     ap.add_argument("--port", type=int, default=7691)
+    ap.add_argument("--json", action="store_true", help="(the output is always JSON)")
+    ap.add_argument("--record", action="store_true", help="store docs/results/idle_cpu.json")
     args = ap.parse_args(argv)
-    print(json.dumps(measure(args.window_s, args.port), indent=2))
+    out = measure(args.window_s, args.port)
+    print(json.dumps(out, indent=2))
+    if args.record:
+        from bench.record import write
+
+        print(write(result_doc(out, f"python -m bench.idle --window-s {args.window_s:g}")),
+              file=sys.stderr)
     return 0
+
+
+def result_doc(out: dict[str, Any], command: str) -> dict[str, Any]:
+    per = out["cpu_percent_of_one_core"]
+    return {
+        "id": "idle_cpu", "title": f"An idle stack holds still: CPU over {out['window_s']:g} s",
+        "section": "determinism", "paper": None, "goal": "<= 2 % of one core",
+        "command": command, "seeds": [],
+        "figures": [
+            {"name": "CPU of the stack's processes (router + 5 services), % of one core",
+             "kind": "continuous", "per_seed": [{"seed": 0,
+                                                 "value": out["stack_total_percent"]}],
+             "unit": "%", "goal": "<= 2", "met": out["stack_total_percent"] <= 2.0},
+            {"name": "the same with the compose supervisor", "kind": "continuous",
+             "per_seed": [{"seed": 0, "value": out["with_supervisor_percent"]}], "unit": "%"},
+            {"name": "physics steps while idle", "kind": "continuous",
+             "per_seed": [{"seed": 0, "value": float(out["ticks_during_window"])}]},
+            {"name": "per process", "kind": "text",
+             "text": ", ".join(f"{k} {v:.2f} %" for k, v in per.items())}],
+        "notes": None}
 
 
 if __name__ == "__main__":

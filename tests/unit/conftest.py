@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -15,3 +18,24 @@ def kin() -> Iterator[Kinematics]:
     k = Kinematics(RobotSpec.from_robot_model())
     yield k
     k.close()
+
+
+def serve(monkeypatch: pytest.MonkeyPatch, bus: Any) -> Any:
+    """The CLI's services() yields ``bus`` (a fake at the bus seam) instead of a stack."""
+    from orchestrator import cli
+
+    @contextlib.contextmanager
+    def services(_args: Any, _needs: Any) -> Iterator[Any]:
+        yield bus
+
+    monkeypatch.setattr(cli, "services", services)
+    return bus
+
+
+def run_cli(argv: list[str]) -> tuple[int, str]:
+    """``scaffold ARGV`` in-process: exit code and what it printed on stdout."""
+    from orchestrator import cli
+
+    out = io.StringIO()
+    rc = cli.main(argv, out=out)
+    return rc, out.getvalue()

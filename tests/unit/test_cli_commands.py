@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import socket
@@ -13,6 +12,7 @@ import pytest
 
 from orchestrator import cli
 from services.common.errors import RemoteError
+from tests.unit.conftest import serve
 
 
 class FakeBus:
@@ -30,14 +30,7 @@ class FakeBus:
 @pytest.fixture
 def fake(monkeypatch: pytest.MonkeyPatch) -> Callable[[dict], FakeBus]:
     def install(handlers: dict) -> FakeBus:
-        bus = FakeBus(handlers)
-
-        @contextlib.contextmanager
-        def services(_args, _needs):
-            yield bus
-
-        monkeypatch.setattr(cli, "services", services)
-        return bus
+        return serve(monkeypatch, FakeBus(handlers))
 
     return install
 

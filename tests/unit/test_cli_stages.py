@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -11,24 +9,15 @@ import pytest
 
 from orchestrator import cli
 from orchestrator.fake import FakeStack
+from tests.unit.conftest import run_cli, serve
 
 
 @pytest.fixture
 def fake(monkeypatch: pytest.MonkeyPatch) -> FakeStack:
-    stack = FakeStack()
-
-    @contextlib.contextmanager
-    def services(_args, _needs):
-        yield stack
-
-    monkeypatch.setattr(cli, "services", services)
-    return stack
+    return serve(monkeypatch, FakeStack())
 
 
-def run(argv: list[str]) -> tuple[int, str]:
-    out = io.StringIO()
-    rc = cli.main(argv, out=out)
-    return rc, out.getvalue()
+run = run_cli
 
 
 COMMON = ["--ns", "n1", "--endpoint", "tcp/127.0.0.1:7555", "--data-dir", "/tmp/x",

@@ -169,3 +169,30 @@ def test_calibration_learns_model_that_compensates(kin):
     lp.run(5.0)
     assert np.linalg.norm(lp.palm() - p0) < 0.01
     lp.bed.close()
+
+
+def test_quiescent_only_when_nothing_is_left_to_do(kin):
+    """The command's idle flag: the sim holds still only while the controller would send the
+    same command again (no activity, no admittance, converged)."""
+    lp = Loop(kin, ForceControlConfig(admittance=False))
+    try:
+        lp.run(0.05)
+        assert lp.ctl.quiescent()
+        p = lp.palm()
+        done: dict = {}
+        lp.ctl.start(ActivityKind.MOVE_TO, {"position": p + np.array([0.0, 0.05, 0.0]),
+                                            "duration_s": 0.5},
+                     lambda r, e: done.update(result=r, error=e))
+        assert not lp.ctl.quiescent()  # pending: the sim must be woken
+        while not done:
+            lp.st = lp.bed.step(lp.ctl.tick(lp.st))
+            assert done or not lp.ctl.quiescent()
+        assert done["error"] is None
+        lp.run(0.02)
+        assert lp.ctl.quiescent()
+        q0 = lp.ctl.tick(lp.st).copy()
+        assert np.array_equal(lp.ctl.tick(lp.st), q0)  # idle: the same command again
+        lp.ctl.admittance.enabled = True
+        assert not lp.ctl.quiescent()  # a compliant robot must feel pushes: time passes
+    finally:
+        lp.bed.close()

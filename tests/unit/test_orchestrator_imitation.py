@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 from pathlib import Path
@@ -25,6 +24,7 @@ from orchestrator.stages.imitation import (
 )
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common.demo import load_demo
+from tests.unit.conftest import serve
 
 FAST = Timeouts(settle_s=0.0)
 
@@ -269,14 +269,7 @@ def test_curriculum_skips_what_is_done_and_marks_what_it_ran(tmp_path: Path) -> 
 
 @pytest.fixture
 def fake_services(monkeypatch: pytest.MonkeyPatch) -> FakeImitationStack:
-    fake = FakeImitationStack()
-
-    @contextlib.contextmanager
-    def services(_args, _needs):
-        yield fake
-
-    monkeypatch.setattr(cli, "services", services)
-    return fake
+    return serve(monkeypatch, FakeImitationStack())
 
 
 def test_scaffold_imitate_json_is_exactly_the_contract(fake_services, tmp_path: Path) -> None:

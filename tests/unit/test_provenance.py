@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import re
@@ -12,9 +10,10 @@ from typing import Any
 
 import pytest
 
-from orchestrator import cli, provenance, report
+from orchestrator import provenance, report
 from orchestrator.fake import FakeImitationStack, FakeStack
 from services.common.errors import BusTimeout
+from tests.unit.conftest import run_cli, serve
 
 HEX40 = re.compile(r"^[0-9a-f]{40}$")
 
@@ -77,18 +76,10 @@ def test_services_without_a_liveliness_token_are_not_asked() -> None:
 def _fake(monkeypatch: pytest.MonkeyPatch, stack: FakeStack) -> FakeStack:
     own = getattr(stack, "_sim_state", lambda _p: {})
     stack.overrides[("sim", "state")] = lambda p: {**own(p), "config": {"dt": 0.004}}
-
-    @contextlib.contextmanager
-    def services(_args, _needs):
-        yield stack
-
-    monkeypatch.setattr(cli, "services", services)
-    return stack
+    return serve(monkeypatch, stack)
 
 
-def run(argv: list[str]) -> tuple[int, str]:
-    out = io.StringIO()
-    return cli.main(argv, out=out), out.getvalue()
+run = run_cli
 
 
 def test_a_stage_run_report_has_provenance(monkeypatch: pytest.MonkeyPatch,
