@@ -1413,6 +1413,12 @@ def summary_md(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _yerr(iv: Mapping[str, Any]) -> list[list[float]]:
+    """Error bar lengths below and above the mean (a zero-width interval may sit a rounding
+    error past its mean; matplotlib refuses negative lengths)."""
+    return [[max(0.0, iv["mean"] - iv["low"])], [max(0.0, iv["high"] - iv["mean"])]]
+
+
 def write_plots(out_dir: Path, figures: Sequence[Mapping[str, Any]]) -> list[Path]:
     """success_rates.png (pooled Wilson, per-seed t), learning_curves.png, values.png."""
     from orchestrator.report import _plt
@@ -1426,9 +1432,9 @@ def write_plots(out_dir: Path, figures: Sequence[Mapping[str, Any]]) -> list[Pat
             p, t = f["pooled"], f["interval"]
             ax.bar(i, p["mean"], color="tab:blue", alpha=0.55,
                    label="pooled, Wilson 95 %" if i == 0 else None)
-            ax.errorbar(i - 0.12, p["mean"], yerr=[[p["mean"] - p["low"]], [p["high"] - p["mean"]]],
+            ax.errorbar(i - 0.12, p["mean"], yerr=_yerr(p),
                         fmt="none", ecolor="tab:blue", capsize=4)
-            ax.errorbar(i + 0.12, t["mean"], yerr=[[t["mean"] - t["low"]], [t["high"] - t["mean"]]],
+            ax.errorbar(i + 0.12, t["mean"], yerr=_yerr(t),
                         fmt="D", color="black", ms=4, capsize=4,
                         label="per-seed mean, t 95 %" if i == 0 else None)
             ys = [e["rate"] for e in f["per_seed"]]
@@ -1456,8 +1462,8 @@ def write_plots(out_dir: Path, figures: Sequence[Mapping[str, Any]]) -> list[Pat
                         alpha=0.3, color="grey")
             xs = [p["x"] for p in f["points"]]
             ms = [p["mean"] for p in f["points"]]
-            lo = [p["mean"] - p["interval"]["low"] for p in f["points"]]
-            hi = [p["interval"]["high"] - p["mean"] for p in f["points"]]
+            lo = [max(0.0, p["mean"] - p["interval"]["low"]) for p in f["points"]]
+            hi = [max(0.0, p["interval"]["high"] - p["mean"]) for p in f["points"]]
             ax.errorbar(xs, ms, yerr=[lo, hi], marker="o", capsize=3,
                         label=f"{label} (n={len(f['per_seed'])})")
         ax.set_xlabel("trials")
@@ -1482,8 +1488,7 @@ def write_plots(out_dir: Path, figures: Sequence[Mapping[str, Any]]) -> list[Pat
             for i, f in enumerate(fs):
                 t = f["interval"]
                 ys = [e["value"] for e in f["per_seed"]]
-                ax.errorbar([i], [t["mean"]], yerr=[[t["mean"] - t["low"]],
-                                                    [t["high"] - t["mean"]]],
+                ax.errorbar([i], [t["mean"]], yerr=_yerr(t),
                             fmt="D", color="black", capsize=5)
                 ax.scatter([i + 0.15] * len(ys), ys, s=10, color="tab:orange", zorder=3)
             ax.set_xticks(range(len(fs)))

@@ -547,3 +547,19 @@ def test_plan_from_args_and_resume_fill_in(tmp_path: Path) -> None:
                                                                 str(tmp_path)]))
     assert [t.fingerprint for t in again.trials] == [t.fingerprint for t in plan.trials]
     assert [t.trial_id for t in again.trials] == [t.trial_id for t in plan.trials]
+
+
+def test_plots_survive_an_interval_a_rounding_error_past_its_mean(tmp_path) -> None:
+    """59/60 over ten seeds once put the t interval's low 2e-16 above the mean; the plot
+    must still be drawn (and with it the summary's PNG)."""
+    from orchestrator.sweep import write_plots
+
+    iv = {"mean": 1.0, "low": 1.0000000000000002, "high": 1.0000000000000002, "n": 3,
+          "method": "t"}
+    fig = {"id": "guided-grasp:judged", "stage": "guided-grasp", "name": "judged",
+           "kind": "rate", "grid_label": "-", "grid": {}, "interval": iv, "pooled": iv,
+           "per_seed": [{"seed": 100 + i, "k": 6, "n": 6, "rate": 1.0} for i in range(3)]}
+    val = dict(fig, name="wall_s", kind="value", per_seed=[{"seed": 100, "value": 1.0}])
+    paths = write_plots(tmp_path, [fig, val])
+    assert [p.name for p in paths] == ["success_rates.png", "values.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
