@@ -145,6 +145,32 @@ def measure(scenario: str, seed: int, burners: int = 2, port: int = 7701,
             "results": a}
 
 
+def compare_sweeps(dirs: Sequence[Path]) -> dict[str, Any]:
+    """The same trials of several sweeps (other worker counts, other load): every stage
+    JSON of every seed they share, compared as above."""
+    runs = []
+    for d in dirs:
+        summary = json.loads((Path(d) / "summary.json").read_text())
+        runs.append({"dir": str(d), "wall_s": summary.get("wall_s"),
+                     "trials": {t["trial_id"]: t for t in summary["trials"]
+                                if t["status"] == "done"}})
+    shared = sorted(set.intersection(*(set(r["trials"]) for r in runs)))
+    diffs: list[str] = []
+    n = 0
+    for tid in shared:
+        docs = []
+        for r in runs:
+            tdir = Path(r["trials"][tid]["dir"])
+            docs.append({p.stem: strip_wall(json.loads(p.read_text()))
+                         for p in sorted(tdir.glob("*.json")) if p.stem != "result"})
+        n += leaves(docs[0])
+        for other in docs[1:]:
+            diffs += [f"{tid}{x}" for x in diff(docs[0], other)]
+    return {"sweeps": [r["dir"] for r in runs], "trials": shared, "n_compared": n,
+            "n_differences": len(diffs), "differences": diffs[:50],
+            "identical": bool(shared) and not diffs}
+
+
 def result_doc(out: dict[str, Any], command: str) -> dict[str, Any]:
     """The measurement as a docs/results group (bench/results.py's schema)."""
     seed = int(out["seed"])
@@ -183,7 +209,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="(the output is always JSON)")
     ap.add_argument("--record", action="store_true",
                     help="store the figure as docs/results/determinism_<scenario>.json")
+    ap.add_argument("--compare-sweeps", nargs="+", type=Path, metavar="DIR",
+                    help="instead: compare the shared trials of these sweep directories")
     args = ap.parse_args(argv)
+    if args.compare_sweeps:
+        cmp = compare_sweeps(args.compare_sweeps)
+        print(json.dumps(cmp, indent=2))
+        return 0 if cmp["identical"] else 1
     out = measure(args.scenario, args.seed, args.burners, args.port, args.keep)
     print(json.dumps(out, indent=2))
     if args.record:

@@ -105,3 +105,23 @@ def test_admittance_follows_a_push(bus: Bus, calibrated) -> None:
     assert d @ (push / np.linalg.norm(push)) > 0.03, d
     assert np.linalg.norm(d - (d @ [0, 1, 0]) * np.array([0, 1, 0])) < 0.5 * abs(d[1]), d
     bus.request("force_control", "admittance", {"enabled": False}, timeout=10)
+
+
+def test_an_idle_stack_holds_still_and_time_passes_on_request(bus: Bus) -> None:
+    """Nothing acts: no physics step, whatever the wall time; sim/clock step_s lets exactly
+    that much sim time pass and answers once it has, held again."""
+    bus.request("sim", "scene/reset", {"seed": 5}, timeout=30)
+    bus.request("force_control", "admittance", {"enabled": False}, timeout=10)
+    deadline = time.monotonic() + 10.0
+    while not bus.request("sim", "state", timeout=10)["held"]:
+        assert time.monotonic() < deadline, "the sim never held still"
+        time.sleep(0.05)
+    s0 = bus.request("sim", "state", timeout=10)
+    time.sleep(2.0)
+    s1 = bus.request("sim", "state", timeout=10)
+    assert s1["tick"] == s0["tick"] and s1["held"]
+    assert s1["uncommanded_steps"] == 0 and s1["stalled"] is None
+    out = bus.request("sim", "clock", {"step_s": 0.5}, timeout=30)
+    assert out["tick"] == s1["tick"] + 120 and out["held"]  # dt = 1/240 s
+    time.sleep(0.5)
+    assert bus.request("sim", "state", timeout=10)["tick"] == out["tick"]

@@ -60,3 +60,23 @@ def test_a_malformed_group_is_refused_before_it_is_stored(tmp_path: Path) -> Non
     validate(determinism.result_doc(_det_out(True), "x") | {"commit": "abcdef0",
                                                             "date": "2026-12-18",
                                                             "dev_seeds": False}, "x.json")
+
+
+def _sweep(root: Path, name: str, lifted: int, wall: float) -> Path:
+    d = root / name
+    t = d / "trials" / "s100"
+    t.mkdir(parents=True)
+    (t / "guided-grasp.json").write_text(json.dumps({"n": 6, "lifted": lifted, "wall_s": wall}))
+    (d / "summary.json").write_text(json.dumps({"wall_s": wall, "trials": [
+        {"trial_id": "s100", "status": "done", "dir": str(t)}]}))
+    return d
+
+
+def test_compare_sweeps_ignores_wall_time_and_finds_a_changed_number(tmp_path: Path) -> None:
+    a = _sweep(tmp_path, "a", 6, 100.0)
+    b = _sweep(tmp_path, "b", 6, 250.0)
+    c = _sweep(tmp_path, "c", 5, 100.0)
+    same = determinism.compare_sweeps([a, b])
+    assert same["identical"] and same["n_compared"] == 2 and same["trials"] == ["s100"]
+    other = determinism.compare_sweeps([a, c])
+    assert not other["identical"] and other["differences"] == ["s100/guided-grasp/lifted: 6 != 5"]
