@@ -104,7 +104,8 @@ def run_pass(cmds: Sequence[Sequence[str]], seed: int, *, port: int, ns: str,
                         "--runs-dir", str(data_dir / "runs")]
                 res = subprocess.run(full, capture_output=True, text=True, env=env,
                                      timeout=timeout_s)
-                (data_dir / f"{cmd[1]}.err").write_text(res.stderr)
+                (data_dir / f"{cmd[1] if cmd[0] == 'run' else cmd[0]}.err").write_text(
+                    res.stderr)
                 if res.returncode != 0:
                     docs.append({"command": cmd, "exit_code": res.returncode,
                                  "error": res.stderr.strip().splitlines()[-1:]})

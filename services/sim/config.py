@@ -59,7 +59,7 @@ class SimConfig:
     # an idle stack holds still: lockstep steps only while something acts (a force_control
     # activity or admittance, the caregiver, the tutor, a push, a sim/clock step request)
     hold_when_idle: bool = True
-    heartbeat_s: float = 0.5  # while held or waiting, the current state is republished
+    heartbeat_s: float = 1.0  # while held or waiting, the current state is republished
     # lockstep latency: 0 = the command answering state t drives step t (strict lockstep);
     # 1 = it drives step t+1, so the controller computes while the sim steps (as KUKA FRI
     # and Franka FCI apply a command in the next cycle). Deterministic either way.

@@ -38,7 +38,7 @@ from services.sim.config import SimConfig
 from services.sim.objects import catalog
 from services.sim.world import World
 
-HOLD_POLL_S = 0.02  # held: how often a wake command is looked for (idle CPU vs wake latency)
+HOLD_POLL_S = 0.05  # held: how often a wake command is looked for (idle CPU vs wake latency)
 
 
 class SimService(Service):
