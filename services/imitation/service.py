@@ -206,7 +206,9 @@ class ImitationService(Service):
         rec = self.recording
         self.recording = None
         lo, hi = rec.get("t_start", -np.inf), rec.get("t_end", np.inf)
-        frames = [f for f in rec["frames"] if lo <= f[0] <= hi]
+        # after t_start only: the held frame at t_start itself may reach us before or after
+        # observe/start (it was rendered before the tutor began), so it is never kept
+        frames = [f for f in rec["frames"] if lo < f[0] <= hi]
         if len(frames) < 2:
             raise Impossible(f"only {len(frames)} perception frame(s) arrived while observing"
                              " (is perception running and the camera on?)", "frames")

@@ -154,3 +154,42 @@ def test_a_re_identified_object_is_one_track(tmp_path: Path) -> None:
     moved = next(tr for tr in d["tracks"] if tr["object_id"] == 3)
     assert moved["merged_ids"] == [7] and len(d["tracks"]) == 2
     svc.teardown()
+
+
+class _Req:
+    def __init__(self, payload: dict) -> None:
+        self.payload = payload
+        self.replies: list[dict] = []
+        self.errors: list = []
+
+    def reply(self, obj: dict) -> None:
+        self.replies.append(obj)
+
+    def fail(self, exc: object) -> None:
+        self.errors.append(exc)
+
+
+def test_observe_stop_keeps_exactly_the_tutors_window(tmp_path: Path) -> None:
+    """The frame at t_start (rendered while the sim held, before the tutor began) may come
+    before or after observe/start: it is never kept; the stop waits for a frame as late as
+    t_end, and later ones are left out, so the recording does not depend on timing."""
+    svc, _ = _service(tmp_path)
+    t, p, v, _truth = sy.track(FIG8, [1.0, 1.0, 1.0, 1.0, 0.0], seed=3)
+    t0 = 2.5
+
+    def frame(k: int) -> dict:
+        return {"t": t0 + float(t[k]), "objects": [
+            {"id": 3, "center": p[k], "extent": np.full(3, 0.05), "visible": bool(v[k])}]}
+
+    assert _call(svc._start, S.OBSERVE_START, {"name": "w"})["recording"]
+    n = len(t)
+    for k in range(n - 5):  # k = 0 is the held frame at t_start
+        svc._on_objects(frame(k))
+    req = _Req(S.OBSERVE_STOP.validate({"t_start": t0 + float(t[0]),
+                                        "t_end": t0 + float(t[n - 3])}))
+    assert svc._stop(req) is None and not req.replies  # perception is still behind
+    for k in range(n - 5, n):
+        svc._on_objects(frame(k))
+    assert len(req.replies) == 1 and not req.errors
+    assert req.replies[0]["n_frames"] == n - 3  # frames 1 .. n-3
+    svc.teardown()
