@@ -191,8 +191,7 @@ class SimService(Service):
 
     def _wait_command(self, epoch: int) -> bool:
         """Spin briefly (the usual case), then sleep; False if stopped. Requests wait for the
-        command (microseconds), except in a long wait, where they are served (a stalled sim
-        still answers its state)."""
+        command, however long, until the sim stalls (a stalled sim answers again)."""
         cfg = self.config
         t0 = time.perf_counter()
         spin_until = t0 + cfg.spin_us * 1e-6
@@ -215,11 +214,15 @@ class SimService(Service):
                     self.log.warning("waiting %.1f s for force_control's sim/robot/command "
                                      "for tick %d (the sim never steps without it)", waited,
                                      self._expected)
-                if waited >= self.stall_limit_s and self.stalled is None:
-                    self._stall(waited)
-                self.step(0.0)
-                if self._interrupted(epoch):
-                    return False
+                if waited >= self.stall_limit_s:
+                    if self.stalled is None:
+                        self._stall(waited)
+                    # stalled: requests are served (and time-bound ones fail naming
+                    # force_control); before that they wait, so that one served during a
+                    # long wait is served as any other, once the tick's command is known
+                    self.step(0.0)
+                    if self._interrupted(epoch):
+                        return False
             if now >= beat:  # a restarted or late controller gets the state again
                 self._publish_state()
                 self.heartbeats += 1
