@@ -125,7 +125,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     every = not args.names or args.names == ["all"]
     names = list(BENCHES) if every else args.names
-    if every:  # a bench another engineer has not delivered yet
+    if every:  # a bench module not present in this version
         names = [n for n in names if importlib.util.find_spec(f"bench.{n}") is not None]
     for name in names:
         if name not in BENCHES:

@@ -1,4 +1,4 @@
-"""Motionese against continuous demonstrations, and pause-detection F1 (issue 4 figures).
+"""Motionese against continuous demonstrations, and pause-detection F1 (the imitation figures).
 
 On a fresh data directory (or ``--data-dir`` holding an effect model already): the effect
 model is learned first (``scaffold run explore``), then ``scaffold run imitation-eval``

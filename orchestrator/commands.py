@@ -2,7 +2,7 @@
 
 Each builds a tree, ticks it against the stack (the embedded default applies), draws it
 live on stderr (stdout when not --json), and writes the run's report under runs/<timestamp>/.
-The JSON shapes of detect-handles and grasp are fixed contracts (issue 3, item 8).
+The JSON shapes of detect-handles and grasp are fixed contracts (docs/contract_grasp.md).
 """
 
 from __future__ import annotations

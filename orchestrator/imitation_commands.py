@@ -1,5 +1,5 @@
 """The imitation half's commands: ``run explore|observe-demo|imitate|curriculum|imitation-eval``,
-``scaffold imitate`` (fixed JSON contract, issue 4 item 10) and ``scaffold demos``.
+``scaffold imitate`` (a fixed JSON contract, docs/contract_imitation.md) and ``scaffold demos``.
 
 Each builds its tree, ticks it against the stack (the embedded default applies), draws it
 live (stderr when --json), and writes ``runs/<timestamp>/``. An observation is cached under
@@ -131,7 +131,7 @@ def _settle(args: argparse.Namespace) -> float:
 
 
 def load_demo(spec: str) -> dict:
-    from services.common.demo import load_demo as _load  # the sim engineer's module
+    from services.common.demo import load_demo as _load
 
     return _load(spec)
 

@@ -131,7 +131,7 @@ def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
 
 
 def _effects() -> Any:
-    from services.common import effects  # the effects engineer's module (features, goals)
+    from services.common import effects  # features and goals
 
     return effects
 
@@ -148,7 +148,7 @@ def params_cm(rho_f: Any) -> list[float]:
 
 def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
     """Row order of every state: the demonstrated object first, then the scene objects."""
-    from services.common.demo import spawn_requests  # the sim engineer's: one spawn rule
+    from services.common.demo import spawn_requests  # one spawn rule
 
     return spawn_requests(dict(demo))
 

@@ -204,7 +204,7 @@ class AffordanceService(Service):
                 "trajectory": entry.trajectory, "object": entry.object,
                 "orientation_deg": entry.orientation_deg, "key_source": entry.key_source}
 
-    # ---- effects (issue 4) ----------------------------------------------------------------
+    # ---- effects (Eq. 4) ------------------------------------------------------------------
     def _setup_effects(self) -> None:
         self.effects = EffectStore(self.data_dir / EFFECTS_FILE)
         self.effect_model: EffectModel | None = None

@@ -1,4 +1,4 @@
-"""Demonstration files: what the simulated tutor shows (issue 4), loaded and validated here.
+"""Demonstration files: what the simulated tutor shows, loaded and validated here.
 
 A demo is JSON (see docs/contract_imitation.md). ``start`` is an offset (m) from the
 default object spot; each waypoint ``move`` is relative to the previous waypoint, robot

@@ -20,6 +20,21 @@ def kin() -> Iterator[Kinematics]:
     k.close()
 
 
+class Req:
+    """A request at the handler seam: its payload, and what was replied or failed."""
+
+    def __init__(self, payload: dict) -> None:
+        self.payload = payload
+        self.replies: list[dict] = []
+        self.errors: list = []
+
+    def reply(self, obj: dict) -> None:
+        self.replies.append(obj)
+
+    def fail(self, exc: Any) -> None:
+        self.errors.append(exc)
+
+
 def serve(monkeypatch: pytest.MonkeyPatch, bus: Any) -> Any:
     """The CLI's services() yields ``bus`` (a fake at the bus seam) instead of a stack."""
     from orchestrator import cli

@@ -1,4 +1,4 @@
-"""CLI contracts of issue 3 (run <tree>, detect-handles, grasp) against a fake stack."""
+"""CLI contracts of the grasp stages (run <tree>, detect-handles, grasp) against a fake stack."""
 
 from __future__ import annotations
 

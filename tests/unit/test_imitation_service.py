@@ -15,6 +15,7 @@ from services.common.schemas import imitation as S
 from services.imitation import synthetic as sy
 from services.imitation.config import ImitationConfig
 from services.imitation.service import ImitationService
+from tests.unit.conftest import Req
 
 FIG8 = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.0, -0.39),
         (0.0, -0.6, 0.0)]
@@ -156,19 +157,6 @@ def test_a_re_identified_object_is_one_track(tmp_path: Path) -> None:
     svc.teardown()
 
 
-class _Req:
-    def __init__(self, payload: dict) -> None:
-        self.payload = payload
-        self.replies: list[dict] = []
-        self.errors: list = []
-
-    def reply(self, obj: dict) -> None:
-        self.replies.append(obj)
-
-    def fail(self, exc: object) -> None:
-        self.errors.append(exc)
-
-
 def test_observe_stop_keeps_exactly_the_tutors_window(tmp_path: Path) -> None:
     """The frame at t_start (rendered while the sim held, before the tutor began) may come
     before or after observe/start: it is never kept; the stop waits for a frame as late as
@@ -185,7 +173,7 @@ def test_observe_stop_keeps_exactly_the_tutors_window(tmp_path: Path) -> None:
     n = len(t)
     for k in range(n - 5):  # k = 0 is the held frame at t_start
         svc._on_objects(frame(k))
-    req = _Req(S.OBSERVE_STOP.validate({"t_start": t0 + float(t[0]),
+    req = Req(S.OBSERVE_STOP.validate({"t_start": t0 + float(t[0]),
                                         "t_end": t0 + float(t[n - 3])}))
     assert svc._stop(req) is None and not req.replies  # perception is still behind
     for k in range(n - 5, n):

@@ -53,17 +53,7 @@ class FakeBus:
         self.dropped: Counter[str] = Counter()
 
 
-class Req:
-    def __init__(self, payload: dict) -> None:
-        self.payload = payload
-        self.replies: list[dict] = []
-        self.errors: list = []
-
-    def reply(self, obj: dict) -> None:
-        self.replies.append(obj)
-
-    def fail(self, exc) -> None:
-        self.errors.append(exc)
+from tests.unit.conftest import Req  # noqa: E402
 
 
 def later(delay_s: float, fn) -> threading.Timer:

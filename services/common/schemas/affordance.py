@@ -1,5 +1,5 @@
 """affordance keys: the experience store, handle-detector training, classification, lookup;
-the effect experiences and the effect model (issue 4)."""
+the effect experiences and the effect model."""
 
 from services.common.effects import BEHAVIORS, FEATURES
 from services.common.schemas import Field, KeyDoc, Schema, register
@@ -107,7 +107,7 @@ register(
            "nearest lookup key -> learned hand-arm trajectory"),
 )
 
-# ---- effects (issue 4: Eq. 4's effect predictor) ---------------------------------------------
+# ---- effects (Eq. 4: the effect predictor) -----------------------------------------------------
 FVEC = dict(dtype="float64", shape=(len(FEATURES),), finite=True)
 EFFECT_ADD = Schema("affordance.effect_add", [
     Field("behavior", "str", choices=BEHAVIORS),
