@@ -17,6 +17,7 @@ from services.common.schemas import sim as S
 from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.world import World
+from tests.unit.conftest import Req
 
 
 class _Payload:
@@ -53,7 +54,6 @@ class FakeBus:
         self.dropped: Counter[str] = Counter()
 
 
-from tests.unit.conftest import Req  # noqa: E402
 
 
 def later(delay_s: float, fn) -> threading.Timer:
