@@ -23,6 +23,7 @@ import numpy as np
 import zenoh
 
 from services.common import robot_model as rm
+from services.common.bus import alive_key
 from services.common.codec import decode
 from services.common.demo import validate_demo
 from services.common.errors import (
@@ -56,6 +57,7 @@ class SimService(Service):
         self.stalled: dict | None = None
         self.held = False
         self.holds = 0
+        self.controller_up = False  # force_control holds its liveliness token
         self.heartbeats = 0
         self._steps: list[tuple[int, Request]] = []  # sim/clock step requests: (tick, req)
         self.stale = 0
@@ -99,6 +101,11 @@ class SimService(Service):
             self._cmd_key, zenoh.handlers.FifoChannel(256))
         self._declared.append(self._cmd_sub)
         self.subscribed.append("sim/robot/command")
+        # with no controller up, no command can be in flight: requests are served while the
+        # sim waits (a sim-only stack, or a controller of one's own not started yet)
+        self._ctl_sub = self.bus.session.liveliness().declare_subscriber(
+            alive_key(self.bus_cfg.ns, "force_control"), self._on_controller, history=True)
+        self._declared.append(self._ctl_sub)
         self.add_query("camera/capture", self._q_capture, S.EMPTY)
         self.add_query("camera/config", self._q_camera_config, S.CAMERA_CONFIG_IN)
         self.add_query("scene/spawn", self._q_spawn, S.SPAWN_IN)
@@ -131,6 +138,7 @@ class SimService(Service):
         return {
             "tick": w.tick, "t": w.t, "seed": w.seed, "mode": self.mode,
             "stall_limit_s": self.stall_limit_s, "uncommanded_steps": self.uncommanded,
+            "controller_up": self.controller_up,
             "long_waits": self.long_waits, "stalled": self.stalled, "held": self.held,
             "holds": self.holds, "hold_when_idle": self.config.hold_when_idle,
             "heartbeats": self.heartbeats, "acting": w.acting,
@@ -212,17 +220,18 @@ class SimService(Service):
                     warned = True
                     self.long_waits += 1
                     self.log.warning("waiting %.1f s for force_control's sim/robot/command "
-                                     "for tick %d (the sim never steps without it)", waited,
-                                     self._expected)
-                if waited >= self.stall_limit_s:
-                    if self.stalled is None:
-                        self._stall(waited)
-                    # stalled: requests are served (and time-bound ones fail naming
-                    # force_control); before that they wait, so that one served during a
-                    # long wait is served as any other, once the tick's command is known
-                    self.step(0.0)
-                    if self._interrupted(epoch):
-                        return False
+                                     "for tick %d (the sim never steps without it)%s", waited,
+                                     self._expected,
+                                     "" if self.controller_up else "; no force_control is up")
+                if waited >= self.stall_limit_s and self.stalled is None:
+                    self._stall(waited)
+            if waited >= self.stall_limit_s or (not self.controller_up and now >= slow_after):
+                # stalled, or no controller up: requests are served (time-bound ones fail
+                # naming force_control once stalled); before that they wait, so that one
+                # served during a long wait is served as any other, once the command is known
+                self.step(0.0)
+                if self._interrupted(epoch):
+                    return False
             if now >= beat:  # a restarted or late controller gets the state again
                 self._publish_state()
                 self.heartbeats += 1
@@ -235,6 +244,9 @@ class SimService(Service):
             self.stalled = None
         self.wait_s += time.perf_counter() - t0
         return True
+
+    def _on_controller(self, sample: zenoh.Sample) -> None:
+        self.controller_up = sample.kind == zenoh.SampleKind.PUT
 
     def _may_hold(self, cmd: dict) -> bool:
         return (self.config.hold_when_idle and cmd.get("idle") is True

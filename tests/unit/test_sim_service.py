@@ -77,6 +77,7 @@ def svc(tmp_path: Path):
     s._state_pub, s._frame_pub = FakePub(), FakePub()
     s._cmd_sub = FakeSub()
     s._cmd_key = "scaffold/test/sim/robot/command"
+    s.controller_up = True  # as in a stack: force_control holds its liveliness token
     yield s
     s.teardown()
 
@@ -112,6 +113,35 @@ def test_lockstep_never_steps_without_its_command(svc):
     assert svc.long_waits == 1 and svc.stalled["service"] == "force_control"
     assert step.errors and "force_control" in step.errors[0].message
     assert svc.heartbeats == 0 or svc._state_pub.sent[-1]["tick"] == 0
+
+
+def test_requests_wait_for_the_command_unless_no_controller_is_up(svc):
+    """With force_control up, a request waits for the tick's command; with none up (a
+    sim-only stack) it is served while the sim waits, and still no step is taken."""
+    SVC_POST[0] = svc.post
+    served: list[float] = []
+    spawn = Req(S.SPAWN_IN.validate({"object": "box"}))
+
+    def ask() -> None:
+        svc._dispatch(svc._q_spawn, spawn)
+        served.append(time.monotonic())
+
+    svc.stall_limit_s = 10.0
+    later(0.05, ask)
+    later(0.4, lambda: svc._cmd_sub.samples.append(_cmd(0)))
+    t0 = time.monotonic()
+    svc._lockstep_tick()
+    assert served and served[0] - t0 >= 0.39 and svc.world.tick == 1
+    svc.controller_up = False
+    served.clear()
+    later(0.05, ask)
+    stopper = threading.Timer(0.5, svc.stop)  # not through the sim's queue
+    stopper.start()
+    t0 = time.monotonic()
+    svc._lockstep_tick()
+    stopper.join()
+    assert served and served[0] - t0 < 0.4, "served only after the wait ended"
+    assert svc.world.tick == 1 and len(svc.world.object_poses()) == 2
 
 
 def test_an_idle_sim_holds_still_until_something_acts(svc):
