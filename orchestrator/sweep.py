@@ -1717,7 +1717,7 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
 def add_parser(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> None:
     """``scaffold sweep`` (``common`` is cli._common: --config, --topology, --set, ...)."""
     p = common(sub.add_parser(
-        "sweep", help="run stages over seeds (and a grid) on Dask, with 95 % intervals",
+        "sweep", help="run stages over seeds (and a grid) on Dask, with 95 %% intervals",
         description="Each seed x grid point is one trial: a whole stack of its own (namespace,"
                     " loopback port, data directory) running STAGES in order with --seed S."),
         bus=False)
