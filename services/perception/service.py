@@ -126,15 +126,24 @@ class PerceptionService(Service):
             return
         done = []
         held = bool(frame.get("held"))  # the world holds still: more frames add nothing
+        # a sim that holds when idle says so in every frame: then a marker is read from the
+        # held frame when one comes within held_wait_frames (the arm has stopped), whenever
+        # the request arrived, so that a late request sees what an early one saw
+        holds = "held" in frame
         for w in self._marker_waiters:  # per waiting request
             w.seen += 1
+            if held:
+                w.xyz.clear()
+                w.px.clear()
             if m.found:
                 w.xyz.append(m.camera_xyz)
                 w.px.append(m.n_pixels)
-            if w.seen >= w.frames or held:
+            wait = self.config.held_wait_frames if holds else 0
+            if held or w.seen >= max(w.frames, wait):
                 done.append(w)
         for w in done:
             self._marker_waiters.remove(w)
+            del w.xyz[:-w.frames], w.px[:-w.frames]
             found = bool(w.xyz)
             w.req.reply({
                 "found": found,

@@ -283,6 +283,28 @@ def test_a_marker_look_on_a_held_frame_needs_one_frame(tmp_path):
     svc.teardown()
 
 
+def test_a_marker_look_while_moving_is_read_from_the_held_frame(tmp_path):
+    """A look asked just before the sim holds is read from the held frame, as one asked just
+    after (the arm's last moving frame is not what the camera sees once it stops)."""
+    svc = make(tmp_path)
+    led_moving = S.Sphere((0.6, 0.05, 0.3), 0.012)
+    led_held = S.Sphere((0.6, 0.0, 0.3), 0.012)
+    q = query(svc, "marker")
+    send(svc, dict(frame_msg(1, [led_moving]), held=False))
+    assert q.ok is None
+    send(svc, dict(frame_msg(2, [led_held]), held=True))
+    late = query(svc, "marker")
+    assert q.ok["found"] and late.ok["found"]
+    assert np.allclose(q.ok["camera_xyz"], late.ok["camera_xyz"])
+    send(svc, dict(frame_msg(3, [led_moving]), held=False))
+    never = query(svc, "marker")  # a sim that moves on: the newest frame after a few
+    for k in range(PerceptionConfig().held_wait_frames):
+        assert never.ok is None
+        send(svc, dict(frame_msg(4 + k, [led_moving]), held=False))
+    assert never.ok["found"] and never.ok["n_frames"] == 1
+    svc.teardown()
+
+
 def test_newest_only_drops_frames_that_arrive_faster_than_processing(tmp_path):
     svc = make(tmp_path, every_frame=False)
     cb, schema = svc.bus.subs["sim/camera/range"]
