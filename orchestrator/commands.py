@@ -40,6 +40,7 @@ from orchestrator.stages.handles import (
 from orchestrator.stages.judge import JudgeConfig
 from orchestrator.trees import RunResult, Timeouts, board, new_namespace, read_board, run_tree
 from services.common.errors import ScaffoldError
+from services.common.schemas.affordance import DETECTORS
 
 TREES = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "self-explore")
 NEEDS = {
@@ -176,7 +177,8 @@ def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
     fields: dict[str, Any] = dict(
         object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
         lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
-        eval_every=args.eval_every, tau=args.tau, timeouts=_timeouts(args),
+        eval_every=args.eval_every, tau=args.tau, detector=getattr(args, "detector", None),
+        timeouts=_timeouts(args),
         judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
     if args.eval_yaws:
         fields["eval_yaws"] = args.eval_yaws
@@ -272,6 +274,10 @@ def _scoring_objects(args: argparse.Namespace, bus: Any) -> tuple[dict, ...]:
     return tuple({"object": n, "set": which(n), "yaw": y} for n in names for y in yaws)
 
 
+def _compare_label(c: dict) -> str:
+    return f"learner {c['learner']}" if c.get("learner") else f"at tau {c['tau']:g}"
+
+
 def run_train(args: argparse.Namespace, out: TextIO) -> int:
     chosen: dict[str, DetectConfig] = {}
 
@@ -279,6 +285,7 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
         objects = () if args.no_score else _scoring_objects(args, bus)
         cfg = DetectConfig(objects=objects, learner=args.learner or "scaffold",
                            kinds=tuple(args.kinds), tau=args.tau, seed=args.seed,
+                           detector=getattr(args, "detector", None),
                            timeouts=_timeouts(args))
         chosen["cfg"] = cfg
         return (lambda ns: build_train(ns, cfg)), detect_initial(cfg)
@@ -294,7 +301,7 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
                "by_object": by_object(dets) if dets else {}}
 
     def figs(d: Path) -> list[Path]:
-        out_figs = [report.fig_histograms(trained, d / "histograms.png")]
+        out_figs = [report.fig_detector(trained, d / "detector.png")]
         if dets:
             out_figs.append(report.fig_classification(dets, d / "classification.png"))
         return out_figs
@@ -308,8 +315,9 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
                          f"{', '.join(f'{f:.2f}' for f in o['f1_per_yaw'])})")
     for name, s in sets.items():
         lines.append(f"{name}: F1 {s['f1']:.2f} (P {s['precision']:.2f}, R {s['recall']:.2f})"
-                     + (f"; at tau {s['compare']['tau']:g}: P {s['compare']['precision']:.2f}"
-                        f", R {s['compare']['recall']:.2f}" if "compare" in s else ""))
+                     + (f"; {_compare_label(s['compare'])}: F1 {s['compare']['f1']:.2f} (P "
+                        f"{s['compare']['precision']:.2f}, R {s['compare']['recall']:.2f})"
+                        if "compare" in s else ""))
     return _finish(args, out, "train-handles", res, results, figs, "\n".join(lines))
 
 
@@ -422,6 +430,9 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
         p.add_argument("--learner", help="learner name (default scaffold; self-explore: self)")
         p.add_argument("--tau", type=cli.finite_float,
                        help="handle threshold (default: the learner's automatic tau)")
+        p.add_argument("--detector", choices=DETECTORS, default=None,
+                       help="handle detector to train: shape (local geometry, the default) "
+                            "or paper (distance histograms, paper 2.4)")
         p.add_argument("--motion-timeout", type=float, default=180.0,
                        help="seconds per reach / replay before it is cancelled")
 

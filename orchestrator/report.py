@@ -109,20 +109,32 @@ def fig_first_contacts(episodes: Sequence[dict], path: Path) -> Path:
     return path
 
 
-def fig_histograms(trained: Mapping[str, Any], path: Path) -> Path:
-    """Fig. 3 (right): p_H against p_B, the distance histograms of handle and body voxels."""
+def fig_detector(trained: Mapping[str, Any], path: Path) -> Path:
+    """What the detector learned: p_H against p_B (paper, Fig. 3 right), or the shape
+    detector's weight per feature (positive = more handle-like)."""
     plt = _plt()
-    p_h = np.asarray(trained["p_h"], dtype=np.float64)
-    p_b = np.asarray(trained["p_b"], dtype=np.float64)
-    x = np.arange(len(p_h))
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.bar(x - 0.2, p_h, width=0.4, color="tab:red", label="p_H (contacted voxels)")
-    ax.bar(x + 0.2, p_b, width=0.4, color="tab:blue", label="p_B (the others)")
-    ax.set_xlabel("distance bin (0 .. delta)")
-    ax.set_ylabel("normalised count")
-    ax.set_title(f"learner {trained.get('learner', '?')}: tau {float(trained['tau']):.3f} "
-                 f"({trained.get('tau_rule', '')})", fontsize=9)
-    ax.legend()
+    title = (f"learner {trained.get('learner', '?')} ({trained.get('detector', 'paper')}): "
+             f"tau {float(trained['tau']):.3f} ({trained.get('tau_rule', '')})")
+    if "p_h" in trained:
+        p_h = np.asarray(trained["p_h"], dtype=np.float64)
+        p_b = np.asarray(trained["p_b"], dtype=np.float64)
+        x = np.arange(len(p_h))
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.bar(x - 0.2, p_h, width=0.4, color="tab:red", label="p_H (contacted voxels)")
+        ax.bar(x + 0.2, p_b, width=0.4, color="tab:blue", label="p_B (the others)")
+        ax.set_xlabel("distance bin (0 .. delta)")
+        ax.set_ylabel("normalised count")
+        ax.legend()
+    else:
+        weights = dict(trained.get("weights") or {})
+        names = list(weights)
+        w = np.array([float(weights[k]) for k in names])
+        fig, ax = plt.subplots(figsize=(7, 0.18 * len(names) + 1.2))
+        ax.barh(np.arange(len(names)), w, color=np.where(w > 0, "tab:red", "tab:blue"))
+        ax.set_yticks(np.arange(len(names)), names, fontsize=6)
+        ax.invert_yaxis()
+        ax.set_xlabel("logistic weight on the standardised feature (+ = handle)")
+    ax.set_title(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -98,6 +98,7 @@ class GraspConfig:
     # the learning curve: train and evaluate after every k trials (0 = no curve)
     eval_every: int = 0
     tau: float | None = None
+    detector: str | None = None  # None: the affordance service's default (shape)
     # admittance needs the wrench model; a quick run may follow pushes on a tare instead
     require_wrench_model: bool = True
     # no voxel under tau (a handle seen from a side no training grasp showed): take the
@@ -488,12 +489,15 @@ def evaluation(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> Node:
              label="evaluation grasp")])
 
 
-def train(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]) -> Node:
+def train(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str],
+          detector: str | None = None, result_key: str = "trained") -> Node:
     body: dict[str, Any] = {"learner": learner, "kinds": list(kinds)}
     if cfg.tau is not None:
         body["tau"] = cfg.tau
+    if (detector or cfg.detector) is not None:
+        body["detector"] = detector or cfg.detector
     return request(f"train {learner}", "affordance", "train", body, namespace=ns,
-                   result_key="trained", timeout_s=cfg.timeouts.train_s)
+                   result_key=result_key, timeout_s=cfg.timeouts.train_s)
 
 
 def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]) -> Node:

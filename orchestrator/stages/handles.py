@@ -39,6 +39,9 @@ class DetectConfig:
     kinds: tuple[str, ...] = ("guided",)
     tau: float | None = None  # None: the learner's automatic tau
     compare_tau: float | None = PAPER_TAU
+    detector: str | None = None  # None: the affordance service's default (shape)
+    # beside it, the paper's detector trained on the same experiences (learner + "-paper")
+    compare_paper: bool = True
     seed: int = 0
     xy: tuple[float, float] = (0.0, 0.0)
     timeouts: Timeouts = field(default_factory=Timeouts)
@@ -52,15 +55,15 @@ class DetectConfig:
 
 
 def detection_steps(ns: str, t: Timeouts, *, learner: str, tau: float | None,
-                    compare_tau: float | None, seed: int, counter: str = "episode"
-                    ) -> list[Node]:
+                    compare_tau: float | None, seed: int, counter: str = "episode",
+                    compare_learner: str | None = None) -> list[Node]:
     """Spawn, perceive, classify; then ground-truth labels and scores into ``detection``."""
 
-    def classify_at(value: float | None):
+    def classify_at(value: float | None, name: str = learner):
         def payload(v: View) -> dict:
             body = {"voxels": np.asarray(v["target"]["voxels"], dtype=np.float32),
                     "center": np.asarray(v["target"]["center"], dtype=np.float64),
-                    "learner": learner}
+                    "learner": name}
             if value is not None:
                 body["tau"] = float(value)
             return body
@@ -87,7 +90,8 @@ def detection_steps(ns: str, t: Timeouts, *, learner: str, tau: float | None,
         other = v.get("classified_cmp")
         if other is not None:
             m2 = prf(np.asarray(other["handle"]), gt)
-            rec["compare"] = {"tau": float(other["tau"]), **m2}
+            rec["compare"] = {"tau": float(other["tau"]), **m2,
+                              "learner": compare_learner or learner}
         v["detection"] = rec
         return (f"{rec['object']} @ {rec['yaw_deg']:g} deg: F1 {m['f1']:.2f} (P "
                 f"{m['precision']:.2f}, R {m['recall']:.2f}) at tau {rec['tau']:.3f}, "
@@ -98,7 +102,12 @@ def detection_steps(ns: str, t: Timeouts, *, learner: str, tau: float | None,
              request("classify voxels", "affordance", "classify", classify_at(tau),
                      namespace=ns, reads=["target"], result_key="classified",
                      timeout_s=t.query_s)]
-    if compare_tau is not None:
+    if compare_learner is not None:
+        nodes.append(request(f"classify ({compare_learner})", "affordance", "classify",
+                             classify_at(None, compare_learner), namespace=ns,
+                             reads=["target"], result_key="classified_cmp",
+                             timeout_s=t.query_s))
+    elif compare_tau is not None:
         nodes.append(request(f"classify at tau {compare_tau:g}", "affordance", "classify",
                              classify_at(compare_tau), namespace=ns, reads=["target"],
                              result_key="classified_cmp", timeout_s=t.query_s))
@@ -135,8 +144,11 @@ def build_detect(ns: str, t: Timeouts, *, learner: str = "scaffold", tau: float 
 
 
 def build_train(ns: str, cfg: DetectConfig) -> Node:
-    """Train the detector (automatic tau), then score it on training and novel objects."""
+    """Train the detector (automatic tau), then score it on training and novel objects;
+    beside a shape detector, the paper's is trained and scored on the same views."""
     t = cfg.timeouts
+    paper = (f"{cfg.learner}-paper" if cfg.compare_paper and cfg.detector != "paper"
+             else None)
 
     def take(v: View) -> None:
         item = v["item"]
@@ -151,14 +163,18 @@ def build_train(ns: str, cfg: DetectConfig) -> Node:
     body = [Compute("object and yaw", take, namespace=ns, reads=["item"],
                     writes=["object", "yaw"]),
             *detection_steps(ns, t, learner=cfg.learner, tau=cfg.tau,
-                             compare_tau=cfg.compare_tau, seed=cfg.seed),
+                             compare_tau=cfg.compare_tau, seed=cfg.seed,
+                             compare_learner=paper),
             Compute("keep detection", keep, namespace=ns, reads=["detection", "item"],
                     writes=["detections"])]
-    gcfg = GraspConfig(learner=cfg.learner, tau=cfg.tau, timeouts=t)
+    gcfg = GraspConfig(learner=cfg.learner, tau=cfg.tau, timeouts=t, detector=cfg.detector)
     children: list[Node] = [ensure_calibrated(ns, t)]
     for kind in cfg.kinds:
         children.append(require_experiences(ns, gcfg, kind))
     children.append(train(ns, gcfg, learner=cfg.learner, kinds=cfg.kinds))
+    if paper is not None:
+        children.append(train(ns, gcfg, learner=paper, kinds=cfg.kinds, detector="paper",
+                              result_key="trained_paper"))
     if cfg.objects:
         children.append(loop("score objects", ns, len(cfg.objects), body, items="items",
                              item="item", label="object"))
@@ -184,6 +200,7 @@ def summarise(detections: Sequence[dict]) -> dict[str, Any]:
             p = tp / (tp + fp) if tp + fp else 0.0
             r = tp / (tp + fn) if tp + fn else 0.0
             entry["compare"] = {"tau": ds[0]["compare"]["tau"], "precision": p, "recall": r,
+                                "learner": ds[0]["compare"].get("learner"),
                                 "f1": 2 * p * r / (p + r) if p + r else 0.0}
         out[name] = entry
     return out
@@ -204,4 +221,7 @@ def by_object(detections: Sequence[dict]) -> dict[str, dict]:
                      "f1_per_yaw": [round(float(d["f1"]), 3) for d in ds],
                      "gt_voxels_per_yaw": [int(np.sum(d["gt_handle"])) for d in ds],
                      **prf(pred, gt)}
+        if all("compare" in d for d in ds):
+            tp, fp, fn = (sum(d["compare"][k] for d in ds) for k in ("tp", "fp", "fn"))
+            out[name]["compare_f1"] = 2 * tp / (2 * tp + fp + fn) if tp else 0.0
     return out

@@ -10,7 +10,9 @@ from services.common.errors import ConfigError
 
 @dataclass(frozen=True)
 class AffordanceConfig:
-    """Detector defaults; a train request may override delta_m, bins, tau, tau_rule, smooth_m.
+    """Detector defaults; a train request may override the detector, delta_m, bins, tau,
+    tau_rule, smooth_m. ``detector``: shape (the default, see services/affordance/shape.py)
+    or paper (distance histograms only; delta_m and bins are its parameters).
 
     delta_m = 6 cm spans the 3 cm handle-body gap plus the 2 cm bar with a margin: a
     voxel on the far side of a handle still sees the body. It scored best of 4-16 cm on the
@@ -24,6 +26,7 @@ class AffordanceConfig:
     """
 
     db_name: str = "affordance.sqlite"
+    detector: str = "shape"
     delta_m: float = 0.06
     bins: int = 20
     tau_rule: str = "loeo-youden"
@@ -37,6 +40,8 @@ class AffordanceConfig:
     def __post_init__(self) -> None:
         if not self.db_name or "/" in self.db_name:
             raise ConfigError("db_name", f"{self.db_name!r} must be a plain file name")
+        if self.detector not in ("shape", "paper"):
+            raise ConfigError("detector", f"{self.detector!r} is not shape or paper")
         if not 0.01 <= self.delta_m <= 0.5:
             raise ConfigError("delta_m", "must be in 0.01..0.5 m")
         if not 2 <= self.bins <= 200:

@@ -202,22 +202,25 @@ class HandleDetector:
     n_handle_voxels: int = 0
     n_body_voxels: int = 0
     metrics: dict = field(default_factory=dict)
+    kind: str = "paper"
 
-    def score(self, voxels: np.ndarray) -> np.ndarray:
-        """sim_H - sim_B per voxel (smoothed over smooth_m when that is > 0)."""
+    def score(self, voxels: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
+        """sim_H - sim_B per voxel (smoothed over smooth_m when that is > 0); the histogram
+        needs no centre (the argument keeps one interface with the shape detector)."""
         i, j, d = neighbour_pairs(voxels, self.delta_m)
         counts = histograms_from_pairs(len(voxels), i, j, d, self.delta_m, self.bins)
         return smooth_scores(scores(self.p_h, self.p_b, normalise(counts)), i, j, d,
                              self.smooth_m)
 
-    def classify(self, voxels: np.ndarray, tau: float | None = None) -> tuple[np.ndarray,
-                                                                               np.ndarray]:
+    def classify(self, voxels: np.ndarray, tau: float | None = None,
+                 center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(handle bool[N], score f64[N]) at tau (default: the trained one)."""
-        s = self.score(voxels)
+        s = self.score(voxels, center)
         return s < (self.tau if tau is None else tau), s
 
     def to_dict(self) -> dict:
         return {
+            "kind": self.kind,
             "delta_m": self.delta_m, "bins": self.bins, "p_h": self.p_h, "p_b": self.p_b,
             "tau": self.tau, "tau_rule": self.tau_rule, "smooth_m": self.smooth_m,
             "n_experiences": self.n_experiences,

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.affordance import detector as det
+from services.affordance import shape
 from services.affordance.config import AffordanceConfig
 from services.affordance.effects_store import FILE_NAME as EFFECTS_FILE
 from services.affordance.effects_store import EffectStore
@@ -25,7 +26,7 @@ from services.common.service import Request, Service
 
 @dataclass
 class Learner:
-    detector: det.HandleDetector
+    detector: shape.Detector
     lookup: LookupTable
     info: dict
 
@@ -35,8 +36,15 @@ class Learner:
 
     @classmethod
     def from_dict(cls, d: dict) -> Learner:
-        return cls(det.HandleDetector.from_dict(d["detector"]),
+        return cls(shape.load(d["detector"]),
                    LookupTable.from_dict(d["lookup"]), dict(d.get("info", {})))
+
+
+def _detector_params(d: shape.Detector) -> dict:
+    """What a train reply shows of a detector's parameters, by kind."""
+    if isinstance(d, det.HandleDetector):
+        return {"p_h": d.p_h, "p_b": d.p_b, "delta_m": d.delta_m, "bins": d.bins}
+    return {"weights": d.weights_by_feature()}
 
 
 def _str_list(value: list | None, field: str, choices: tuple[str, ...] | None = None
@@ -127,19 +135,23 @@ class AffordanceService(Service):
             raise NotReady(f"no successful {'/'.join(kinds)} experience with contacts"
                            f"{' for ' + ', '.join(objects) if objects else ''}: run {cmd}",
                            "kinds")
+        kind = p["detector"] or cfg.detector
+        smooth = cfg.smooth_m if p["smooth_m"] is None else p["smooth_m"]
+        rule = p["tau_rule"] or cfg.tau_rule
         samples = []
         for e in exps:
             mask = np.zeros(len(e.voxels), dtype=bool)
             mask[e.contacted] = True
-            samples.append(det.TrainingSample(e.voxels, mask))
+            samples.append(shape.ShapeSample(e.voxels, mask, e.center))
         try:
-            detector = det.train(
-                samples, p["delta_m"] or cfg.delta_m, p["bins"] or cfg.bins, p["tau"],
-                p["tau_rule"] or cfg.tau_rule,
-                cfg.smooth_m if p["smooth_m"] is None else p["smooth_m"],
-            )
+            if kind == "shape":
+                detector: shape.Detector = shape.train_shape(samples, p["tau"], rule, smooth)
+            else:
+                detector = det.train(
+                    [det.TrainingSample(s.voxels, s.contacted) for s in samples],
+                    p["delta_m"] or cfg.delta_m, p["bins"] or cfg.bins, p["tau"], rule, smooth)
         except ValueError as exc:
-            raise Impossible(str(exc), "delta_m") from exc
+            raise Impossible(str(exc), "detector" if kind == "shape" else "delta_m") from exc
         lookup = LookupTable()
         for e in exps:
             key, source = self._training_key(detector, e)
@@ -152,18 +164,17 @@ class AffordanceService(Service):
         learner = Learner(detector, lookup, info)
         self.store.put_learner(lname, learner.to_dict())
         self.learners[lname] = learner
-        return {"learner": lname, "p_h": detector.p_h, "p_b": detector.p_b, "tau": detector.tau,
-                "tau_rule": detector.tau_rule, "delta_m": detector.delta_m,
-                "bins": detector.bins, "smooth_m": detector.smooth_m,
-                "n_experiences": detector.n_experiences,
+        return {"learner": lname, "detector": detector.kind, **_detector_params(detector),
+                "tau": detector.tau, "tau_rule": detector.tau_rule,
+                "smooth_m": detector.smooth_m, "n_experiences": detector.n_experiences,
                 "n_handle_voxels": detector.n_handle_voxels,
                 "n_body_voxels": detector.n_body_voxels, "n_lookup": len(lookup),
                 **detector.metrics}
 
-    def _training_key(self, detector: det.HandleDetector, e: Experience) -> tuple[np.ndarray,
+    def _training_key(self, detector: shape.Detector, e: Experience) -> tuple[np.ndarray,
                                                                                   str]:
         """The key a later classification of the same view would produce (see key_rule)."""
-        handle, _ = detector.classify(e.voxels)
+        handle, _ = detector.classify(e.voxels, center=e.center)
         label, regs = det.regions(e.voxels, handle, e.center, self.config.voxel_m,
                                   self.config.min_region_voxels)
         hits = label[e.contacted]
@@ -188,7 +199,7 @@ class AffordanceService(Service):
         if len(voxels) == 0:
             raise BadRequest("no voxels", "voxels")
         tau = learner.detector.tau if p["tau"] is None else p["tau"]
-        handle, score = learner.detector.classify(voxels, tau)
+        handle, score = learner.detector.classify(voxels, tau, center=p["center"])
         label, regs = det.regions(voxels, handle, p["center"], self.config.voxel_m,
                                   self.config.min_region_voxels)
         return {"handle": handle.astype(np.uint8), "score": score, "tau": float(tau),
@@ -291,8 +302,8 @@ class AffordanceService(Service):
         for lname, ln in self.learners.items():
             d = ln.detector
             learners[lname] = {
-                "delta_m": d.delta_m, "bins": d.bins, "tau": d.tau, "tau_rule": d.tau_rule,
-                "smooth_m": d.smooth_m, "p_h": d.p_h, "p_b": d.p_b,
+                "detector": d.kind, **_detector_params(d), "tau": d.tau,
+                "tau_rule": d.tau_rule, "smooth_m": d.smooth_m,
                 "n_experiences": d.n_experiences, "n_handle_voxels": d.n_handle_voxels,
                 "n_body_voxels": d.n_body_voxels, "metrics": d.metrics,
                 "kinds": ln.info.get("kinds"), "trained_at": ln.info.get("trained_at"),
@@ -308,7 +319,8 @@ class AffordanceService(Service):
                        behaviors=self.effect_model.behaviors if self.effect_model else [])
         return {"experiences": self.store.counts(), "learners": learners, "effects": effects,
                 "db": str(self.store.path),
-                "defaults": {"delta_m": cfg.delta_m, "bins": cfg.bins, "tau_rule": cfg.tau_rule,
+                "defaults": {"detector": cfg.detector, "delta_m": cfg.delta_m,
+                             "bins": cfg.bins, "tau_rule": cfg.tau_rule,
                              "smooth_m": cfg.smooth_m, "touch_radius_m": cfg.touch_radius_m,
                              "voxel_m": cfg.voxel_m}}
 

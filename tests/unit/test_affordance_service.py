@@ -33,8 +33,11 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
             "trajectory": np.full((10, 23), float(k)), "success": k != 3})
         assert out["contacted"] > 0 and out["region_n"] > 0
         assert out["region_offset"][:2] @ o.handle_dir[:2] > 0.03  # the touch is on the handle
-    tr = _call(svc._train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035})
+    tr = _call(svc._train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035, "detector": "paper"})
     assert tr["n_experiences"] == 3 and tr["n_lookup"] == 3 and len(tr["p_h"]) == 20
+    assert tr["detector"] == "paper"
+    sh = _call(svc._train, S.TRAIN, {"learner": "shape"})  # the default detector
+    assert sh["detector"] == "shape" and "radial" in sh["weights"] and "p_h" not in sh
     test = sy.mug(rng, yaw_deg=170, view=None)
     cl = _call(svc._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center})
     assert cl["handle"].dtype == np.uint8 and len(cl["score"]) == len(test.voxels)
@@ -45,6 +48,7 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
     assert st["experiences"]["total"] == 4 and st["experiences"]["failure"] == 1
     learner = st["learners"]["scaffold"]
     assert learner["delta_m"] == 0.10 and "leave-one-experience-out" in learner["tau_rule"]
+    assert st["learners"]["shape"]["detector"] == "shape"
     assert [e["orientation_deg"] for e in learner["lookup"]] == [90.0, 150.0, 210.0]
     svc.teardown()
 
@@ -52,6 +56,10 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
     assert again.state()["experiences"]["total"] == 4
     lk2 = _call(again._lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
     assert lk2["experience_id"] == lk["experience_id"]
+    both = [_call(again._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center,
+                                                "learner": name})["score"]
+            for name in ("scaffold", "shape")]
+    assert np.array_equal(both[0], cl["score"]) and not np.array_equal(both[0], both[1])
     assert _call(again._get, S.EXPERIENCE_GET, {"id": lk["experience_id"]})["object"] == "mug"
     assert len(_call(again._list, S.EXPERIENCES, {"kind": "guided"})["experiences"]) == 4
     again.teardown()

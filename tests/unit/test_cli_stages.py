@@ -112,9 +112,9 @@ def test_train_handles_scores_training_and_novel_sets(fake: FakeStack, tmp_path:
     doc = json.loads(out)
     assert set(doc["sets"]) == {"training", "novel"}  # mug trained; pan novel; box unhandled
     assert doc["sets"]["novel"]["objects"] == ["pan"]
-    assert doc["sets"]["training"]["compare"]["tau"] == 0.13
+    assert doc["sets"]["training"]["compare"]["learner"] == "scaffold-paper"
     run_dir = Path(doc["run_dir"])
-    assert (run_dir / "histograms.png").exists() and (run_dir / "classification.png").exists()
+    assert (run_dir / "detector.png").exists() and (run_dir / "classification.png").exists()
 
 
 def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,

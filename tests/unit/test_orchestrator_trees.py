@@ -190,7 +190,8 @@ def test_train_handles_scores_objects_against_projected_labels() -> None:
     dets = v["detections"]
     assert [d["set"] for d in dets] == ["training", "novel"]
     for d in dets:
-        assert d["gt_handle"].sum() == 7 and d["f1"] == 1.0 and d["compare"]["tau"] == 0.13
+        assert d["gt_handle"].sum() == 7 and d["f1"] == 1.0
+        assert d["compare"]["learner"] == "scaffold-paper"
 
 
 def test_self_explore_stores_self_experiences_and_draws_a_curve() -> None:

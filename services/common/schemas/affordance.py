@@ -48,8 +48,12 @@ EXPERIENCE_GET_OUT = Schema("affordance.experience_get_out", [
     Field("contacted", "array", dtype="int64", shape=(None,)),
     Field("trajectory", "array", dtype="float64", shape=(None, 23)),
 ], allow_extra=True)
+DETECTORS = ("shape", "paper")
 TRAIN = Schema("affordance.train", [
     LEARNER,
+    Field("detector", "str", required=False, default=None, choices=DETECTORS,
+          doc="shape (local geometry + logistic regression, the default) or paper "
+              "(distance histograms, eq. 1-3)"),
     Field("kinds", "list", required=False, default=None, doc="experience kinds (default guided)"),
     Field("objects", "list", required=False, default=None, doc="only these objects"),
     Field("delta_m", "float", required=False, min=0.02, max=0.5, finite=True),
@@ -61,8 +65,11 @@ TRAIN = Schema("affordance.train", [
 ])
 TRAIN_OUT = Schema("affordance.train_out", [
     Field("learner", "str"),
-    Field("p_h", "array", dtype="float64", shape=(None,)),
-    Field("p_b", "array", dtype="float64", shape=(None,)),
+    Field("detector", "str", choices=DETECTORS),
+    Field("p_h", "array", dtype="float64", shape=(None,), required=False,
+          doc="paper detector only"),
+    Field("p_b", "array", dtype="float64", shape=(None,), required=False,
+          doc="paper detector only"),
     Field("tau", "float"), Field("tau_rule", "str"),
     Field("n_experiences", "int"), Field("n_handle_voxels", "int"), Field("n_body_voxels", "int"),
     Field("train_precision", "float"), Field("train_recall", "float"), Field("train_f1", "float"),

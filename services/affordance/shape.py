@@ -1,0 +1,266 @@
+"""The shape handle detector: local geometry at several radii + a learned linear classifier.
+
+Beyond the paper. One view of a handle is a short strip whose distance histogram is close to
+that of the body's rim (docs/studies/handle_detector_one_view.md), so the histogram alone does
+not transfer. What does transfer from mugs to pans, kettles and buckets is shape: a handle is
+a thin bar (linear, few neighbours at 2 cm), stands off the body (its neighbourhood at 6 cm
+is lopsided, mostly across the gap) and sits at the object's periphery. Each voxel gets
+those cues at three radii plus the paper's histogram; a class-balanced logistic regression,
+fitted on the contacted (handle) and untouched (body) voxels of the robot's own experiences,
+weighs them. Ground truth never labels a training voxel.
+
+The detector keeps the paper's interface: a score per voxel, handle where score < tau, tau
+fitted on leave-one-experience-out scores, the score smoothed over a few centimetres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.sparse import csr_matrix
+
+from services.affordance import detector as det
+
+RADII_M: tuple[float, ...] = (0.02, 0.035, 0.06)
+HIST_BINS = 10
+L2 = 1e-2
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _feature_names() -> list[str]:
+    names = []
+    for r in RADII_M:
+        cm = f"{r * 100:g}cm"
+        names += [f"count@{cm}", f"linearity@{cm}", f"planarity@{cm}", f"scattering@{cm}",
+                  f"verticality@{cm}", f"offcentre@{cm}"]
+    names += [f"hist{k}@{RADII_M[-1] * 100:g}cm" for k in range(HIST_BINS)]
+    names += ["radial", "height", "radial_rank"]
+    return names
+
+
+FEATURES: tuple[str, ...] = tuple(_feature_names())
+
+
+def features(voxels: np.ndarray, center: np.ndarray | None = None,
+             pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """f64[N, len(FEATURES)]: per voxel, its neighbourhood's shape at each radius and where it
+    lies on the object. One KD pair query at the largest radius serves every radius.
+
+    Counts are divided by the object's median count (density falls with camera distance);
+    positions are relative to the object's own extent, so size does not matter either.
+    """
+    v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
+    n = len(v)
+    out = np.zeros((n, len(FEATURES)))
+    if n == 0:
+        return out
+    i, j, d = pairs if pairs is not None else det.neighbour_pairs(v, RADII_M[-1])
+    # both directions of every pair in one CSR matrix of distances (COO to CSR is a linear
+    # counting pass); each radius is its 0/1 mask on the same pattern, and one sparse
+    # product per radius sums every voxel's neighbourhood moments
+    dist = csr_matrix((np.concatenate([d, d]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                      shape=(n, n))
+    vc = v - v.mean(axis=0)  # centred: the second moments keep their precision
+    mom = np.empty((n, 10))
+    mom[:, 0] = 1.0
+    mom[:, 1:4] = vc
+    for k, (a, b) in enumerate(_PAIRS):
+        mom[:, 4 + k] = vc[:, a] * vc[:, b]
+    col = 0
+    for r in RADII_M:
+        adj = csr_matrix(((dist.data < r).astype(np.float64), dist.indices, dist.indptr),
+                         shape=(n, n))
+        sums = mom + adj @ mom  # the voxel itself included
+        cnt = sums[:, 0]
+        mean = sums[:, 1:4] / cnt[:, None]
+        cov = np.empty((n, 3, 3))
+        for k, (a, b) in enumerate(_PAIRS):
+            cov[:, a, b] = cov[:, b, a] = sums[:, 4 + k] / cnt - mean[:, a] * mean[:, b]
+        w, vec = np.linalg.eigh(cov)  # ascending: l3 <= l2 <= l1
+        l3, l2, l1 = (np.maximum(w[:, k], 0.0) for k in range(3))
+        den = np.maximum(l1, 1e-12)
+        has = cnt >= 4  # fewer points have no shape: leave zeros, the count says so
+        out[:, col] = cnt / max(float(np.median(cnt)), 1.0)
+        out[:, col + 1] = np.where(has, (l1 - l2) / den, 0.0)
+        out[:, col + 2] = np.where(has, (l2 - l3) / den, 0.0)
+        out[:, col + 3] = np.where(has, l3 / den, 0.0)
+        out[:, col + 4] = np.where(has, np.abs(vec[:, 2, 0]), 0.0)  # the normal's z
+        out[:, col + 5] = np.linalg.norm(mean - vc, axis=1) / r
+        col += 6
+    counts = det.histograms_from_pairs(n, i, j, d, RADII_M[-1], HIST_BINS)
+    out[:, col:col + HIST_BINS] = det.normalise(counts)
+    col += HIST_BINS
+    c = v.mean(axis=0) if center is None else np.asarray(center, dtype=np.float64)
+    rad = np.hypot(v[:, 0] - c[0], v[:, 1] - c[1])
+    out[:, col] = rad / max(float(np.percentile(rad, 95)), 1e-3)
+    zlo, zhi = v[:, 2].min(), v[:, 2].max()
+    out[:, col + 1] = (v[:, 2] - zlo) / max(zhi - zlo, 1e-3)
+    out[:, col + 2] = np.argsort(np.argsort(rad, kind="stable"), kind="stable") / max(n - 1, 1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# The classifier
+# ---------------------------------------------------------------------------------------
+
+
+def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = L2) -> np.ndarray:
+    """Weights (bias last) of a class-balanced, L2-regularised logistic regression."""
+    xb = np.c_[x, np.ones(len(x))]
+    n_pos, n_neg = max(int(y.sum()), 1), max(int((~y).sum()), 1)
+    sw = np.where(y, 0.5 / n_pos, 0.5 / n_neg)
+    t = y.astype(np.float64)
+    reg = np.r_[np.full(x.shape[1], l2), 0.0]
+
+    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+        z = xb @ w
+        # log(1 + e^z) - t z, stably
+        ll = np.logaddexp(0.0, z) - t * z
+        p = 0.5 * (1.0 + np.tanh(0.5 * z))
+        g = xb.T @ (sw * (p - t)) + reg * w
+        return float(sw @ ll + 0.5 * (reg * w) @ w), g
+
+    res = minimize(loss, np.zeros(xb.shape[1]), jac=True, method="L-BFGS-B",
+                   options={"maxiter": 500})
+    return res.x
+
+
+@dataclass
+class ShapeDetector:
+    """Feature scaling, the logistic weights and the threshold: all a new object needs."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+    weights: np.ndarray
+    tau: float
+    tau_rule: str
+    smooth_m: float = 0.025
+    n_experiences: int = 0
+    n_handle_voxels: int = 0
+    n_body_voxels: int = 0
+    metrics: dict = field(default_factory=dict)
+    kind: str = "shape"
+
+    def score(self, voxels: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
+        """Minus the handle log-odds (low = handle-like), smoothed over smooth_m."""
+        v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
+        pairs = det.neighbour_pairs(v, RADII_M[-1])
+        return self._score(features(v, center, pairs), pairs)
+
+    def _score(self, f: np.ndarray, pairs: tuple) -> np.ndarray:
+        z = ((f - self.mean) / self.scale) @ self.weights[:-1] + self.weights[-1]
+        return det.smooth_scores(-z, *pairs, self.smooth_m)
+
+    def classify(self, voxels: np.ndarray, tau: float | None = None,
+                 center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        s = self.score(voxels, center)
+        return s < (self.tau if tau is None else tau), s
+
+    def weights_by_feature(self) -> dict[str, float]:
+        return {k: float(w) for k, w in zip(FEATURES, self.weights[:-1], strict=True)}
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "mean": self.mean, "scale": self.scale,
+                "weights": self.weights, "features": list(FEATURES), "tau": self.tau,
+                "tau_rule": self.tau_rule, "smooth_m": self.smooth_m,
+                "n_experiences": self.n_experiences, "n_handle_voxels": self.n_handle_voxels,
+                "n_body_voxels": self.n_body_voxels, "metrics": self.metrics}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ShapeDetector:
+        if list(d.get("features", [])) != list(FEATURES):
+            raise ValueError("the stored shape detector has other features than this version:"
+                             " train it again")
+        return cls(mean=np.asarray(d["mean"], dtype=np.float64),
+                   scale=np.asarray(d["scale"], dtype=np.float64),
+                   weights=np.asarray(d["weights"], dtype=np.float64), tau=float(d["tau"]),
+                   tau_rule=str(d["tau_rule"]), smooth_m=float(d.get("smooth_m", 0.025)),
+                   n_experiences=int(d.get("n_experiences", 0)),
+                   n_handle_voxels=int(d.get("n_handle_voxels", 0)),
+                   n_body_voxels=int(d.get("n_body_voxels", 0)),
+                   metrics=dict(d.get("metrics", {})))
+
+
+@dataclass(frozen=True)
+class ShapeSample:
+    """A training experience with its centre (positions are relative to the object)."""
+
+    voxels: np.ndarray
+    contacted: np.ndarray
+    center: np.ndarray | None = None
+
+
+def train_shape(samples: Sequence[ShapeSample | det.TrainingSample], tau: float | None = None,
+                tau_rule: str = "loeo-youden", smooth_m: float = 0.025,
+                l2: float = L2) -> ShapeDetector:
+    """Fit on every sample's voxels; tau from leave-one-experience-out scores (as the paper
+    detector's), so it is set on views as the detector meets them."""
+    if not samples:
+        raise ValueError("no training samples")
+    if tau_rule not in det.TAU_RULES:
+        raise ValueError(f"tau rule {tau_rule!r} not in {det.TAU_RULES}")
+    feats, pairs, labels = [], [], []
+    for s in samples:
+        v = np.asarray(s.voxels, dtype=np.float64).reshape(-1, 3)
+        pr = det.neighbour_pairs(v, RADII_M[-1])
+        feats.append(features(v, getattr(s, "center", None), pr))
+        pairs.append(pr)
+        labels.append(np.asarray(s.contacted, dtype=bool))
+    x, y = np.concatenate(feats), np.concatenate(labels)
+    if not y.any():
+        raise ValueError("no contacted voxel: nothing to learn a handle from")
+    if y.all():
+        raise ValueError("every voxel is contacted: nothing to learn the body from")
+    mean = x.mean(axis=0)
+    scale = np.where(x.std(axis=0) > 1e-9, x.std(axis=0), 1.0)
+    w = _fit_logistic((x - mean) / scale, y, l2)
+    model = ShapeDetector(mean, scale, w, 0.0, "", smooth_m)
+    in_sample = np.concatenate([model._score(f, pr) for f, pr in zip(feats, pairs,
+                                                                       strict=True)])
+    loo_ok = len(samples) >= 2
+    held = []
+    if loo_ok:
+        bounds = np.cumsum([0, *[len(f) for f in feats]])
+        for k in range(len(samples)):
+            keep = np.ones(len(x), dtype=bool)
+            keep[bounds[k]:bounds[k + 1]] = False
+            yk = y[keep]
+            if not yk.any() or yk.all():
+                loo_ok = False
+                break
+            wk = _fit_logistic((x[keep] - mean) / scale, yk, l2)
+            held.append(ShapeDetector(mean, scale, wk, 0.0, "", smooth_m)._score(
+                feats[k], pairs[k]))
+    held_out = np.concatenate(held) if loo_ok else in_sample
+    if tau is None:
+        tau_value = det.choose_tau(held_out, y, tau_rule)
+        basis = ("leave-one-experience-out scores" if loo_ok
+                 else "in-sample scores (a single experience: no hold-out possible)")
+        rule_text = f"{tau_rule} on {basis}"
+    else:
+        tau_value, rule_text = float(tau), "given"
+    model.tau, model.tau_rule = tau_value, rule_text
+    p, r, f1 = det.prf(in_sample < tau_value, y)
+    lp, lr, lf = det.prf(held_out < tau_value, y)
+    model.n_experiences = len(samples)
+    model.n_handle_voxels, model.n_body_voxels = int(y.sum()), int((~y).sum())
+    model.metrics = {"train_precision": p, "train_recall": r, "train_f1": f1,
+                     "loeo_precision": lp, "loeo_recall": lr, "loeo_f1": lf,
+                     "loeo": bool(loo_ok)}
+    return model
+
+
+Detector = det.HandleDetector | ShapeDetector
+
+
+def load(d: dict) -> Detector:
+    """A stored detector of either kind (a store written before kinds existed is paper)."""
+    kind = d.get("kind", "paper")
+    if kind == "paper":
+        return det.HandleDetector.from_dict(d)
+    if kind == "shape":
+        return ShapeDetector.from_dict(d)
+    raise ValueError(f"unknown detector kind {kind!r}")
