@@ -304,6 +304,7 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
         out_figs = [report.fig_detector(trained, d / "detector.png")]
         if dets:
             out_figs.append(report.fig_classification(dets, d / "classification.png"))
+            out_figs.append(report.save_views(dets, d / "views.npz"))
         return out_figs
 
     lines = [f"trained {cfg.learner}: tau {float(trained.get('tau', float('nan'))):.3f} "

@@ -141,6 +141,23 @@ def fig_detector(trained: Mapping[str, Any], path: Path) -> Path:
     return path
 
 
+def save_views(detections: Sequence[dict], path: Path) -> Path:
+    """The scored views (perceived voxels, centre, ground-truth and detected handle voxels),
+    so that another detector can be scored on exactly these views offline:
+    ``np.load(path)``, arrays ``<k>_voxels``, ``<k>_center``, ``<k>_gt``, ``<k>_handle`` and
+    ``index`` (one "object@yaw:set" string per view k)."""
+    arrays: dict[str, np.ndarray] = {}
+    index = []
+    for k, d in enumerate(detections):
+        arrays[f"{k}_voxels"] = np.asarray(d["voxels"], dtype=np.float32)
+        arrays[f"{k}_center"] = np.asarray(d["center"], dtype=np.float64)
+        arrays[f"{k}_gt"] = np.asarray(d["gt_handle"], dtype=bool)
+        arrays[f"{k}_handle"] = np.asarray(d["handle"], dtype=bool)
+        index.append(f"{d['object']}@{float(d['yaw_deg']):g}:{d.get('set', 'training')}")
+    np.savez_compressed(path, index=np.array(index), **arrays)
+    return path
+
+
 def fig_classification(detections: Sequence[dict], path: Path) -> Path:
     """Fig. 4: every voxel classified handle (red) or not, with its F1 against the labels."""
     plt = _plt()

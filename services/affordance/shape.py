@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
-from scipy.sparse import csr_matrix
+from scipy.sparse import coo_matrix
 
 from services.affordance import detector as det
 
@@ -44,6 +44,35 @@ def _feature_names() -> list[str]:
 FEATURES: tuple[str, ...] = tuple(_feature_names())
 
 
+def _eig3(c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eigenvalues l1 >= l2 >= l3 of symmetric 3x3 matrices given as (xx, xy, xz, yy, yz,
+    zz) rows, and |z| of the l3 eigenvector (the surface normal): closed form (the
+    trigonometric solution), several times faster than a batched eigh on many small ones."""
+    xx, xy, xz, yy, yz, zz = c.T
+    q = (xx + yy + zz) / 3.0
+    p1 = xy * xy + xz * xz + yz * yz
+    p2 = (xx - q) ** 2 + (yy - q) ** 2 + (zz - q) ** 2 + 2.0 * p1
+    p = np.sqrt(np.maximum(p2, 0.0) / 6.0)
+    ps = np.where(p > 1e-15, p, 1.0)
+    a, b_, c_ = (xx - q) / ps, xy / ps, xz / ps
+    d_, e_, f_ = (yy - q) / ps, yz / ps, (zz - q) / ps
+    det_b = a * (d_ * f_ - e_ * e_) - b_ * (b_ * f_ - e_ * c_) + c_ * (b_ * e_ - d_ * c_)
+    phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
+    l1 = q + 2.0 * p * np.cos(phi)
+    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l2 = 3.0 * q - l1 - l3
+    # the l3 eigenvector is orthogonal to the rows of (C - l3 I): the largest cross product
+    r0 = np.stack([xx - l3, xy, xz], axis=1)
+    r1 = np.stack([xy, yy - l3, yz], axis=1)
+    r2 = np.stack([xz, yz, zz - l3], axis=1)
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
+    norms = np.einsum("nkj,nkj->nk", cands, cands)
+    best = cands[np.arange(len(c)), np.argmax(norms, axis=1)]
+    size = np.sqrt(np.einsum("nj,nj->n", best, best))
+    nz = np.where(size > 0, np.abs(best[:, 2]) / np.where(size > 0, size, 1.0), 0.0)
+    return l1, l2, l3, nz
+
+
 def features(voxels: np.ndarray, center: np.ndarray | None = None,
              pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """f64[N, len(FEATURES)]: per voxel, its neighbourhood's shape at each radius and where it
@@ -58,11 +87,6 @@ def features(voxels: np.ndarray, center: np.ndarray | None = None,
     if n == 0:
         return out
     i, j, d = pairs if pairs is not None else det.neighbour_pairs(v, RADII_M[-1])
-    # both directions of every pair in one CSR matrix of distances (COO to CSR is a linear
-    # counting pass); each radius is its 0/1 mask on the same pattern, and one sparse
-    # product per radius sums every voxel's neighbourhood moments
-    dist = csr_matrix((np.concatenate([d, d]), (np.concatenate([i, j]), np.concatenate([j, i]))),
-                      shape=(n, n))
     vc = v - v.mean(axis=0)  # centred: the second moments keep their precision
     mom = np.empty((n, 10))
     mom[:, 0] = 1.0
@@ -71,23 +95,24 @@ def features(voxels: np.ndarray, center: np.ndarray | None = None,
         mom[:, 4 + k] = vc[:, a] * vc[:, b]
     col = 0
     for r in RADII_M:
-        adj = csr_matrix(((dist.data < r).astype(np.float64), dist.indices, dist.indptr),
-                         shape=(n, n))
-        sums = mom + adj @ mom  # the voxel itself included
+        # each voxel's neighbourhood sums, the voxel itself included: one sparse product per
+        # direction of the pairs (COO: no conversion, no sort)
+        near = d < r
+        adj = coo_matrix((np.ones(int(near.sum())), (i[near], j[near])), shape=(n, n))
+        sums = mom + adj @ mom + adj.T @ mom
         cnt = sums[:, 0]
         mean = sums[:, 1:4] / cnt[:, None]
-        cov = np.empty((n, 3, 3))
+        cov = sums[:, 4:] / cnt[:, None]
         for k, (a, b) in enumerate(_PAIRS):
-            cov[:, a, b] = cov[:, b, a] = sums[:, 4 + k] / cnt - mean[:, a] * mean[:, b]
-        w, vec = np.linalg.eigh(cov)  # ascending: l3 <= l2 <= l1
-        l3, l2, l1 = (np.maximum(w[:, k], 0.0) for k in range(3))
+            cov[:, k] -= mean[:, a] * mean[:, b]
+        l1, l2, l3, nz = _eig3(cov)
         den = np.maximum(l1, 1e-12)
         has = cnt >= 4  # fewer points have no shape: leave zeros, the count says so
         out[:, col] = cnt / max(float(np.median(cnt)), 1.0)
         out[:, col + 1] = np.where(has, (l1 - l2) / den, 0.0)
         out[:, col + 2] = np.where(has, (l2 - l3) / den, 0.0)
         out[:, col + 3] = np.where(has, l3 / den, 0.0)
-        out[:, col + 4] = np.where(has, np.abs(vec[:, 2, 0]), 0.0)  # the normal's z
+        out[:, col + 4] = np.where(has, nz, 0.0)
         out[:, col + 5] = np.linalg.norm(mean - vc, axis=1) / r
         col += 6
     counts = det.histograms_from_pairs(n, i, j, d, RADII_M[-1], HIST_BINS)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from orchestrator import cli
@@ -115,6 +116,8 @@ def test_train_handles_scores_training_and_novel_sets(fake: FakeStack, tmp_path:
     assert doc["sets"]["training"]["compare"]["learner"] == "scaffold-paper"
     run_dir = Path(doc["run_dir"])
     assert (run_dir / "detector.png").exists() and (run_dir / "classification.png").exists()
+    views = np.load(run_dir / "views.npz")
+    assert len(views["index"]) == len(doc["detections"]) and views["0_gt"].dtype == bool
 
 
 def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
