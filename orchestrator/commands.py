@@ -21,6 +21,7 @@ import py_trees
 from orchestrator import provenance, report
 from orchestrator.stages import calibrate as cal_stage
 from orchestrator.stages.grasping import (
+    GUIDED_YAWS,
     MODES,
     GraspConfig,
     build_autonomous,
@@ -28,6 +29,7 @@ from orchestrator.stages.grasping import (
     build_self_explore,
     even_yaws,
     reachable_yaws,
+    yaw_gap,
 )
 from orchestrator.stages.handles import (
     DetectConfig,
@@ -196,8 +198,13 @@ def _episodes(recs: list[dict]) -> list[dict]:
 
 
 def _outcome(recs: list[dict]) -> dict[str, Any]:
+    """Counts: ``lifted`` by ground truth (the figure), ``successes`` by the robot's own
+    judgement, and their agreement over the episodes where ground truth is known."""
+    known = [r for r in recs if r.get("lifted") is not None]
+    agree = sum(bool(r["success"]) == bool(r["lifted"]) for r in known)
     return {"n": len(recs), "successes": int(sum(bool(r["success"]) for r in recs)),
             "lifted": int(sum(bool(r.get("lifted")) for r in recs)),
+            "agreement": round(agree / len(known), 4) if known else None,
             "episodes": _episodes(recs)}
 
 
@@ -324,10 +331,24 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
 
 def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
     cfg = _grasp_config(args, store=False)
-    res, v = _execute(args, out, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
-                      cfg.initial(), ["evaluation"])
+    trained: dict[str, list[float]] = {}
+
+    def prepare(bus: Any) -> tuple[Callable[[str], Any], dict[str, Any]]:
+        # the orientations taught so far (of any object): the evaluation's distance from them
+        kind = "guided" if cfg.learner == "scaffold" else "self"
+        rows = bus.request("affordance", "experiences", {"kind": kind},
+                           timeout=args.timeout).get("experiences", [])
+        trained["yaws"] = sorted({float(r["orientation_deg"]) for r in rows
+                                  if r.get("success")})
+        return (lambda ns: build_autonomous(ns, cfg)), cfg.initial()
+
+    res, v = _execute(args, out, "autonomous-grasp", lambda ns: None, {}, ["evaluation"],
+                      prepare=prepare)
     recs = v.get("evaluation", [])
+    yaws = trained.get("yaws", [])
     results = {"object": cfg.object, "mode": cfg.mode, "learner": cfg.learner,
+               "eval_yaws": list(cfg.eval_yaws), "training_yaws": yaws,
+               "eval_gap_deg": round(yaw_gap(cfg.eval_yaws, yaws), 2) if yaws else None,
                **_outcome(recs)}
     text = (f"autonomous grasps of {cfg.object} ({cfg.mode}): {results['successes']}/"
             f"{results['n']} (robot's judgement), {results['lifted']}/{results['n']} "
@@ -347,7 +368,8 @@ def run_self_explore(args: argparse.Namespace, out: TextIO) -> int:
     recs = v.get("episodes", [])
     results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
     text = (f"self-exploration on {cfg.object}: {results['successes']}/{results['n']} "
-            f"reaches lifted it; curve {[(p['trials'], p['rate']) for p in results['curve']]}")
+            f"reaches judged lifted ({results['lifted']} by ground truth); curve (trials, "
+            f"lifted rate) {[(p['trials'], p['rate']) for p in results['curve']]}")
     return _finish(args, out, "self-explore", res, results,
                    lambda d: _curve_figures(args, "self-explored", results["curve"], d), text)
 
@@ -441,14 +463,15 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
     p.add_argument("tree", choices=TREES)
     shared(p)
     p.add_argument("--object", default="mug", help="bundled name or URDF path")
-    p.add_argument("--orientations", type=positive_int, default=6)
+    p.add_argument("--orientations", type=positive_int, default=len(GUIDED_YAWS))
     p.add_argument("--yaw-start", type=cli.finite_float, default=None, metavar="DEG",
                    help="spread --orientations over the full turn from here (default: over "
-                        "the yaws this arm can hook: 30,60,150,165,180,195 for 6)")
+                        "the yaws this arm can hook: 45,150,180 for 3)")
     p.add_argument("--yaws", type=float_list, metavar="D1,D2,...",
                    help="explicit training orientations (overrides --orientations)")
     p.add_argument("--eval-yaws", type=float_list, metavar="D1,D2,...",
-                   help="the fixed evaluation orientations (default 40,170,185,200,215)")
+                   help="the fixed evaluation orientations (default 15,30,60,165,195: each "
+                        ">= 15 deg from every default training yaw)")
     p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
     p.add_argument("--mode", choices=MODES, default="retarget")
     p.add_argument("--lift-m", type=cli.finite_float)

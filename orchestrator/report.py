@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.stages.judge import contacted, trials_to_reach
+from orchestrator.stats import wilson
 
 TOUCH_RADIUS_M = 0.02  # for drawing the contacted voxels only (affordance computes its own)
 
@@ -192,9 +193,18 @@ def fig_learning_curve(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: 
     for name, pts in curves.items():
         if not pts:
             continue
-        x = [p["trials"] for p in pts]
-        y = [p["rate"] for p in pts]
-        ax.plot(x, y, marker="o", label=name)
+        x = np.array([p["trials"] for p in pts], dtype=float)
+        y = np.array([p["rate"] for p in pts], dtype=float)
+        n = np.array([max(int(p.get("n") or 0), 1) for p in pts])
+        k = np.array([int(p.get("k", round(p["rate"] * nn))) for p, nn in zip(pts, n,
+                                                                              strict=True)])
+        ci = [wilson(int(min(a, b)), int(b)) for a, b in zip(k, n, strict=True)]
+        lo, hi = np.array([c.low for c in ci]), np.array([c.high for c in ci])
+        line = ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3,
+                           label=f"{name}: lifted (ground truth), 95 % CI")
+        if all("judged_rate" in p for p in pts):
+            ax.plot(x, [p["judged_rate"] for p in pts], ls=":", marker=".",
+                    color=line.lines[0].get_color(), label=f"{name}: robot's judgement")
     ax.axhline(level, color="0.5", ls="--", lw=1, label=f"{level:.0%}")
     if any(pts for pts in curves.values()):
         ax.set_xlim(left=0)

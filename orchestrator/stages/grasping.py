@@ -45,11 +45,23 @@ def even_yaws(n: int, start_deg: float = 0.0) -> list[float]:
 # yaw 0 = handle pointing away from the robot. Outside these arcs the palm comes too close to
 # the robot (75-135 deg) or the wrist and elbow run into their limits (205-360 deg).
 REACHABLE_ARCS: tuple[tuple[float, float], ...] = ((15.0, 60.0), (140.0, 195.0))
-GUIDED_YAWS: tuple[float, ...] = (30.0, 60.0, 150.0, 165.0, 180.0, 195.0)  # 36/36 measured
+# Training and evaluation orientations apart: every evaluation yaw is >= 15 deg from every
+# training yaw and inside the arcs (30, 60, 150, 165, 180, 195 were each guided 6/6).
+GUIDED_YAWS: tuple[float, ...] = (45.0, 150.0, 180.0)
+EVAL_YAWS: tuple[float, ...] = (15.0, 30.0, 60.0, 165.0, 195.0)
+MIN_EVAL_GAP_DEG = 15.0
+
+
+def yaw_gap(evaluation: Sequence[float], training: Sequence[float]) -> float:
+    """The smallest angle (deg) between an evaluation and a training orientation."""
+    if not evaluation or not training:
+        return 180.0
+    return float(min(abs(wrap_angle(math.radians(e - t))) for e in evaluation
+                     for t in training) * 180.0 / math.pi)
 
 
 def reachable_yaws(n: int) -> list[float]:
-    """n training orientations: the measured six for n = 6, else spread along the arcs."""
+    """n training orientations: the default three for n = 3, else spread along the arcs."""
     if n == len(GUIDED_YAWS):
         return list(GUIDED_YAWS)
     total = sum(b - a for a, b in REACHABLE_ARCS)
@@ -69,14 +81,13 @@ class GraspConfig:
     """One grasping stage: what object, which orientations, how to act and to judge.
 
     ``eval_yaws`` is the fixed evaluation set of the autonomous stage and the learning
-    curve; by default one of them (215) has the handle facing where no guided grasp was
-    (20 deg past the last training yaw), the others lie between training yaws.
+    curve; by default each is >= 15 deg from every training yaw (EVAL_YAWS, GUIDED_YAWS).
     """
 
     object: str = "mug"
     xy: tuple[float, float] = (0.0, 0.0)
     yaws: tuple[float, ...] = GUIDED_YAWS
-    eval_yaws: tuple[float, ...] = (40.0, 170.0, 185.0, 200.0, 215.0)
+    eval_yaws: tuple[float, ...] = EVAL_YAWS
     seed: int = 0
     lift_m: float | None = None
     admittance: bool = True
@@ -500,6 +511,20 @@ def train(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str],
                    result_key=result_key, timeout_s=cfg.timeouts.train_s)
 
 
+def curve_rates(evaluation: Sequence[dict]) -> dict[str, Any]:
+    """A curve point's rates: ``rate`` = lifted by ground truth (k of n), the figure; the
+    robot's own judgement beside it, and how often the two agree."""
+    n = len(evaluation)
+    lifted = [bool(r.get("lifted")) for r in evaluation]
+    judged = [bool(r.get("success")) for r in evaluation]
+    known = [r.get("lifted") is not None for r in evaluation]
+    agree = sum(a == b for a, b, ok in zip(lifted, judged, known, strict=True) if ok)
+    return {"rate": sum(lifted) / max(n, 1), "k": int(sum(lifted)), "n": n,
+            "judged_rate": sum(judged) / max(n, 1), "judged_k": int(sum(judged)),
+            "agreement": agree / sum(known) if any(known) else None,
+            "lifted": [r.get("lifted") for r in evaluation]}
+
+
 def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]) -> Node:
     """Every eval_every trials: train on what was stored so far, evaluate, add a point."""
 
@@ -513,17 +538,18 @@ def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]
 
     def add(v: View) -> str:
         ev = v["evaluation"]
-        rate = sum(r["success"] for r in ev) / max(len(ev), 1)
         trials = int(v["episode"]) + 1
-        v["curve"].append({"trials": trials, "rate": rate, "n": len(ev),
-                           "lifted": [r.get("lifted") for r in ev]})
-        return f"{trials} trials: autonomous success {rate:.0%}"
+        point = {"trials": trials, **curve_rates(ev)}
+        v["curve"].append(point)
+        return (f"{trials} trials: lifted {point['k']}/{point['n']} (ground truth), judged "
+                f"{point['judged_k']}/{point['n']} by the robot")
 
     def untrained(v: View) -> str:
         # no learner could be trained (no successful trial yet): the robot cannot grasp alone
         trials = int(v["episode"]) + 1
-        v["curve"].append({"trials": trials, "rate": 0.0, "n": len(v["eval_yaws"]),
-                           "untrained": True})
+        n = len(v["eval_yaws"])
+        v["curve"].append({"trials": trials, "rate": 0.0, "k": 0, "n": n, "judged_rate": 0.0,
+                           "judged_k": 0, "agreement": None, "untrained": True})
         return f"{trials} trials: nothing to learn from yet, 0 %"
 
     measured = py_trees.composites.Sequence("train and evaluate", memory=True, children=[

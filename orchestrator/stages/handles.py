@@ -22,7 +22,13 @@ from orchestrator.stages.grasping import (
     require_experiences,
     train,
 )
-from orchestrator.stages.judge import gt_handle_voxels, prf
+from orchestrator.stages.judge import (
+    gt_handle_voxels,
+    no_handle_reason,
+    prf,
+    scored,
+    unscored,
+)
 from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
 from services.common.errors import ConfigError
 
@@ -80,19 +86,27 @@ def detection_steps(ns: str, t: Timeouts, *, learner: str, tau: float | None,
                               int(spawned["id"]), np.asarray(cal["transform"]), frame)
         cls = v["classified"]
         pred = np.asarray(cls["handle"], dtype=np.uint8)
-        m = prf(pred, gt)
+        # no handle link: nothing to score against; null scores, not misleading zeros
+        reason = no_handle_reason(spawned)
+        m = prf(pred, gt) if reason is None else unscored()
         rec: dict[str, Any] = {
             "object": str(v["object"]), "yaw_deg": float(v["yaw"]),
             "voxels": np.asarray(target["voxels"], dtype=np.float64),
             "center": np.asarray(target["center"], dtype=np.float64),
             "handle": pred, "gt_handle": gt, "score": np.asarray(cls.get("score", [])),
             "tau": float(cls["tau"]), **m}
+        if reason is not None:
+            rec["gt_reason"] = reason
         other = v.get("classified_cmp")
         if other is not None:
-            m2 = prf(np.asarray(other["handle"]), gt)
+            m2 = prf(np.asarray(other["handle"]), gt) if reason is None else unscored()
             rec["compare"] = {"tau": float(other["tau"]), **m2,
                               "learner": compare_learner or learner}
         v["detection"] = rec
+        if reason is not None:
+            return (f"{rec['object']} @ {rec['yaw_deg']:g} deg: {int(pred.sum())} of "
+                    f"{len(pred)} voxels classified handle at tau {rec['tau']:.3f}; "
+                    f"not scored: {reason}")
         return (f"{rec['object']} @ {rec['yaw_deg']:g} deg: F1 {m['f1']:.2f} (P "
                 f"{m['precision']:.2f}, R {m['recall']:.2f}) at tau {rec['tau']:.3f}, "
                 f"{int(gt.sum())} true handle voxels of {len(gt)}")
@@ -187,10 +201,17 @@ def detect_initial(cfg: DetectConfig) -> dict[str, Any]:
 
 
 def summarise(detections: Sequence[dict]) -> dict[str, Any]:
-    """Pooled voxel-level precision/recall/F1 per set (training, novel), both taus."""
+    """Pooled voxel-level precision/recall/F1 per set (training, novel), both taus.
+
+    Records without ground-truth scores (an object with no handle link) are left out of the
+    pool and listed under ``unscored`` with their reason; a set with none scored is left out.
+    """
     out: dict[str, Any] = {}
     for name in sorted({d.get("set", "training") for d in detections}):
-        ds = [d for d in detections if d.get("set", "training") == name]
+        every = [d for d in detections if d.get("set", "training") == name]
+        ds = [d for d in every if scored(d)]
+        if not ds:
+            continue
         pred = np.concatenate([np.asarray(d["handle"], bool) for d in ds])
         gt = np.concatenate([np.asarray(d["gt_handle"], bool) for d in ds])
         entry = {"objects": [d["object"] for d in ds], "tau": ds[0]["tau"], **prf(pred, gt),
@@ -202,6 +223,10 @@ def summarise(detections: Sequence[dict]) -> dict[str, Any]:
             entry["compare"] = {"tau": ds[0]["compare"]["tau"], "precision": p, "recall": r,
                                 "learner": ds[0]["compare"].get("learner"),
                                 "f1": 2 * p * r / (p + r) if p + r else 0.0}
+        skipped = {f"{d['object']}@{d['yaw_deg']:g}": d.get("gt_reason")
+                   for d in every if not scored(d)}
+        if skipped:
+            entry["unscored"] = skipped
         out[name] = entry
     return out
 
@@ -210,9 +235,11 @@ def by_object(detections: Sequence[dict]) -> dict[str, dict]:
     """Per object, voxel-level precision/recall/F1 pooled over the yaws it was scored at.
 
     One view hides a handle behind its body at some yaws (the pitcher's at 30): scoring an
-    object at one yaw says more about that view than about the detector.
+    object at one yaw says more about that view than about the detector. Records without
+    ground-truth scores (no handle link) are skipped; an object with none scored is left out.
     """
     out: dict[str, dict] = {}
+    detections = [d for d in detections if scored(d)]
     for name in sorted({d["object"] for d in detections}):
         ds = [d for d in detections if d["object"] == name]
         pred = np.concatenate([np.asarray(d["handle"], bool) for d in ds])

@@ -9,6 +9,7 @@ evaluation helpers at the bottom, never a decision.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,11 +42,27 @@ def visible_objects(snapshot: dict) -> list[dict]:
             and int(o.get("n_voxels", 0)) > 0]
 
 
-def pick_object(snapshot: dict) -> dict:
-    """The object the robot attends to: the largest visible one (one object on the table)."""
+def nothing_seen_message(spawned: Mapping[str, Any] | None = None) -> str:
+    """What to tell the human when perception sees nothing: with the sim's spawn reply, its
+    warning (the object was placed outside the camera's view) if it gave one."""
+    msg = "no object was seen: perception sees no object on the table"
+    spawned = spawned or {}
+    if spawned.get("warning"):
+        return f"{msg}; at spawn the sim warned: {spawned['warning']}"
+    if spawned.get("in_view") is False:
+        return f"{msg}; the spawned object is outside the camera's view"
+    return f"{msg} (is the object inside the camera's view?)"
+
+
+def pick_object(snapshot: dict, spawned: Mapping[str, Any] | None = None) -> dict:
+    """The object the robot attends to: the largest visible one (one object on the table).
+
+    ``spawned`` (the sim's spawn reply) only words the NothingSeen message for the human;
+    the choice itself is perception's alone.
+    """
     objs = visible_objects(snapshot)
     if not objs:
-        raise NothingSeen("perception sees no object on the table")
+        raise NothingSeen(nothing_seen_message(spawned))
     return max(objs, key=lambda o: int(o.get("n_voxels", 0)))
 
 
@@ -191,6 +208,31 @@ def prf(pred: np.ndarray, truth: np.ndarray) -> dict:
     recall = tp / (tp + fn) if tp + fn else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {"precision": precision, "recall": recall, "f1": f1, "tp": tp, "fp": fp, "fn": fn}
+
+
+SCORE_KEYS = ("precision", "recall", "f1", "tp", "fp", "fn")
+
+
+def unscored() -> dict:
+    """prf's keys, all None: no ground truth to score against (not a score of zero)."""
+    return dict.fromkeys(SCORE_KEYS)
+
+
+def scored(record: Mapping[str, Any]) -> bool:
+    """A detection record with ground-truth scores (pooling skips the others)."""
+    return record.get("f1") is not None
+
+
+def no_handle_reason(spawned: Mapping[str, Any]) -> str | None:
+    """Why a spawned object has no handle ground truth (None: it has one).
+
+    The sim's spawn reply says ``handled`` (a ``handle*`` link in the URDF); a reply
+    without it (an older sim) is taken as handled, as before.
+    """
+    if spawned.get("handled", True):
+        return None
+    return (f"{spawned.get('name', 'the object')} has no handle link (no URDF link named "
+            "handle*): no ground truth to score the handle voxels against")
 
 
 def trials_to_reach(curve: list[tuple[int, float]], level: float = 0.8) -> int | None:

@@ -37,7 +37,7 @@ def test_contract_arguments_parse() -> None:
     a = p.parse_args(["grasp", "--object", "mug", "--mode", "lookup", "--json", *COMMON])
     assert a.mode == "lookup"
     assert p.parse_args(["grasp", "--object", "mug"]).mode == "retarget"
-    assert p.parse_args(["run", "guided-grasp"]).orientations == 6
+    assert p.parse_args(["run", "guided-grasp"]).orientations == 3
     assert p.parse_args(["run", "guided-grasp"]).object == "mug"
     for tree in ("calibrate", "train-handles", "autonomous-grasp", "self-explore"):
         assert p.parse_args(["run", tree]).tree == tree

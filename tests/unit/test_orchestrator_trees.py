@@ -14,6 +14,7 @@ from orchestrator.stages.grasping import (
     build_autonomous,
     build_guided,
     build_self_explore,
+    curve_rates,
 )
 from orchestrator.stages.handles import DetectConfig, build_train, detect_initial
 from orchestrator.trees import (
@@ -206,6 +207,15 @@ def test_self_explore_stores_self_experiences_and_draws_a_curve() -> None:
     assert [p["trials"] for p in v["curve"]] == [2, 4]
     trains = [c[2] for c in fake.calls if c[1] == "train"]
     assert trains[0] == {"learner": "self", "kinds": ["self"]}
+
+
+def test_a_curve_point_is_ground_truth_with_the_robots_judgement_beside_it() -> None:
+    ev = [{"success": True, "lifted": False}, {"success": True, "lifted": True},
+          {"success": False, "lifted": False}, {"success": False, "lifted": None}]
+    p = curve_rates(ev)
+    assert (p["k"], p["n"], p["rate"]) == (1, 4, 0.25)
+    assert (p["judged_k"], p["judged_rate"]) == (2, 0.5)
+    assert p["agreement"] == 2 / 3  # over the three attempts whose ground truth is known
 
 
 def test_display_prints_progress_lines_when_not_a_tty() -> None:
