@@ -1,4 +1,5 @@
-"""Handle-detector benchmark: classify every voxel of a 3,000-voxel object; KD-tree vs O(N^2).
+"""Handle-detector benchmark: classify every voxel of a 3,000-voxel object (the paper's and the
+shape detector); KD-tree vs O(N^2).
 
 The object is a synthetic mug-like shell (cylinder wall + bottom + C-shaped handle, the whole
 surface, 1 cm grid) grown until it has the wanted voxel count. Timed: the whole classification
@@ -18,6 +19,7 @@ import numpy as np
 from scipy.spatial.distance import cdist
 
 from services.affordance import detector as det
+from services.affordance import shape
 from services.affordance import synthetic as sy
 from services.affordance.config import AffordanceConfig
 
@@ -90,6 +92,18 @@ def run(repeats: int = 20) -> dict:
         results["rows"].append({"what": f"classify 3,000 voxels (smooth_m={smooth:g})",
                                 "n": 3000, "pairs": pairs, "median_ms": med, "p90_ms": p90,
                                 "goal_ms": GOAL_MS, "met": p90 <= GOAL_MS})
+    shape_det = shape.train_shape([shape.ShapeSample(t.voxels, t.contacted) for t in train],
+                                  smooth_m=cfg.smooth_m)
+    obj = object_with(3000)
+
+    def classify_shape(o: sy.SyntheticObject = obj) -> None:
+        handle, _ = shape_det.classify(o.voxels, center=o.center)
+        det.regions(o.voxels, handle, o.center, cfg.voxel_m, cfg.min_region_voxels)
+
+    med, p90 = timed(classify_shape, repeats)
+    results["rows"].append({"what": "shape detector: classify 3,000 voxels (default)",
+                            "n": 3000, "median_ms": med, "p90_ms": p90, "goal_ms": GOAL_MS,
+                            "met": p90 <= GOAL_MS})
     big = object_with(5000)
     kd_med, _ = timed(lambda: det.distance_histograms(big.voxels, cfg.delta_m, cfg.bins),
                       repeats)
@@ -107,7 +121,7 @@ def run(repeats: int = 20) -> dict:
 
 
 def table(res: dict) -> str:
-    lines = [f"delta {res['delta_m']} m, {res['bins']} bins",
+    lines = [f"paper detector: delta {res['delta_m']} m, {res['bins']} bins",
              f"{'what':48s} {'N':>6s} {'median ms':>10s} {'p90 ms':>8s}  goal"]
     for r in res["rows"]:
         goal = (f"<= {r['goal_ms']:g} ms {'met' if r['met'] else 'MISSED'}"

@@ -170,6 +170,8 @@ def cmd_scene(args: argparse.Namespace, out: TextIO) -> int:
                                 {"object": obj, "xy": np.array(args.xy, dtype=np.float64),
                                  "yaw_deg": float(args.yaw)}, timeout=args.timeout)
             text = f"spawned {reply['name']} (id {reply['id']}) from {reply['path']}"
+            if reply.get("warning"):
+                text += f"\nwarning: {reply['warning']}"
         else:
             payload = {} if args.seed is None else {"seed": args.seed}
             reply = bus.request("sim", "scene/reset", payload, timeout=args.timeout)

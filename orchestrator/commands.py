@@ -303,7 +303,7 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
     trained, dets = v.get("trained", {}), v.get("detections", [])
     sets = summarise(dets) if dets else {}
     per = [{k: d.get(k) for k in ("object", "set", "yaw_deg", "tau", "precision", "recall",
-                                  "f1", "compare")} for d in dets]
+                                  "f1", "compare", "gt_reason")} for d in dets]
     results = {"learner": cfg.learner, "trained": trained, "sets": sets, "detections": per,
                "by_object": by_object(dets) if dets else {}}
 
@@ -410,15 +410,20 @@ def cmd_detect(args: argparse.Namespace, out: TextIO) -> int:
            "voxels": np.asarray(d["voxels"], dtype=np.float64).tolist(),
            "handle": [int(x) for x in d["handle"]],
            "gt_handle": [int(x) for x in d["gt_handle"]],
-           "tau": float(d["tau"]), "precision": float(d["precision"]),
-           "recall": float(d["recall"]), "f1": float(d["f1"])}
+           "tau": float(d["tau"]),
+           **{k: None if d.get(k) is None else float(d[k]) for k in ("precision", "recall",
+                                                                      "f1")}}
+    if d.get("gt_reason"):
+        doc["gt_reason"] = str(d["gt_reason"])
     if args.json:
         out.write(_cli().dumps(doc) + "\n")
     else:
+        scores = (f"precision {doc['precision']:.2f}, recall {doc['recall']:.2f}, F1 "
+                  f"{doc['f1']:.2f}" if doc["f1"] is not None
+                  else f"not scored: {doc.get('gt_reason')}")
         out.write(f"{spawned['name']} at yaw {doc['object_pose']['yaw_deg']:g}: "
                   f"{sum(doc['handle'])} of {len(doc['handle'])} voxels handle "
-                  f"(truth {sum(doc['gt_handle'])}); tau {doc['tau']:.3f}: precision "
-                  f"{doc['precision']:.2f}, recall {doc['recall']:.2f}, F1 {doc['f1']:.2f}\n")
+                  f"(truth {sum(doc['gt_handle'])}); tau {doc['tau']:.3f}: {scores}\n")
     return 0
 
 

@@ -176,8 +176,9 @@ def fig_classification(detections: Sequence[dict], path: Path) -> Path:
         _scatter3(ax, vox[h & ~g], s=12, c="tab:orange")
         _scatter3(ax, vox[~h & g], s=12, c="tab:purple")
         _box(ax, vox)
-        ax.set_title(f"{d.get('set', '')} {d['object']} @ {d['yaw_deg']:g}: "
-                     f"F1 {d['f1']:.2f}", fontsize=8)
+        score = "not scored" if d.get("f1") is None else f"F1 {d['f1']:.2f}"
+        ax.set_title(f"{d.get('set', '')} {d['object']} @ {d['yaw_deg']:g}: {score}",
+                     fontsize=8)
     fig.suptitle("Handle voxels (red: right, orange: false alarm, purple: missed)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

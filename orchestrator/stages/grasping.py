@@ -153,7 +153,7 @@ def attend(ns: str, src: str = "before") -> Compute:
 
     def step(v: View) -> str:
         try:
-            obj = pick_object(v[src])
+            obj = pick_object(v[src], v.get("spawned"))  # the spawn warning, if any
         except NothingSeen as exc:
             raise StepFailed(str(exc)) from exc
         v["target"] = obj
@@ -161,7 +161,7 @@ def attend(ns: str, src: str = "before") -> Compute:
         return f"object {obj['id']} at [{c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f}], " \
                f"{int(obj['n_voxels'])} voxels"
 
-    return Compute("attend", step, namespace=ns, reads=[src], writes=["target"])
+    return Compute("attend", step, namespace=ns, reads=[src, "spawned"], writes=["target"])
 
 
 def reach(ns: str, cfg: GraspConfig, *, explore: bool = False) -> Node:

@@ -1,11 +1,10 @@
-"""The shape handle detector: local geometry at several radii + a learned linear classifier.
+"""The shape handle detector: local geometry at two radii + a learned linear classifier.
 
 Beyond the paper. One view of a handle is a short strip whose distance histogram is close to
 that of the body's rim (docs/studies/handle_detector_one_view.md), so the histogram alone does
-not transfer. What does transfer from mugs to pans, kettles and buckets is shape: a handle is
-a thin bar (linear, few neighbours at 2 cm), stands off the body (its neighbourhood at 6 cm
-is lopsided, mostly across the gap) and sits at the object's periphery. Each voxel gets
-those cues at three radii plus the paper's histogram; a class-balanced logistic regression,
+not transfer. What does transfer from mugs to pans, kettles and buckets is local shape: a
+handle is a thin bar (linear at 2 cm, not planar at 3.5 cm) whose neighbourhood leans over
+the gap. Each voxel gets those cues at 2 and 3.5 cm; a class-balanced logistic regression,
 fitted on the contacted (handle) and untouched (body) voxels of the robot's own experiences,
 weighs them. Ground truth never labels a training voxel.
 
@@ -24,21 +23,14 @@ from scipy.sparse import coo_matrix
 
 from services.affordance import detector as det
 
-RADII_M: tuple[float, ...] = (0.02, 0.035, 0.06)
-HIST_BINS = 10
+RADII_M: tuple[float, ...] = (0.02, 0.035)
 L2 = 1e-2
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_PER_RADIUS = ("linearity", "planarity", "scattering", "verticality", "offcentre")
 
 
 def _feature_names() -> list[str]:
-    names = []
-    for r in RADII_M:
-        cm = f"{r * 100:g}cm"
-        names += [f"count@{cm}", f"linearity@{cm}", f"planarity@{cm}", f"scattering@{cm}",
-                  f"verticality@{cm}", f"offcentre@{cm}"]
-    names += [f"hist{k}@{RADII_M[-1] * 100:g}cm" for k in range(HIST_BINS)]
-    names += ["radial", "height", "radial_rank"]
-    return names
+    return [f"{name}@{r * 100:g}cm" for r in RADII_M for name in _PER_RADIUS]
 
 
 FEATURES: tuple[str, ...] = tuple(_feature_names())
@@ -75,11 +67,14 @@ def _eig3(c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
 
 def features(voxels: np.ndarray, center: np.ndarray | None = None,
              pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """f64[N, len(FEATURES)]: per voxel, its neighbourhood's shape at each radius and where it
-    lies on the object. One KD pair query at the largest radius serves every radius.
+    """f64[N, len(FEATURES)]: per voxel, the shape of its neighbourhood at each radius: how
+    linear, planar or scattered it is, how vertical its normal, how far its centroid lies
+    from the voxel (a bar beside a gap leans). One KD pair query at the largest radius.
 
-    Counts are divided by the object's median count (density falls with camera distance);
-    positions are relative to the object's own extent, so size does not matter either.
+    Only local geometry: where a voxel lies on the object (height, distance from the axis)
+    and the 6 cm histogram were tried and left out, since they carry the training objects'
+    layout (a mug's handle at mid height, at the side) to objects where it does not hold
+    (docs/studies/handle_detector_shape.md). ``center`` is unused (the interface's).
     """
     v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
     n = len(v)
@@ -107,23 +102,13 @@ def features(voxels: np.ndarray, center: np.ndarray | None = None,
             cov[:, k] -= mean[:, a] * mean[:, b]
         l1, l2, l3, nz = _eig3(cov)
         den = np.maximum(l1, 1e-12)
-        has = cnt >= 4  # fewer points have no shape: leave zeros, the count says so
-        out[:, col] = cnt / max(float(np.median(cnt)), 1.0)
-        out[:, col + 1] = np.where(has, (l1 - l2) / den, 0.0)
-        out[:, col + 2] = np.where(has, (l2 - l3) / den, 0.0)
-        out[:, col + 3] = np.where(has, l3 / den, 0.0)
-        out[:, col + 4] = np.where(has, nz, 0.0)
-        out[:, col + 5] = np.linalg.norm(mean - vc, axis=1) / r
-        col += 6
-    counts = det.histograms_from_pairs(n, i, j, d, RADII_M[-1], HIST_BINS)
-    out[:, col:col + HIST_BINS] = det.normalise(counts)
-    col += HIST_BINS
-    c = v.mean(axis=0) if center is None else np.asarray(center, dtype=np.float64)
-    rad = np.hypot(v[:, 0] - c[0], v[:, 1] - c[1])
-    out[:, col] = rad / max(float(np.percentile(rad, 95)), 1e-3)
-    zlo, zhi = v[:, 2].min(), v[:, 2].max()
-    out[:, col + 1] = (v[:, 2] - zlo) / max(zhi - zlo, 1e-3)
-    out[:, col + 2] = np.argsort(np.argsort(rad, kind="stable"), kind="stable") / max(n - 1, 1)
+        has = cnt >= 4  # fewer points have no shape: leave zeros
+        out[:, col] = np.where(has, (l1 - l2) / den, 0.0)
+        out[:, col + 1] = np.where(has, (l2 - l3) / den, 0.0)
+        out[:, col + 2] = np.where(has, l3 / den, 0.0)
+        out[:, col + 3] = np.where(has, nz, 0.0)
+        out[:, col + 4] = np.linalg.norm(mean - vc, axis=1) / r
+        col += len(_PER_RADIUS)
     return out
 
 

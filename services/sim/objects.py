@@ -45,11 +45,56 @@ def resolve(obj: str) -> tuple[str, Path]:
     if "/" not in obj and not obj.endswith(".urdf") and bundled.is_file():
         return obj, bundled
     path = Path(obj).expanduser()
+    if path.suffix == ".urdf" and not path.exists():
+        raise Impossible(f"URDF file {path} does not exist", "object")
+    if path.suffix == ".urdf" and not path.is_file():
+        raise Impossible(f"{path} is not a file", "object")
     if path.suffix != ".urdf" or not path.is_file():
         names = ", ".join(o["name"] for o in catalog())
         raise Impossible(f"{obj!r} is neither a bundled object ({names}) nor a URDF file",
                          "object")
     return path.stem, path.resolve()
+
+
+def _mesh_file(urdf: Path, filename: str) -> Path:
+    """Where a mesh reference points, as pybullet looks first: beside the URDF."""
+    for prefix in ("package://", "file://"):
+        if filename.startswith(prefix):
+            filename = filename[len(prefix):]
+    mesh = Path(filename).expanduser()
+    return mesh if mesh.is_absolute() else urdf.parent / mesh
+
+
+def urdf_problem(path: Path) -> str | None:
+    """Why a URDF will not load, in words (None: nothing found to blame).
+
+    pybullet only raises "Cannot load URDF file." (its details go to the C stdout), so the
+    sim asks this after a failed load to tell the user what to fix: unreadable, not XML
+    (with the line), not a <robot>, or a mesh file that is not there.
+    """
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        return f"malformed XML ({exc})"
+    except OSError as exc:
+        return f"cannot read it ({exc.strerror or exc})"
+    if root.tag != "robot":
+        return f"the root element is <{root.tag}>, not <robot>"
+    links = list(root.iter("link"))
+    if not links:
+        return "it has no <link>"
+    missing = []
+    for link in links:
+        for part in ("visual", "collision"):
+            for mesh in link.findall(f"{part}/geometry/mesh"):
+                fn = str(mesh.get("filename", ""))
+                if not fn:
+                    missing.append(f"a {part} mesh of link {link.get('name')!r} names no file")
+                elif not _mesh_file(path, fn).is_file():
+                    missing.append(f"mesh {fn!r} ({part} of link {link.get('name')!r}) not "
+                                   f"found at {_mesh_file(path, fn)}")
+    return "; ".join(missing) or None
 
 
 def write_shape(spec: dict, name: str, out_dir: Path) -> tuple[str, Path]:

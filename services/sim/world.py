@@ -28,7 +28,7 @@ from services.sim import config as C
 from services.sim.camera import RangeCamera
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
 from services.sim.config import SimConfig
-from services.sim.objects import resolve, write_shape
+from services.sim.objects import resolve, urdf_problem, write_shape
 from services.sim.sensors import CableModel, NoiseBlock, TouchMap
 from services.sim.tutor import Tutor
 
@@ -307,6 +307,10 @@ class World:
 
         ``obj`` is a bundled name or URDF path; with ``shape`` ({shape, size, mass?,
         lying?}) it is just a name and the URDF is generated under data_dir/objects.
+        The reply says whether the object has a ``handle*`` link (``handled``, for scoring)
+        and whether it stands inside the camera's view (``in_view``; a ``warning`` when not
+        wholly): placing it out of view is allowed, but perception will not see it there.
+        A URDF that does not load fails naming the file and why; nothing is left behind.
         """
         cid = self.client
         if shape is not None:
@@ -326,7 +330,36 @@ class World:
             uid = pb.loadURDF(str(path), [x, y, 1.0], orn, flags=pb.URDF_USE_INERTIA_FROM_FILE,
                               physicsClientId=cid)
         except pb.error as exc:
-            raise Impossible(f"pybullet cannot load {path}: {exc}", "object") from exc
+            why = urdf_problem(path) or f"pybullet says {exc}"
+            raise Impossible(f"cannot load {path}: {why}", "object") from exc
+        try:
+            rec = self._place(uid, name, path)
+        except BaseException as exc:
+            # a body that loaded but could not be placed must not stay in the world
+            pb.removeBody(uid, physicsClientId=cid)
+            if isinstance(exc, pb.error):
+                raise Impossible(f"cannot place {path}: pybullet says {exc}", "object") from exc
+            raise
+        self._next_id += 1
+        self.objects[rec.id] = rec
+        self._luts = None
+        self.caregiver.new_episode()
+        out: dict = {"id": rec.id, "name": name, "path": str(path),
+                     "handled": bool(rec.handle_links)}
+        seen = self.view_fraction(uid)
+        out["in_view"] = seen > 0.0
+        where = f"{name} at ({x:.3f}, {y:.3f}) (xy offset ({xy[0]:g}, {xy[1]:g}))"
+        if seen == 0.0:
+            out["warning"] = (f"{where} is outside the camera's view: perception will not "
+                              "see it")
+        elif seen < 1.0:
+            out["warning"] = (f"{where} is partly outside the camera's view: perception may "
+                              "not see it")
+        return out
+
+    def _place(self, uid: int, name: str, path: Path) -> SpawnedObject:
+        """Rest a loaded body on the table top; find its handle links and bar."""
+        cid = self.client
         n_links = pb.getNumJoints(uid, physicsClientId=cid)
         lo = min(pb.getAABB(uid, i, physicsClientId=cid)[0][2] for i in range(-1, n_links))
         shift = lo - (C.TABLE_TOP_Z + 0.0005)
@@ -339,13 +372,39 @@ class World:
         if pb.getBodyInfo(uid, physicsClientId=cid)[0].decode().startswith("handle"):
             handles = (-1, *handles)
         rest = self._origin_pose(uid)[0][2]
-        rec = SpawnedObject(self._next_id, uid, name, path, handles, rest,
-                            find_bar(cid, uid, handles) if handles else None)
-        self._next_id += 1
-        self.objects[rec.id] = rec
-        self._luts = None
-        self.caregiver.new_episode()
-        return {"id": rec.id, "name": name, "path": str(path)}
+        return SpawnedObject(self._next_id, uid, name, path, handles, rest,
+                             find_bar(cid, uid, handles) if handles else None)
+
+    def view_fraction(self, uid: int) -> float:
+        """How much of a body's bounding box the camera's frustum holds: 0 none, 1 all.
+
+        The box's 8 corners are projected through the camera's (private) pose and pinhole
+        intrinsics; the share of their image rectangle inside the image, 0 when the box is
+        nearer than ``camera_near`` or farther than ``camera_far``. Occlusion is not
+        considered. Evaluation and messages only: perception never reads it.
+        """
+        cid, cam, cfg = self.client, self.camera, self.cfg
+        boxes = np.array([pb.getAABB(uid, i, physicsClientId=cid)
+                          for i in range(-1, pb.getNumJoints(uid, physicsClientId=cid))])
+        lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
+                            for c in (lo[2], hi[2])])
+        pose = cam.pose()
+        p = (corners - pose[:3, 3]) @ pose[:3, :3]  # camera frame: R^T (x - t)
+        z = p[:, 2]
+        if z.max() <= cfg.camera_near or z.min() >= cfg.camera_far:
+            return 0.0
+        if z.min() <= cfg.camera_near:
+            return 1.0  # straddles the camera's plane: too near to judge, assume seen
+        k = cam.intrinsics
+        u, v = k.fx * p[:, 0] / z + k.cx, k.fy * p[:, 1] / z + k.cy
+        w = max(u.max() - u.min(), 1e-9)
+        h = max(v.max() - v.min(), 1e-9)
+        iw = min(u.max(), k.width - 0.5) - max(u.min(), -0.5)
+        ih = min(v.max(), k.height - 0.5) - max(v.min(), -0.5)
+        if iw <= 0 or ih <= 0:
+            return 0.0
+        return float(min(iw / w, 1.0) * min(ih / h, 1.0))
 
     def remove(self, object_id: int) -> None:
         rec = self.objects.pop(object_id, None)

@@ -37,7 +37,7 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
     assert tr["n_experiences"] == 3 and tr["n_lookup"] == 3 and len(tr["p_h"]) == 20
     assert tr["detector"] == "paper"
     sh = _call(svc._train, S.TRAIN, {"learner": "shape"})  # the default detector
-    assert sh["detector"] == "shape" and "radial" in sh["weights"] and "p_h" not in sh
+    assert sh["detector"] == "shape" and "linearity@2cm" in sh["weights"] and "p_h" not in sh
     test = sy.mug(rng, yaw_deg=170, view=None)
     cl = _call(svc._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center})
     assert cl["handle"].dtype == np.uint8 and len(cl["score"]) == len(test.voxels)

@@ -38,9 +38,8 @@ def test_a_ring_handle_is_linear_and_off_centre_where_the_wall_is_planar() -> No
     lin, pla = F["linearity@2cm"], F["planarity@3.5cm"]
     assert np.median(f[lab, lin]) > 0.6 > np.median(f[~lab, lin])
     assert np.median(f[~lab, pla]) > np.median(f[lab, pla]) + 0.2
-    off = F["offcentre@6cm"]  # a bar's neighbourhood leans over the gap towards the body
+    off = F["offcentre@3.5cm"]  # a bar's neighbourhood leans over the gap towards the body
     assert np.median(f[lab, off]) > np.median(f[~lab, off])
-    assert np.median(f[lab, F["radial"]]) > 1.0 > np.median(f[~lab, F["radial"]]) - 0.1
 
 
 def _samples(objs: list[sy.SyntheticObject], rng: np.random.Generator) -> list:

@@ -148,13 +148,14 @@ def _run(fake: FakeStack, initial: dict, keys: list[str], **kw: object):
     return run_tree(root, fake, period_s=0.001, tty=False), read_board(ns, keys)
 
 
-def _detect(spawn_reply: dict | None = None, snapshot: dict | None = None):
+def _detect(spawn_reply: dict | None = None, snapshot: dict | None = None,
+            obj: str = "box"):
     fake = FakeStack()
     if spawn_reply is not None:
         fake.overrides[("sim", "scene/spawn")] = lambda _p: dict(spawn_reply)
     if snapshot is not None:
         fake.overrides[("perception", "snapshot")] = lambda _p: dict(snapshot)
-    initial = {"object": "box", "yaw": 30.0, "xy": np.zeros(2), "episode": 0}
+    initial = {"object": obj, "yaw": 30.0, "xy": np.zeros(2), "episode": 0}
     res, v = _run(fake, initial, ["detection"], compare_tau=0.13)
     return fake, res, v
 
@@ -169,7 +170,7 @@ def test_detection_without_a_handle_link_has_null_scores_and_a_reason() -> None:
     for k in ("precision", "recall", "f1", "tp", "fp", "fn"):
         assert d[k] is None and d["compare"][k] is None
     assert "box has no handle link" in d["gt_reason"]
-    _, res, v = _detect()  # the same view of a handled object is scored
+    _, res, v = _detect(obj="mug")  # the same view of a handled object is scored
     assert res.status == Status.SUCCESS and v["detection"]["f1"] == 1.0
     assert "gt_reason" not in v["detection"]
 

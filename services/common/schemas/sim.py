@@ -79,7 +79,12 @@ SPAWN_IN = Schema(
               doc="a primitive: the sim writes its URDF under the data dir"),
     ],
 )
-SPAWN_OUT = Schema("sim.spawn", [Field("id", "int"), Field("name", "str"), Field("path", "str")])
+SPAWN_OUT = Schema("sim.spawn", [
+    Field("id", "int"), Field("name", "str"), Field("path", "str"),
+    Field("handled", "bool", required=False, doc="has a handle* link (ground truth exists)"),
+    Field("in_view", "bool", required=False, doc="inside the camera's view"),
+    Field("warning", "str", required=False, doc="e.g. placed out of the camera's view"),
+])
 RESET_IN = Schema("sim.reset_in", [Field("seed", "int", required=False, min=0, max=2**32 - 1)])
 RESET_OUT = Schema("sim.reset", [Field("seed", "int")])
 CATALOG_ITEM = Schema(
