@@ -29,6 +29,7 @@ from orchestrator.stages.grasping import (
     build_self_explore,
     even_yaws,
     reachable_yaws,
+    teaching_plan,
     yaw_gap,
 )
 from orchestrator.stages.handles import (
@@ -52,7 +53,7 @@ NEEDS = {
     "autonomous-grasp": ["sim", "perception", "force_control", "affordance"],
     "self-explore": ["sim", "perception", "force_control", "affordance"],
 }
-EPISODE_KEYS = ("yaw_deg", "success", "lifted", "lift_height_m", "gt_touching", "rise_m",
+EPISODE_KEYS = ("object", "yaw_deg", "success", "lifted", "lift_height_m", "gt_touching", "rise_m",
                 "touched",
                 "experience", "region_offset", "reason", "plan")
 
@@ -184,8 +185,26 @@ def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
         judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
     if args.eval_yaws:
         fields["eval_yaws"] = args.eval_yaws
+    teach = _teach_objects(getattr(args, "teach", None))
+    if teach:
+        fields["objects"], fields["yaws"] = teaching_plan(teach, yaws,
+                                                          getattr(args, "per_object", None))
     fields.update(over)
     return GraspConfig(**fields)
+
+
+def _teach_objects(text: str | None) -> tuple[str, ...]:
+    """--teach: comma-separated names or paths; ``training`` = the bundled training set."""
+    if not text:
+        return ()
+    names: list[str] = []
+    for item in (x.strip() for x in text.split(",")):
+        if item == "training":
+            from services.sim.objects import catalog
+            names += [o["name"] for o in catalog() if o["set"] == "training"]
+        elif item:
+            names.append(object_arg(item))
+    return tuple(names)
 
 
 def _episodes(recs: list[dict]) -> list[dict]:
@@ -478,6 +497,12 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
                    help="the fixed evaluation orientations (default 15,30,60,165,195: each "
                         ">= 15 deg from every default training yaw)")
     p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
+    p.add_argument("--teach", metavar="O1,O2,...",
+                   help="guided-grasp: the caregiver teaches on these objects (names, URDF "
+                        "paths; 'training' = the bundled training set), each at --per-object "
+                        "of the training yaws; autonomous stages still use --object")
+    p.add_argument("--per-object", type=positive_int, default=None,
+                   help="with --teach: guided grasps per object (default: every training yaw)")
     p.add_argument("--mode", choices=MODES, default="retarget")
     p.add_argument("--lift-m", type=cli.finite_float)
     p.add_argument("--rise-m", type=cli.finite_float, default=0.03,

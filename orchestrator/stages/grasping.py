@@ -85,6 +85,9 @@ class GraspConfig:
     """
 
     object: str = "mug"
+    # guided grasps on several objects: episode k teaches objects[k] at yaws[k] (empty: the
+    # one object at every yaw); see teaching_plan
+    objects: tuple[str, ...] = ()
     xy: tuple[float, float] = (0.0, 0.0)
     yaws: tuple[float, ...] = GUIDED_YAWS
     eval_yaws: tuple[float, ...] = EVAL_YAWS
@@ -136,13 +139,47 @@ class GraspConfig:
             raise ConfigError("lift_m", "must be in (0, 0.5] m")
         if not self.object:
             raise ConfigError("object", "empty")
+        if self.objects and len(self.objects) != len(self.yaws):
+            raise ConfigError("objects", f"{len(self.objects)} objects for {len(self.yaws)} "
+                                         "yaws: one object per guided episode")
 
     def initial(self) -> dict[str, Any]:
         """The blackboard inputs of a grasping tree."""
         return {"object": self.object, "xy": np.asarray(self.xy, dtype=np.float64),
                 "yaws": list(self.yaws), "eval_yaws": list(self.eval_yaws), "episode": -1,
                 "eval_k": -1, "episodes": [], "evaluation": [], "curve": [], "learner":
-                self.learner, "plan": None}
+                self.learner, "plan": None, "teach": list(self.objects)}
+
+
+def teaching_plan(objects: Sequence[str], yaws: Sequence[float], per_object: int | None
+                  ) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """(object, yaw) per guided episode: each object at ``per_object`` of the yaws (all when
+    None), the yaws rotating from object to object so that together they cover every yaw."""
+    if not objects or not yaws:
+        raise ConfigError("objects", "need at least one object and one yaw to teach")
+    k = len(yaws) if per_object is None else int(per_object)
+    if not 1 <= k <= len(yaws):
+        raise ConfigError("per_object", f"must be in 1..{len(yaws)}, not {per_object}")
+    objs: list[str] = []
+    ys: list[float] = []
+    for o, name in enumerate(objects):
+        for m in range(k):
+            objs.append(name)
+            ys.append(float(yaws[(o * k + m) % len(yaws)]))
+    return tuple(objs), tuple(ys)
+
+
+def episode_object(ns: str) -> Compute:
+    """The object of this guided episode, when the caregiver teaches on several."""
+
+    def step(v: View) -> str:
+        plan = v.get("teach") or []
+        if plan:
+            v["object"] = plan[int(v["episode"])]
+        return f"object {v['object']}"
+
+    return Compute("episode object", step, namespace=ns, reads=["teach", "episode", "object"],
+                   writes=["object"])
 
 
 # --- steps ------------------------------------------------------------------------------------
@@ -276,7 +313,8 @@ def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
         verdict = v.get("verdict") or {}
         gt = v.get("gt") or {}
         target = v.get("target") or {}
-        rec = {"yaw_deg": float(v["yaw"]), "success": bool(verdict.get("success", False)),
+        rec = {"object": str(v.get("object")), "yaw_deg": float(v["yaw"]),
+               "success": bool(verdict.get("success", False)),
                "rise_m": verdict.get("rise_m"), "lifted": gt.get("lifted"),
                "lift_height_m": gt.get("lift_height_m"), "gt_touching": gt.get("touching"),
                "touched": bool((v.get("act") or {}).get("touched", False)),
@@ -294,7 +332,7 @@ def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
         return f"{n_ok} of {len(v[into])} succeeded so far"
 
     return Compute(f"record ({into})", step, namespace=ns,
-                   reads=[into, "yaw", *extra],
+                   reads=[into, "yaw", "object", *extra],
                    writes=[into, "verdict", "gt", "stored", "reason", "target", "act"])
 
 
@@ -571,7 +609,8 @@ def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]
 def build_guided(ns: str, cfg: GraspConfig) -> Node:
     """Paper 2.3: N caregiver-guided reach-grasp-lifts toward the perceived centre."""
     t = cfg.timeouts
-    body = [*spawn_scene(ns, t, caregiver=True, seed=cfg.seed, caregiver_cfg=cfg.caregiver),
+    body = [episode_object(ns),
+            *spawn_scene(ns, t, caregiver=True, seed=cfg.seed, caregiver_cfg=cfg.caregiver),
             perceive(ns, t, "before"), attend(ns), reach(ns, cfg),
             perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
             judge(ns, cfg), ground_truth(ns, cfg)]

@@ -162,3 +162,17 @@ def test_train_handles_pools_each_object_over_its_yaws(fake: FakeStack, tmp_path
     assert pan["set"] == "novel" and pan["yaws"] == [30.0, 90.0]
     assert len(pan["f1_per_yaw"]) == 2 and 0.0 <= pan["f1"] <= 1.0
     assert "| pan | novel | 30, 90 |" in (Path(doc["run_dir"]) / "report.md").read_text()
+
+
+def test_guided_grasp_teaches_on_several_objects(fake: FakeStack, tmp_path: Path) -> None:
+    rc, out = run(["run", "guided-grasp", "--teach", "mug,pan,mug", "--per-object", "1",
+                   "--json", "--no-report"])
+    assert rc == 0
+    doc = json.loads(out)
+    assert [(e["object"], e["yaw_deg"]) for e in doc["episodes"]] == [
+        ("mug", 45.0), ("pan", 150.0), ("mug", 180.0)]
+    spawned = [c[2]["object"] for c in fake.calls if c[1] == "scene/spawn"]
+    assert spawned == ["mug", "pan", "mug"]
+    assert [e["object"] for e in fake.experiences] == ["mug", "pan", "mug"]
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["run", "guided-grasp", "--per-object", "0"])
