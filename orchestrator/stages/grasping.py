@@ -28,6 +28,7 @@ from orchestrator.stages.judge import (
     touch_points,
     wrap_angle,
 )
+from orchestrator.stages.reach_sampler import ReachSampler
 from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
 from services.affordance.detector import regions as connected_regions
 from services.common.errors import ConfigError
@@ -100,15 +101,10 @@ class GraspConfig:
     caregiver: dict[str, Any] = field(default_factory=dict)
     judge: JudgeConfig = field(default_factory=JudgeConfig)
     timeouts: Timeouts = field(default_factory=Timeouts)
-    # self-exploration: reach targets drawn around the perceived centre
-    explore_radius_m: float = 0.12
-    explore_dz_m: tuple[float, float] = (-0.02, 0.04)
-    # ... and the palm's orientation: the caregiver turns and tilts the hand as well as
-    # moving it (a guided mug grasp ends about 45 deg tilted and 60 deg turned from home),
-    # so the explorer draws a turn about the vertical (uniform within +-turn) and a tilt
-    # about a random horizontal axis (uniform 0..tilt) of its starting orientation
-    explore_turn_deg: float = 180.0
-    explore_tilt_deg: float = 60.0
+    # self-exploration: palm poses drawn around the perceived object (reach_sampler.py):
+    # targets within explore_radius_m of its axis, up to explore_above_m over its top
+    explore_radius_m: float = 0.18
+    explore_above_m: float = 0.06
     # the learning curve: train and evaluate after every k trials (0 = no curve)
     eval_every: int = 0
     tau: float | None = None
@@ -127,10 +123,8 @@ class GraspConfig:
             raise ConfigError("yaws", "orientations must be finite")
         if self.mode not in MODES:
             raise ConfigError("mode", f"must be one of {MODES}, not {self.mode!r}")
-        if not (0.0 < self.explore_radius_m <= 0.3):
-            raise ConfigError("explore_radius_m", "must be in (0, 0.3] m")
-        if not (0.0 <= self.explore_turn_deg <= 180.0 and 0.0 <= self.explore_tilt_deg <= 90.0):
-            raise ConfigError("explore_turn_deg", "turn in [0, 180], tilt in [0, 90] deg")
+        if not (0.02 <= self.explore_radius_m <= 0.4 and 0.0 <= self.explore_above_m <= 0.3):
+            raise ConfigError("explore_radius_m", "radius in [0.02, 0.4] m, above in [0, 0.3] m")
         if self.eval_every < 0:
             raise ConfigError("eval_every", "must be >= 0")
         if not 0.0 <= self.fallback_fraction < 0.5:
@@ -202,19 +196,19 @@ def attend(ns: str, src: str = "before") -> Compute:
 
 
 def reach(ns: str, cfg: GraspConfig, *, explore: bool = False) -> Node:
-    """reach_grasp_lift toward the perceived centre (or a random point near it when exploring)."""
+    """reach_grasp_lift toward the perceived centre (the caregiver guides it), or, exploring, a
+    random palm pose around the perceived object (ReachSampler)."""
 
     def payload(v: View) -> dict:
         target = np.asarray(v["target"]["center"], dtype=np.float64).copy()
         body: dict[str, Any] = {}
         if explore:
             rng = np.random.default_rng([cfg.seed, int(v["episode"])])
-            r = cfg.explore_radius_m * math.sqrt(rng.uniform())
-            a = rng.uniform(-math.pi, math.pi)
-            target += [r * math.cos(a), r * math.sin(a), rng.uniform(*cfg.explore_dz_m)]
-            home = (v.get("home") or {}).get("palm_orientation")
-            if home is not None and (cfg.explore_turn_deg > 0 or cfg.explore_tilt_deg > 0):
-                body["orientation"] = explore_orientation(rng, np.asarray(home), cfg)
+            pick = ReachSampler(cfg.explore_radius_m, above_m=cfg.explore_above_m).sample(
+                rng, target, np.asarray(v["target"]["voxels"], dtype=np.float64))
+            target = pick.target
+            body["orientation"] = pick.orientation
+            body["approach_dir"] = pick.approach_dir
         v["aim"] = target
         body.update({"target": target, "admittance": cfg.admittance})
         if cfg.lift_m is not None:
@@ -222,28 +216,9 @@ def reach(ns: str, cfg: GraspConfig, *, explore: bool = False) -> Node:
         return body
 
     return request("reach-grasp-lift", "force_control", "reach_grasp_lift", payload,
-                   namespace=ns, reads=["target", "episode", "home"], writes=["aim"],
+                   namespace=ns, reads=["target", "episode"], writes=["aim"],
                    result_key="act", timeout_s=cfg.timeouts.motion_s,
                    cancel=("force_control", "cancel"))
-
-
-def explore_orientation(rng: np.random.Generator, home_xyzw: np.ndarray,
-                        cfg: GraspConfig) -> np.ndarray:
-    """A random palm orientation (xyzw): home tilted about a random horizontal axis, turned."""
-    from scipy.spatial.transform import Rotation
-
-    turn = math.radians(cfg.explore_turn_deg) * rng.uniform(-1.0, 1.0)
-    tilt = math.radians(cfg.explore_tilt_deg) * rng.uniform()
-    axis_a = rng.uniform(-math.pi, math.pi)
-    tilt_r = Rotation.from_rotvec(tilt * np.array([math.cos(axis_a), math.sin(axis_a), 0.0]))
-    r = Rotation.from_rotvec([0.0, 0.0, turn]) * tilt_r * Rotation.from_quat(home_xyzw)
-    return r.as_quat()
-
-
-def home_pose(ns: str, cfg: GraspConfig) -> Node:
-    """The palm's pose now (after the reset: home), which exploration turns and tilts."""
-    return request("home pose", "force_control", "fk", {}, namespace=ns, result_key="home",
-                   timeout_s=cfg.timeouts.query_s)
 
 
 def first_touch_fk(ns: str, cfg: GraspConfig) -> Node:
@@ -639,8 +614,7 @@ def build_self_explore(ns: str, cfg: GraspConfig) -> Node:
     """The baseline: random reaches near the object, no caregiver, learner "self"."""
     t = cfg.timeouts
     body = [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 5000),
-            perceive(ns, t, "before"), attend(ns), home_pose(ns, cfg),
-            reach(ns, cfg, explore=True),
+            perceive(ns, t, "before"), attend(ns), reach(ns, cfg, explore=True),
             perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
             judge(ns, cfg), ground_truth(ns, cfg), store(ns, cfg, "self"),
             record(ns, "episodes")]

@@ -126,24 +126,3 @@ def test_fallback_region_is_the_lowest_scoring_connected_set() -> None:
     assert fallback_regions(target, {"score": score}, GraspConfig(fallback_fraction=0)) == []
     flat = fallback_regions(target, {"score": np.zeros(len(vox))}, GraspConfig())
     assert flat == []  # a flat score map singles nothing out
-
-
-def test_exploration_turns_and_tilts_the_palm_within_bounds() -> None:
-    from scipy.spatial.transform import Rotation
-
-    from orchestrator.stages.grasping import GraspConfig, explore_orientation
-
-    home = Rotation.from_euler("xyz", [135, 0, 90], degrees=True)
-    cfg = GraspConfig(explore_turn_deg=180.0, explore_tilt_deg=60.0)
-    rng = np.random.default_rng(0)
-    tilts, turns = [], []
-    for _ in range(200):
-        r = Rotation.from_quat(explore_orientation(rng, home.as_quat(), cfg))
-        d = r * home.inv()
-        tilts.append(np.degrees(np.arccos(np.clip(d.apply([0, 0, 1])[2], -1, 1))))
-        turns.append(np.degrees(d.as_rotvec()[2]))
-    assert max(tilts) <= 60.0 + 1e-6 and min(tilts) < 10 and max(tilts) > 50
-    assert min(turns) < -120 and max(turns) > 120
-    still = explore_orientation(rng, home.as_quat(), GraspConfig(explore_turn_deg=0.0,
-                                                                 explore_tilt_deg=0.0))
-    assert np.isclose(abs(np.dot(still, home.as_quat())), 1.0)
