@@ -500,16 +500,27 @@ class LinkSurfaces:
 
 
 def retarget(ik: DlsIk, traj: np.ndarray, yaw_rad: float, pivot: np.ndarray,
-             iters: int = 60) -> tuple[np.ndarray, float, float]:
-    """Rotate every palm pose of a joint trajectory about the vertical axis through pivot
+             iters: int = 60, rotation: np.ndarray | None = None,
+             translation: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+    """Move every palm pose of a joint trajectory rigidly, p -> R (p - pivot) + pivot + t,
     and re-solve the arm's IK row by row (warm-started from the previous row); the hand
-    joints are kept. Returns (trajectory, max position error m, max rotation error rad)."""
+    joints are kept. R is the turn about the vertical through pivot by yaw_rad unless a
+    ``rotation`` is given (a handle seen tilted or along another axis than the taught one).
+    Returns (trajectory, max position error m, max rotation error rad)."""
     kin = ik.kin
     traj = np.asarray(traj, dtype=np.float64)
     if traj.ndim != 2 or traj.shape[1] != kin.n or len(traj) < 1:
         raise ValueError(f"trajectory must have shape (T, {kin.n})")
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    if rotation is None:
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    else:
+        Rz = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+        if not np.allclose(Rz.T @ Rz, np.eye(3), atol=1e-6) or np.linalg.det(Rz) < 0:
+            raise ValueError("rotation must be a proper rotation matrix")
+        yaw_rad = math.atan2(Rz[1, 0], Rz[0, 0])  # the first row's joint-1 seed
+    shift = np.zeros(3) if translation is None else np.asarray(translation,
+                                                               dtype=np.float64).reshape(3)
     pivot = np.asarray(pivot, dtype=np.float64).reshape(3)
     out = traj.copy()
     na = kin.n_arm
@@ -525,7 +536,7 @@ def retarget(ik: DlsIk, traj: np.ndarray, yaw_rad: float, pivot: np.ndarray,
                 out[i, :na] = q_prev
                 continue
             p, R = kin.palm(row)
-            p_new = Rz @ (p - pivot) + pivot
+            p_new = Rz @ (p - pivot) + pivot + shift
             R_new = Rz @ R
             seed = row[:na] if q_prev is None else q_prev
             if q_prev is None:  # first row: the rotated joint-1 angle is a good start

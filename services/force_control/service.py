@@ -232,8 +232,13 @@ class ForceControlService(Service):
 
     def _on_retarget(self, req: Request) -> dict:
         p = req.payload
-        traj, err_m, err_rad = retarget(self.ctl.ik, np.asarray(p["trajectory"], dtype=np.float64),
-                                        float(p["yaw_rad"]), np.asarray(p["pivot"], dtype=float))
+        try:
+            traj, err_m, err_rad = retarget(
+                self.ctl.ik, np.asarray(p["trajectory"], dtype=np.float64),
+                float(p["yaw_rad"] or 0.0), np.asarray(p["pivot"], dtype=float),
+                rotation=p.get("rotation"), translation=p.get("translation"))
+        except ValueError as exc:
+            raise BadRequest(str(exc), "rotation") from exc
         # the controller's own kinematics model was used for planning: restore its state
         self.ctl._R_q = None
         return {"trajectory": traj, "max_error_m": err_m, "max_error_rad": err_rad}

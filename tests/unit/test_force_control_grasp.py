@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from services.common import robot_model as rm
 from services.force_control.config import ForceControlConfig
@@ -46,6 +47,29 @@ def test_retarget_rotates_palm_poses_about_the_pivot(kin):
     Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     assert np.linalg.norm(p_new - (Rz @ (p_src - pivot) + pivot)) < 0.005
     assert np.linalg.norm(R_new - Rz @ R_src) < 0.05
+
+
+def test_retarget_moves_palm_poses_by_a_rigid_transform(kin):
+    """A tilted turn and a shift: every palm pose goes to R (p - pivot) + pivot + t."""
+    from scipy.spatial.transform import Rotation
+
+    ik = DlsIk(kin, damping=0.04, rot_weight=0.5)
+    q0 = np.array(rm.HOME_Q)
+    p_a, _ = kin.palm(q0)
+    qb, _, _ = solve_ik(ik, q0[:7], p_a + np.array([0.0, 0.05, -0.08]), None)
+    rows = np.linspace(q0, np.concatenate([qb, q0[7:]]), 12)
+    pivot = np.array([0.60, 0.0, 0.1])
+    rot = Rotation.from_rotvec([0.15, -0.1, 0.3]).as_matrix()
+    shift = np.array([0.02, -0.01, 0.015])
+    out, err, err_r = retarget(ik, rows, 0.0, pivot, rotation=rot, translation=shift)
+    assert err < 0.005 and err_r < 0.05
+    for src, new in ((rows[0], out[0]), (rows[-1], out[-1])):
+        p_src, r_src = kin.palm(src)
+        p_new, r_new = kin.palm(new)
+        assert np.linalg.norm(p_new - (rot @ (p_src - pivot) + pivot + shift)) < 0.005
+        assert np.linalg.norm(r_new - rot @ r_src) < 0.05
+    with pytest.raises(ValueError, match="rotation"):
+        retarget(ik, rows, 0.0, pivot, rotation=np.diag([1.0, 1.0, -1.0]))
 
 
 def test_idle_pauses_admittance_while_holding(kin):

@@ -96,8 +96,12 @@ REPLAY_OUT = Schema("force_control.replay_out", [
 ], allow_extra=True)
 RETARGET = Schema("force_control.retarget", [
     Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
-    Field("yaw_rad", "float", **_F, min=-6.3, max=6.3, doc="rotation about the vertical axis"),
+    Field("yaw_rad", "float", **_F, min=-6.3, max=6.3, required=False, default=0.0,
+          doc="rotation about the vertical axis"),
     Field("pivot", "array", **V3, doc="a point on the vertical axis (robot frame)"),
+    Field("rotation", "array", required=False, dtype="float64", shape=(3, 3), finite=True,
+          doc="a rotation about pivot instead of yaw_rad"),
+    Field("translation", "array", required=False, **V3, doc="then shifted by this (m)"),
 ])
 RETARGET_OUT = Schema("force_control.retarget_out", [
     Field("trajectory", "array", dtype="float64", shape=(None, 23)),
@@ -157,7 +161,8 @@ register(
     KeyDoc("force_control", "replay", "query", REPLAY, REPLAY_OUT,
            "deferred: play a recorded joint trajectory; close_on_touch: grasp at first touch"),
     KeyDoc("force_control", "retarget", "query", RETARGET, RETARGET_OUT,
-           "rotate a trajectory's palm poses about a vertical axis, re-solve IK (hand kept)"),
+           "move a trajectory's palm poses rigidly (a turn about pivot, a shift), re-solve IK "
+           "(hand kept)"),
     KeyDoc("force_control", "release", "query", EMPTY, RELEASE_OUT,
            "deferred: open the hand, retreat up"),
     KeyDoc("force_control", "behavior", "query", BEHAVIOR, BEHAVIOR_OUT,
