@@ -1,0 +1,59 @@
+"""The grasp-choice geometry: a handle's fitted pose and the move from a taught one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from orchestrator.stages.handle_pose import body_centre, candidates, fit, handle_pose
+from services.affordance import synthetic as sy
+
+
+def _pose(obj: sy.SyntheticObject):
+    return handle_pose(obj.voxels[obj.handle].astype(np.float64),
+                       body_centre(obj.voxels, obj.handle))
+
+
+def test_a_mug_side_handle_stands_off_radially_with_a_vertical_bar() -> None:
+    rng = np.random.default_rng(0)
+    for yaw in (0.0, 90.0, 150.0):
+        mug = sy.mug(rng, yaw_deg=yaw, view=None)
+        pose = _pose(mug)
+        n, a = pose.frame[:, 0], pose.frame[:, 1]
+        assert a[2] > 0.9  # the loop's long side is vertical
+        assert n @ mug.handle_dir > 0.9  # standing off away from the body
+        assert np.allclose(pose.frame.T @ pose.frame, np.eye(3), atol=1e-9)
+        assert np.isclose(np.linalg.det(pose.frame), 1.0)
+
+
+def test_the_fit_between_two_yaws_is_that_turn() -> None:
+    rng = np.random.default_rng(1)
+    a = sy.mug(rng, yaw_deg=150.0, view=None)
+    b = sy.mug(rng, yaw_deg=195.0, view=None)
+    m = fit(_pose(a), _pose(b))
+    turn = Rotation.from_matrix(m["rotation"]).as_rotvec()
+    assert abs(math.degrees(turn[2]) - 45.0) < 3.0 and np.linalg.norm(turn[:2]) < 0.1
+    # the taught origin goes onto the seen one
+    moved = m["rotation"] @ (m["pivot"] - m["pivot"]) + m["pivot"] + m["translation"]
+    assert np.allclose(moved, _pose(b).origin)
+
+
+def test_a_pan_rod_stands_off_upward_and_two_signs_are_offered() -> None:
+    rng = np.random.default_rng(2)
+    pan = sy.pan(rng, yaw_deg=30.0, view=None)
+    pose = _pose(pan)
+    n, a = pose.frame[:, 0], pose.frame[:, 1]
+    assert abs(a @ pan.handle_dir) > 0.9 and n[2] > 0.9 and pose.elongation > 3.0
+    mug = sy.mug(rng, yaw_deg=150.0, view=None)
+    cands = candidates(_pose(mug), pose)
+    assert len(cands) == 2 and cands[0]["turn_deg"] <= cands[1]["turn_deg"]
+    for c in cands:
+        assert np.allclose(c["rotation"].T @ c["rotation"], np.eye(3), atol=1e-9)
+
+
+def test_too_few_points_is_an_error() -> None:
+    with pytest.raises(ValueError, match=">= 3 voxels"):
+        handle_pose(np.zeros((2, 3)), np.zeros(3))
