@@ -53,9 +53,9 @@ NEEDS = {
     "autonomous-grasp": ["sim", "perception", "force_control", "affordance"],
     "self-explore": ["sim", "perception", "force_control", "affordance"],
 }
-EPISODE_KEYS = ("object", "yaw_deg", "success", "lifted", "lift_height_m", "gt_touching", "rise_m",
-                "touched",
-                "experience", "region_offset", "reason", "plan")
+EPISODE_KEYS = ("object", "yaw_deg", "success", "lifted", "lift_height_m", "gt_touching",
+                "rise_m", "touched", "experience", "region_offset", "reason", "unreachable",
+                "plan")
 
 
 class StageFailed(ScaffoldError):
@@ -224,6 +224,7 @@ def _outcome(recs: list[dict]) -> dict[str, Any]:
     return {"n": len(recs), "successes": int(sum(bool(r["success"]) for r in recs)),
             "lifted": int(sum(bool(r.get("lifted")) for r in recs)),
             "agreement": round(agree / len(known), 4) if known else None,
+            "unreachable": int(sum(bool(r.get("unreachable")) for r in recs)),
             "episodes": _episodes(recs)}
 
 

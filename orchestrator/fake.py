@@ -214,7 +214,15 @@ class FakeStack:
             cen = vox[handle == 1].mean(0)
             regions = [{"n": int(handle.sum()), "centroid": cen, "offset": cen - c}]
         return {"handle": handle, "score": np.zeros(len(vox)), "tau": p.get("tau", 0.1),
-                "regions": regions}
+                "regions": regions, "region": np.where(handle == 1, 0, -1).astype(np.int32)}
+
+    def _affordance_experience_get(self, p: dict) -> dict:
+        """The taught view: a mug at yaw 0 with its handle bar contacted."""
+        vox, flag = mug_voxels(np.array([0.6, 0.0, 0.0]), 0.0)
+        return {"id": int(p["id"]), "kind": "guided", "object": "mug", "voxels": vox,
+                "contacted": np.flatnonzero(flag).astype(np.int64),
+                "center": vox.mean(axis=0).astype(np.float64), "orientation_deg": 0.0,
+                "success": True, "trajectory": np.zeros((50, 23))}
 
     def _affordance_lookup(self, p: dict) -> dict:
         return {"experience_id": 1, "key": np.array([0.08, 0.0, 0.0]), "distance_m": 0.01,

@@ -18,6 +18,7 @@ import numpy as np
 import py_trees
 
 from orchestrator.behaviours import Compute, StepFailed, View, request
+from orchestrator.stages import handle_pose as hp
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.judge import (
     JudgeConfig,
@@ -33,7 +34,8 @@ from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
 from services.affordance.detector import regions as connected_regions
 from services.common.errors import ConfigError
 
-MODES = ("lookup", "retarget")
+MODES = ("lookup", "retarget", "fit")
+FIT_MAX_IK_M = 0.02  # a fitted trajectory the arm cannot follow closer than this: unreachable
 Node = py_trees.behaviour.Behaviour
 
 
@@ -298,7 +300,9 @@ def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
                "center": np.asarray(target.get("center", np.full(3, np.nan))),
                "experience": (v.get("stored") or {}).get("id"),
                "region_offset": (v.get("stored") or {}).get("region_offset"),
-               "reason": v.get("reason")}
+               "reason": v.get("reason"),
+               # a handle this arm cannot hook is counted apart, never dropped
+               "unreachable": str(v.get("reason") or "").startswith("unreachable")}
         for key in extra:
             rec[key] = v.get(key)
         v[into].append(rec)
@@ -394,9 +398,11 @@ def fallback_regions(target: dict, classified: dict, cfg: GraspConfig) -> list[d
     mask = ok & (score <= np.quantile(score[ok], cfg.fallback_fraction))
     if mask.sum() > 2 * cfg.fallback_fraction * ok.sum():
         return []  # tied scores (a flat score map) single nothing out
-    _, regs = connected_regions(voxels, mask, np.asarray(target["center"], dtype=np.float64),
-                                cfg.voxel_m, min_voxels=2)
-    return [{**r.to_dict(), "fallback": True} for r in regs]
+    label, regs = connected_regions(voxels, mask,
+                                    np.asarray(target["center"], dtype=np.float64),
+                                    cfg.voxel_m, min_voxels=2)
+    return [{**r.to_dict(), "fallback": True, "members": np.flatnonzero(label == r.label)}
+            for r in regs]
 
 
 def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> list[Node]:
@@ -421,7 +427,10 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
         if not regions:
             v["reason"] = "no handle region found"
             raise StepFailed("no handle region found on the perceived object")
-        v["region"] = regions[0]
+        v["region"] = dict(regions[0])
+        if "members" not in v["region"]:
+            labels = np.asarray(v["classified"].get("region", []))
+            v["region"]["members"] = np.flatnonzero(labels == 0)
         o = np.asarray(regions[0]["offset"], dtype=np.float64)
         return f"{how}: {int(regions[0]['n'])} voxels at offset " \
                f"[{o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}]"
@@ -435,8 +444,58 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
         return {"trajectory": np.asarray(v["looked_up"]["trajectory"], dtype=np.float64),
                 "yaw_rad": yaw, "pivot": np.asarray(v["target"]["center"], dtype=np.float64)}
 
+    def taught_classify(v: View) -> dict:
+        e = v["taught"]
+        return {"voxels": np.asarray(e["voxels"], dtype=np.float32),
+                "center": np.asarray(e["center"], dtype=np.float64), "learner": v[learner_key]}
+
+    def choose_fit(v: View) -> str:
+        """The seen handle's pose against the taught one's: two candidate moves."""
+        vox = np.asarray(v["target"]["voxels"], dtype=np.float64)
+        members = np.asarray(v["region"]["members"], dtype=np.int64)
+        if len(members) < 3:
+            v["reason"] = "handle region too small to fit a pose"
+            raise StepFailed(v["reason"])
+        mask = np.zeros(len(vox), dtype=bool)
+        mask[members] = True
+        seen = hp.handle_pose(vox[mask], hp.body_centre(vox, mask))
+        e = v["taught"]
+        tv = np.asarray(e["voxels"], dtype=np.float64)
+        labels = np.asarray(v["taught_classified"].get("region", []))
+        touched = np.zeros(len(tv), dtype=bool)
+        touched[np.asarray(e["contacted"], dtype=np.int64)] = True
+        hits = labels[touched & (labels >= 0)] if len(labels) == len(tv) else np.zeros(0)
+        # the taught handle as the detector sees it (the key rule), else what was touched
+        tmask = labels == int(np.bincount(hits).argmax()) if len(hits) else touched
+        if tmask.sum() < 3:
+            v["reason"] = "the taught experience has no handle region to fit from"
+            raise StepFailed(v["reason"])
+        taught = hp.handle_pose(tv[tmask], hp.body_centre(tv, tmask))
+        v["fits"] = hp.candidates(taught, seen)
+        v["fit_k"] = 0
+        v["unreachable"] = []
+        c = v["fits"][0]
+        return (f"seen handle fitted: turn {c['turn_deg']:.0f} deg, shift "
+                f"{c['shift_m'] * 100:.1f} cm from the taught one ({len(v['fits'])} candidates)")
+
+    def fitted(v: View) -> dict:
+        c = v["fits"][int(v["fit_k"])]
+        return {"trajectory": np.asarray(v["looked_up"]["trajectory"], dtype=np.float64),
+                "pivot": np.asarray(c["pivot"], dtype=np.float64),
+                "rotation": np.asarray(c["rotation"], dtype=np.float64),
+                "translation": np.asarray(c["translation"], dtype=np.float64)}
+
+    def reachable(v: View, reply: dict) -> None:
+        err = float(reply.get("max_error_m", 0.0))
+        if err > FIT_MAX_IK_M:
+            k = int(v["fit_k"])
+            v["unreachable"] = (v.get("unreachable") or []) + [round(err, 4)]
+            v["fit_k"] = k + 1
+            raise StepFailed(f"candidate {k + 1}: the arm reaches the fitted trajectory only "
+                             f"within {err * 100:.1f} cm")
+
     def replay(v: View) -> dict:
-        src = v.get("retargeted") if cfg.mode == "retarget" else None
+        src = v.get("retargeted") if cfg.mode in ("retarget", "fit") else None
         looked = v["looked_up"]
         traj = (src or looked)["trajectory"]
         reg = v["region"]
@@ -448,7 +507,9 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
                      "key_distance_m": looked.get("distance_m"),
                      "turn_deg": (math.degrees(wrap_angle(handle_yaw(reg["offset"])
                                                           - handle_yaw(looked["key"])))
-                                  if src else None),
+                                  if src and cfg.mode == "retarget" else
+                                  v["fits"][int(v["fit_k"])]["turn_deg"] if src else None),
+                     "candidate": int(v["fit_k"]) + 1 if cfg.mode == "fit" else None,
                      "ik_error_m": src.get("max_error_m") if src else None}
         return {"trajectory": np.asarray(traj, dtype=np.float64), "close_on_touch": True}
 
@@ -466,8 +527,45 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
                              # IK re-solved for every recorded pose (thousands): a motion's
                              # budget, not a query's, on a loaded machine
                              result_key="retargeted", timeout_s=t.motion_s))
+    elif cfg.mode == "fit":
+        def unreachable(v: View) -> str:
+            errs = v.get("unreachable") or []
+            v["reason"] = (f"unreachable: no fitted candidate the arm can follow (IK within "
+                           f"{', '.join(f'{e * 100:.1f}' for e in errs)} cm; at most "
+                           f"{FIT_MAX_IK_M * 100:g})")
+            raise StepFailed(v["reason"])
+
+        def try_fit(k: int) -> Node:
+            def due(v: View) -> str:
+                if int(v["fit_k"]) != k or k >= len(v["fits"]):
+                    raise StepFailed("not this candidate")
+                return f"candidate {k + 1}"
+            return py_trees.composites.Sequence(f"fitted candidate {k + 1}", memory=True,
+                                                children=[
+                Compute(f"candidate {k + 1}?", due, namespace=ns, reads=["fit_k", "fits"]),
+                request(f"retarget, candidate {k + 1}", "force_control", "retarget", fitted,
+                        namespace=ns, reads=["fits", "fit_k", "looked_up", "unreachable"],
+                        writes=["fit_k", "unreachable"], result_key="retargeted",
+                        check=reachable, timeout_s=t.motion_s)])
+
+        nodes += [
+            request("taught experience", "affordance", "experience/get",
+                    lambda v: {"id": int(v["looked_up"]["experience_id"])}, namespace=ns,
+                    reads=["looked_up"], result_key="taught", timeout_s=t.query_s),
+            request("classify the taught view", "affordance", "classify", taught_classify,
+                    namespace=ns, reads=["taught", learner_key],
+                    result_key="taught_classified", timeout_s=t.query_s),
+            Compute("fit the seen handle", choose_fit, namespace=ns,
+                    reads=["target", "region", "taught", "taught_classified"],
+                    writes=["fits", "fit_k", "reason", "unreachable"]),
+            py_trees.composites.Selector("a reachable candidate", memory=True, children=[
+                try_fit(0), try_fit(1),
+                Compute("unreachable", unreachable, namespace=ns, reads=["unreachable"],
+                        writes=["reason"])])]
     nodes.append(request("replay, close on touch", "force_control", "replay", replay,
-                         namespace=ns, reads=["looked_up", "retargeted", "region"],
+                         namespace=ns, reads=["looked_up", "retargeted", "region",
+                                              *(["fits", "fit_k"] if cfg.mode == "fit"
+                                                else [])],
                          writes=["plan"], result_key="act",
                          timeout_s=t.motion_s, cancel=("force_control", "cancel")))
     return nodes

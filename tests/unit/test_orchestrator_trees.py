@@ -7,6 +7,7 @@ import io
 import numpy as np
 import py_trees
 from py_trees.common import Status
+from scipy.spatial.transform import Rotation
 
 from orchestrator.fake import FakeStack
 from orchestrator.stages.grasping import (
@@ -149,6 +150,34 @@ def test_autonomous_retarget_rotates_to_the_perceived_handle() -> None:
     assert replay["close_on_touch"] is True
     assert [c[2]["enabled"] for c in fake.calls if c[1] == "caregiver/config"] == [False] * 2
     assert v["evaluation"][0]["success"] is True
+
+
+def test_autonomous_fit_moves_the_taught_grasp_onto_the_seen_handle() -> None:
+    """mode fit: the seen bar's pose against the taught one's (a mug at 0 deg): the move is
+    the 90 deg turn; an unfollowable candidate gives way to the next; none is unreachable."""
+    fake = FakeStack()
+    cfg = fast(mode="fit", eval_yaws=(90.0,))
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    assert res.status == Status.SUCCESS, res.reason
+    (rt,) = [c[2] for c in fake.calls if c[1] == "retarget"]
+    turn = Rotation.from_matrix(rt["rotation"]).as_rotvec()
+    assert abs(turn[2] - np.pi / 2) < 0.2 and np.linalg.norm(turn[:2]) < 0.1
+    assert v["evaluation"][0]["plan"]["candidate"] == 1 and v["evaluation"][0]["success"]
+
+    fake = FakeStack()
+    errors = iter([0.05, 0.004])
+    fake.overrides[("force_control", "retarget")] = lambda p: {
+        "trajectory": np.asarray(p["trajectory"]), "max_error_m": next(errors)}
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    assert res.status == Status.SUCCESS and v["evaluation"][0]["plan"]["candidate"] == 2
+
+    fake = FakeStack()
+    fake.overrides[("force_control", "retarget")] = lambda p: {
+        "trajectory": np.asarray(p["trajectory"]), "max_error_m": 0.06}
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    rec = v["evaluation"][0]
+    assert res.status == Status.SUCCESS and rec["success"] is False and rec["unreachable"]
+    assert "unreachable" in rec["reason"] and "force_control/replay" not in fake.paths()
 
 
 def test_autonomous_lookup_replays_the_trajectory_as_learned() -> None:
