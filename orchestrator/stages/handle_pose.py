@@ -26,6 +26,7 @@ class HandlePose:
     frame: np.ndarray  # 3x3, columns n (stand-off), a (bar axis), n x a
     elongation: float  # sqrt(l1 / l2) of the region's spread: how bar-like it is
     n_points: int
+    body: np.ndarray | None = None  # the point on the body's axis the pose was taken from
 
     def to_dict(self) -> dict:
         return {"origin": self.origin, "frame": self.frame, "elongation": self.elongation,
@@ -60,7 +61,7 @@ def handle_pose(points: np.ndarray, center: np.ndarray) -> HandlePose:
     elif third[2] < 0:
         a = -a
     frame = np.stack([n, a, np.cross(n, a)], axis=1)
-    return HandlePose(o, frame, elong, len(p))
+    return HandlePose(o, frame, elong, len(p), np.asarray(center, dtype=np.float64))
 
 
 def body_centre(voxels: np.ndarray, handle: np.ndarray) -> np.ndarray:
@@ -73,17 +74,33 @@ def body_centre(voxels: np.ndarray, handle: np.ndarray) -> np.ndarray:
 def flipped(pose: HandlePose) -> HandlePose:
     """The same handle with its bar axis the other way (a half turn about n)."""
     f = pose.frame * np.array([1.0, -1.0, -1.0])
-    return HandlePose(pose.origin, f, pose.elongation, pose.n_points)
+    return HandlePose(pose.origin, f, pose.elongation, pose.n_points, pose.body)
 
 
-def fit(taught: HandlePose, seen: HandlePose) -> dict:
+def fit(taught: HandlePose, seen: HandlePose, max_shift_m: float = 0.03) -> dict:
     """The rigid move taught -> seen as force_control/retarget wants it: a rotation about the
-    taught origin and a shift; with its size (turn in degrees, shift in metres)."""
+    taught body's axis point and a shift; with its size (turn in degrees, shift in metres).
+
+    A handle region's centroid moves sideways with what one view shows of it (2-5 cm between
+    views of the same mug), the body's axis much less; so the move turns about the taught
+    body and carries it onto the seen body, and of the handles' remaining offset the parts
+    along the stand-off direction (farther out, closer in) and along the bar (higher, lower:
+    another object's handle) are followed, each up to max_shift_m; the sideways part is not.
+    Without body points it falls back to the handle centroids."""
     rot = seen.frame @ taught.frame.T
     turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rot) - 1.0) / 2.0))))
-    shift = seen.origin - taught.origin
-    return {"rotation": rot, "pivot": taught.origin, "translation": shift,
-            "turn_deg": turn, "shift_m": float(np.linalg.norm(shift))}
+    if taught.body is None or seen.body is None:
+        pivot, shift = taught.origin, seen.origin - taught.origin
+    else:
+        pivot = taught.body
+        shift = seen.body - taught.body
+        landed = rot @ (taught.origin - pivot) + pivot + shift
+        rest = seen.origin - landed
+        for axis in (seen.frame[:, 0], seen.frame[:, 1]):  # stand-off, along the bar
+            shift = shift + float(np.clip(rest @ axis, -max_shift_m, max_shift_m)) * axis
+    return {"rotation": rot, "pivot": np.asarray(pivot, dtype=np.float64),
+            "translation": np.asarray(shift, dtype=np.float64), "turn_deg": turn,
+            "shift_m": float(np.linalg.norm(shift))}
 
 
 def candidates(taught: HandlePose, seen: HandlePose) -> list[dict]:

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from orchestrator.stages.handle_pose import body_centre, candidates, fit, handle_pose
+from orchestrator.stages.handle_pose import (
+    HandlePose,
+    body_centre,
+    candidates,
+    fit,
+    handle_pose,
+)
 from services.affordance import synthetic as sy
 
 
@@ -36,9 +42,22 @@ def test_the_fit_between_two_yaws_is_that_turn() -> None:
     m = fit(_pose(a), _pose(b))
     turn = Rotation.from_matrix(m["rotation"]).as_rotvec()
     assert abs(math.degrees(turn[2]) - 45.0) < 3.0 and np.linalg.norm(turn[:2]) < 0.1
-    # the taught origin goes onto the seen one
-    moved = m["rotation"] @ (m["pivot"] - m["pivot"]) + m["pivot"] + m["translation"]
-    assert np.allclose(moved, _pose(b).origin)
+    # the turn is about the taught body's axis, carried onto the seen body: the taught
+    # handle lands on the seen one (the same mug: within a voxel)
+    ta, tb = _pose(a), _pose(b)
+    assert np.allclose(m["pivot"], ta.body)
+    moved = m["rotation"] @ (ta.origin - m["pivot"]) + m["pivot"] + m["translation"]
+    assert np.linalg.norm(moved - tb.origin) < 0.01
+    # a handle seen 4 cm sideways (another part of the loop in view) is not followed; one
+    # farther out is
+    off = HandlePose(tb.origin + 0.04 * tb.frame[:, 2], tb.frame, tb.elongation,
+                     tb.n_points, tb.body)
+    m2 = fit(ta, off)
+    assert np.allclose(m2["translation"], m["translation"], atol=1e-9)
+    far = HandlePose(tb.origin + 0.02 * tb.frame[:, 0], tb.frame, tb.elongation,
+                     tb.n_points, tb.body)
+    m3 = fit(ta, far)
+    assert np.isclose((m3["translation"] - m["translation"]) @ tb.frame[:, 0], 0.02)
 
 
 def test_a_pan_rod_stands_off_upward_and_two_signs_are_offered() -> None:
