@@ -778,8 +778,14 @@ def _d(x: Any) -> dict:
 
 def grasp_figures(doc: Mapping[str, Any]) -> list[Measure]:
     """guided-grasp, autonomous-grasp, self-explore: the robot's judgement, the truth, curve."""
+    known = sum(1 for e in doc.get("episodes") or [] if isinstance(e, dict)
+                and e.get("lifted") is not None)
+    agree = doc.get("agreement")
     return (rate("judged", doc.get("successes"), doc.get("n"))
             + rate("lifted", doc.get("lifted"), doc.get("n"))
+            + (rate("agreement", round(float(agree) * known), known)
+               if _num(agree) is not None and known else [])
+            + rate("unreachable", doc.get("unreachable"), doc.get("n"))
             + value("wall_s", doc.get("wall_s")) + curve("curve", doc.get("curve")))
 
 
@@ -798,6 +804,8 @@ def train_figures(doc: Mapping[str, Any]) -> list[Measure]:
     for name, s in sorted(_d(doc.get("sets")).items()):
         for k in ("f1", "precision", "recall"):
             out += value(f"{k}[{name}]", _d(s).get(k))
+        cmp = _d(_d(s).get("compare"))  # the paper detector beside the default
+        out += value(f"compare_f1[{name}]", cmp.get("f1"))
     return out + value("wall_s", doc.get("wall_s"))
 
 

@@ -563,3 +563,18 @@ def test_plots_survive_an_interval_a_rounding_error_past_its_mean(tmp_path) -> N
     paths = write_plots(tmp_path, [fig, val])
     assert [p.name for p in paths] == ["success_rates.png", "values.png"]
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_grasp_and_detector_figures_carry_truth_agreement_and_the_paper_detector() -> None:
+    from orchestrator.sweep import grasp_figures, train_figures
+
+    doc = {"n": 5, "successes": 3, "lifted": 2, "agreement": 0.8, "unreachable": 1,
+           "episodes": [{"lifted": True}, {"lifted": True}, {"lifted": False},
+                        {"lifted": False}, {"lifted": False}]}
+    by = {m.name: m for m in grasp_figures(doc)}
+    assert (by["lifted"].k, by["lifted"].n) == (2, 5)
+    assert (by["agreement"].k, by["agreement"].n) == (4, 5)
+    assert (by["unreachable"].k, by["unreachable"].n) == (1, 5)
+    t = {m.name: m for m in train_figures({"sets": {"novel": {
+        "f1": 0.8, "precision": 0.7, "recall": 0.9, "compare": {"f1": 0.4}}}})}
+    assert t["f1[novel]"].value == 0.8 and t["compare_f1[novel]"].value == 0.4
