@@ -290,6 +290,16 @@ def train(
         held.append(smooth_scores(scores(normalise(hk), normalise(bk), p), *pairs[k], smooth_m))
     held_out = np.concatenate(held) if loo_ok else in_sample
 
+    fitted = fit_threshold(in_sample, held_out, y, loo_ok, tau, tau_rule)
+    return HandleDetector(
+        delta_m=float(delta_m), bins=int(bins), p_h=p_h, p_b=p_b, smooth_m=float(smooth_m),
+        n_experiences=len(samples), **fitted)
+
+
+def fit_threshold(in_sample: np.ndarray, held_out: np.ndarray, y: np.ndarray, loo_ok: bool,
+                  tau: float | None, tau_rule: str) -> dict:
+    """tau (given, or the rule's on the held-out scores), how it was chosen, the voxel counts
+    and the in-sample and held-out precision/recall/F1: what every detector reports."""
     if tau is None:
         tau_value = choose_tau(held_out, y, tau_rule)
         how = ("maximises Youden's J (TPR - FPR)" if tau_rule == "loeo-youden"
@@ -302,15 +312,11 @@ def train(
         rule_text = "given"
     p, r, f = prf(in_sample < tau_value, y)
     lp, lr, lf = prf(held_out < tau_value, y)
-    return HandleDetector(
-        delta_m=float(delta_m), bins=int(bins), p_h=p_h, p_b=p_b, tau=tau_value,
-        tau_rule=rule_text, smooth_m=float(smooth_m), n_experiences=len(samples),
-        n_handle_voxels=int(y.sum()),
-        n_body_voxels=int((~y).sum()),
-        metrics={"train_precision": p, "train_recall": r, "train_f1": f,
-                 "loeo_precision": lp, "loeo_recall": lr, "loeo_f1": lf,
-                 "loeo": bool(loo_ok)},
-    )
+    return {"tau": tau_value, "tau_rule": rule_text, "n_handle_voxels": int(y.sum()),
+            "n_body_voxels": int((~y).sum()),
+            "metrics": {"train_precision": p, "train_recall": r, "train_f1": f,
+                        "loeo_precision": lp, "loeo_recall": lr, "loeo_f1": lf,
+                        "loeo": bool(loo_ok)}}
 
 
 # ---------------------------------------------------------------------------------------

@@ -145,8 +145,8 @@ class ShapeDetector:
     mean: np.ndarray
     scale: np.ndarray
     weights: np.ndarray
-    tau: float
-    tau_rule: str
+    tau: float = 0.0
+    tau_rule: str = ""
     smooth_m: float = 0.025
     n_experiences: int = 0
     n_handle_voxels: int = 0
@@ -227,7 +227,7 @@ def train_shape(samples: Sequence[ShapeSample | det.TrainingSample], tau: float 
     mean = x.mean(axis=0)
     scale = np.where(x.std(axis=0) > 1e-9, x.std(axis=0), 1.0)
     w = _fit_logistic((x - mean) / scale, y, l2)
-    model = ShapeDetector(mean, scale, w, 0.0, "", smooth_m)
+    model = ShapeDetector(mean, scale, w, smooth_m=smooth_m)
     in_sample = np.concatenate([model._score(f, pr) for f, pr in zip(feats, pairs,
                                                                        strict=True)])
     loo_ok = len(samples) >= 2
@@ -242,25 +242,12 @@ def train_shape(samples: Sequence[ShapeSample | det.TrainingSample], tau: float 
                 loo_ok = False
                 break
             wk = _fit_logistic((x[keep] - mean) / scale, yk, l2)
-            held.append(ShapeDetector(mean, scale, wk, 0.0, "", smooth_m)._score(
+            held.append(ShapeDetector(mean, scale, wk, smooth_m=smooth_m)._score(
                 feats[k], pairs[k]))
     held_out = np.concatenate(held) if loo_ok else in_sample
-    if tau is None:
-        tau_value = det.choose_tau(held_out, y, tau_rule)
-        basis = ("leave-one-experience-out scores" if loo_ok
-                 else "in-sample scores (a single experience: no hold-out possible)")
-        rule_text = f"{tau_rule} on {basis}"
-    else:
-        tau_value, rule_text = float(tau), "given"
-    model.tau, model.tau_rule = tau_value, rule_text
-    p, r, f1 = det.prf(in_sample < tau_value, y)
-    lp, lr, lf = det.prf(held_out < tau_value, y)
-    model.n_experiences = len(samples)
-    model.n_handle_voxels, model.n_body_voxels = int(y.sum()), int((~y).sum())
-    model.metrics = {"train_precision": p, "train_recall": r, "train_f1": f1,
-                     "loeo_precision": lp, "loeo_recall": lr, "loeo_f1": lf,
-                     "loeo": bool(loo_ok)}
-    return model
+    fitted = det.fit_threshold(in_sample, held_out, y, loo_ok, tau, tau_rule)
+    return ShapeDetector(mean, scale, w, smooth_m=smooth_m, n_experiences=len(samples),
+                         **fitted)
 
 
 Detector = det.HandleDetector | ShapeDetector
