@@ -55,7 +55,7 @@ NEEDS = {
 }
 EPISODE_KEYS = ("object", "yaw_deg", "success", "lifted", "lift_height_m", "gt_touching",
                 "rise_m", "touched", "experience", "region_offset", "reason", "unreachable",
-                "plan")
+                "plan", "tries")
 
 
 class StageFailed(ScaffoldError):
@@ -181,6 +181,7 @@ def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
         object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
         lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
         eval_every=args.eval_every, tau=args.tau, detector=getattr(args, "detector", None),
+        retries=getattr(args, "grasp_retries", 2),
         timeouts=_timeouts(args),
         judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
     if args.eval_yaws:
@@ -225,6 +226,11 @@ def _outcome(recs: list[dict]) -> dict[str, Any]:
             "lifted": int(sum(bool(r.get("lifted")) for r in recs)),
             "agreement": round(agree / len(known), 4) if known else None,
             "unreachable": int(sum(bool(r.get("unreachable")) for r in recs)),
+            # with retries: the first try's figures beside the final ones
+            "first_try_successes": int(sum(bool((r.get("tries") or [{}])[0].get("success"))
+                                           for r in recs)),
+            "first_try_lifted": int(sum(bool((r.get("tries") or [{}])[0].get("lifted"))
+                                        for r in recs)),
             "episodes": _episodes(recs)}
 
 
@@ -370,9 +376,10 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
                "eval_yaws": list(cfg.eval_yaws), "training_yaws": yaws,
                "eval_gap_deg": round(yaw_gap(cfg.eval_yaws, yaws), 2) if yaws else None,
                **_outcome(recs)}
-    text = (f"autonomous grasps of {cfg.object} ({cfg.mode}): {results['successes']}/"
-            f"{results['n']} (robot's judgement), {results['lifted']}/{results['n']} "
-            "(ground truth)")
+    text = (f"autonomous grasps of {cfg.object} ({cfg.mode}): lifted {results['lifted']}/"
+            f"{results['n']} (ground truth; first try {results['first_try_lifted']}), judged "
+            f"{results['successes']}/{results['n']} by the robot; agreement "
+            f"{results['agreement']}; unreachable {results['unreachable']}")
     return _finish(args, out, "autonomous-grasp", res, results,
                    lambda d: [report.fig_first_contacts(recs, d / "autonomous_contacts.png")],
                    text)
@@ -451,6 +458,7 @@ def cmd_grasp(args: argparse.Namespace, out: TextIO) -> int:
     cfg = GraspConfig(object=object_arg(args.object), xy=tuple(args.xy),
                       eval_yaws=(float(args.yaw),), mode=args.mode, seed=args.seed,
                       learner=args.learner or "scaffold", tau=args.tau, store=False,
+                      detector=args.detector, retries=0,  # the contract: one grasp
                       timeouts=_timeouts(args))
     _res, v = _execute(args, out, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
                        cfg.initial(), ["evaluation"])
@@ -505,6 +513,9 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
     p.add_argument("--per-object", type=positive_int, default=None,
                    help="with --teach: guided grasps per object (default: every training yaw)")
     p.add_argument("--mode", choices=MODES, default="retarget")
+    p.add_argument("--grasp-retries", type=int, default=2, choices=range(0, 6),
+                   metavar="N", help="autonomous-grasp: after a failure the robot judged, "
+                                     "look again and try the next candidate, N times at most")
     p.add_argument("--lift-m", type=cli.finite_float)
     p.add_argument("--rise-m", type=cli.finite_float, default=0.03,
                    help="perceived rise that counts as lifted off the table")

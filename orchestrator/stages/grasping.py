@@ -111,6 +111,7 @@ class GraspConfig:
     eval_every: int = 0
     tau: float | None = None
     detector: str | None = None  # None: the affordance service's default (shape)
+    retries: int = 2  # autonomous-grasp: more tries after a failure the robot judged
     # admittance needs the wrench model; a quick run may follow pushes on a tare instead
     require_wrench_model: bool = True
     # no voxel under tau (a handle seen from a side no training grasp showed): take the
@@ -129,6 +130,8 @@ class GraspConfig:
             raise ConfigError("explore_radius_m", "radius in [0.02, 0.4] m, above in [0, 0.3] m")
         if self.eval_every < 0:
             raise ConfigError("eval_every", "must be >= 0")
+        if not 0 <= self.retries <= 5:
+            raise ConfigError("retries", "must be in 0..5")
         if not 0.0 <= self.fallback_fraction < 0.5:
             raise ConfigError("fallback_fraction", "must be in [0, 0.5)")
         if self.lift_m is not None and not 0.0 < self.lift_m <= 0.5:
@@ -436,8 +439,11 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
                f"[{o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}]"
 
     def lookup(v: View) -> dict:
-        return {"offset": np.asarray(v["region"]["offset"], dtype=np.float64),
+        body = {"offset": np.asarray(v["region"]["offset"], dtype=np.float64),
                 "learner": v[learner_key]}
+        if v.get("tried"):  # a retry: the next candidate, not one that failed
+            body["exclude"] = [int(x) for x in v["tried"]]
+        return body
 
     def retarget(v: View) -> dict:
         yaw = wrap_angle(handle_yaw(v["region"]["offset"]) - handle_yaw(v["looked_up"]["key"]))
@@ -519,7 +525,8 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
         Compute("largest handle region", region, namespace=ns,
                 reads=["classified", "target"], writes=["region", "reason"]),
         request("lookup trajectory", "affordance", "lookup", lookup, namespace=ns,
-                reads=["region", learner_key], result_key="looked_up", timeout_s=t.query_s),
+                reads=["region", learner_key, "tried"], result_key="looked_up",
+                timeout_s=t.query_s),
     ]
     if cfg.mode == "retarget":
         nodes.append(request("retarget to the handle", "force_control", "retarget", retarget,
@@ -572,39 +579,74 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
 
 
 def autonomous_attempt(ns: str, cfg: GraspConfig, *, counter: str, into: str,
-                       learner_key: str = "learner") -> list[Node]:
-    """One autonomous grasp; a missing handle is a failed attempt, not a failed tree."""
+                       learner_key: str = "learner", retries: int = 0) -> list[Node]:
+    """One autonomous grasp, and up to ``retries`` more when the robot judges it failed: look
+    again (the scene as the failed try left it) and take the next candidate (the next lookup
+    entry). A missing handle is a failed attempt, not a failed tree; ground truth is read
+    after every try for the first-try and with-retries figures (evaluation only)."""
     t = cfg.timeouts
-    act = py_trees.composites.Sequence("autonomous grasp", memory=True, children=[
-        *autonomous_act(ns, cfg, learner_key),
-        perceive(ns, t, "after", "perceive after"),
-        first_touch_fk(ns, cfg), judge(ns, cfg)])
+
+    def start(v: View) -> None:
+        v["plan"], v["tries"], v["tried"] = None, [], []
 
     def gave_up(v: View) -> str:
         v["verdict"] = {"success": False, "rise_m": None, "touch_points": np.zeros((0, 3))}
         v["act"] = {}
         return f"no grasp: {v.get('reason') or 'attempt failed'}"
 
-    attempt = py_trees.composites.Selector("grasp or give up", memory=True, children=[
-        act, Compute("gave up", gave_up, namespace=ns, reads=["reason"],
-                     writes=["verdict", "act"])])
-    def clear(v: View) -> None:
-        v["plan"] = None
+    def keep(v: View) -> str:
+        verdict, gt, plan = v.get("verdict") or {}, v.get("gt") or {}, v.get("plan") or {}
+        acted = bool(v.get("act"))
+        v["tries"].append({"success": bool(verdict.get("success")), "lifted": gt.get("lifted"),
+                           "acted": acted, "entry": plan.get("entry"),
+                           "reason": v.get("reason")})
+        if plan.get("entry") is not None:
+            v["tried"].append(int(plan["entry"]))
+        return f"try {len(v['tries'])}: {'judged lifted' if verdict.get('success') else 'failed'}"
+
+    def one_try(k: int) -> Node:
+        def due(v: View) -> str:
+            last = v["tries"][-1] if v["tries"] else None
+            if last is not None and (last["success"] or not last["acted"]):
+                raise StepFailed("no retry: lifted, or nothing to try differently")
+            if last is not None:
+                v["reason"] = None
+            return f"try {k + 1} of at most {retries + 1}"
+
+        act = py_trees.composites.Sequence("autonomous grasp", memory=True, children=[
+            *autonomous_act(ns, cfg, learner_key),
+            perceive(ns, t, "after", "perceive after"),
+            first_touch_fk(ns, cfg), judge(ns, cfg)])
+        attempt = py_trees.composites.Selector("grasp or give up", memory=True, children=[
+            act, Compute("gave up", gave_up, namespace=ns, reads=["reason"],
+                         writes=["verdict", "act"])])
+        steps: list[Node] = [Compute(f"try {k + 1}?", due, namespace=ns, reads=["tries"],
+                                     writes=["reason"])]
+        if k > 0:
+            steps += [perceive(ns, t, "before", "look again"), attend(ns)]
+        steps += [attempt, ground_truth(ns, cfg),
+                  Compute(f"keep try {k + 1}", keep, namespace=ns,
+                          reads=["verdict", "gt", "plan", "act", "reason", "tries", "tried"],
+                          writes=["tries", "tried"])]
+        seq = py_trees.composites.Sequence(f"try {k + 1}", memory=True, children=steps)
+        return seq if k == 0 else py_trees.decorators.FailureIsSuccess(f"retry {k}", seq)
 
     return [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
-            Compute("clear plan", clear, namespace=ns, writes=["plan"]),
-            perceive(ns, t, "before"), attend(ns), attempt, ground_truth(ns, cfg),
-            record(ns, into, extra=[learner_key, "plan"])]
+            Compute("start tries", start, namespace=ns, writes=["plan", "tries", "tried"]),
+            perceive(ns, t, "before"), attend(ns),
+            *[one_try(k) for k in range(retries + 1)],
+            record(ns, into, extra=[learner_key, "plan", "tries"])]
 
 
-def evaluation(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> Node:
+def evaluation(ns: str, cfg: GraspConfig, learner_key: str = "learner",
+               retries: int = 0) -> Node:
     """Autonomous grasps on the fixed evaluation orientations, into ``evaluation``."""
 
     def start(v: View) -> None:
         v["evaluation"] = []
 
     body = autonomous_attempt(ns, cfg, counter="eval_k", into="evaluation",
-                              learner_key=learner_key)
+                              learner_key=learner_key, retries=retries)
     return py_trees.composites.Sequence("evaluate", memory=True, children=[
         Compute("clear evaluation", start, namespace=ns, writes=["evaluation"]),
         loop("evaluation", ns, len(cfg.eval_yaws), body, counter="eval_k", items="eval_yaws",
@@ -705,7 +747,7 @@ def build_autonomous(ns: str, cfg: GraspConfig) -> Node:
     t = cfg.timeouts
     return py_trees.composites.Sequence("autonomous-grasp", memory=True, children=[
         ensure_learner(ns, cfg), ensure_calibrated(ns, t), caregiver_off(ns, cfg),
-        evaluation(ns, cfg)])
+        evaluation(ns, cfg, retries=cfg.retries)])
 
 
 def build_self_explore(ns: str, cfg: GraspConfig) -> Node:

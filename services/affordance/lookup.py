@@ -12,6 +12,7 @@ grasp 20 deg away over the one 5 deg away.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,15 +50,20 @@ class LookupTable:
     def add(self, entry: LookupEntry) -> None:
         self.entries.append(entry)
 
-    def nearest(self, offset: np.ndarray) -> tuple[LookupEntry, float]:
-        """The entry whose key is closest to ``offset`` and the distance (ValueError if empty)."""
-        if not self.entries:
-            raise ValueError("the lookup table is empty")
-        keys = np.stack([e.key for e in self.entries])
+    def nearest(self, offset: np.ndarray, exclude: Iterable[int] = ()) -> tuple[LookupEntry,
+                                                                              float]:
+        """The entry whose key is closest to ``offset`` and the distance, skipping the
+        experience ids in ``exclude`` (a retry's next candidate); ValueError if none is left."""
+        skip = set(int(x) for x in exclude)
+        entries = [e for e in self.entries if e.experience_id not in skip]
+        if not entries:
+            raise ValueError("the lookup table is empty" if not self.entries
+                             else "every lookup entry was tried already")
+        keys = np.stack([e.key for e in entries])
         w = np.array([1.0, 1.0, self.z_weight])
         d = np.linalg.norm((keys - np.asarray(offset, dtype=np.float64)[None, :]) * w, axis=1)
         k = int(np.argmin(d))
-        return self.entries[k], float(d[k])
+        return entries[k], float(d[k])
 
     def to_dict(self) -> dict:
         return {"entries": [e.to_dict() for e in self.entries]}

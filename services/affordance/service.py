@@ -210,7 +210,14 @@ class AffordanceService(Service):
         learner = self._learner(p["learner"])
         if not len(learner.lookup):
             raise Impossible(f"learner {p['learner']!r} has no lookup entries", "learner")
-        entry, dist = learner.lookup.nearest(p["offset"])
+        exclude = p["exclude"] or []
+        for k, x in enumerate(exclude):
+            if isinstance(x, bool) or not isinstance(x, int):
+                raise BadRequest(f"expected an experience id, got {x!r}", f"exclude[{k}]")
+        try:
+            entry, dist = learner.lookup.nearest(p["offset"], exclude)
+        except ValueError as exc:
+            raise Impossible(str(exc), "exclude") from exc
         return {"experience_id": entry.experience_id, "key": entry.key, "distance_m": dist,
                 "trajectory": entry.trajectory, "object": entry.object,
                 "orientation_deg": entry.orientation_deg, "key_source": entry.key_source}

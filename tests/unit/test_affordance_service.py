@@ -9,7 +9,7 @@ import pytest
 
 from services.affordance import detector as det
 from services.affordance import synthetic as sy
-from services.common.errors import BadRequest, NotReady
+from services.common.errors import BadRequest, Impossible, NotReady
 from services.common.schemas import affordance as S
 from tests.unit.affordance_helpers import call, make_service
 
@@ -86,4 +86,27 @@ def test_train_rejects_bad_kind_list(tmp_path: Path) -> None:
     with pytest.raises(BadRequest) as info:
         _call(svc._train, S.TRAIN, {"kinds": ["guided", "bogus"]})
     assert info.value.field == "kinds[1]"
+    svc.teardown()
+
+
+def test_lookup_skips_the_tried_entries(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    svc = _service(tmp_path)
+    for k, yaw in enumerate((90, 150, 210)):
+        o = sy.mug(rng, yaw_deg=yaw, view=None)
+        _call(svc._add, S.EXPERIENCE_ADD, {
+            "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
+            "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
+            "trajectory": np.full((10, 23), float(k)), "success": True})
+    _call(svc._train, S.TRAIN, {})
+    key = _call(svc._lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0])})
+    tried = [key["experience_id"]]
+    nxt = _call(svc._lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0]),
+                                        "exclude": tried})
+    assert nxt["experience_id"] not in tried and nxt["distance_m"] >= key["distance_m"]
+    with pytest.raises(Impossible, match="tried already"):
+        _call(svc._lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": [1, 2, 3]})
+    with pytest.raises(BadRequest) as info:
+        _call(svc._lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": ["x"]})
+    assert info.value.field == "exclude[0]"
     svc.teardown()

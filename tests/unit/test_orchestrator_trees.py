@@ -180,6 +180,28 @@ def test_autonomous_fit_moves_the_taught_grasp_onto_the_seen_handle() -> None:
     assert "unreachable" in rec["reason"] and "force_control/replay" not in fake.paths()
 
 
+def test_a_grasp_judged_failed_is_retried_with_the_next_candidate() -> None:
+    outcomes = iter([False, True])
+    fake = FakeStack(lift_ok=lambda _p: next(outcomes))
+    cfg = fast(mode="lookup", eval_yaws=(0.0,), retries=2)
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    assert res.status == Status.SUCCESS, res.reason
+    (rec,) = v["evaluation"]
+    assert [t["success"] for t in rec["tries"]] == [False, True] and rec["success"] is True
+    lookups = [c[2] for c in fake.calls if c[1] == "lookup"]
+    assert len(lookups) == 2 and "exclude" not in lookups[0] and lookups[1]["exclude"] == [1]
+    assert len([c for c in fake.calls if c[1] == "snapshot"]) == 4  # looks again to retry
+
+    fake = FakeStack(lift_ok=lambda _p: False)
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    assert len(v["evaluation"][0]["tries"]) == 3 and not v["evaluation"][0]["success"]
+    fake = FakeStack(lift_ok=lambda _p: False)
+    res, v = run(lambda ns: build_autonomous(ns, fast(mode="lookup", eval_yaws=(0.0,),
+                                                      retries=0)), cfg.initial(), fake,
+                 ["evaluation"])
+    assert len(v["evaluation"][0]["tries"]) == 1
+
+
 def test_autonomous_lookup_replays_the_trajectory_as_learned() -> None:
     fake = FakeStack()
     cfg = fast(mode="lookup", eval_yaws=(0.0, 180.0))

@@ -92,6 +92,8 @@ CLASSIFY_OUT = Schema("affordance.classify_out", [
 LOOKUP = Schema("affordance.lookup", [
     Field("offset", "array", **V3, doc="largest handle region centroid - object centre"),
     LEARNER,
+    Field("exclude", "list", required=False, default=None,
+          doc="experience ids not to return (a retry's next candidate)"),
 ])
 LOOKUP_OUT = Schema("affordance.lookup_out", [
     Field("experience_id", "int"), Field("key", "array", **V3), Field("distance_m", "float"),
