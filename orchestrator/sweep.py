@@ -786,7 +786,20 @@ def grasp_figures(doc: Mapping[str, Any]) -> list[Measure]:
             + (rate("agreement", round(float(agree) * known), known)
                if _num(agree) is not None and known else [])
             + rate("unreachable", doc.get("unreachable"), doc.get("n"))
+            + _first_try(doc)
             + value("wall_s", doc.get("wall_s")) + curve("curve", doc.get("curve")))
+
+
+def _first_try(doc: Mapping[str, Any]) -> list[Measure]:
+    """Autonomous grasps with retries: the first try's truth (a run that kept no tries, made
+    before retries existed, had only a first try: its lifted count)."""
+    if "first_try_lifted" in doc:
+        return rate("first_try_lifted", doc.get("first_try_lifted"), doc.get("n"))
+    eps = doc.get("episodes") or []
+    if doc.get("mode") and eps and not any(isinstance(e, dict) and e.get("tries")
+                                           for e in eps):
+        return rate("first_try_lifted", doc.get("lifted"), doc.get("n"))
+    return []
 
 
 def calibrate_figures(doc: Mapping[str, Any]) -> list[Measure]:

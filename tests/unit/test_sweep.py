@@ -578,3 +578,15 @@ def test_grasp_and_detector_figures_carry_truth_agreement_and_the_paper_detector
     t = {m.name: m for m in train_figures({"sets": {"novel": {
         "f1": 0.8, "precision": 0.7, "recall": 0.9, "compare": {"f1": 0.4}}}})}
     assert t["f1[novel]"].value == 0.8 and t["compare_f1[novel]"].value == 0.4
+
+
+def test_first_try_figures_with_and_without_retries() -> None:
+    from orchestrator.sweep import grasp_figures
+
+    with_tries = {"mode": "retarget", "n": 5, "lifted": 3, "first_try_lifted": 2,
+                  "episodes": [{"tries": [{}]}]}
+    old = {"mode": "retarget", "n": 5, "lifted": 3, "episodes": [{"lifted": True}]}
+    guided = {"n": 3, "lifted": 3, "episodes": [{"lifted": True}]}
+    first = [{m.name: m for m in grasp_figures(d)}.get("first_try_lifted")
+             for d in (with_tries, old, guided)]
+    assert (first[0].k, first[1].k) == (2, 3) and first[2] is None
