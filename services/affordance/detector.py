@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy import ndimage
@@ -187,22 +188,39 @@ class TrainingSample:
             raise ValueError("contacted must have one entry per voxel")
 
 
-@dataclass
-class HandleDetector:
-    """p_H, p_B and the decision threshold; everything needed to classify a new object."""
+@dataclass(kw_only=True)
+class Thresholded:
+    """What every handle detector keeps beside its model: tau (handle = score < tau), how it
+    was chosen, what it was trained on and how well it fits (fit_threshold)."""
 
-    delta_m: float
-    bins: int
-    p_h: np.ndarray
-    p_b: np.ndarray
-    tau: float
-    tau_rule: str
-    smooth_m: float = 0.0
+    kind: ClassVar[str] = ""
+    tau: float = 0.0
+    tau_rule: str = ""
     n_experiences: int = 0
     n_handle_voxels: int = 0
     n_body_voxels: int = 0
     metrics: dict = field(default_factory=dict)
-    kind: str = "paper"
+
+    def score(self, voxels: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def classify(self, voxels: np.ndarray, tau: float | None = None,
+                 center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(handle bool[N], score f64[N]) at tau (default: the trained one)."""
+        s = self.score(voxels, center)
+        return s < (self.tau if tau is None else tau), s
+
+
+@dataclass
+class HandleDetector(Thresholded):
+    """p_H, p_B and the decision threshold; everything needed to classify a new object."""
+
+    kind: ClassVar[str] = "paper"
+    delta_m: float
+    bins: int
+    p_h: np.ndarray
+    p_b: np.ndarray
+    smooth_m: float = 0.0
 
     def score(self, voxels: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
         """sim_H - sim_B per voxel (smoothed over smooth_m when that is > 0); the histogram
@@ -211,12 +229,6 @@ class HandleDetector:
         counts = histograms_from_pairs(len(voxels), i, j, d, self.delta_m, self.bins)
         return smooth_scores(scores(self.p_h, self.p_b, normalise(counts)), i, j, d,
                              self.smooth_m)
-
-    def classify(self, voxels: np.ndarray, tau: float | None = None,
-                 center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(handle bool[N], score f64[N]) at tau (default: the trained one)."""
-        s = self.score(voxels, center)
-        return s < (self.tau if tau is None else tau), s
 
     def to_dict(self) -> dict:
         return {

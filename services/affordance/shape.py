@@ -15,7 +15,8 @@ fitted on leave-one-experience-out scores, the score smoothed over a few centime
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import minimize
@@ -139,20 +140,14 @@ def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = L2) -> np.ndarray:
 
 
 @dataclass
-class ShapeDetector:
+class ShapeDetector(det.Thresholded):
     """Feature scaling, the logistic weights and the threshold: all a new object needs."""
 
+    kind: ClassVar[str] = "shape"
     mean: np.ndarray
     scale: np.ndarray
     weights: np.ndarray
-    tau: float = 0.0
-    tau_rule: str = ""
     smooth_m: float = 0.025
-    n_experiences: int = 0
-    n_handle_voxels: int = 0
-    n_body_voxels: int = 0
-    metrics: dict = field(default_factory=dict)
-    kind: str = "shape"
 
     def score(self, voxels: np.ndarray, center: np.ndarray | None = None) -> np.ndarray:
         """Minus the handle log-odds (low = handle-like), smoothed over smooth_m."""
@@ -163,11 +158,6 @@ class ShapeDetector:
     def _score(self, f: np.ndarray, pairs: tuple) -> np.ndarray:
         z = ((f - self.mean) / self.scale) @ self.weights[:-1] + self.weights[-1]
         return det.smooth_scores(-z, *pairs, self.smooth_m)
-
-    def classify(self, voxels: np.ndarray, tau: float | None = None,
-                 center: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        s = self.score(voxels, center)
-        return s < (self.tau if tau is None else tau), s
 
     def weights_by_feature(self) -> dict[str, float]:
         return {k: float(w) for k, w in zip(FEATURES, self.weights[:-1], strict=True)}
@@ -250,7 +240,7 @@ def train_shape(samples: Sequence[ShapeSample | det.TrainingSample], tau: float 
                          **fitted)
 
 
-Detector = det.HandleDetector | ShapeDetector
+Detector = det.Thresholded
 
 
 def load(d: dict) -> Detector:
