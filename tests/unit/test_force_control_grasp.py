@@ -31,12 +31,17 @@ def test_surface_points_lie_on_the_touching_links(kin):
     assert surf.points(q, []).shape == (0, 3)
 
 
-def test_retarget_rotates_palm_poses_about_the_pivot(kin):
+def _reach_rows(kin, move: list[float], n: int) -> tuple[DlsIk, np.ndarray]:
+    """A joint trajectory from home to the palm moved by ``move``, n rows."""
     ik = DlsIk(kin, damping=0.04, rot_weight=0.5)
     q0 = np.array(rm.HOME_Q)
     p_a, _ = kin.palm(q0)
-    qb, pe, _ = solve_ik(ik, q0[:7], p_a + np.array([0.0, 0.0, -0.1]), None)
-    rows = np.linspace(q0, np.concatenate([qb, q0[7:]]), 20)
+    qb, _, _ = solve_ik(ik, q0[:7], p_a + np.array(move), None)
+    return ik, np.linspace(q0, np.concatenate([qb, q0[7:]]), n)
+
+
+def test_retarget_rotates_palm_poses_about_the_pivot(kin):
+    ik, rows = _reach_rows(kin, [0.0, 0.0, -0.1], 20)
     pivot = np.array([0.60, 0.0, 0.0])
     out, err, _ = retarget(ik, rows, math.radians(20.0), pivot)
     assert out.shape == rows.shape and err < 0.005
@@ -53,11 +58,7 @@ def test_retarget_moves_palm_poses_by_a_rigid_transform(kin):
     """A tilted turn and a shift: every palm pose goes to R (p - pivot) + pivot + t."""
     from scipy.spatial.transform import Rotation
 
-    ik = DlsIk(kin, damping=0.04, rot_weight=0.5)
-    q0 = np.array(rm.HOME_Q)
-    p_a, _ = kin.palm(q0)
-    qb, _, _ = solve_ik(ik, q0[:7], p_a + np.array([0.0, 0.05, -0.08]), None)
-    rows = np.linspace(q0, np.concatenate([qb, q0[7:]]), 12)
+    ik, rows = _reach_rows(kin, [0.0, 0.05, -0.08], 12)
     pivot = np.array([0.60, 0.0, 0.1])
     rot = Rotation.from_rotvec([0.15, -0.1, 0.3]).as_matrix()
     shift = np.array([0.02, -0.01, 0.015])
