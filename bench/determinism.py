@@ -31,10 +31,10 @@ SCENARIOS: dict[str, list[list[str]]] = {
     # autonomous grasp at a yaw the training did not use
     "grasp": [["run", "guided-grasp", "--orientations", "1"],
               ["run", "autonomous-grasp", "--eval-yaws", "170"]],
-    # the same, shorter (the suite's): a wrench model from 12 poses instead of 30
+    # the same, shorter (the suite's): a wrench model from 12 poses instead of 30, one try
     "grasp-short": [["run", "calibrate", "--wrench-poses", "12"],
                     ["run", "guided-grasp", "--orientations", "1"],
-                    ["run", "autonomous-grasp", "--eval-yaws", "170"]],
+                    ["run", "autonomous-grasp", "--eval-yaws", "170", "--grasp-retries", "0"]],
     # a short exploration, the fig8 demonstration observed, imitated once
     "fig8": [["run", "explore", "--trials", "8"],
              ["imitate", "--demo", "fig8", "--mode", "imitation"]],
