@@ -27,6 +27,7 @@ from orchestrator.stages.grasping import (
     build_autonomous,
     build_guided,
     build_self_explore,
+    curve_rates,
     even_yaws,
     reachable_yaws,
     teaching_plan,
@@ -220,11 +221,10 @@ def _episodes(recs: list[dict]) -> list[dict]:
 def _outcome(recs: list[dict]) -> dict[str, Any]:
     """Counts: ``lifted`` by ground truth (the figure), ``successes`` by the robot's own
     judgement, and their agreement over the episodes where ground truth is known."""
-    known = [r for r in recs if r.get("lifted") is not None]
-    agree = sum(bool(r["success"]) == bool(r["lifted"]) for r in known)
-    return {"n": len(recs), "successes": int(sum(bool(r["success"]) for r in recs)),
-            "lifted": int(sum(bool(r.get("lifted")) for r in recs)),
-            "agreement": round(agree / len(known), 4) if known else None,
+    rates = curve_rates(recs)
+    agree = rates["agreement"]
+    return {"n": len(recs), "successes": rates["judged_k"], "lifted": rates["k"],
+            "agreement": None if agree is None else round(agree, 4),
             "unreachable": int(sum(bool(r.get("unreachable")) for r in recs)),
             # with retries: the first try's figures beside the final ones
             "first_try_successes": int(sum(bool((r.get("tries") or [{}])[0].get("success"))

@@ -32,6 +32,7 @@ from orchestrator.stages.judge import (
 from orchestrator.stages.reach_sampler import ReachSampler
 from orchestrator.trees import Timeouts, loop, perceive, spawn_scene
 from services.affordance.detector import regions as connected_regions
+from services.affordance.detector import touched_region
 from services.common.errors import ConfigError
 
 MODES = ("lookup", "retarget", "fit")
@@ -52,15 +53,14 @@ REACHABLE_ARCS: tuple[tuple[float, float], ...] = ((15.0, 60.0), (140.0, 195.0))
 # training yaw and inside the arcs (30, 60, 150, 165, 180, 195 were each guided 6/6).
 GUIDED_YAWS: tuple[float, ...] = (45.0, 150.0, 180.0)
 EVAL_YAWS: tuple[float, ...] = (15.0, 30.0, 60.0, 165.0, 195.0)
-MIN_EVAL_GAP_DEG = 15.0
 
 
 def yaw_gap(evaluation: Sequence[float], training: Sequence[float]) -> float:
     """The smallest angle (deg) between an evaluation and a training orientation."""
     if not evaluation or not training:
         return 180.0
-    return float(min(abs(wrap_angle(math.radians(e - t))) for e in evaluation
-                     for t in training) * 180.0 / math.pi)
+    d = np.subtract.outer(np.asarray(evaluation, float), np.asarray(training, float))
+    return float(np.abs((d + 180.0) % 360.0 - 180.0).min())
 
 
 def reachable_yaws(n: int) -> list[float]:
@@ -468,11 +468,12 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
         e = v["taught"]
         tv = np.asarray(e["voxels"], dtype=np.float64)
         labels = np.asarray(v["taught_classified"].get("region", []))
+        contacted = np.asarray(e["contacted"], dtype=np.int64)
         touched = np.zeros(len(tv), dtype=bool)
-        touched[np.asarray(e["contacted"], dtype=np.int64)] = True
-        hits = labels[touched & (labels >= 0)] if len(labels) == len(tv) else np.zeros(0)
+        touched[contacted] = True
         # the taught handle as the detector sees it (the key rule), else what was touched
-        tmask = labels == int(np.bincount(hits).argmax()) if len(hits) else touched
+        best = touched_region(labels, contacted) if len(labels) == len(tv) else None
+        tmask = labels == best if best is not None else touched
         if tmask.sum() < 3:
             v["reason"] = "the taught experience has no handle region to fit from"
             raise StepFailed(v["reason"])

@@ -402,6 +402,14 @@ def regions(
     return label, out
 
 
+def touched_region(label: np.ndarray, contacted: np.ndarray) -> int | None:
+    """The detected region (a ``regions`` label) holding most contacted voxels, or None: how a
+    taught view's handle is found again, for its lookup key and for fitting its pose."""
+    hits = np.asarray(label)[np.asarray(contacted, dtype=np.int64)]
+    hits = hits[hits >= 0]
+    return int(np.bincount(hits).argmax()) if len(hits) else None
+
+
 def contacted_voxels(
     voxels: np.ndarray,
     touch_points: np.ndarray,

@@ -177,10 +177,8 @@ class AffordanceService(Service):
         handle, _ = detector.classify(e.voxels, center=e.center)
         label, regs = det.regions(e.voxels, handle, e.center, self.config.voxel_m,
                                   self.config.min_region_voxels)
-        hits = label[e.contacted]
-        hits = hits[hits >= 0]
-        if len(hits):
-            best = int(np.bincount(hits).argmax())
+        best = det.touched_region(label, e.contacted)
+        if best is not None:
             return regs[best].offset, "handle"
         return np.asarray(e.region_offset, dtype=np.float64), "touch"
 
