@@ -38,6 +38,7 @@ import pybullet as pb
 from services.common import robot_model as rm
 from services.common.errors import ConfigError
 from services.common.geometry import matrix_to_rotvec
+from services.sim.objects import body_aabb
 
 if TYPE_CHECKING:
     from services.sim.world import SpawnedObject, World
@@ -383,9 +384,7 @@ class Caregiver:
 
     @staticmethod
     def _object_top(world: World, obj: SpawnedObject) -> float:
-        cid, uid = world.client, obj.uid
-        n = pb.getNumJoints(uid, physicsClientId=cid)
-        return max(pb.getAABB(uid, i, physicsClientId=cid)[1][2] for i in range(-1, n))
+        return float(body_aabb(world.client, obj.uid)[1][2])
 
     def _apply(self, world: World, f: np.ndarray, m: np.ndarray, com: tuple) -> None:
         cid = world.client

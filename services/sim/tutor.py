@@ -23,6 +23,7 @@ import pybullet as pb
 from services.common.errors import Busy, Impossible
 from services.sim import config as C
 from services.sim.config import SimConfig
+from services.sim.objects import body_aabb
 
 if TYPE_CHECKING:
     from services.sim.world import SpawnedObject, World
@@ -113,10 +114,7 @@ class Tutor:
         self.result = None
         self._reset_state()
         com, orn = pb.getBasePositionAndOrientation(rec.uid, physicsClientId=cid)
-        n_links = pb.getNumJoints(rec.uid, physicsClientId=cid)
-        boxes = np.array([pb.getAABB(rec.uid, i, physicsClientId=cid)
-                          for i in range(-1, n_links)])
-        lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+        lo, hi = body_aabb(cid, rec.uid)
         centre = (lo + hi) / 2
         self.half = (hi - lo) / 2
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)

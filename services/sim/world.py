@@ -28,7 +28,7 @@ from services.sim import config as C
 from services.sim.camera import RangeCamera
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
 from services.sim.config import SimConfig
-from services.sim.objects import resolve, urdf_problem, write_shape
+from services.sim.objects import body_aabb, resolve, urdf_problem, write_shape
 from services.sim.sensors import CableModel, NoiseBlock, TouchMap
 from services.sim.tutor import Tutor
 
@@ -361,8 +361,7 @@ class World:
         """Rest a loaded body on the table top; find its handle links and bar."""
         cid = self.client
         n_links = pb.getNumJoints(uid, physicsClientId=cid)
-        lo = min(pb.getAABB(uid, i, physicsClientId=cid)[0][2] for i in range(-1, n_links))
-        shift = lo - (C.TABLE_TOP_Z + 0.0005)
+        shift = body_aabb(cid, uid)[0][2] - (C.TABLE_TOP_Z + 0.0005)
         com, corn = pb.getBasePositionAndOrientation(uid, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(uid, [com[0], com[1], com[2] - shift], corn,
                                            physicsClientId=cid)
@@ -384,9 +383,7 @@ class World:
         considered. Evaluation and messages only: perception never reads it.
         """
         cid, cam, cfg = self.client, self.camera, self.cfg
-        boxes = np.array([pb.getAABB(uid, i, physicsClientId=cid)
-                          for i in range(-1, pb.getNumJoints(uid, physicsClientId=cid))])
-        lo, hi = boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
+        lo, hi = body_aabb(cid, uid)
         corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
                             for c in (lo[2], hi[2])])
         pose = cam.pose()
@@ -426,9 +423,8 @@ class World:
         """World centre of the handle links' bounding box (None without a handle)."""
         if not rec.handle_links:
             return None
-        boxes = np.array([pb.getAABB(rec.uid, i, physicsClientId=self.client)
-                          for i in rec.handle_links])  # (k, 2, 3)
-        return (boxes[:, 0].min(axis=0) + boxes[:, 1].max(axis=0)) / 2
+        lo, hi = body_aabb(self.client, rec.uid, rec.handle_links)
+        return (lo + hi) / 2
 
     def object_poses(self) -> list[dict]:
         """Ground truth: URDF base origin pose of every object (not the centre of mass)."""

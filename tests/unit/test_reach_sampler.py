@@ -8,6 +8,7 @@ import pytest
 
 from orchestrator.stages.reach_sampler import ReachSampler, palm_rotation
 from services.sim.config import SimConfig
+from services.sim.objects import body_aabb
 from services.sim.world import World
 
 
@@ -20,12 +21,7 @@ def world():
 
 def _object_box(world: World, oid: int) -> tuple[np.ndarray, np.ndarray]:
     """A stand-in for the perceived object: its AABB corners and their centre."""
-    rec = world.objects[oid]
-    cid = world.client
-    boxes = [pb.getAABB(rec.uid, k, physicsClientId=cid)
-             for k in range(-1, pb.getNumJoints(rec.uid, physicsClientId=cid))]
-    lo = np.min([b[0] for b in boxes], axis=0)
-    hi = np.max([b[1] for b in boxes], axis=0)
+    lo, hi = body_aabb(world.client, world.objects[oid].uid)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                         for z in (lo[2], hi[2])])
     return corners, 0.5 * (lo + hi)
