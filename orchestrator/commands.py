@@ -21,6 +21,7 @@ import py_trees
 from orchestrator import provenance, report
 from orchestrator.stages import calibrate as cal_stage
 from orchestrator.stages.grasping import (
+    EVAL_YAWS,
     GUIDED_YAWS,
     MODES,
     GraspConfig,
@@ -28,6 +29,7 @@ from orchestrator.stages.grasping import (
     build_guided,
     build_self_explore,
     curve_rates,
+    evaluation_plan,
     even_yaws,
     reachable_yaws,
     teaching_plan,
@@ -181,7 +183,8 @@ def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
     fields: dict[str, Any] = dict(
         object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
         lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
-        eval_every=args.eval_every, tau=args.tau, detector=getattr(args, "detector", None),
+        eval_every=args.eval_every, stop_at=getattr(args, "stop_at", 0.8), tau=args.tau,
+        detector=getattr(args, "detector", None),
         retries=getattr(args, "grasp_retries", 2),
         timeouts=_timeouts(args),
         judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
@@ -191,19 +194,24 @@ def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
     if teach:
         fields["objects"], fields["yaws"] = teaching_plan(teach, yaws,
                                                           getattr(args, "per_object", None))
+    evaluated = _teach_objects(getattr(args, "eval_objects", None))
+    if evaluated:
+        fields["eval_objects"], fields["eval_yaws"] = evaluation_plan(
+            evaluated, fields.get("eval_yaws", EVAL_YAWS))
     fields.update(over)
     return GraspConfig(**fields)
 
 
 def _teach_objects(text: str | None) -> tuple[str, ...]:
-    """--teach: comma-separated names or paths; ``training`` = the bundled training set."""
+    """--teach, --eval-objects: comma-separated names or paths; a set's name (``training``,
+    ``novel``) stands for the bundled objects of that set."""
     if not text:
         return ()
+    from services.sim.objects import SET_NAMES, catalog
     names: list[str] = []
     for item in (x.strip() for x in text.split(",")):
-        if item == "training":
-            from services.sim.objects import catalog
-            names += [o["name"] for o in catalog() if o["set"] == "training"]
+        if item in SET_NAMES:
+            names += [o["name"] for o in catalog() if o["set"] == item]
         elif item:
             names.append(object_arg(item))
     return tuple(names)
@@ -372,14 +380,24 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
                       prepare=prepare)
     recs = v.get("evaluation", [])
     yaws = trained.get("yaws", [])
-    results = {"object": cfg.object, "mode": cfg.mode, "learner": cfg.learner,
+    objects = list(dict.fromkeys(cfg.eval_objects)) or [cfg.object]
+    results = {"object": cfg.object if not cfg.eval_objects else ",".join(objects),
+               "mode": cfg.mode, "learner": cfg.learner,
                "eval_yaws": list(cfg.eval_yaws), "training_yaws": yaws,
                "eval_gap_deg": round(yaw_gap(cfg.eval_yaws, yaws), 2) if yaws else None,
                **_outcome(recs)}
-    text = (f"autonomous grasps of {cfg.object} ({cfg.mode}): lifted {results['lifted']}/"
+    if cfg.eval_objects:
+        results["eval_objects"] = list(cfg.eval_objects)
+        results["by_object"] = {o: {k: v for k, v in _outcome(
+            [r for r in recs if r.get("object") == o]).items() if k != "episodes"}
+            for o in objects}
+    text = (f"autonomous grasps of {results['object']} ({cfg.mode}): lifted {results['lifted']}/"
             f"{results['n']} (ground truth; first try {results['first_try_lifted']}), judged "
             f"{results['successes']}/{results['n']} by the robot; agreement "
             f"{results['agreement']}; unreachable {results['unreachable']}")
+    for o, r in results.get("by_object", {}).items():
+        text += (f"\n  {o}: lifted {r['lifted']}/{r['n']} (first try {r['first_try_lifted']}), "
+                 f"judged {r['successes']}, unreachable {r['unreachable']}")
     return _finish(args, out, "autonomous-grasp", res, results,
                    lambda d: [report.fig_first_contacts(recs, d / "autonomous_contacts.png")],
                    text)
@@ -510,6 +528,10 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
                    help="guided-grasp: the caregiver teaches on these objects (names, URDF "
                         "paths; 'training' = the bundled training set), each at --per-object "
                         "of the training yaws; autonomous stages still use --object")
+    p.add_argument("--eval-objects", metavar="O1,O2,...",
+                   help="autonomous-grasp and the curves' evaluation: grasp each of these "
+                        "objects (names, URDF paths; 'novel', 'training' = a bundled set) at "
+                        "every --eval-yaws instead of --object")
     p.add_argument("--per-object", type=positive_int, default=None,
                    help="with --teach: guided grasps per object (default: every training yaw)")
     p.add_argument("--mode", choices=MODES, default="retarget")
@@ -521,6 +543,9 @@ def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> Non
                    help="perceived rise that counts as lifted off the table")
     p.add_argument("--eval-every", type=int, default=0,
                    help="train and evaluate after every K trials (the learning curve)")
+    p.add_argument("--stop-at", type=cli.finite_float, default=0.8, metavar="RATE",
+                   help="a learning curve stops once a point's ground-truth rate reaches "
+                        "RATE (default 0.8; above 1: never)")
     p.add_argument("--trials", type=positive_int, default=60, help="self-explore trials")
     p.add_argument("--kinds", type=lambda s: [k for k in s.split(",") if k],
                    default=["guided"], help="experience kinds to train on")

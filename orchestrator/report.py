@@ -299,7 +299,11 @@ def summary_rows(latest: Mapping[str, dict]) -> list[tuple[str, str, str, str]]:
     def reached(n: int | None, cur: list) -> str:
         if not cur:
             return "-"
-        return str(n) if n is not None else f"not reached in {cur[-1]['trials']}"
+        if n is not None:
+            return str(n)
+        best = max(cur, key=lambda p: p["rate"])
+        return (f"not reached in {cur[-1]['trials']} (best {best['rate']:.0%}, "
+                f"{best.get('k', '?')}/{best.get('n', '?')} after {best['trials']})")
 
     rows.append(("trials to 80 % autonomous success, scaffolded", "(not measured)",
                  reached(n_s, s_cur), s_run.get("dir", "-") if s_cur else "-"))

@@ -94,6 +94,9 @@ class GraspConfig:
     xy: tuple[float, float] = (0.0, 0.0)
     yaws: tuple[float, ...] = GUIDED_YAWS
     eval_yaws: tuple[float, ...] = EVAL_YAWS
+    # evaluation on several objects: grasp k is of eval_objects[k] at eval_yaws[k] (empty:
+    # ``object`` at every yaw); see evaluation_plan
+    eval_objects: tuple[str, ...] = ()
     seed: int = 0
     lift_m: float | None = None
     admittance: bool = True
@@ -109,6 +112,8 @@ class GraspConfig:
     explore_above_m: float = 0.06
     # the learning curve: train and evaluate after every k trials (0 = no curve)
     eval_every: int = 0
+    # ... and stop once a curve point's ground-truth rate reaches this (> 1: never stop)
+    stop_at: float = 0.8
     tau: float | None = None
     detector: str | None = None  # None: the affordance service's default (shape)
     retries: int = 2  # autonomous-grasp: more tries after a failure the robot judged
@@ -130,6 +135,8 @@ class GraspConfig:
             raise ConfigError("explore_radius_m", "radius in [0.02, 0.4] m, above in [0, 0.3] m")
         if self.eval_every < 0:
             raise ConfigError("eval_every", "must be >= 0")
+        if not (math.isfinite(self.stop_at) and self.stop_at > 0.0):
+            raise ConfigError("stop_at", "must be a rate > 0 (above 1: never stop)")
         if not 0 <= self.retries <= 5:
             raise ConfigError("retries", "must be in 0..5")
         if not 0.0 <= self.fallback_fraction < 0.5:
@@ -141,13 +148,27 @@ class GraspConfig:
         if self.objects and len(self.objects) != len(self.yaws):
             raise ConfigError("objects", f"{len(self.objects)} objects for {len(self.yaws)} "
                                          "yaws: one object per guided episode")
+        if self.eval_objects and len(self.eval_objects) != len(self.eval_yaws):
+            raise ConfigError("eval_objects", f"{len(self.eval_objects)} objects for "
+                                              f"{len(self.eval_yaws)} evaluation yaws: one "
+                                              "object per evaluation grasp")
 
     def initial(self) -> dict[str, Any]:
         """The blackboard inputs of a grasping tree."""
         return {"object": self.object, "xy": np.asarray(self.xy, dtype=np.float64),
                 "yaws": list(self.yaws), "eval_yaws": list(self.eval_yaws), "episode": -1,
                 "eval_k": -1, "episodes": [], "evaluation": [], "curve": [], "learner":
-                self.learner, "plan": None, "teach": list(self.objects)}
+                self.learner, "plan": None, "teach": list(self.objects),
+                "eval_objects": list(self.eval_objects)}
+
+
+def evaluation_plan(objects: Sequence[str], yaws: Sequence[float]
+                    ) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """(object, yaw) per evaluation grasp: every object at every yaw, object by object."""
+    if not objects or not yaws:
+        raise ConfigError("eval_objects", "need at least one object and one yaw to evaluate")
+    pairs = [(o, float(y)) for o in objects for y in yaws]
+    return tuple(o for o, _ in pairs), tuple(y for _, y in pairs)
 
 
 def teaching_plan(objects: Sequence[str], yaws: Sequence[float], per_object: int | None
@@ -168,16 +189,17 @@ def teaching_plan(objects: Sequence[str], yaws: Sequence[float], per_object: int
     return tuple(objs), tuple(ys)
 
 
-def episode_object(ns: str) -> Compute:
-    """The object of this guided episode, when the caregiver teaches on several."""
+def episode_object(ns: str, default: str, plan: str = "teach", counter: str = "episode"
+                   ) -> Compute:
+    """The object of this episode: the plan's (several objects taught or evaluated) or
+    ``default`` (a curve's evaluation grasps and guided grasps take turns on one board)."""
 
     def step(v: View) -> str:
-        plan = v.get("teach") or []
-        if plan:
-            v["object"] = plan[int(v["episode"])]
+        objects = v.get(plan) or []
+        v["object"] = objects[int(v[counter])] if objects else default
         return f"object {v['object']}"
 
-    return Compute("episode object", step, namespace=ns, reads=["teach", "episode", "object"],
+    return Compute("episode object", step, namespace=ns, reads=[plan, counter, "object"],
                    writes=["object"])
 
 
@@ -632,7 +654,8 @@ def autonomous_attempt(ns: str, cfg: GraspConfig, *, counter: str, into: str,
         seq = py_trees.composites.Sequence(f"try {k + 1}", memory=True, children=steps)
         return seq if k == 0 else py_trees.decorators.FailureIsSuccess(f"retry {k}", seq)
 
-    return [*spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
+    return [episode_object(ns, cfg.object, plan="eval_objects", counter=counter),
+            *spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
             Compute("start tries", start, namespace=ns, writes=["plan", "tries", "tried"]),
             perceive(ns, t, "before"), attend(ns),
             *[one_try(k) for k in range(retries + 1)],
@@ -719,13 +742,30 @@ def curve_point(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str]
     return py_trees.decorators.FailureIsSuccess("maybe evaluate", point)
 
 
+def until_reached(ns: str, cfg: GraspConfig, body: list[Node], label: str) -> list[Node]:
+    """A curve's trial body that is skipped once a point reached cfg.stop_at: the curve
+    runs until that rate or its last trial, whichever comes first."""
+    if cfg.eval_every <= 0:
+        return body
+
+    def reached(v: View) -> str:
+        last = v["curve"][-1] if v["curve"] else None
+        if last is None or last["rate"] < cfg.stop_at:
+            raise StepFailed("not reached")
+        return f"{last['trials']} trials reached {last['rate']:.0%}: no more {label}s"
+
+    return [py_trees.composites.Selector(f"until {cfg.stop_at:.0%}", memory=True, children=[
+        Compute("stop rate reached?", reached, namespace=ns, reads=["curve"]),
+        py_trees.composites.Sequence(label, memory=True, children=body)])]
+
+
 # --- the trees --------------------------------------------------------------------------------
 
 
 def build_guided(ns: str, cfg: GraspConfig) -> Node:
     """Paper 2.3: N caregiver-guided reach-grasp-lifts toward the perceived centre."""
     t = cfg.timeouts
-    body = [episode_object(ns),
+    body = [episode_object(ns, cfg.object),
             *spawn_scene(ns, t, caregiver=True, seed=cfg.seed, caregiver_cfg=cfg.caregiver),
             perceive(ns, t, "before"), attend(ns), reach(ns, cfg),
             perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
@@ -739,7 +779,8 @@ def build_guided(ns: str, cfg: GraspConfig) -> Node:
         first.append(require_fresh(ns, cfg, "guided"))
     return py_trees.composites.Sequence("guided-grasp", memory=True, children=[
         *first, ensure_calibrated(ns, t, wrench=cfg.admittance and cfg.require_wrench_model),
-        loop("guided grasps", ns, len(cfg.yaws), body, label="guided grasp"),
+        loop("guided grasps", ns, len(cfg.yaws), until_reached(ns, cfg, body, "guided grasp"),
+             label="guided grasp"),
         caregiver_off(ns, cfg)])
 
 
@@ -766,4 +807,5 @@ def build_self_explore(ns: str, cfg: GraspConfig) -> Node:
     return py_trees.composites.Sequence("self-explore", memory=True, children=[
         *first, ensure_calibrated(ns, t, wrench=cfg.admittance and cfg.require_wrench_model),
         caregiver_off(ns, cfg),
-        loop("self-exploration", ns, len(cfg.yaws), body, label="trial")])
+        loop("self-exploration", ns, len(cfg.yaws), until_reached(ns, cfg, body, "trial"),
+             label="trial")])

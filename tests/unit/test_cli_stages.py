@@ -130,7 +130,7 @@ def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
 def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
                                                        tmp_path: Path) -> None:
     rc, out = run(["run", "guided-grasp", "--orientations", "2", "--eval-every", "1",
-                   "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
+                   "--stop-at", "2", "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
     assert rc == 0
     doc = json.loads(out)
     assert [p["trials"] for p in doc["curve"]] == [1, 2]

@@ -6,6 +6,7 @@ import io
 
 import numpy as np
 import py_trees
+import pytest
 from py_trees.common import Status
 from scipy.spatial.transform import Rotation
 
@@ -16,6 +17,7 @@ from orchestrator.stages.grasping import (
     build_guided,
     build_self_explore,
     curve_rates,
+    evaluation_plan,
 )
 from orchestrator.stages.handles import DetectConfig, build_train, detect_initial
 from orchestrator.trees import (
@@ -26,6 +28,7 @@ from orchestrator.trees import (
     read_board,
     run_tree,
 )
+from services.common.errors import ConfigError
 
 
 def run(build, initial: dict, fake: FakeStack, keys: list[str], out=None):
@@ -118,6 +121,20 @@ def test_autonomous_trains_the_detector_first_when_experiences_exist() -> None:
     assert paths.index("affordance/train") < paths.index("affordance/classify")
 
 
+def test_an_evaluation_over_several_objects_spawns_each_at_every_yaw() -> None:
+    fake = FakeStack()
+    objs, yaws = evaluation_plan(("mug", "pan"), (15.0, 60.0))
+    assert objs == ("mug", "mug", "pan", "pan") and yaws == (15.0, 60.0, 15.0, 60.0)
+    cfg = fast(eval_objects=objs, eval_yaws=yaws)
+    res, v = run(lambda ns: build_autonomous(ns, cfg), cfg.initial(), fake, ["evaluation"])
+    assert res.status == Status.SUCCESS, res.reason
+    spawned = [(c[2]["object"], c[2]["yaw_deg"]) for c in fake.calls if c[1] == "scene/spawn"]
+    assert spawned == list(zip(objs, yaws, strict=True))
+    assert [r["object"] for r in v["evaluation"]] == list(objs)
+    with pytest.raises(ConfigError, match="eval_objects"):
+        fast(eval_objects=("pan",), eval_yaws=(15.0, 60.0))
+
+
 def test_a_learning_curve_needs_a_fresh_store() -> None:
     fake = FakeStack()
     gcfg = fast(yaws=(0.0,))
@@ -129,7 +146,7 @@ def test_a_learning_curve_needs_a_fresh_store() -> None:
 
 def test_guided_grasp_with_a_scaffolded_curve() -> None:
     fake = FakeStack()
-    cfg = fast(yaws=(0.0, 180.0), eval_every=1, eval_yaws=(0.0, 90.0))
+    cfg = fast(yaws=(0.0, 180.0), eval_every=1, eval_yaws=(0.0, 90.0), stop_at=1.5)
     res, v = run(lambda ns: build_guided(ns, cfg), cfg.initial(), fake, ["curve", "episodes"])
     assert res.status == Status.SUCCESS, res.reason
     assert [(p["trials"], p["rate"], p["n"]) for p in v["curve"]] == [(1, 1.0, 2), (2, 1.0, 2)]
@@ -315,6 +332,17 @@ def test_calibrate_tree_wraps_the_calibration_procedure() -> None:
     cam = v["calibration"]["camera"]
     assert np.allclose(cam["transform"], hidden_pose(), atol=0.01) and cam["n"] == 19
     assert v["calibration"]["wrench"]["n"] == 24
+
+
+def test_a_curve_stops_once_a_point_reaches_the_stop_rate() -> None:
+    fake = FakeStack()
+    cfg = fast(yaws=(0.0, 180.0, 0.0, 180.0), eval_every=2, eval_yaws=(0.0, 90.0))
+    res, v = run(lambda ns: build_guided(ns, cfg), cfg.initial(), fake, ["curve", "episodes"])
+    assert res.status == Status.SUCCESS, res.reason
+    assert [(p["trials"], p["rate"]) for p in v["curve"]] == [(2, 1.0)]
+    assert len(v["episodes"]) == 2  # trials 3 and 4 were not run
+    with pytest.raises(ConfigError, match="stop_at"):
+        fast(stop_at=0.0)
 
 
 def test_a_curve_point_before_any_success_is_zero() -> None:
