@@ -786,8 +786,28 @@ def grasp_figures(doc: Mapping[str, Any]) -> list[Measure]:
             + (rate("agreement", round(float(agree) * known), known)
                if _num(agree) is not None and known else [])
             + rate("unreachable", doc.get("unreachable"), doc.get("n"))
-            + _first_try(doc)
-            + value("wall_s", doc.get("wall_s")) + curve("curve", doc.get("curve")))
+            + _reachable(doc) + _first_try(doc)
+            + value("wall_s", doc.get("wall_s")) + curve("curve", doc.get("curve"))
+            + _per_object(doc))
+
+
+def _reachable(doc: Mapping[str, Any]) -> list[Measure]:
+    """Lifted among the grasps not reported unreachable (counted apart, never dropped)."""
+    n, u = _num(doc.get("n")), _num(doc.get("unreachable"))
+    if n is None or not u:
+        return []
+    return rate("lifted_of_reachable", doc.get("lifted"), int(n - u))
+
+
+def _per_object(doc: Mapping[str, Any]) -> list[Measure]:
+    """An evaluation over several objects: each object's truth and unreachable count."""
+    out: list[Measure] = []
+    for o, r in sorted(_d(doc.get("by_object")).items()):
+        r = _d(r)
+        out += (rate(f"lifted[{o}]", r.get("lifted"), r.get("n"))
+                + rate(f"first_try_lifted[{o}]", r.get("first_try_lifted"), r.get("n"))
+                + rate(f"unreachable[{o}]", r.get("unreachable"), r.get("n")))
+    return out
 
 
 def _first_try(doc: Mapping[str, Any]) -> list[Measure]:
@@ -886,7 +906,8 @@ class FigureSpec:
     consumed: frozenset[str] = frozenset()
 
 
-_GRASP = FigureSpec(grasp_figures, frozenset({"n", "successes", "lifted", "wall_s", "curve"}))
+_GRASP = FigureSpec(grasp_figures, frozenset({"n", "successes", "lifted", "wall_s", "curve",
+                                              "by_object"}))
 FIGURES: dict[str, FigureSpec] = {
     "calibrate": FigureSpec(calibrate_figures, frozenset({"wall_s"})),
     "guided-grasp": _GRASP,

@@ -37,6 +37,10 @@ from services.common.errors import ConfigError
 
 MODES = ("lookup", "retarget", "fit")
 FIT_MAX_IK_M = 0.02  # a fitted trajectory the arm cannot follow closer than this: unreachable
+# a fit that tilts the taught grasp more than this keeps only the approach: the rows from
+# the first with the palm within FIT_APPROACH_M of the taught handle
+FIT_TILT_DEG = 20.0
+FIT_APPROACH_M = 0.12
 Node = py_trees.behaviour.Behaviour
 
 
@@ -509,10 +513,14 @@ def autonomous_act(ns: str, cfg: GraspConfig, learner_key: str = "learner") -> l
 
     def fitted(v: View) -> dict:
         c = v["fits"][int(v["fit_k"])]
-        return {"trajectory": np.asarray(v["looked_up"]["trajectory"], dtype=np.float64),
+        body = {"trajectory": np.asarray(v["looked_up"]["trajectory"], dtype=np.float64),
                 "pivot": np.asarray(c["pivot"], dtype=np.float64),
                 "rotation": np.asarray(c["rotation"], dtype=np.float64),
                 "translation": np.asarray(c["translation"], dtype=np.float64)}
+        if c["tilt_deg"] > FIT_TILT_DEG:  # the far part of the reach would go under the table
+            body["start_near"] = np.asarray(c["taught_origin"], dtype=np.float64)
+            body["start_within_m"] = FIT_APPROACH_M
+        return body
 
     def reachable(v: View, reply: dict) -> None:
         err = float(reply.get("max_error_m", 0.0))

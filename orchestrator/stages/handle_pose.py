@@ -5,7 +5,8 @@ Turning them about the vertical (the paper's setting) fits a mug's side loop onl
 handle region's own pose is fitted, a frame F = [n, a, n x a] at its centroid: ``a`` the
 bar's axis (the region's principal direction), ``n`` how the bar stands off the body
 (horizontal, outward from the object's axis, made normal to ``a``; "up" for a bar that
-points outward, such as a pan's rod). The taught trajectory is then moved by the rigid
+points outward, such as a pan's rod, and for a bar over the body, such as a bucket's bail).
+The taught trajectory is then moved by the rigid
 transform that takes the taught frame onto the new one; the bar axis has two signs, so
 every taught entry gives two candidates.
 """
@@ -44,13 +45,15 @@ def handle_pose(points: np.ndarray, center: np.ndarray) -> HandlePose:
     w, vec = np.linalg.eigh(np.cov((p - o).T))
     a = vec[:, 2]
     elong = float(math.sqrt(max(w[2], 1e-12) / max(w[1], 1e-12)))
-    out = o - np.asarray(center, dtype=np.float64)
+    off = o - np.asarray(center, dtype=np.float64)
+    out = off.copy()
     out[2] = 0.0
+    over = float(np.linalg.norm(out)) < 0.5 * max(off[2], 0.0)  # above the body: a bail
     if np.linalg.norm(out) < 1e-6:
         out = np.array([1.0, 0.0, 0.0])
     out /= np.linalg.norm(out)
     n = out - (out @ a) * a
-    if np.linalg.norm(n) < 0.3:  # the bar points outward (a rod): it stands off upward
+    if over or np.linalg.norm(n) < 0.3:  # a bail, or a bar pointing outward: stands off up
         n = UP - (UP @ a) * a
     n /= np.linalg.norm(n)
     # a's sign: upward for a steep bar, else turning positively about the vertical
@@ -86,7 +89,8 @@ def fit(taught: HandlePose, seen: HandlePose, max_shift_m: float = 0.03) -> dict
     body and carries it onto the seen body, and of the handles' remaining offset the parts
     along the stand-off direction (farther out, closer in) and along the bar (higher, lower:
     another object's handle) are followed, each up to max_shift_m; the sideways part is not.
-    Without body points it falls back to the handle centroids."""
+    Without body points it falls back to the handle centroids. ``tilt_deg``: how far the
+    move turns the vertical (0 for a side loop at another yaw; ~90 onto a bail)."""
     rot = seen.frame @ taught.frame.T
     turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rot) - 1.0) / 2.0))))
     if taught.body is None or seen.body is None:
@@ -98,9 +102,11 @@ def fit(taught: HandlePose, seen: HandlePose, max_shift_m: float = 0.03) -> dict
         rest = seen.origin - landed
         for axis in (seen.frame[:, 0], seen.frame[:, 1]):  # stand-off, along the bar
             shift = shift + float(np.clip(rest @ axis, -max_shift_m, max_shift_m)) * axis
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, float((rot @ UP) @ UP)))))
     return {"rotation": rot, "pivot": np.asarray(pivot, dtype=np.float64),
             "translation": np.asarray(shift, dtype=np.float64), "turn_deg": turn,
-            "shift_m": float(np.linalg.norm(shift))}
+            "shift_m": float(np.linalg.norm(shift)), "tilt_deg": tilt,
+            "taught_origin": np.asarray(taught.origin, dtype=np.float64)}
 
 
 def candidates(taught: HandlePose, seen: HandlePose) -> list[dict]:

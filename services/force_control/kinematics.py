@@ -499,18 +499,35 @@ class LinkSurfaces:
         return np.vstack(out) if out else np.zeros((0, 3))
 
 
+def first_row_near(kin: Kinematics, traj: np.ndarray, point: np.ndarray, within_m: float
+                   ) -> int:
+    """The first row whose palm is within within_m of point (the last row if none is)."""
+    for i, row in enumerate(traj):
+        if float(np.linalg.norm(kin.palm(row)[0] - point.reshape(3))) <= within_m:
+            return i
+    return len(traj) - 1
+
+
 def retarget(ik: DlsIk, traj: np.ndarray, yaw_rad: float, pivot: np.ndarray,
              iters: int = 60, rotation: np.ndarray | None = None,
-             translation: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+             translation: np.ndarray | None = None, start_near: np.ndarray | None = None,
+             start_within_m: float = 0.12) -> tuple[np.ndarray, float, float]:
     """Move every palm pose of a joint trajectory rigidly, p -> R (p - pivot) + pivot + t,
     and re-solve the arm's IK row by row (warm-started from the previous row); the hand
     joints are kept. R is the turn about the vertical through pivot by yaw_rad unless a
     ``rotation`` is given (a handle seen tilted or along another axis than the taught one).
+    With ``start_near``, the rows before the first whose palm is within start_within_m of
+    that point are left out: a move that tilts the taught grasp (a bar over the body, not
+    beside it) would carry the far part of the reach under the table; the replay's lead-in
+    goes to the first kept row instead.
     Returns (trajectory, max position error m, max rotation error rad)."""
     kin = ik.kin
     traj = np.asarray(traj, dtype=np.float64)
     if traj.ndim != 2 or traj.shape[1] != kin.n or len(traj) < 1:
         raise ValueError(f"trajectory must have shape (T, {kin.n})")
+    if start_near is not None:
+        traj = traj[first_row_near(kin, traj, np.asarray(start_near, dtype=np.float64),
+                                   start_within_m):]
     if rotation is None:
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

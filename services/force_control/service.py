@@ -233,15 +233,18 @@ class ForceControlService(Service):
     def _on_retarget(self, req: Request) -> dict:
         p = req.payload
         try:
+            given = np.asarray(p["trajectory"], dtype=np.float64)
             traj, err_m, err_rad = retarget(
-                self.ctl.ik, np.asarray(p["trajectory"], dtype=np.float64),
-                float(p["yaw_rad"] or 0.0), np.asarray(p["pivot"], dtype=float),
-                rotation=p.get("rotation"), translation=p.get("translation"))
+                self.ctl.ik, given, float(p["yaw_rad"] or 0.0),
+                np.asarray(p["pivot"], dtype=float), rotation=p.get("rotation"),
+                translation=p.get("translation"), start_near=p.get("start_near"),
+                start_within_m=float(p.get("start_within_m") or 0.12))
         except ValueError as exc:
             raise BadRequest(str(exc), "rotation") from exc
         # the controller's own kinematics model was used for planning: restore its state
         self.ctl._R_q = None
-        return {"trajectory": traj, "max_error_m": err_m, "max_error_rad": err_rad}
+        return {"trajectory": traj, "max_error_m": err_m, "max_error_rad": err_rad,
+                "dropped": len(given) - len(traj)}
 
     def _on_cancel(self, _req: Request) -> dict:
         return {"cancelled": self.ctl.cancel()}

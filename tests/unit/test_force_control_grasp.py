@@ -73,6 +73,18 @@ def test_retarget_moves_palm_poses_by_a_rigid_transform(kin):
         retarget(ik, rows, 0.0, pivot, rotation=np.diag([1.0, 1.0, -1.0]))
 
 
+def test_retarget_can_keep_only_the_approach_near_a_point(kin):
+    ik, rows = _reach_rows(kin, [0.0, 0.0, -0.2], 21)
+    end, _ = kin.palm(rows[-1])
+    out, err, _ = retarget(ik, rows, 0.0, np.zeros(3), start_near=end, start_within_m=0.05)
+    # the rows from the first within 5 cm of the end are kept, the one before is farther
+    k = len(rows) - len(out)
+    assert 2 <= len(out) < 10 and err < 0.005
+    assert np.linalg.norm(kin.palm(out[0])[0] - end) <= 0.05
+    assert np.linalg.norm(kin.palm(rows[k - 1])[0] - end) > 0.05
+    assert np.allclose(out[-1], retarget(ik, rows, 0.0, np.zeros(3))[0][-1], atol=1e-3)
+
+
 def test_idle_pauses_admittance_while_holding(kin):
     ctl = Controller(kin, ForceControlConfig(admittance=True))
     state = {"tick": 0, "t": 0.0, "q": np.array(rm.HOME_Q), "dq": np.zeros(23),

@@ -73,6 +73,19 @@ def test_a_pan_rod_stands_off_upward_and_two_signs_are_offered() -> None:
         assert np.allclose(c["rotation"].T @ c["rotation"], np.eye(3), atol=1e-9)
 
 
+def test_a_bail_over_the_body_stands_off_upward() -> None:
+    rng = np.random.default_rng(3)
+    for yaw in (0.0, 60.0):
+        bucket = sy.bucket(rng, yaw_deg=yaw, view=None)
+        # one view shifts the body's centroid sideways: 2 cm across the bar
+        side = np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw)), 0.0])
+        pose = handle_pose(bucket.voxels[bucket.handle].astype(np.float64),
+                           body_centre(bucket.voxels, bucket.handle) + 0.02 * side)
+        n, a = pose.frame[:, 0], pose.frame[:, 1]
+        assert n[2] > 0.9 and abs(a[2]) < 0.3  # a horizontal bar, standing off upward
+        assert np.isclose(np.linalg.det(pose.frame), 1.0)
+
+
 def test_too_few_points_is_an_error() -> None:
     with pytest.raises(ValueError, match=">= 3 voxels"):
         handle_pose(np.zeros((2, 3)), np.zeros(3))

@@ -590,3 +590,18 @@ def test_first_try_figures_with_and_without_retries() -> None:
     first = [{m.name: m for m in grasp_figures(d)}.get("first_try_lifted")
              for d in (with_tries, old, guided)]
     assert (first[0].k, first[1].k) == (2, 3) and first[2] is None
+
+
+def test_an_evaluation_over_objects_gives_per_object_and_reachable_figures() -> None:
+    from orchestrator.sweep import extract
+
+    doc = {"mode": "fit", "n": 6, "lifted": 2, "unreachable": 2, "first_try_lifted": 1,
+           "by_object": {"pitcher": {"n": 3, "lifted": 2, "first_try_lifted": 1,
+                                     "unreachable": 0},
+                         "bucket": {"n": 3, "lifted": 0, "first_try_lifted": 0,
+                                    "unreachable": 2}}}
+    by = {m.name: m for m in extract("autonomous-grasp", doc)}
+    assert (by["lifted_of_reachable"].k, by["lifted_of_reachable"].n) == (2, 4)
+    assert (by["lifted[pitcher]"].k, by["lifted[pitcher]"].n) == (2, 3)
+    assert (by["unreachable[bucket]"].k, by["unreachable[bucket]"].n) == (2, 3)
+    assert "by_object" not in by

@@ -102,11 +102,16 @@ RETARGET = Schema("force_control.retarget", [
     Field("rotation", "array", required=False, dtype="float64", shape=(3, 3), finite=True,
           doc="a rotation about pivot instead of yaw_rad"),
     Field("translation", "array", required=False, **V3, doc="then shifted by this (m)"),
+    Field("start_near", "array", required=False, **V3,
+          doc="keep only the rows from the first whose palm is within start_within_m of this "
+              "point (before the move): the approach, without the far part of the reach"),
+    Field("start_within_m", "float", **_F, min=0.01, max=1.0, required=False, default=0.12),
 ])
 RETARGET_OUT = Schema("force_control.retarget_out", [
     Field("trajectory", "array", dtype="float64", shape=(None, 23)),
     Field("max_error_m", "float", doc="largest palm position error of the re-solved IK"),
     Field("max_error_rad", "float", required=False),
+    Field("dropped", "int", required=False, doc="leading rows left out (start_near)"),
 ])
 RELEASE_OUT = Schema("force_control.release_out", [
     Field("touch", "list"), Field("position", "array", **V3),
