@@ -99,7 +99,7 @@ def residuals(transform: np.ndarray, camera: np.ndarray, robot: np.ndarray) -> n
 
 
 def calibrate_wrench(bus: Requester, n_poses: int | None = None,
-                     timeout: float = 300.0) -> dict:
+                     timeout: float = 900.0) -> dict:
     """force_control samples static wrist orientations and fits hand weight + cable load."""
     payload = {} if n_poses is None else {"n_poses": int(n_poses)}
     return bus.request("force_control", "compensation/calibrate", payload, timeout=timeout)

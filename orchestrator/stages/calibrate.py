@@ -15,16 +15,19 @@ from orchestrator.trees import Timeouts
 
 def calibration_procedure(camera: bool = True, wrench: bool = True,
                           wrench_poses: int | None = None,
-                          camera_cfg: CameraCalibrationConfig | None = None
+                          camera_cfg: CameraCalibrationConfig | None = None,
+                          wrench_timeout_s: float = 900.0
                           ) -> Callable[[BusLike, View, Callable[[str], None]], dict]:
-    """The procedure of orchestrator/calibration.py: clear the table, wrench, then camera."""
+    """The procedure of orchestrator/calibration.py: clear the table, wrench, then camera.
+    The wrench sampling gets the stage's whole budget: on a loaded machine sim time runs
+    slowly in wall time, and a shorter bus timeout would fail a calibration still going."""
 
     def run(bus: BusLike, _v: View, say: Callable[[str], None]) -> dict:
         result: dict[str, Any] = {}
         bus.request("sim", "scene/reset", {}, timeout=30.0)  # nothing to knock off
         if wrench:
             say("wrench compensation: sampling static wrist orientations")
-            result["wrench"] = calibrate_wrench(bus, wrench_poses)
+            result["wrench"] = calibrate_wrench(bus, wrench_poses, timeout=wrench_timeout_s)
         if camera:
             say("camera: LED marker at poses over the table")
             cal = calibrate_camera(bus, camera_cfg or CameraCalibrationConfig(), progress=say)
@@ -50,7 +53,8 @@ def calibrate_node(ns: str, t: Timeouts, *, camera: bool = True, wrench: bool = 
                    wrench_poses: int | None = None) -> py_trees.behaviour.Behaviour:
     what = " + ".join(n for n, on in (("wrench", wrench), ("camera", camera)) if on)
     proc = Procedure(f"calibrate ({what})",
-                     calibration_procedure(camera, wrench, wrench_poses),
+                     calibration_procedure(camera, wrench, wrench_poses,
+                                           wrench_timeout_s=t.calibrate_s),
                      namespace=ns, result_key="calibration", cancel=("force_control", "cancel"))
     return py_trees.decorators.Timeout(f"calibrate (<= {t.calibrate_s:g} s)", proc,
                                        duration=t.calibrate_s)
