@@ -305,7 +305,8 @@ def imitation_config(args: argparse.Namespace, demo: dict, *, observe: bool = Tr
                      mode: str | None = None) -> ImitationConfig:
     return ImitationConfig(demo=demo, mode=mode or getattr(args, "imitate_mode", None)
                            or "imitation", seed=int(args.seed), retries=int(args.retries),
-                           observe=observe, settle_s=_settle(args), timeouts=_timeouts(args))
+                           observe=observe, settle_s=_settle(args), timeouts=_timeouts(args),
+                           tutor_hand=bool(getattr(args, "tutor_hand", False)))
 
 
 def require_effect_model(ns: str, t: Timeouts) -> Any:
@@ -473,9 +474,32 @@ def cmd_demos(args: argparse.Namespace, out: TextIO) -> int:
 # --- imitation-eval: motionese against continuous ------------------------------------------------
 
 
+HELD_OUT_SEEDS = "100-119"  # development uses seeds below 100
+
+
+def eval_seeds(args: argparse.Namespace) -> list[int]:
+    """The demonstrations' seeds: --seeds (default the held-out 100-119), or the older
+    --n N (the N seeds from --seed)."""
+    from orchestrator.sweep import SweepUsageError, parse_seeds
+
+    text, n = getattr(args, "seeds", None), getattr(args, "n", None)
+    if text is not None and n is not None:
+        raise StageFailed("imitation-eval: give --seeds or --n, not both")
+    if n is not None:
+        if int(n) < 1:
+            raise StageFailed("--n: must be >= 1")
+        return [int(args.seed) + k for k in range(int(n))]
+    try:
+        return parse_seeds(HELD_OUT_SEEDS if text is None else str(text))
+    except SweepUsageError as exc:
+        raise StageFailed(str(exc)) from exc
+
+
 def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
-    """Seeded random demonstrations, each with and without sub-goal pauses: imitation
-    success and pause-detection F1 (against the tutor's true pauses)."""
+    """Seeded random demonstrations (services/common/demo_gen.py), one per seed, each shown
+    with and without sub-goal pauses: imitation success and pause-detection F1 (against
+    the tutor's true pauses). Each demonstration runs with its own seed (tutor, scene), so
+    a row is the same whether it runs here among others or alone in a sweep trial."""
     from services.common.demo import random_demo
 
     rows: list[dict[str, Any]] = []
@@ -490,39 +514,39 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
         if run_dir is not None:
             with (run_dir / "rows.jsonl").open("a") as f:
                 f.write(json.dumps(jsonable(row)) + "\n")
-    seeds = [int(args.seed) + k for k in range(int(args.n))]
+    seeds = eval_seeds(args)
     with reporting(args, "imitation-eval", ALL, seeds) as (bus, box):
         box["run_dir"] = run_dir
-        for k in range(int(args.n)):
-            seed = int(args.seed) + k
+        for k, seed in enumerate(seeds):
+            own = argparse.Namespace(**{**vars(args), "seed": seed})
             for pauses in (True, False):
                 demo = dict(random_demo(seed, pauses=pauses))
-                demo["name"] = f"random_{seed}_{'pauses' if pauses else 'continuous'}"
                 if args.observe_only and not pauses:  # pause detection only
                     continue
                 disp.write(f"== demonstration {2 * k + (0 if pauses else 1) + 1} of "
-                           f"{2 * int(args.n)}: seed {seed}, "
+                           f"{2 * len(seeds)}: {demo['name']}, "
                            f"{'with pauses' if pauses else 'continuous'}\n")
                 disp.flush()
                 if args.observe_only:
-                    cfg = imitation_config(args, demo)
+                    cfg = imitation_config(own, demo)
                     _r, ov = run_one(bus, disp, "observe-demo", lambda ns, c=cfg: build_observe(
                         ns, c), cfg.initial(), ["observed", "pause_eval"])
                     ev = ov.get("pause_eval") or {}
                     keep({"seed": seed, "pauses": True, "success": None,
+                          "demo": demo["description"],
                           "n_subgoals": len(ov["observed"].get("subgoals") or []),
                           "pause_f1": ev.get("f1"), "tp": ev.get("tp"), "fp": ev.get("fp"),
                           "fn": ev.get("fn")})
                     continue
                 try:
-                    v = imitate_once(bus, args, disp, demo, args.imitate_mode or "imitation")
+                    v = imitate_once(bus, own, disp, demo, args.imitate_mode or "imitation")
                 except StageFailed as exc:
                     keep({"seed": seed, "pauses": pauses, "success": False, "error": str(exc)})
                     continue
                 ev = v.get("pause_eval") or {}
                 r = v["result"]
                 follows = (v["evaluation"].get("demo_score") or {}).get("success")
-                keep({"seed": seed, "pauses": pauses,
+                keep({"seed": seed, "pauses": pauses, "demo": demo["description"],
                              "success": bool(r["success"] if follows is None else follows),
                              "subgoals_met": bool(r["success"]),
                              "n_subgoals": len(r["subgoals"]),
@@ -559,7 +583,8 @@ def eval_summary(rows: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
     with_p = [r for r in rows if r["pauses"] and r.get("tp") is not None]
     tp, fp, fn = (sum(int(r[k]) for r in with_p) for k in ("tp", "fp", "fn"))
     pooled = pause_f1_counts(tp, fp, fn)
-    return {"n_demos": len({r["seed"] for r in rows}), "success_with_pauses": rate(True),
+    return {"n_demos": len({r["seed"] for r in rows}), "seeds": sorted({r["seed"] for r in rows}),
+            "pairs": side_by_side(rows), "success_with_pauses": rate(True),
             "success_continuous": rate(False), "pause_f1_pooled": pooled,
             "success_rule": "the object, by ground truth after each step, passed every true "
                             "waypoint of the tutor in order (visible ones within 3 cm, hidden "
@@ -567,6 +592,22 @@ def eval_summary(rows: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
             "pause_rule": "a detected pause matches a true one when their intervals overlap "
                           "(one-to-one, largest overlap first); pooled over the demonstrations "
                           "with pauses", "rows": rows, "wall_s": round(wall_s, 1)}
+
+
+def side_by_side(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per seed, the paused and the continuous presentation of the same demonstration."""
+    def brief(r: dict[str, Any] | None) -> dict[str, Any] | None:
+        if r is None:
+            return None
+        return {k: r.get(k) for k in ("success", "n_subgoals", "pause_f1", "errors_cm",
+                                      "error") if r.get(k) is not None}
+    out: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        pair = out.setdefault(int(r["seed"]), {"seed": int(r["seed"]), "demo": r.get("demo"),
+                                               "with_pauses": None, "continuous": None})
+        pair["with_pauses" if r["pauses"] else "continuous"] = brief(r)
+        pair["demo"] = pair["demo"] or r.get("demo")
+    return list(out.values())
 
 
 def pause_f1_counts(tp: int, fp: int, fn: int) -> float | None:
@@ -588,6 +629,21 @@ def eval_lines(results: dict[str, Any]) -> list[str]:
              f"continuous: {pct(results['success_continuous'])}",
              f"- pause detection F1 (pooled): {'-' if f1 is None else f'{f1:.3f}'} "
              f"({results['pause_rule']})", "",
+             "| seed | demonstration | with pauses: success, sub-goals, pause F1 | "
+             "continuous: success, sub-goals |", "| --- | --- | --- | --- |"]
+
+    def cell(r: dict[str, Any] | None, f1: bool) -> str:
+        if r is None:
+            return "-"
+        if "error" in r:
+            return f"error: {str(r['error'])[:60]}"
+        f = r.get("pause_f1")
+        return ", ".join([str(r.get("success", "-")), str(r.get("n_subgoals", "-"))]
+                         + ([f"{f:.2f}" if f is not None else "-"] if f1 else []))
+    for pr in results.get("pairs") or []:
+        lines.append(f"| {pr['seed']} | {pr.get('demo') or '-'} | {cell(pr['with_pauses'], True)}"
+                     f" | {cell(pr['continuous'], False)} |")
+    lines += ["",
              "| seed | pauses | sub-goals found / true | plan | errors (cm) | success | pause F1 |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in results["rows"]:
@@ -804,6 +860,9 @@ def _imitation_args(p: argparse.ArgumentParser, *, demo_required: bool,
     p.add_argument("--settle-s", type=float, default=None, metavar="S",
                    help="wall seconds to let objects come to rest after a spawn or a behaviour "
                         "(default 0.6)")
+    p.add_argument("--tutor-hand", action="store_true",
+                   help="the tutor's hand is visible (black, as in the paper) and hides part of "
+                        "the object while it demonstrates")
 
 
 def extend_run(run: argparse.ArgumentParser) -> None:
@@ -818,7 +877,14 @@ def extend_run(run: argparse.ArgumentParser) -> None:
             action.help = ("autonomous-grasp: lookup|retarget; imitate, curriculum, "
                            "imitation-eval: imitation|emulation|auto")
     _imitation_args(run, demo_required=False, mode=False)
-    run.add_argument("--n", type=int, default=10, help="imitation-eval: random demos (x2)")
+    run.add_argument("--seeds", metavar="SEEDS", default=None,
+                     help="imitation-eval: one generated demonstration (random:SEED) per seed, "
+                          "each shown with and without pauses, with its own tutor seed; e.g. "
+                          f"100-109 or 100,105 (default {HELD_OUT_SEEDS}, held out: development "
+                          "uses seeds below 100). On Dask, one demonstration per trial: "
+                          "`scaffold sweep explore,imitation-eval --seeds 100-119`")
+    run.add_argument("--n", type=int, default=None,
+                     help="imitation-eval: instead of --seeds, the N seeds from --seed")
     run.add_argument("--observe-only", action="store_true",
                      help="imitation-eval: pause detection only (the demos with pauses)")
     run.add_argument("--camera-hz", type=float, default=5.0,

@@ -59,8 +59,10 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "imitation": ("services.imitation.config", "ImitationConfig"),
 }
 # stage options the sweep sets itself for every trial
-RESERVED = frozenset({"seed", "json", "no_launch", "ns", "endpoint", "data_dir", "runs_dir",
-                      "set", "config", "topology", "no_report"})
+RESERVED = frozenset({"seed", "seeds", "json", "no_launch", "ns", "endpoint", "data_dir",
+                      "runs_dir", "set", "config", "topology", "no_report"})
+# stages that evaluate one generated demonstration per seed: a trial evaluates its own seed's
+SEEDED_DEMOS = frozenset({"imitation-eval"})
 # SCAFFOLD_* variables that name one stack; each trial has its own
 BUS_ENV = frozenset({"SCAFFOLD_ENDPOINT", "SCAFFOLD_NS", "SCAFFOLD_DATA_DIR", "SCAFFOLD_CONFIG"})
 MAX_TRIALS = 10_000
@@ -590,7 +592,8 @@ def stage_argv(spec: TrialSpec, stage: str, stack: TrialStack, data_dir: Path) -
     """``python -m orchestrator.cli run STAGE --seed S --json --no-launch ...`` for one stage."""
     return [sys.executable, "-m", "orchestrator.cli", "run", stage, "--seed", str(spec.seed),
             "--json", "--no-launch", "--ns", stack.ns, "--endpoint", stack.endpoint,
-            "--data-dir", str(data_dir), "--runs-dir", str(spec.dir / "runs"), *spec.flags]
+            "--data-dir", str(data_dir), "--runs-dir", str(spec.dir / "runs"),
+            *(["--seeds", str(spec.seed)] if stage in SEEDED_DEMOS else []), *spec.flags]
 
 
 def _error_line(log: Path) -> str | None:

@@ -369,46 +369,6 @@ def subgoal_references(subgoals: Sequence[Mapping[str, Any]], tutor: Mapping[str
     return out
 
 
-def score_run(references: Sequence[Mapping[str, Any]], achieved: Sequence[Mapping[str, Any]],
-              mode: str, tol_m: float = TOL_M) -> dict[str, Any]:
-    """errors_cm (one per visible sub-goal) and success, from ground truth.
-
-    Sub-goals are matched to the executed steps in order: each takes the nearest achieved
-    state after the previous sub-goal's (an invisible sub-goal: the first step that left the
-    object out of view). Imitation succeeds when every sub-goal is met in order; emulation
-    only has to end in the goal state.
-    """
-    pos = [np.asarray(a["position"], dtype=np.float64) for a in achieved]
-    vis = [bool(a["visible"]) for a in achieved]
-    errors, met, k0 = [], [], 0
-    for ref in references:
-        if not ref["visible"]:
-            hit = next((k for k in range(k0, len(vis)) if not vis[k]), None)
-            met.append(hit is not None)
-            k0 = hit + 1 if hit is not None else k0
-            continue
-        cand = [k for k in range(k0, len(pos)) if vis[k]]
-        if not cand:
-            errors.append(None)
-            met.append(False)
-            continue
-        d = [float(np.linalg.norm(pos[k] - ref["position"])) for k in cand]
-        j = int(np.argmin(d))
-        errors.append(round(100.0 * d[j], 2))
-        met.append(d[j] <= tol_m)
-        k0 = cand[j] + 1
-    goal_ok = False
-    if references and achieved:
-        last, ref = achieved[-1], references[-1]
-        if not ref["visible"]:
-            goal_ok = not bool(last["visible"])
-        else:
-            goal_ok = bool(last["visible"]) and float(np.linalg.norm(
-                np.asarray(last["position"]) - ref["position"])) <= tol_m
-    success = goal_ok if mode == "emulation" else (bool(met) and all(met) and goal_ok)
-    return {"errors_cm": errors, "met": met, "goal_reached": goal_ok, "success": success}
-
-
 # --- configuration ------------------------------------------------------------------------------
 
 
@@ -428,6 +388,7 @@ class ImitationConfig:
     aim_m: float = 0.02
     settle_s: float = 0.6  # after a behaviour: let a released or pushed object come to rest
     observe: bool = True  # False: reuse the observation already on the board
+    tutor_hand: bool = False  # the tutor's (black) hand is visible while it demonstrates
     act_hz: float = ACT_HZ  # camera rate while acting
     timeouts: Timeouts = field(default_factory=Timeouts)
 
@@ -489,7 +450,7 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
 
     def play(v: View) -> dict:
         return {"demo": dict(v["demo"]), "object_id": int(v["spawned"][0]["id"]),
-                "seed": int(cfg.seed)}
+                "seed": int(cfg.seed), "tutor_hand": bool(cfg.tutor_hand)}
 
     def evaluate(v: View) -> str:
         obs, tut = v["observed"], v["tutor"]
@@ -682,9 +643,9 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         truth = gt_lookup(v["gt"], sim_id) or {}
         centre = (gt_center(truth, row_spec(v["demo"], row)) if truth
                   else np.full(3, np.nan))
-        vis_gt = truth.get("visible")
-        if vis_gt is None:  # the sim gave no view flag: perception's own, as a stand-in
-            vis_gt = bool(rows.state[row, visible_index()] > 0.5)
+        # the sim's true view flag (a stand-in that names it "visible" is read as one);
+        # unknown stays unknown: evaluation never borrows perception's
+        in_view = truth.get("in_view", truth.get("visible"))
         goal_index = (k if mode == "imitation" else len(v["goals"]) - 1)
         plan = v["plan"]["plan"]
         last_for_goal = len(plan) < 2 or int(plan[1].get("goal_index", 1)) > 0
@@ -696,7 +657,9 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                "perceived": np.asarray(rows.state[row, position_slice()], dtype=np.float64),
                "perceived_visible": bool(rows.state[row, visible_index()] > 0.5),
                "predicted": np.asarray(s.get("predicted", []), dtype=np.float64),
-               "achieved": {"position": centre, "visible": bool(vis_gt)},
+               "achieved": {"position": centre, "visible": bool(in_view),
+                            "in_view": None if in_view is None else bool(in_view),
+                            "visible_fraction": truth.get("visible_fraction")},
                "act": {k2: v2 for k2, v2 in (v.get("act") or {}).items()
                        if k2 != "trajectory"},
                "held": row in held_by(v.get("act"), row),
@@ -784,7 +747,9 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
 
 
 def summarise(ns: str, cfg: ImitationConfig) -> Compute:
-    """The contract's JSON fields from the run (ground truth only for the evaluation)."""
+    """The contract's JSON fields from the run; success is the strict ground-truth verdict
+    (orchestrator/imitation_eval.py), never the robot's own judgement."""
+    from orchestrator import imitation_eval as ie
 
     def step(v: View) -> str:
         chosen = list(v.get("subgoals") or v["observed"]["subgoals"])
@@ -795,29 +760,36 @@ def summarise(ns: str, cfg: ImitationConfig) -> Compute:
         used = steps[-1]["mode"] if steps else ("imitation" if cfg.mode != "emulation"
                                                  else "emulation")
         achieved = [s["achieved"] for s in steps]
-        scored = score_run(refs, achieved, used, cfg.tol_m)
+        replans = sum(int(v.get(f"{m}_replans") or 0) for m in ("imitation", "emulation"))
+        # did the object follow the whole demonstration: every true waypoint of the tutor
+        # (paused at or not), in order? This is what motionese vs continuous compares. Without
+        # the tutor's reply the sub-goals' references (perceived) stand in.
+        true_refs = ie.true_waypoints(v.get("tutor"))
+        demo = ie.evaluate(true_refs or refs, achieved, used, cfg.tol_m, replans)
+        # the detected sub-goals' own references: the contract's errors_cm, one per visible one
+        per_subgoal = ie.evaluate(refs, achieved, used, cfg.tol_m, replans)
         v["result"] = {
             "subgoals": subgoals,
             "plan": [{"behavior": s["behavior"], "id": s["id"], "params_cm": s["params_cm"]}
                      for s in steps],
             "achieved": [{"position": a["position"], "visible": a["visible"]}
                          for a in achieved],
-            "errors_cm": scored["errors_cm"], "success": bool(scored["success"]),
+            "errors_cm": per_subgoal["errors_cm"], "success": bool(demo["success"]),
             "mode": cfg.mode}
-        # beside it: did the object follow the whole demonstration (every true waypoint of
-        # the tutor, paused at or not)? This is what motionese vs continuous compares.
-        true_refs = [{"position": np.asarray(w["position"], dtype=np.float64),
-                      "visible": bool(w.get("visible", True)), "source": "tutor"}
-                     for w in (v.get("tutor") or {}).get("waypoints", [])]
-        demo_score = score_run(true_refs, achieved, "imitation", cfg.tol_m) if true_refs \
-            else None
-        v["evaluation"] = {**scored, "references": refs, "used": used,
-                           "attempts": list(v["attempts"]), "demo_score": demo_score}
-        return (f"{'SUCCESS' if scored['success'] else 'failure'} ({used}): "
-                f"{len(steps)} step(s), errors (cm) {scored['errors_cm']}")
+        v["evaluation"] = {"success": demo["success"], "demo_score": demo,
+                           "subgoal_score": per_subgoal, "references": refs,
+                           "true_references": bool(true_refs), "used": used,
+                           "attempts": list(v["attempts"]),
+                           "visible_fraction": [a.get("visible_fraction") for a in achieved]}
+        passed = sum(r["passed"] for r in demo["waypoints"])
+        return (f"{'SUCCESS' if demo['success'] else 'failure'} ({used}): {passed} of "
+                f"{len(demo['waypoints'])} true waypoint(s) passed in order, goal "
+                f"{'reached' if demo['goal_reached'] else 'missed'}; {len(steps)} step(s), "
+                f"{replans} re-plan(s); errors (cm) {per_subgoal['errors_cm']}")
 
     return Compute("evaluate against ground truth", step, namespace=ns,
-                   reads=["observed", "tutor", "steps", "attempts", "subgoals"],
+                   reads=["observed", "tutor", "steps", "attempts", "subgoals",
+                          "imitation_replans", "emulation_replans"],
                    writes=["result", "evaluation"])
 
 

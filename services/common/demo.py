@@ -147,7 +147,8 @@ def _bundled_path(name: str) -> Path:
 
 
 def load_demo(name_or_path: str | Path | dict) -> dict:
-    """A bundled demo by name, a JSON file by path, or a map: validated, defaults filled."""
+    """A bundled demo by name, a generated one (``random:SEED``), a JSON file by path, or a
+    map: validated, defaults filled."""
     if isinstance(name_or_path, dict):
         d = validate_demo(name_or_path)
         d["name"] = d["name"] or "demo"
@@ -155,13 +156,21 @@ def load_demo(name_or_path: str | Path | dict) -> dict:
     text = str(name_or_path)
     if not text:
         raise BadRequest("empty demo name", "demo")
+    if text.startswith("random:"):
+        from services.common.demo_gen import parse_name
+
+        try:
+            seed, pauses = parse_name(text) or (0, True)
+        except ValueError as exc:
+            raise BadRequest(str(exc), "demo") from exc
+        return random_demo(seed, pauses)
     bundled = _bundled_path(text)
     path = bundled if ("/" not in text and not text.endswith(".json")) else Path(text)
     path = path.expanduser()
     if not path.is_file():
         names = ", ".join(d["name"] for d in bundled_demos())
-        raise BadRequest(f"{text!r} is neither a bundled demo ({names}) nor a JSON file",
-                         "demo")
+        raise BadRequest(f"{text!r} is neither a bundled demo ({names}), a generated one "
+                         "(random:SEED[:continuous]) nor a JSON file", "demo")
     try:
         raw = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -236,72 +245,18 @@ def spawn_requests(demo: dict) -> list[dict]:
 
 
 # ---- seeded random demonstrations ------------------------------------------------------
-#: objects the random demos use: the convex shapes this hand grasps (scripts/behavior_harness.py:
-#: a 5 cm cube 10/10, a light rubber-like 3.5 cm ball through the whole fig8 sequence 4/4)
-RANDOM_OBJECTS = (
-    {"shape": "sphere", "size": [0.035], "mass": 0.05, "friction": 1.0},
-    {"shape": "box", "size": [0.05, 0.05, 0.05], "mass": 0.1, "friction": 1.0},
-)
-LATERAL_M = 0.15  # lifted moves stay within +-15 cm lateral of the start
-FORWARD_M = 0.06  # and +-6 cm forward/back (start +-4 cm: x stays in 0.50-0.70)
-LIFT_M = (0.10, 0.25)  # height of the object bottom when lifted (the camera sees it whole)
-MIN_MOVE_M = 0.07  # every move long enough to be seen as one
-SPEED_MPS = (0.12, 0.20)  # average speed of a move (human-like, unhurried)
-SUBGOAL_PAUSE_S = (0.8, 1.2)
-END_PAUSE_S = (2.0, 2.6)  # initial and final pauses: longer than sub-goal ones
 
 
-def random_demo(seed: int, pauses: bool = True) -> dict:
-    """A seeded demo of 2-5 reachable waypoints; the same path whether or not it pauses.
+def random_demo(seed: int, pauses: bool = True, **options: Any) -> dict:
+    """The seeded random demonstration of services/common/demo_gen.py, validated.
 
-    Lifted moves stay within +-15 cm lateral, +-6 cm forward and 10-25 cm up; put-downs
-    land on the table (a put-down in the middle is followed by a lift). With ``pauses``
-    every waypoint but the last has a sub-goal pause of 0.8-1.2 s; without, none (the
-    initial and final 2.0-2.6 s pauses stay: they mark the initial and goal states).
-    Every random number is drawn in the same order either way, so the path is identical.
+    Also loadable by name: ``random:SEED`` (with pauses), ``random:SEED:continuous``.
+    ``options`` (kinds, n_subgoals, out_of_view_p) narrow the draw, e.g. for a test.
     """
-    rng = np.random.default_rng(int(seed))
-    obj = dict(RANDOM_OBJECTS[int(rng.integers(len(RANDOM_OBJECTS)))])
-    start = np.round([rng.uniform(-0.04, 0.04), rng.uniform(-0.06, 0.06)], 3)
-    n = int(rng.integers(2, 6))
-    rel = np.zeros(3)  # object bottom relative to (spot + start, table)
-    lifted = False
-    moves: list[np.ndarray] = []
-    for i in range(n):
-        last = i == n - 1
-        if not lifted:
-            kind = "lift"
-        elif last:
-            kind = "down" if rng.random() < 0.6 else "move"
-        else:
-            kind = "down" if (i < n - 2 and rng.random() < 0.25) else "move"
-        for _ in range(50):
-            if kind == "lift":
-                tgt = np.array([rel[0] + rng.uniform(-0.02, 0.02),
-                                rel[1] + rng.uniform(-0.03, 0.03), rng.uniform(*LIFT_M)])
-            elif kind == "down":
-                tgt = np.array([rel[0] + rng.uniform(-0.03, 0.03),
-                                rel[1] + rng.uniform(-0.05, 0.05), 0.0])
-            else:
-                tgt = np.array([rng.uniform(-FORWARD_M, FORWARD_M),
-                                rng.uniform(-LATERAL_M, LATERAL_M), rng.uniform(*LIFT_M)])
-            tgt[:2] = np.clip(tgt[:2], (-FORWARD_M, -LATERAL_M), (FORWARD_M, LATERAL_M))
-            if np.linalg.norm(tgt - rel) >= MIN_MOVE_M:
-                break
-        move = np.round(tgt - rel, 3)
-        rel = rel + move
-        lifted = rel[2] > 0.0
-        moves.append(move)
-    speeds = rng.uniform(*SPEED_MPS, size=n)
-    sub = np.round(rng.uniform(*SUBGOAL_PAUSE_S, size=n), 1)
-    ends = np.round(rng.uniform(*END_PAUSE_S, size=2), 1)
-    wps = []
-    for i, m in enumerate(moves):
-        dur = float(np.clip(round(float(np.linalg.norm(m)) / speeds[i], 1), 0.8, 2.5))
-        pause = float(sub[i]) if (pauses and i < n - 1) else 0.0
-        wps.append({"move": m.tolist(), "duration": dur, "pause": pause})
-    kind = "pauses" if pauses else "continuous"
-    raw = {"name": f"random_{int(seed)}_{kind}", "object": obj, "start": start.tolist(),
-           "initial_pause": float(ends[0]), "waypoints": wps, "final_pause": float(ends[1]),
-           "description": f"seeded random demonstration {int(seed)} ({kind}), {n} waypoints"}
+    from services.common import demo_gen
+
+    try:
+        raw = demo_gen.random_demo_raw(int(seed), bool(pauses), **options)
+    except ValueError as exc:
+        raise BadRequest(str(exc), "demo") from exc
     return validate_demo(raw)

@@ -112,3 +112,116 @@ class RangeCamera:
         lcol = np.clip(link + 1, 0, handle_lut.shape[1] - 1)
         handle = (valid & (handle_lut[uid, lcol] > 0)).astype(np.uint8)
         return obj, handle
+
+
+class VisibilityProbe:
+    """Ground truth of how much of an object the range camera sees (evaluation only).
+
+    The scene is rendered once (segmentation only) from the camera's pose; each object is
+    also rendered alone, at the same pose, in a private pybullet client, through a window
+    of the same image plane at the same pixel pitch around the object's projected bounding
+    box (an off-axis frustum, so it may reach past the image's edges, up to ``margin``
+    times the field of view). The share of the lone render's pixels the scene render shows
+    is the object's visible fraction: other bodies and the image's edges lower it; the
+    object's own back, which no camera could see, does not. ``supersample`` renders both
+    finer, for small objects' sake. The lone pixels, back-projected, are the object's
+    camera-facing surface, which tells whether any of it lies in a volume (in_view).
+    """
+
+    def __init__(self, camera: RangeCamera, supersample: int = 2, margin: float = 3.0) -> None:
+        if supersample < 1 or margin < 1.0:
+            raise ValueError("supersample and margin must be >= 1")
+        self.camera = camera
+        cfg, k = camera.cfg, camera.intrinsics
+        self.size = (k.width * supersample, k.height * supersample)
+        self.th = math.tan(math.radians(cfg.camera_hfov_deg) / 2)
+        self.tv = math.tan(math.radians(cfg.camera_vfov_deg) / 2)
+        self.pitch = (2 * self.th / self.size[0], 2 * self.tv / self.size[1])  # per pixel
+        self.margin = float(margin)
+        self.client = -1
+        self._bodies: dict[int, tuple[str, int]] = {}  # scene uid -> (URDF path, lone uid)
+
+    def close(self) -> None:
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+        self._bodies = {}
+
+    def scene_mask(self) -> np.ndarray:
+        """Body uid per pixel (-1 none) of the whole scene, at the probe's resolution."""
+        w, h = self.size
+        cam = self.camera
+        seg = pb.getCameraImage(w, h, cam._view, cam._proj, shadow=0, renderer=cam.renderer,
+                                physicsClientId=cam.client)[4]
+        return np.asarray(seg, dtype=np.int32).reshape(h, w)
+
+    def alone(self, uid: int, path: str) -> np.ndarray:
+        """World points (N,3) of the object's camera-facing surface, one per lone pixel."""
+        lone = self._mirror(uid, path)
+        cfg, cid = self.camera.cfg, self.client
+        pose = self.camera.pose()
+        lo, hi = pb.getAABB(lone, -1, physicsClientId=cid)
+        for j in range(pb.getNumJoints(lone, physicsClientId=cid)):
+            a, b = pb.getAABB(lone, j, physicsClientId=cid)
+            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+        corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
+        pc = (corners - pose[:3, 3]) @ pose[:3, :3]
+        z = pc[:, 2]
+        if z.max() <= cfg.camera_near or z.min() >= cfg.camera_far:
+            return np.zeros((0, 3))
+        lim = np.array([self.margin * self.th, self.margin * self.tv])
+        if z.min() <= cfg.camera_near:
+            box = np.stack([-lim, lim])  # straddles the camera's plane: the whole margin
+        else:
+            xy = pc[:, :2] / z[:, None]
+            box = np.clip(np.stack([xy.min(axis=0), xy.max(axis=0)]), -lim, lim)
+        px = np.asarray(self.pitch)
+        # the window's edges on the scene image's pixel grid: both sample the same points
+        first = np.floor(box[0] / px) - 1
+        n = (np.ceil(box[1] / px) + 1 - first).astype(int)
+        if (n <= 0).any():
+            return np.zeros((0, 3))
+        x0, y0 = first * px
+        x1, y1 = x0 + n[0] * px[0], y0 + n[1] * px[1]
+        near = cfg.camera_near
+        # OpenGL's frustum has y up, the optical frame y down
+        proj = pb.computeProjectionMatrix(x0 * near, x1 * near, -y1 * near, -y0 * near, near,
+                                          cfg.camera_far, physicsClientId=cid)
+        _, _, _, depth, seg = pb.getCameraImage(int(n[0]), int(n[1]), self.camera._view, proj,
+                                                shadow=0, renderer=self.camera.renderer,
+                                                physicsClientId=cid)
+        seg = np.asarray(seg, dtype=np.int32).reshape(n[1], n[0])
+        hit = seg == lone
+        d = np.asarray(depth, dtype=np.float64).reshape(n[1], n[0])[hit]
+        zc = cfg.camera_far * near / (cfg.camera_far - (cfg.camera_far - near) * d)
+        rows, cols = np.nonzero(hit)
+        rays = np.stack([x0 + (cols + 0.5) * px[0], y0 + (rows + 0.5) * px[1],
+                         np.ones(len(cols))], axis=1)
+        return (rays * zc[:, None]) @ pose[:3, :3].T + pose[:3, 3]
+
+    def _mirror(self, uid: int, path: str) -> int:
+        """The lone copy of a scene body, posed as it is now (base and movable joints)."""
+        if self.client < 0:
+            self.client = pb.connect(pb.DIRECT)
+        known = self._bodies.get(uid)
+        if known is None or known[0] != path:
+            if known is not None:
+                pb.removeBody(known[1], physicsClientId=self.client)
+            lone = pb.loadURDF(path, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                               physicsClientId=self.client)
+            known = self._bodies[uid] = (path, lone)
+        lone, src, cid = known[1], self.camera.client, self.client
+        pos, orn = pb.getBasePositionAndOrientation(uid, physicsClientId=src)
+        pb.resetBasePositionAndOrientation(lone, pos, orn, physicsClientId=cid)
+        for j in range(pb.getNumJoints(uid, physicsClientId=src)):
+            if pb.getJointInfo(uid, j, physicsClientId=src)[2] != pb.JOINT_FIXED:
+                q = pb.getJointState(uid, j, physicsClientId=src)[0]
+                pb.resetJointState(lone, j, q, physicsClientId=cid)
+        return lone
+
+    def fraction(self, mask: np.ndarray, uid: int, n_alone: int) -> float:
+        """Visible share: the scene mask's pixels of uid against the lone render's count."""
+        if n_alone == 0:
+            return 0.0
+        # both images sample the same image plane at the same pitch: counts compare as they are
+        return float(min(1.0, np.count_nonzero(mask == uid) / n_alone))

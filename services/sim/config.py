@@ -101,6 +101,13 @@ class SimConfig:
     push_max_duration_s: float = 30.0
     # objects
     object_spot: tuple[float, ...] = DEFAULT_OBJECT_SPOT
+    # the simulated tutor's defaults for sim/tutor/play (services/sim/tutor.py, Style):
+    # a human hand trembles, varies its pace and pause lengths and hesitates now and then
+    tutor_tremor_m: float = 0.003  # per-axis amplitude of the 4-9 Hz tremor (2.1 mm RMS 3-D)
+    tutor_pace_jitter: float = 0.3  # each move's duration x U(0.7, 1.3)
+    tutor_pause_s: tuple[float, ...] = (0.5, 1.5)  # ordinary sub-goal pause lengths, s
+    tutor_max_hesitations: int = 2  # brief stops inside moves per demo: 0..n
+    tutor_hesitation_s: tuple[float, ...] = (0.1, 0.28)  # a hesitation's length, s
 
     def __post_init__(self) -> None:
         if not 1e-4 <= self.dt <= 0.05:
@@ -144,3 +151,16 @@ class SimConfig:
             _vec(name, getattr(self, name), n)
         if math.dist(self.camera_eye, self.camera_target) < 1e-3:
             raise ConfigError("camera_target", "must differ from camera_eye")
+        if not 0.0 <= self.tutor_tremor_m <= 0.01:
+            raise ConfigError("tutor_tremor_m", "must be in [0, 0.01] m")
+        if not 0.0 <= self.tutor_pace_jitter <= 0.5:
+            raise ConfigError("tutor_pace_jitter", "must be in [0, 0.5]")
+        if not 0 <= self.tutor_max_hesitations <= 10:
+            raise ConfigError("tutor_max_hesitations", "must be in [0, 10]")
+        pa, he = self.tutor_pause_s, self.tutor_hesitation_s
+        if len(pa) != 2 or not 0.0 < pa[0] <= pa[1] <= 30.0:
+            raise ConfigError("tutor_pause_s",
+                              f"expected (lo, hi), 0 < lo <= hi <= 30 s, got {pa!r}")
+        if len(he) != 2 or not 0.0 < he[0] <= he[1] < 0.3:  # longer would be a pause
+            raise ConfigError("tutor_hesitation_s",
+                              f"expected (lo, hi), 0 < lo <= hi < 0.3 s, got {he!r}")

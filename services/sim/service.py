@@ -37,6 +37,7 @@ from services.common.schemas import sim as S
 from services.common.service import Request, Service
 from services.sim.config import SimConfig
 from services.sim.objects import catalog
+from services.sim.tutor import Style
 from services.sim.world import World
 
 HOLD_POLL_S = 0.05  # held: how often a wake command is looked for (idle CPU vs wake latency)
@@ -111,7 +112,7 @@ class SimService(Service):
         self.add_query("scene/spawn", self._q_spawn, S.SPAWN_IN)
         self.add_query("scene/reset", self._q_reset, S.RESET_IN)
         self.add_query("scene/catalog", lambda _r: {"objects": catalog()}, S.EMPTY)
-        self.add_query("gt/objects", lambda _r: {"objects": self.world.object_poses()}, S.EMPTY)
+        self.add_query("gt/objects", self._q_gt_objects, S.EMPTY)
         self.add_query("gt/labels", lambda _r: self.world.labels(), S.EMPTY)
         self.add_query("caregiver/push", self._q_push, S.PUSH_IN)
         self.add_query("caregiver/config", self._q_caregiver_config, S.CAREGIVER_CONFIG_IN)
@@ -452,6 +453,11 @@ class SimService(Service):
         self.frames += 1
         return self.world.render()
 
+    def _q_gt_objects(self, _req: Request) -> dict:
+        """Poses and true visibility (evaluation, the simulated humans): never the robot's."""
+        seen = self.world.visibility()
+        return {"objects": [{**o, **seen[o["id"]]} for o in self.world.object_poses()]}
+
     def _q_camera_config(self, req: Request) -> dict:
         self.camera_rate = float(req.payload["rate_hz"])
         self._next_frame_tick = self.world.tick
@@ -475,8 +481,12 @@ class SimService(Service):
         if self.stalled is not None:
             raise Impossible(self._stall_message(), "force_control")
         demo = validate_demo(p["demo"], prefix="demo.")
+        cfg = self.world.cfg
+        # a human by default (the sim's tutor_* settings); ideal: steady, the demo's timing
+        style = dataclasses.replace(Style() if p["ideal"] else Style.natural(cfg),
+                                    hand=p["tutor_hand"])
         self.world.tutor.play(self.world, demo, p["object_id"], seed=p["seed"],
-                              tremor_m=p["tremor_m"])
+                              tremor_m=p["tremor_m"], style=style)
         self._play_req = req
         return None  # deferred: _finish_play answers when the demonstration has ended
 

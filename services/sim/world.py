@@ -25,12 +25,12 @@ import pybullet as pb
 from services.common import robot_model as rm
 from services.common.errors import BadRequest, Impossible
 from services.sim import config as C
-from services.sim.camera import RangeCamera
+from services.sim.camera import RangeCamera, VisibilityProbe
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
 from services.sim.config import SimConfig
 from services.sim.objects import body_aabb, resolve, urdf_problem, write_shape
 from services.sim.sensors import CableModel, NoiseBlock, TouchMap
-from services.sim.tutor import Tutor
+from services.sim.tutor import Tutor, visible_mask
 
 LED_ON_RGBA = (1.0, 1.0, 1.0, 1.0)
 LED_OFF_RGBA = (0.03, 0.03, 0.03, 1.0)
@@ -80,6 +80,7 @@ class World:
         self.seed = self.cfg.seed
         self.scene = -1  # scene resets so far: a frame's ``scene`` tells a new episode
         self.caregiver = Caregiver(CaregiverConfig())
+        self.probe: VisibilityProbe | None = None
         self.reset(self.cfg.seed)
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -87,6 +88,8 @@ class World:
         if self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
+        if self.probe is not None:
+            self.probe.close()
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -128,6 +131,9 @@ class World:
         self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
         self._cam_seed = int(cam_ss.generate_state(1)[0])
         self.camera = RangeCamera(cid, cfg, np.random.default_rng(cam_ss))
+        if self.probe is not None:
+            self.probe.close()  # its copies are of bodies gone with the old scene
+        self.probe = VisibilityProbe(self.camera)
         self._label_tick = -1
         self._luts: tuple[np.ndarray, np.ndarray] | None = None
         self.state = self._read()
@@ -402,6 +408,28 @@ class World:
         if iw <= 0 or ih <= 0:
             return 0.0
         return float(min(iw / w, 1.0) * min(ih / h, 1.0))
+
+    def visibility(self) -> dict[int, dict]:
+        """Ground truth per object id: {visible_fraction, in_view} in the current state.
+
+        visible_fraction: the share of what the object would show the camera unoccluded
+        that it shows now (other bodies, the robot's hand, the image's edges hide it).
+        in_view: some of its camera-facing surface is inside the camera's frustum and
+        perception's workspace box (the volume perception keeps), hidden or not.
+        Evaluation only (one scene render plus one small one per object): never the robot's.
+        """
+        if not self.objects:
+            return {}
+        probe = self.probe
+        mask = probe.scene_mask()
+        cam = self.camera.pose()
+        out = {}
+        for rec in self.objects.values():
+            pts = probe.alone(rec.uid, str(rec.path))
+            out[rec.id] = {"visible_fraction": probe.fraction(mask, rec.uid, len(pts)),
+                           "in_view": bool(len(pts)) and bool(
+                               visible_mask(pts, self.cfg, cam).any())}
+        return out
 
     def remove(self, object_id: int) -> None:
         rec = self.objects.pop(object_id, None)

@@ -18,9 +18,6 @@ from services.common.demo import (
     true_subgoals,
 )
 from services.common.errors import BadRequest
-from services.common.geometry import look_at
-from services.sim.config import SimConfig
-from services.sim.tutor import visible_mask
 
 
 def test_bundled_demos_load_and_are_listed():
@@ -131,32 +128,12 @@ def test_bad_files_and_names(tmp_path):
 
 
 def test_random_demo_is_seeded_and_same_path_without_pauses():
-    cfg = SimConfig()
-    cam = look_at(cfg.camera_eye, cfg.camera_target)
-    counts = set()
-    for seed in range(40):
+    """The generator's own tests are tests/unit/test_demo_gen.py; here: the demo API."""
+    for seed in range(10):
         a, b = random_demo(seed, pauses=True), random_demo(seed, pauses=False)
         assert to_jsonable(a)["waypoints"] == to_jsonable(random_demo(seed, True))["waypoints"]
-        wa, wb = a["waypoints"], b["waypoints"]
-        assert 2 <= len(wa) <= 5 and len(wa) == len(wb)
-        counts.add(len(wa))
-        for x, y in zip(wa, wb, strict=True):
-            assert np.array_equal(x["move"], y["move"]) and x["duration"] == y["duration"]
-        assert all(w["pause"] == 0.0 for w in wb) and wa[-1]["pause"] == 0.0
-        sub = [w["pause"] for w in wa[:-1]]
-        assert all(p >= 0.8 for p in sub)
-        ends = min(a["initial_pause"], a["final_pause"])
-        assert ends >= 0.8 and all(p < ends for p in sub)
-        assert a["initial_pause"] == b["initial_pause"] and a["final_pause"] == b["final_pause"]
-        pts = np.array([s["position"] for s in true_subgoals(a)])
-        h = rest_height(a["object"])
-        assert np.allclose(pts[0, 2], h)
-        assert (pts[:, 2] >= h - 1e-9).all() and (pts[:, 2] - h).max() <= 0.30 + 1e-9
-        assert (np.abs(pts[:, 1] - pts[0, 1]) <= 0.15 + 1e-9).all()
-        assert (0.5 - 1e-9 <= pts[:, 0]).all() and (pts[:, 0] <= 0.7 + 1e-9).all()
-        moves = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        assert moves.min() >= 0.06
-        # the whole object stays in the camera's view (centre and top)
-        assert visible_mask(np.vstack([pts, pts + [0, 0, h]]), cfg, cam).all()
-    assert counts == {2, 3, 4, 5}
+        assert [w["move"].tolist() for w in a["waypoints"]] == [
+            w["move"].tolist() for w in b["waypoints"]]
+        assert 2 <= len(a["waypoints"]) <= 4 and all(w["pause"] == 0 for w in b["waypoints"])
+        assert spawn_requests(a)[0]["shape"]["shape"] == a["object"]["shape"]
     assert to_jsonable(random_demo(1))["waypoints"] != to_jsonable(random_demo(2))["waypoints"]

@@ -105,6 +105,12 @@ GT_OBJECT = Schema(
         Field("rest_z", "float", required=False, doc="origin height as placed on the table"),
         Field("handle_position", "array", required=False, **V3,
               doc="world centre of the handle links (handled objects)"),
+        Field("visible_fraction", "float", required=False, finite=True, min=0.0, max=1.0,
+              doc="share of what it would show the camera unoccluded that it shows now "
+                  "(other bodies, the hand, the image's edges hide it)"),
+        Field("in_view", "bool", required=False,
+              doc="some of it is inside the camera's frustum and perception's workspace "
+                  "box, hidden or not"),
     ],
 )
 GT_OBJECTS_OUT = Schema("sim.gt_objects", [Field("objects", "list", item=GT_OBJECT)])
@@ -185,13 +191,23 @@ TUTOR_PLAY_IN = Schema("sim.tutor_play_in", [
     Field("demo", "map", doc="a demo file's map (services/common/demo.py validates it)"),
     Field("object_id", "int", min=0, doc="the object the tutor moves (where it is now)"),
     Field("seed", "int", required=False, default=0, min=0, max=2**32 - 1,
-          doc="seeds the tremor"),
-    Field("tremor_m", "float", required=False, default=0.0, finite=True, min=0.0, max=0.01,
-          doc="hand tremor amplitude (default off)"),
+          doc="seeds the tremor, pace, pause lengths and hesitations"),
+    Field("tremor_m", "float", required=False, finite=True, min=0.0, max=0.01,
+          doc="hand tremor amplitude per axis (absent: the sim's tutor_tremor_m, 3 mm; 0 = off)"),
+    Field("ideal", "bool", required=False, default=False,
+          doc="the idealised tutor: steady (unless tremor_m), the demo's durations and pauses "
+          "exactly, no hesitations"),
+    Field("tutor_hand", "bool", required=False, default=False,
+          doc="a visible (black) hand holds the object and hides part of it"),
 ])
 TUTOR_PAUSE = Schema("sim.tutor_pause", [
     Field("t0", "float"), Field("t1", "float"),
     Field("kind", "str", choices=("initial", "subgoal", "final")),
+    Field("nominal_s", "float", required=False, doc="the demo's length for this pause"),
+])
+TUTOR_HESITATION = Schema("sim.tutor_hesitation", [
+    Field("t0", "float"), Field("t1", "float", doc="a brief (< 0.3 s) stop inside a move"),
+    Field("segment", "int", doc="the waypoint being moved to"),
 ])
 TUTOR_WAYPOINT = Schema("sim.tutor_waypoint", [
     Field("t", "float", doc="sim time the motion to this waypoint ended"),
@@ -206,6 +222,13 @@ TUTOR_PLAY_OUT = Schema("sim.tutor_play", [
           doc="largest distance of a waypoint's object centre from where the tutor aimed"),
     Field("robot_contact", "bool", required=False,
           doc="the object touched the robot during the demo (the arm was in the way)"),
+    Field("hesitations", "list", required=False, item=TUTOR_HESITATION,
+          doc="brief stops inside moves: not sub-goals, not in pauses"),
+    Field("pace", "array", required=False, dtype="float64", shape=(None,),
+          doc="per waypoint: its move's duration / the demo's (1 = as written)"),
+    Field("tremor_m", "float", required=False, doc="tremor amplitude per axis applied"),
+    Field("tremor_rms_m", "float", required=False, doc="the tremor's 3-D RMS"),
+    Field("tutor_hand", "bool", required=False, doc="a visible hand held the object"),
 ])
 TUTOR_STATE_OUT = Schema("sim.tutor_state", [
     Field("playing", "bool"), Field("t", "float", doc="sim time now"),
