@@ -265,6 +265,7 @@ class FakeImitationStack(FakeStack):
         self.effect_samples: list[dict] = []
         self.last_demo: dict | None = None
         self.recording = False
+        self.world: Any = None  # the real world-model library behind the fake's bus seam
 
     # sim
     def _sim_scene_reset(self, p: dict) -> dict:
@@ -326,8 +327,13 @@ class FakeImitationStack(FakeStack):
             elif pause > 0:
                 pauses.append({"t0": t, "t1": t + pause, "kind": "subgoal"})
                 t += pause
+        # what the robot's camera saw at the observation's start (perception's ids)
+        scene = [{"object_id": 100 + i, "position": q["pos"].copy(), "extent": 2 * q["half"],
+                  "moved": i == int(p["object_id"])} for i, q in self.objs.items()
+                 if q["visible"]]
         o["pos"], o["visible"] = wps[-1]["position"].copy(), wps[-1]["visible"]
-        self.last_demo = {"demo": demo, "pauses": pauses, "waypoints": wps, "start": start}
+        self.last_demo = {"demo": demo, "pauses": pauses, "waypoints": wps, "start": start,
+                          "scene": scene}
         return {"t_start": 0.0, "t_end": t + float(demo["final_pause"]),
                 "duration_s": t + float(demo["final_pause"]), "pauses": pauses,
                 "waypoints": wps}
@@ -366,7 +372,8 @@ class FakeImitationStack(FakeStack):
         return {"demo_id": 1, "name": "fake", "n_frames": 300, "rate_hz": 30.0,
                 "duration_s": 10.0, "pauses": d["pauses"], "subgoals": subs,
                 "initial": {"t": 1.0, "position": start, "visible": True},
-                "fallback": fallback, "candidates": []}
+                "object_id": 100 + int(next(iter(self.objs), 0)),
+                "scene": d.get("scene", []), "fallback": fallback, "candidates": []}
 
     @staticmethod
     def _wp_pauses(d: dict) -> list[bool]:
@@ -378,6 +385,51 @@ class FakeImitationStack(FakeStack):
         return {"demo_id": 1, "t": t, "object_id": 101, "tracks": [
             {"object_id": 101, "position": np.zeros((50, 3)), "extent": np.zeros((50, 3)),
              "visible": np.ones(50, bool)}]}
+
+    def _imitation_world_reset(self, p: dict) -> dict:
+        from services.common.schemas import imitation as S
+        from services.imitation.world_model import ASSOCIATE_M, World
+
+        def reset(q: dict) -> dict:
+            self.world = World.reset(q["objects"], q["moved_start"], q["subgoals"],
+                                     q["others_start"], q["candidates"],
+                                     q["max_m"] or ASSOCIATE_M)
+            w = self.world
+            return {"ids": list(w.rows.ids), "state": w.rows.state,
+                    "association": w.association, "moved_row": w.moved_row}
+
+        return self._serve(S.WORLD_RESET, p, reset)
+
+    def _imitation_world_update(self, p: dict) -> dict:
+        from services.common.schemas import imitation as S
+
+        return self._serve(S.WORLD_UPDATE, p, lambda q: self._need_world().update(
+            q["objects"], q["act"], q["acted"], q["goal"], q["tol_m"], q["hand"],
+            q["viewpoint"]))
+
+    def _imitation_world_goals(self, p: dict) -> dict:
+        from services.common.schemas import imitation as S
+
+        return self._serve(S.WORLD_GOALS, p,
+                           lambda q: self._need_world().goals(int(q["retries"])))
+
+    def _need_world(self) -> Any:
+        from services.common.errors import NotReady
+
+        if self.world is None:
+            raise NotReady("no world model: call imitation/world/reset first", "world")
+        return self.world
+
+    @staticmethod
+    def _serve(schema: Any, p: dict, fn: Callable[[dict], dict]) -> dict:
+        """Like the service: the schema checks the payload, and a request error (of the
+        check or of the world model) is the error reply, never a crash."""
+        from services.common.errors import RequestError
+
+        try:
+            return fn(schema.validate(p))
+        except RequestError as exc:
+            raise RemoteError(exc.code, exc.message, exc.field) from exc
 
     def _imitation_plan(self, p: dict) -> dict:
         from services.common import effects

@@ -58,7 +58,7 @@ TREES = ("explore", "observe-demo", "imitate", "curriculum", "imitation-eval")
 ALL = ["sim", "perception", "force_control", "affordance", "imitation"]
 NEEDS = {"explore": ["sim", "perception", "force_control", "affordance"]}
 IMITATE_KEYS = ["result", "evaluation", "steps", "observed", "tutor", "pause_eval", "log",
-                "track_record", "start_gt_objects", "spawned", "attempts"]
+                "track_record", "start_gt_objects", "spawned", "attempts", "replans", "budget"]
 EXPLORE_TRIALS = 32
 
 
@@ -441,6 +441,7 @@ def run_imitate_cmd(args: argparse.Namespace, out: TextIO, *, contract: bool) ->
     if args.json:
         doc = contract_doc(v) if contract else {
             "tree": "imitate", **contract_doc(v), "log": v.get("log", []),
+            "replans": v.get("replans", []), "budget": v.get("budget"),
             "pause_eval": v.get("pause_eval"), "run_dir": str(run_dir) if run_dir else None}
         out.write(_cli().dumps(doc) + "\n")
     else:

@@ -4,15 +4,21 @@
 (the tutor moves the object; deferred), imitation/observe/stop -> pauses and sub-goals. The
 tutor's true pauses are kept beside them, for evaluation only (pause F1).
 
-``imitate``: respawn the objects where the demonstration started, perceive S0, turn every
-sub-goal into a goal state, then loop: plan from the *observed* state (imitation/plan), run
-plan[0] (force_control/behavior), perceive, check the sub-goal (state_distance, 3 cm). A
-missed sub-goal is re-planned from what was seen, a bounded number of times. ``auto`` is a
-Selector: imitation first, goal emulation (from wherever imitation left the object) when
-imitation fails, with the reason on the board and in the log.
+``imitate``: the experimenter respawns the objects where the demonstration started; the
+robot perceives its first look and hands it to its world model (imitation/world/reset), which
+associates the perceived objects with what the observation saw (the moved object's start,
+the other objects at the observation's start) and turns every perceived sub-goal into a goal
+state (imitation/world/goals, with the step budget). Then it loops: plan from the *observed*
+state (imitation/plan), run plan[0] (force_control/behavior), perceive, update the world
+model and check the sub-goal (imitation/world/update). A missed sub-goal is re-planned from
+what was seen, with why, within the budget. ``auto`` is a Selector: imitation first, goal
+emulation (from wherever imitation left the object) when imitation fails, with the reason on
+the board and in the log.
 
-The robot decides from perception only. Ground truth (sim/gt/objects, the tutor's reply)
-is read after each step for the evaluation columns of the report and the JSON.
+The robot decides from its own sensors only: rows, association, occlusion and "held" live
+in the imitation service (services/imitation/world_model.py); this tree only sequences.
+Ground truth (sim/gt/objects, the tutor's reply, the spawn replies) is read in nodes named
+"(evaluation)", after the robot's own check, for the evaluation columns of the report.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import py_trees
+from py_trees.common import Access, Status
 from scipy.optimize import linear_sum_assignment
 
 from orchestrator.behaviours import (
@@ -38,14 +45,19 @@ from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
 
+# the world-model library, for the explore stage, which tracks its one object in-process
+from services.imitation.world_model import (  # noqa: F401 - re-exported for explore
+    Rows,
+    assign,
+    held_by,
+    next_rows,
+    partly_hidden,
+)
+
 Node = py_trees.behaviour.Behaviour
 MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
-# a perceived object this near a row's last position can be that row's object: generous,
-# because a released object drops from the hand's height (and perception, at a low camera
-# rate, may give it a new track id); rows take the nearest objects first
-MATCH_M = 0.45
 SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
 # Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
 # right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
@@ -62,8 +74,9 @@ ACT_HZ = 5.0  # while the robot acts it perceives only before and after: frames 
 CLEAR_POSITION = np.array([0.35, -0.25, 0.40])
 
 
-def clear_view(ns: str, t: Timeouts) -> Node:
-    """An empty hand moves out of the camera's line of sight; a holding hand stays."""
+def clear_view(ns: str, t: Timeouts, result_key: str | None = None) -> Node:
+    """An empty hand moves out of the camera's line of sight; a holding hand stays.
+    ``result_key`` gets force_control/move_to's reply: where the hand went."""
     def holding(v: View) -> str:
         if (v.get("act") or {}).get("in_hand_after"):
             return "the hand holds the object: it stays"
@@ -74,7 +87,8 @@ def clear_view(ns: str, t: Timeouts) -> Node:
         py_trees.decorators.FailureIsSuccess("clearing is optional", request(
             "hand out of the camera's view", "force_control", "move_to",
             {"position": CLEAR_POSITION, "duration_s": 1.5}, namespace=ns,
-            timeout_s=t.motion_s, cancel=("force_control", "cancel")))])
+            result_key=result_key, timeout_s=t.motion_s,
+            cancel=("force_control", "cancel")))])
 
 
 STILL_M = 0.01  # an object that moved less than this between two looks has come to rest
@@ -147,7 +161,8 @@ def params_cm(rho_f: Any) -> list[float]:
 
 
 def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
-    """Row order of every state: the demonstrated object first, then the scene objects."""
+    """The experimenter's spawn requests (the demonstrated object first, then the scene
+    objects): for the sim only, never for the robot's rows."""
     from services.common.demo import spawn_requests  # one spawn rule
 
     return spawn_requests(dict(demo))
@@ -158,122 +173,33 @@ def visible_objects(snapshot: Mapping[str, Any]) -> list[dict]:
             and int(o.get("n_voxels", 1)) > 0]
 
 
-def assign(centres: np.ndarray, anchors: np.ndarray, max_m: float) -> list[int | None]:
-    """One object per anchor (min total distance); None where the nearest is too far."""
-    if len(centres) == 0 or len(anchors) == 0:
-        return [None] * len(anchors)
-    d = np.linalg.norm(anchors[:, None, :] - centres[None, :, :], axis=2)
-    rows, cols = linear_sum_assignment(d)
-    out: list[int | None] = [None] * len(anchors)
-    for r, c in zip(rows, cols, strict=True):
-        if d[r, c] <= max_m:
-            out[int(r)] = int(c)
-    return out
-
-
-@dataclass
-class Rows:
-    """Which perceived object is which state row, carried from one snapshot to the next."""
-
-    ids: list[int | None]
-    state: np.ndarray  # f64[m, D]
-
-
 def first_rows(snapshot: Mapping[str, Any], anchors_xy: np.ndarray) -> Rows:
-    """S0: the visible object nearest each row's intended start (where it was put)."""
+    """The explore stage's S0: the visible object nearest the spot it put the object on.
+    (Imitation's rows come from imitation/world/reset instead.)"""
     fx = _effects()
     objs = visible_objects(snapshot)
     centres = np.array([np.asarray(o["center"], dtype=np.float64)[:2] for o in objs]
                        ).reshape(-1, 2)
     pick = assign(centres, np.asarray(anchors_xy, dtype=np.float64).reshape(-1, 2), 0.15)
-    ids: list[int | None] = []
-    state = []
-    for k in pick:
-        if k is None:
-            ids.append(None)
-            state.append(fx.invisible_features(None))
-        else:
-            ids.append(int(objs[k]["id"]))
-            state.append(fx.object_features(objs[k]))
+    ids: list[int | None] = [None if k is None else int(objs[k]["id"]) for k in pick]
+    state = [fx.invisible_features(None) if k is None else fx.object_features(objs[k])
+             for k in pick]
     if all(i is None for i in ids):
-        raise StepFailed("perception sees none of the demonstration's objects")
+        raise StepFailed("perception sees none of the objects")
     return Rows(ids, np.asarray(state, dtype=np.float64))
 
 
-def held_by(act: Mapping[str, Any] | None, row: int) -> dict[int, np.ndarray]:
-    """{row: hand point} when the last behaviour's reply says the hand holds the object.
-
-    in_hand_after comes from the robot's own finger sensors and hand_final from its joints:
-    the camera, which looks from the robot's right, cannot see an object the palm holds from
-    that side, but the robot still knows it has it and where.
-    """
-    if act and act.get("in_hand_after") and act.get("hand_final") is not None:
-        return {row: np.asarray(act["hand_final"], dtype=np.float64).reshape(3)}
-    return {}
+def robot_objects(snapshot: Mapping[str, Any]) -> list[dict]:
+    """What the world model needs of perception's objects (no raw points on the bus)."""
+    keep = ("id", "center", "extent", "visible", "n_voxels", "voxels")
+    return [{k: o[k] for k in keep if k in o} for o in snapshot.get("objects", [])]
 
 
-#: an object the robot did not act on that now looks this much smaller in some dimension
-#: (and no larger in any) is taken as partly hidden, not moved: measured on the stack, the
-#: arm lifting a cube hid the top of a 10 cm obstacle beside it, whose perceived centre then
-#: dropped 3 cm and the planner set out to "fix" it
-OCCLUDED_SHRINK = 0.7
-OCCLUDED_GROW_M = 0.01
-
-
-def partly_hidden(before: np.ndarray, after: np.ndarray) -> bool:
-    """Perceived extents (3,) before and after: shrunk, not reshaped (a toppled cylinder
-    grows along its new long side)."""
-    return bool(np.all(after <= before + OCCLUDED_GROW_M)
-                and np.any(after < OCCLUDED_SHRINK * before))
-
-
-def next_rows(snapshot: Mapping[str, Any], prev: Rows,
-              held: Mapping[int, np.ndarray] | None = None, acted: int | None = None) -> Rows:
-    """Rows by perception's track id, else the nearest unclaimed object to the last
-    position, else invisible (features kept from the last sighting). An object in the hand
-    is where the hand is (``held``: row -> hand point), seen by the camera or not: visible
-    1, held 1, position the hand point, the rest from its last sighting. An object other
-    than ``acted`` (the row the last behaviour acted on) that perception now sees shrunk
-    (partly_hidden) keeps its last state: the arm hides part of it, it did not move."""
-    fx = _effects()
-    pos = position_slice()
-    held = dict(held or {})
-    objs = visible_objects(snapshot)
-    by_id = {int(o["id"]): o for o in objs}
-    chosen: list[dict | None] = [by_id.get(i) if i is not None else None for i in prev.ids]
-    claimed = {id(o) for o in chosen if o is not None}
-    free = [o for o in objs if id(o) not in claimed]
-    lost = [r for r, o in enumerate(chosen) if o is None]
-    if free and lost:
-        centres = np.array([np.asarray(o["center"], dtype=np.float64) for o in free])
-        anchors = prev.state[lost][:, pos]
-        for r, k in zip(lost, assign(centres, anchors, MATCH_M), strict=True):
-            if k is not None:
-                chosen[r] = free[k]
-    ids: list[int | None] = []
-    state = []
-    vis = visible_index()
-    ext = slice(names_index("ex"), names_index("ex") + 3)
-    for r, o in enumerate(chosen):
-        if r in held:
-            f = np.array(prev.state[r] if o is None else fx.object_features(o), np.float64)
-            if o is None:  # shape cues and extent from the last sighting
-                f = np.array(prev.state[r], np.float64)
-            f[vis], f[pos] = 1.0, held[r]
-            f[held_index()] = 1.0  # the finger sensors' fact, a state feature of its own
-            ids.append(prev.ids[r] if o is None else int(o["id"]))
-            state.append(f)
-        elif o is None:
-            ids.append(prev.ids[r])
-            state.append(fx.invisible_features(prev.state[r]))
-        else:
-            ids.append(int(o["id"]))
-            f = fx.object_features(o)
-            if (acted is not None and r != acted and prev.state[r, vis] >= 0.5
-                    and partly_hidden(prev.state[r, ext], f[ext])):
-                f = np.array(prev.state[r], np.float64)
-            state.append(f)
-    return Rows(ids, np.asarray(state, dtype=np.float64))
+def act_of(reply: Mapping[str, Any] | None) -> dict | None:
+    """A behaviour's reply without its trajectory: what the world model reads of it."""
+    if not reply:
+        return None
+    return {k: v for k, v in reply.items() if k != "trajectory"}
 
 
 def target_of(rows: Rows, row: int) -> dict[str, np.ndarray]:
@@ -305,13 +231,6 @@ def visible_index() -> int:
 
 def held_index() -> int:
     return names_index("held")
-
-
-def reached(state: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> tuple[bool, float]:
-    """(every object at its goal?, the worst error in metres; inf = visibility wrong)."""
-    errs = np.asarray(_effects().state_distance(state, goal), dtype=np.float64).reshape(-1)
-    worst = float(errs.max()) if errs.size else 0.0
-    return bool(np.all(errs <= tol_m)), worst
 
 
 def intervals_overlap(a0: float, a1: float, b0: float, b1: float) -> float:
@@ -413,7 +332,7 @@ class ImitationConfig:
     def initial(self) -> dict[str, Any]:
         spawns = demo_spawns(self.demo)
         return {"demo": dict(self.demo), "spawns": spawns, "steps": [], "log": [],
-                "attempts": [], "anchors": np.array([s["xy"] for s in spawns]) + SPOT}
+                "attempts": [], "replans": []}
 
 
 
@@ -487,46 +406,116 @@ def observe_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
     ]
 
 
-def moved_row(observed: Mapping[str, Any], anchors: np.ndarray) -> int:
-    """Which state row the tutor moved: the one that starts where its track started."""
-    initial = (observed.get("initial") or {}).get("position")
-    if initial is None or len(anchors) < 2:
-        return 0
-    d = np.linalg.norm(np.asarray(anchors, np.float64)[:, :2]
-                       - np.asarray(initial, np.float64)[:2], axis=1)
-    return int(np.argmin(d))
+def world_reset_payload(v: View) -> dict:
+    """The robot's own knowledge only: the first look and what it observed."""
+    obs = v["observed"]
+    initial = (obs.get("initial") or {}).get("position")
+    if initial is None:
+        raise StepFailed("the observation has no initial state of the demonstrated object")
+    others = [np.asarray(o["position"], np.float64) for o in obs.get("scene") or []
+              if not o.get("moved")]
+    body: dict[str, Any] = {"objects": robot_objects(v["snap"]),
+                            "moved_start": np.asarray(initial, np.float64),
+                            "subgoals": [dict(s) for s in obs.get("subgoals") or []],
+                            "candidates": [dict(c) for c in obs.get("candidates") or []]}
+    if others:
+        body["others_start"] = np.array(others).reshape(-1, 3)
+    return body
 
 
-def as_goal(s0: np.ndarray, sg: Mapping[str, Any], row: int = 0) -> np.ndarray:
-    """A sub-goal {position, visible, object?} as a state: S0 with that object moved."""
-    return np.asarray(_effects().goal_state(s0, int(sg.get("object", row)),
-                                            np.asarray(sg["position"], dtype=np.float64),
-                                            bool(sg.get("visible", True))), dtype=np.float64)
+def world_nodes(ns: str, cfg: ImitationConfig) -> list[Node]:
+    """S0 from the first look (imitation/world/reset), goal states and the step budget
+    from the perceived sub-goals (imitation/world/goals)."""
+    t = cfg.timeouts
+
+    def rows(v: View) -> str:
+        w = v["world"]
+        v["rows"] = Rows(list(w["ids"]), np.asarray(w["state"], np.float64))
+        v["s0"] = v["rows"].state
+        far = max((float(a["distance_m"]) for a in w.get("association") or []), default=0.0)
+        return (f"S0 of {len(w['ids'])} object(s), associated with the observation "
+                f"(farthest {far * 100:.1f} cm)")
+
+    def goals(v: View) -> str:
+        g = v["world_goals"]
+        subgoals = list(v["observed"].get("subgoals") or [])
+        cands = list(v["observed"].get("candidates") or [])
+        v["goals"] = [np.asarray(x, np.float64) for x in g["goals"]]
+        v["candidates"] = [np.asarray(x, np.float64) for x in g["candidates"]]
+        v["subgoals"], v["candidate_subgoals"] = subgoals, cands
+        v["budget"] = dict(g["budget"])
+        v["steps"], v["attempts"], v["replans"] = [], [], []
+        b = v["budget"]["imitation"]
+        return (f"{len(subgoals)} goal state(s); budget {b['max_steps']} steps, "
+                f"{b['max_replans']} re-plans" + (
+                    f"; {len(cands)} candidate intermediate states (no sub-goal pause)"
+                    if cands else ""))
+
+    return [
+        request("world model: first look", "imitation", "world/reset", world_reset_payload,
+                namespace=ns, reads=["snap", "observed"], result_key="world",
+                timeout_s=t.query_s),
+        Compute("S0 rows", rows, namespace=ns, reads=["world"], writes=["rows", "s0"]),
+        request("world model: goal states", "imitation", "world/goals",
+                {"retries": int(cfg.retries)}, namespace=ns, result_key="world_goals",
+                timeout_s=t.query_s),
+        Compute("goal states and budget", goals, namespace=ns,
+                reads=["world_goals", "observed"],
+                writes=["goals", "candidates", "subgoals", "candidate_subgoals", "budget",
+                        "steps", "attempts", "replans"]),
+    ]
 
 
-def goal_states(ns: str) -> Compute:
-    """S0 from the first perception; one goal state per sub-goal (effects.goal_state)."""
+def eval_rows(ns: str) -> Compute:
+    """Evaluation: which spawned sim object each of the robot's rows is (nearest true start
+    to the row's perceived S0 position, one-to-one), for the ground-truth columns only."""
 
     def step(v: View) -> str:
-        rows = first_rows(v["snap"], v["anchors"])
-        subgoals = list(v["observed"].get("subgoals") or [])
-        if not subgoals:
-            raise StepFailed("the observation found no sub-goal or goal state")
-        cands = list(v["observed"].get("candidates") or [])
-        row = moved_row(v["observed"], v["anchors"])
-        v["rows"], v["s0"] = rows, rows.state
-        v["goals"] = [as_goal(rows.state, sg, row) for sg in subgoals]
-        v["candidates"] = [as_goal(rows.state, c, row) for c in cands]
-        v["subgoals"], v["candidate_subgoals"] = subgoals, cands
-        v["steps"], v["attempts"] = [], []
-        return f"S0 of {len(rows.ids)} object(s); {len(subgoals)} goal state(s)" + (
-            f"; {len(cands)} candidate intermediate states (no sub-goal pause)" if cands
-            else "")
+        s0 = np.asarray(v["s0"], np.float64)
+        spawned = list(v.get("spawned") or [])
+        true = [gt_lookup(v["start_gt_objects"], int(sp["id"])) for sp in spawned]
+        have = [i for i, o in enumerate(true) if o is not None]
+        out: list[int | None] = [None] * len(s0)
+        if have:
+            pos = np.array([np.asarray(true[i]["position"], np.float64)[:2] for i in have])
+            d = np.linalg.norm(s0[:, None, 1:3] - pos[None, :, :], axis=2)
+            for r, c in zip(*linear_sum_assignment(d), strict=True):
+                out[int(r)] = have[int(c)]
+        v["eval_rows"] = out
+        return f"rows -> spawned objects {out}"
 
-    return Compute("S0 and goal states", step, namespace=ns,
-                   reads=["snap", "anchors", "observed"],
-                   writes=["rows", "s0", "goals", "candidates", "steps", "attempts",
-                           "subgoals", "candidate_subgoals"])
+    return Compute("rows to sim objects (evaluation)", step, namespace=ns,
+                   reads=["s0", "spawned", "start_gt_objects"], writes=["eval_rows"])
+
+
+class RepeatUntil(py_trees.decorators.Decorator):
+    """Tick the child again after each success until the board's ``key`` is true; a
+    failure fails. The child spends the budget and sets the key; ``ceiling`` only guards
+    against a child that never does."""
+
+    def __init__(self, name: str, child: Node, *, namespace: str, key: str,
+                 ceiling: int = 1000) -> None:
+        super().__init__(name=name, child=child)
+        self.bb = self.attach_blackboard_client(name=name, namespace=namespace)
+        self.bb.register_key(key=key, access=Access.READ)
+        self.key, self.ceiling, self.count = key, ceiling, 0
+
+    def initialise(self) -> None:
+        self.count = 0
+
+    def update(self) -> Status:
+        st = self.decorated.status
+        if st == Status.FAILURE:
+            return Status.FAILURE
+        if st != Status.SUCCESS:
+            return Status.RUNNING
+        self.count += 1
+        if self.bb.exists(self.key) and self.bb.get(self.key):
+            return Status.SUCCESS
+        if self.count >= self.ceiling:
+            self.feedback_message = f"{self.count} rounds and not done"
+            return Status.FAILURE
+        return Status.RUNNING
 
 
 def gt_lookup(gt: Mapping[str, Any], sim_id: int) -> dict | None:
@@ -557,7 +546,8 @@ def gt_center(obj: Mapping[str, Any], spec: Mapping[str, Any] | None) -> np.ndar
 
 
 def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> Node:
-    """One way of reaching the goal: plan from what is seen, act, check, re-plan."""
+    """One way of reaching the goal: plan from what is seen, act, check, re-plan, within the
+    budget the world model gave for the perceived sub-goals."""
     t = cfg.timeouts
     p = f"{mode}_"
 
@@ -568,13 +558,21 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         v[p + "first_step"] = len(v["steps"])
         v[p + "replans"] = 0
         v["attempts"].append(mode)
-        return f"{mode}: {len(v[p + 'goals'])} goal state(s) to reach"
+        b = v["budget"][mode if mode == "imitation" else "emulation"]
+        v[p + "budget"] = dict(b)
+        return (f"{mode}: {len(v[p + 'goals'])} goal state(s) to reach in at most "
+                f"{b['max_steps']} steps")
+
+    def look_payload(v: View) -> dict:
+        last = v["steps"][-1] if v["steps"] else None
+        body: dict[str, Any] = {"objects": robot_objects(v["snap"])}
+        if last and last.get("act"):
+            body["act"], body["acted"] = dict(last["act"]), int(last["object"])
+        return body
 
     def observe_state(v: View) -> str:
-        last = v["steps"][-1] if v["steps"] else None
-        held = held_by(last["act"], int(last["object"])) if last else {}
-        v["rows"] = next_rows(v["snap"], v["rows"], held,
-                              acted=int(last["object"]) if last else None)
+        seen = v["seen"]
+        v["rows"] = Rows(list(seen["ids"]), np.asarray(seen["state"], np.float64))
         return f"observed state of {len(v['rows'].ids)} object(s)"
 
     def done(v: View) -> str:
@@ -624,6 +622,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         s = v["plan"]["plan"][0]
         row = int(s.get("object", 0))
         v["acting"] = {"row": row, **s}
+        v["cleared"] = None  # set again only if the hand moves out of view after this one
         return {"behavior": str(s["behavior"]), **target_of(v["rows"], row),
                 "rho_f": np.asarray(s["rho_f"], np.float64)}
 
@@ -631,24 +630,39 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         v["act"] = None
         return "the behaviour did not run; the step counts as a miss"
 
-    def check(v: View) -> str:
-        prev = v["rows"]
+    def update_payload(v: View) -> dict:
         row = int(v["acting"]["row"])
-        rows = next_rows(v["snap"], prev, held_by(v.get("act"), row), acted=row)
+        body: dict[str, Any] = {
+            "objects": robot_objects(v["snap"]), "acted": row,
+            "goal": np.asarray(v[p + "goals"][int(v[p + "k"])], np.float64),
+            "tol_m": float(cfg.aim_m)}
+        act = act_of(v.get("act"))
+        if act:
+            body["act"] = act
+        # where the hand is now: out of view if it cleared, else where the behaviour ended
+        cleared = v.get("cleared")
+        hand = (cleared or {}).get("position")
+        if hand is None and act and act.get("hand_final") is not None:
+            hand = act["hand_final"]
+        if hand is not None and v["snap"].get("viewpoint") is not None:
+            body["hand"] = np.asarray(hand, np.float64)
+            body["viewpoint"] = np.asarray(v["snap"]["viewpoint"], np.float64)
+        return body
+
+    def check(v: View) -> str:
+        """The robot's own judgement: the world model's rows and sub-goal check."""
+        seen = v["seen"]
+        rows = Rows(list(seen["ids"]), np.asarray(seen["state"], np.float64))
         v["rows"] = rows
         goals, k = v[p + "goals"], int(v[p + "k"])
-        ok, worst = reached(rows.state, goals[k], cfg.aim_m)
+        ok, worst = bool(seen["reached"]), float(seen["error_m"])
+        why = [dict(w) for w in seen.get("why") or []]
         s = v["acting"]
-        sim_id = int(v["spawned"][row]["id"])
-        truth = gt_lookup(v["gt"], sim_id) or {}
-        centre = (gt_center(truth, row_spec(v["demo"], row)) if truth
-                  else np.full(3, np.nan))
-        # the sim's true view flag (a stand-in that names it "visible" is read as one);
-        # unknown stays unknown: evaluation never borrows perception's
-        in_view = truth.get("in_view", truth.get("visible"))
+        row = int(s["row"])
         goal_index = (k if mode == "imitation" else len(v["goals"]) - 1)
         plan = v["plan"]["plan"]
         last_for_goal = len(plan) < 2 or int(plan[1].get("goal_index", 1)) > 0
+        act = act_of(v.get("act")) or {}
         rec = {"mode": mode, "behavior": str(s["behavior"]),
                "id": BEHAVIOR_IDS.get(str(s["behavior"]), -1),
                "params_cm": params_cm(s["rho_f"]),
@@ -657,14 +671,11 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                "perceived": np.asarray(rows.state[row, position_slice()], dtype=np.float64),
                "perceived_visible": bool(rows.state[row, visible_index()] > 0.5),
                "predicted": np.asarray(s.get("predicted", []), dtype=np.float64),
-               "achieved": {"position": centre, "visible": bool(in_view),
-                            "in_view": None if in_view is None else bool(in_view),
-                            "visible_fraction": truth.get("visible_fraction")},
-               "act": {k2: v2 for k2, v2 in (v.get("act") or {}).items()
-                       if k2 != "trajectory"},
-               "held": row in held_by(v.get("act"), row),
-               "in_hand_after": bool((v.get("act") or {}).get("in_hand_after", False))}
+               "act": act, "held": row in [int(h) for h in seen.get("held") or []],
+               "in_hand_after": bool(act.get("in_hand_after", False)),
+               "notes": [n["message"] for n in seen.get("notes") or []]}
         v["steps"].append(rec)
+        n_steps = len(v["steps"]) - int(v[p + "first_step"])
         label = f"goal {k + 1} of {len(goals)}"
         if ok:
             v[p + "k"], v[p + "misses"] = k + 1, 0
@@ -673,20 +684,50 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
             # every step that leaves the goal unreached counts: a goal gets at most
             # retries + 2 steps (one planned multi-step leg, then the re-plans)
             v[p + "misses"] = int(v[p + "misses"]) + 1
+            reasons = "; ".join(w["message"] for w in why) or f"missed by {worst * 100:.1f} cm"
             if int(v[p + "misses"]) > cfg.retries + 1:
                 v[p + "k"], v[p + "misses"] = k + 1, 0
                 msg = (f"{label} not reached in {cfg.retries + 2} steps (error "
-                       f"{worst * 100:.1f} cm); going on to the next")
+                       f"{worst * 100:.1f} cm: {reasons}); going on to the next")
                 v["log"].append(f"{mode}: {msg}")
             elif not last_for_goal:
                 msg = f"{label}: on the way ({len(plan) - 1} more planned); re-planning"
             else:
                 v[p + "replans"] = int(v[p + "replans"]) + 1
-                msg = f"{label} missed by {worst * 100:.1f} cm: re-planning from the observed state"
+                rec["replan"] = {"why": why, "error_m": worst}
+                v["replans"].append({"mode": mode, "goal_index": goal_index,
+                                     "step": len(v["steps"]) - 1, "error_m": worst,
+                                     "why": why})
+                msg = f"{label}: {reasons}: re-planning from the observed state"
                 v["log"].append(f"{mode}: {msg}")
         if int(v[p + "k"]) >= len(goals):
             v[p + "done"] = True
+        elif (n_steps >= int(v[p + "budget"]["max_steps"])
+              or int(v[p + "replans"]) > int(v[p + "budget"]["max_replans"])):
+            v[p + "done"] = True
+            v[p + "why"] = (f"budget spent: {n_steps} step(s), {int(v[p + 'replans'])} "
+                            f"re-plan(s) for {len(goals)} perceived goal state(s)")
         return msg
+
+    def record_truth(v: View) -> str:
+        """Evaluation only: where the acted-on object truly is, after the robot judged."""
+        rec = v["steps"][-1]
+        row = int(rec["object"])
+        rows_to_sim = v.get("eval_rows") or []
+        k = rows_to_sim[row] if row < len(rows_to_sim) else None
+        truth: dict = {}
+        spec = None
+        if k is not None:
+            truth = gt_lookup(v["gt"], int(v["spawned"][k]["id"])) or {}
+            spec = row_spec(v["demo"], k)
+        centre = gt_center(truth, spec) if truth else np.full(3, np.nan)
+        # the sim's true view flag (a stand-in that names it "visible" is read as one);
+        # unknown stays unknown: evaluation never borrows perception's
+        in_view = truth.get("in_view", truth.get("visible"))
+        rec["achieved"] = {"position": centre, "visible": bool(in_view),
+                           "in_view": None if in_view is None else bool(in_view),
+                           "visible_fraction": truth.get("visible_fraction")}
+        return f"truly at {np.round(centre, 3).tolist()}"
 
     def verdict(v: View) -> str:
         steps = v["steps"][int(v[p + "first_step"]):]
@@ -707,12 +748,11 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
         return msg
 
     keys = [p + s for s in ("goals", "k", "misses", "done", "why", "first_step", "replans",
-                            "ok")]
-    max_iter = 2 * (len(cfg.demo.get("waypoints", [])) + 2) * (cfg.retries + 1) + 2
+                            "ok", "budget")]
     act = py_trees.composites.Selector("behave", memory=True, children=[
         request("behaviour", "force_control", "behavior", behave, namespace=ns,
-                reads=["plan", "rows", "snap"], writes=["acting"], result_key="act",
-                timeout_s=t.motion_s, cancel=("force_control", "cancel")),
+                reads=["plan", "rows", "snap"], writes=["acting", "cleared"],
+                result_key="act", timeout_s=t.motion_s, cancel=("force_control", "cancel")),
         Compute("behaviour refused", refused, namespace=ns, writes=["act"])])
     one_step = py_trees.composites.Sequence("one step", memory=True, children=[
         request("plan", "imitation", "plan", plan_payload, namespace=ns,
@@ -722,25 +762,33 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                       reads=["plan", "candidates", "candidate_subgoals", *keys],
                       writes=[*keys, "subgoals", "log"]),
             py_trees.composites.Sequence("execute", memory=True, children=[
-                act, clear_view(ns, t), settle_and_perceive(ns, t, cfg.settle_s),
+                act, clear_view(ns, t, "cleared"), settle_and_perceive(ns, t, cfg.settle_s),
+                request("world model: update and check", "imitation", "world/update",
+                        update_payload, namespace=ns,
+                        reads=["snap", "acting", "act", "cleared", *keys],
+                        result_key="seen", timeout_s=t.query_s),
+                Compute("check the sub-goal", check, namespace=ns,
+                        reads=["seen", "rows", "acting", "act", "plan", "goals", "steps",
+                               "log", "replans", *keys],
+                        writes=["rows", "steps", "log", "replans", *keys]),
                 request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
                         result_key="gt", timeout_s=t.query_s),
-                Compute("check the sub-goal", check, namespace=ns,
-                        reads=["snap", "rows", "gt", "acting", "act", "spawned", "plan", "demo",
-                               "goals", "steps", "log", *keys],
-                        writes=["rows", "steps", "log", *keys])])])])
-    steps = py_trees.decorators.Repeat(f"{mode} steps (<= {max_iter})",
-                                       py_trees.composites.Selector(
-                                           "done or step", memory=True, children=[
-                                               Condition(f"{mode} done?", done, namespace=ns,
-                                                       reads=keys),
-                                               one_step]), max_iter)
+                Compute("record the truth (evaluation)", record_truth, namespace=ns,
+                        reads=["gt", "steps", "eval_rows", "spawned", "demo"],
+                        writes=["steps"])])])])
+    steps = RepeatUntil(f"{mode} steps (within the budget)", py_trees.composites.Selector(
+        "done or step", memory=True, children=[
+            Condition(f"{mode} done?", done, namespace=ns, reads=keys), one_step]),
+        namespace=ns, key=p + "done")
     return py_trees.composites.Sequence(mode, memory=True, children=[
-        Compute(f"start {mode}", start, namespace=ns, reads=["goals", "steps", "attempts"],
-                writes=[*keys, "attempts"]),
+        Compute(f"start {mode}", start, namespace=ns,
+                reads=["goals", "steps", "attempts", "budget"], writes=[*keys, "attempts"]),
         perceive(ns, t, "snap", f"perceive ({mode})"),
-        Compute("observed state", observe_state, namespace=ns,
-                reads=["snap", "rows", "steps"], writes=["rows"]),
+        request("world model: look", "imitation", "world/update", look_payload,
+                namespace=ns, reads=["snap", "steps"], result_key="seen",
+                timeout_s=t.query_s),
+        Compute("observed state", observe_state, namespace=ns, reads=["seen"],
+                writes=["rows"]),
         steps,
         Compute(f"verdict ({mode})", verdict, namespace=ns, reads=["steps", "log", *keys],
                 writes=[*keys, "log"])])
@@ -806,9 +854,10 @@ def build_imitate(ns: str, cfg: ImitationConfig) -> Node:
     if cfg.observe:
         children += observe_nodes(ns, cfg)
     children += [camera_rate(ns, t, cfg.act_hz), *spawn_objects(ns, t, cfg.seed + 1),
-                 perceive(ns, t, "snap", "perceive S0"), goal_states(ns),
+                 perceive(ns, t, "snap", "perceive S0"), *world_nodes(ns, cfg),
                  request("ground truth at the start (evaluation)", "sim", "gt/objects", {},
-                         namespace=ns, result_key="start_gt_objects", timeout_s=t.query_s)]
+                         namespace=ns, result_key="start_gt_objects", timeout_s=t.query_s),
+                 eval_rows(ns)]
     if cfg.mode == "auto":
         children.append(py_trees.composites.Selector("auto: imitation, else emulation",
                                                      memory=True, children=[

@@ -5,6 +5,11 @@ centre, extent and visibility). On stop the moved object's track (the object tha
 furthest) is segmented by its pauses and the demo is stored in SQLite. Plans use the effect
 model the affordance service learned, fetched over the bus and cached by version; the fetch
 has a timeout, so a missing affordance service never blocks this one's main thread for long.
+
+The robot's world model while it imitates (``world_model.World``: state rows, association,
+occlusion, "held") lives here too, behind imitation/world/*: it starts from what this service
+observed (the moved object's start, the scene at the observation's start) and is one bus
+round trip per look, small beside a behaviour's seconds; the orchestrator only sequences.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from services.common.store import KVStore
 from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
 from services.imitation.planner import PlannerParams, plan
+from services.imitation.world_model import ASSOCIATE_M, World, observed_scene
 
 EXPLORE = "scaffold run explore"
 
@@ -131,6 +137,10 @@ class ImitationService(Service):
         self.add_query("demos", self._demos, S.EMPTY)
         self.add_query("demo/get", self._demo_get, S.DEMO_GET)
         self.add_query("plan", self._plan, S.PLAN)
+        self.world: World | None = None
+        self.add_query("world/reset", self._world_reset, S.WORLD_RESET)
+        self.add_query("world/update", self._world_update, S.WORLD_UPDATE)
+        self.add_query("world/goals", self._world_goals, S.WORLD_GOALS)
 
     # ---- recording ------------------------------------------------------------------------
     def _params(self, p: dict | None = None) -> P.PauseParams:
@@ -223,7 +233,8 @@ class ImitationService(Service):
         record = {"demo_id": demo_id, "name": rec["name"], "created": time.time(),
                   "n_frames": len(t), "rate_hz": (len(t) - 1) / duration if duration else 0.0,
                   "duration_s": duration, "object_id": moved["object_id"],
-                  "truncated": rec["truncated"], "t": t, "tracks": tracks, **seg}
+                  "truncated": rec["truncated"], "t": t, "tracks": tracks,
+                  "scene": observed_scene(t, tracks, moved["object_id"]), **seg}
         self.store.put(f"demo/{demo_id:06d}", record)  # committed before the reply
         self.store.put(f"summary/{demo_id:06d}", {
             "demo_id": demo_id, "name": rec["name"], "n_frames": len(t),
@@ -296,6 +307,28 @@ class ImitationService(Service):
                           "fallback": out.get("fallback"), "model_version": self.model_version}
         return out
 
+    # ---- the world model ------------------------------------------------------------------
+    def _world_reset(self, req: Request) -> dict:
+        p = req.payload
+        world = World.reset(p["objects"], p["moved_start"], p["subgoals"], p["others_start"],
+                            p["candidates"], p["max_m"] or ASSOCIATE_M)
+        self.world = world  # replaced only once the whole first look is usable
+        return {"ids": list(world.rows.ids), "state": world.rows.state,
+                "association": world.association, "moved_row": world.moved_row}
+
+    def _need_world(self) -> World:
+        if self.world is None:
+            raise NotReady("no world model: call imitation/world/reset first", "world")
+        return self.world
+
+    def _world_update(self, req: Request) -> dict:
+        p = req.payload
+        return self._need_world().update(p["objects"], p["act"], p["acted"], p["goal"],
+                                         p["tol_m"], p["hand"], p["viewpoint"])
+
+    def _world_goals(self, req: Request) -> dict:
+        return self._need_world().goals(int(req.payload["retries"]))
+
     def state(self) -> dict:
         rec = self.recording
         return {
@@ -308,6 +341,7 @@ class ImitationService(Service):
             "perception_frames_bad": self.frames_bad,
             "model_version": self.model_version,
             "last_plan": self.last_plan,
+            "world": None if self.world is None else self.world.summary(),
             "pause_speed_mps": self.config.pause_speed_mps,
             "pause_min_s": self.config.pause_min_s,
             "smooth_s": self.config.smooth_s,

@@ -35,6 +35,8 @@ OBSERVE_STOP_OUT = Schema("imitation.observe_stop_out", [
     Field("demo_id", "int"), Field("name", "str"), Field("n_frames", "int"),
     Field("rate_hz", "float"), Field("duration_s", "float"),
     Field("object_id", "int", required=False, doc="perception's id of the moved object"),
+    Field("scene", "list", required=False,
+          doc="{object_id, position, extent, moved} per object seen at the observation's start"),
 ] + SEGMENTATION, allow_extra=True)
 SEGMENT = Schema("imitation.segment", [
     Field("t", "array", dtype="float64", shape=(None,), finite=True, doc="sim time (s)"),
@@ -74,6 +76,82 @@ PLAN_OUT = Schema("imitation.plan_out", [
     Field("model_version", "int", required=False),
 ], allow_extra=True)
 
+_OBJECT = Schema("imitation.object", [
+    Field("id", "int", doc="perception's track id"),
+    Field("center", "array", dtype="float64", shape=(3,), finite=True),
+    Field("extent", "array", dtype="float64", shape=(3,), finite=True),
+    Field("visible", "bool", required=False, default=True),
+    Field("n_voxels", "int", required=False),
+    Field("voxels", "array", dtype=("float32", "float64"), shape=(None, 3), required=False,
+          finite=True, doc="for the shape cue"),
+], allow_extra=True)
+_SUBGOAL = Schema("imitation.subgoal", [
+    Field("position", "array", dtype="float64", shape=(3,), finite=True),
+    Field("visible", "bool", required=False, default=True),
+    Field("t", "float", required=False, finite=True),
+], allow_extra=True)
+_ACT = Schema("imitation.act", [
+    Field("behavior", "str", required=False),
+    Field("in_hand_after", "bool", required=False, default=False,
+          doc="the finger sensors after the behaviour"),
+    Field("hand_final", "array", dtype="float64", shape=(3,), required=False, finite=True,
+          doc="the hand point from the joints"),
+], allow_extra=True)
+_OBJECTS = Field("objects", "list", item=_OBJECT, doc="perception/snapshot's objects")
+WORLD_RESET = Schema("imitation.world_reset", [
+    _OBJECTS,
+    Field("moved_start", "array", dtype="float64", shape=(3,), finite=True,
+          doc="where the observation saw the demonstrated object start (its initial state)"),
+    Field("others_start", "array", dtype="float64", shape=(None, 3), required=False,
+          finite=True, doc="where it saw each other object at the observation's start"),
+    Field("subgoals", "list", item=_SUBGOAL, doc="the observation's sub-goals, last = goal"),
+    Field("candidates", "list", item=_SUBGOAL, required=False, default=None,
+          doc="the no-pause fallback's intermediate states"),
+    Field("max_m", "float", required=False, min=0.01, max=0.5, finite=True,
+          doc="association distance on the table plane (default 0.15 m)"),
+])
+WORLD_RESET_OUT = Schema("imitation.world_reset_out", [
+    Field("ids", "list", doc="perception's track id per row (row 0: the moved object)"),
+    Field("state", "array", dtype="float64", shape=(None, len(FEATURES)), doc=_STATE_DOC),
+    Field("association", "list", doc="{row, object_id, distance_m, anchor, source}"),
+    Field("moved_row", "int"),
+], allow_extra=True)
+WORLD_UPDATE = Schema("imitation.world_update", [
+    _OBJECTS,
+    Field("act", "map", item=_ACT, required=False,
+          doc="the last behaviour's reply (force_control/behavior)"),
+    Field("acted", "int", required=False, min=0, doc="the row that behaviour acted on"),
+    Field("goal", "array", dtype="float64", shape=(None, len(FEATURES)), required=False,
+          finite=True, doc="the sub-goal state to check the rows against"),
+    Field("tol_m", "float", required=False, default=0.03, min=0.005, max=0.2, finite=True),
+    Field("hand", "array", dtype="float64", shape=(3,), required=False, finite=True,
+          doc="the hand's position now (from the joints): what it hides"),
+    Field("viewpoint", "array", dtype="float64", shape=(3,), required=False, finite=True,
+          doc="the camera's position (perception/snapshot's viewpoint)"),
+])
+WORLD_UPDATE_OUT = Schema("imitation.world_update_out", [
+    Field("ids", "list"),
+    Field("state", "array", dtype="float64", shape=(None, len(FEATURES)), doc=_STATE_DOC),
+    Field("held", "list", doc="rows the hand holds (finger sensors)"),
+    Field("notes", "list", doc="{row, kind: hidden|partly_hidden|lost, message}"),
+    Field("why", "list", doc="why a re-plan: {row, kind: missed|visibility|lost|"
+          "not_where_released, distance_m?, message}"),
+    Field("reached", "bool", required=False), Field("error_m", "float", required=False),
+    Field("errors_m", "array", dtype="float64", shape=(None,), required=False),
+], allow_extra=True)
+WORLD_GOALS = Schema("imitation.world_goals", [
+    Field("retries", "int", required=False, default=2, min=0, max=10,
+          doc="re-plans of one missed sub-goal"),
+])
+WORLD_GOALS_OUT = Schema("imitation.world_goals_out", [
+    Field("goals", "list", doc="one state per perceived sub-goal: S0 with the object moved"),
+    Field("candidates", "list"), Field("s0", "array", dtype="float64",
+                                       shape=(None, len(FEATURES))),
+    Field("moved_row", "int"),
+    Field("budget", "map", doc="{imitation, emulation}: {n_subgoals, steps_per_subgoal,"
+          " max_steps, max_replans, rule}"),
+], allow_extra=True)
+
 register(
     KeyDoc("imitation", "observe/start", "query", OBSERVE_START, OBSERVE_START_OUT,
            "record every perception/objects frame from now"),
@@ -87,4 +165,12 @@ register(
            "one demonstration with its track arrays"),
     KeyDoc("imitation", "plan", "query", PLAN, PLAN_OUT,
            "goal emulation / imitation plan (Eq. 5-7) against affordance/effect/model"),
+    KeyDoc("imitation", "world/reset", "query", WORLD_RESET, WORLD_RESET_OUT,
+           "the robot's world model from its first look: rows by association to what the "
+           "observation saw (Hungarian, max_m), never by spawn positions"),
+    KeyDoc("imitation", "world/update", "query", WORLD_UPDATE, WORLD_UPDATE_OUT,
+           "one look after a behaviour: rows tracked, held and hidden objects kept, the "
+           "sub-goal checked, why a re-plan"),
+    KeyDoc("imitation", "world/goals", "query", WORLD_GOALS, WORLD_GOALS_OUT,
+           "goal states from S0 and the perceived sub-goals, and the step budget"),
 )
