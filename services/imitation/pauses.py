@@ -3,15 +3,21 @@
 The track's velocity is the slope of a local linear fit over a sliding time window (sums
 by cumulative sums, so uneven frame times and dropped frames are fine and nothing loops over
 frames); a pause is a stretch of at least ``pause_min_s`` where that speed stays below
-``pause_speed_mps``. With 1 cm position noise at 30 Hz a finite-difference speed is noise
-(about 0.4 m/s); the fit over ``smooth_s`` = 0.8 s brings it to about 0.015 m/s. The
-defaults (0.04 m/s, 0.6 s, 0.8 s) were chosen on seeded synthetic tracks at 1 cm noise and
-30 Hz, where each move is one minimum-jerk segment (so the hand stops for an instant at
-every waypoint even without a pause): on tracks with services.common.demo.random_demo's
-moves, speeds and 0.8-1.2 s pauses (40 seeds) pause F1 1.00 and no false sub-goal on the
-same paths without pauses; on slower moves (8-25 cm in 1.2-2 s, pauses 0.6-1.5 s) F1 0.995
-and 5 false sub-goals over 40 continuous tracks. A 1 s window eroded a real perceived 0.9 s
-pause below 0.6 s (scripts/measure_pauses.py, random demo 7). The
+``exit_speed_mps`` and somewhere drops below ``pause_speed_mps`` (hysteresis), with still
+stretches at most ``merge_gap_s`` apart and within ``merge_m`` of each other merged (an
+occlusion that shifts the perceived centre for a moment does not split a pause). The
+defaults (0.6 s fit, 0.03 / 0.045 m/s, 0.5 s, merge 0.4 s and 2 cm) were chosen on
+synthetic tracks of the realistic tutor (services/imitation/synthetic.py tutor_track:
+3 mm tremor, pace x0.7-1.3, pauses 0.5-1.5 s, hesitations 0.1-0.28 s, 3 mm camera noise at
+30 Hz, 3 % dropped frames, occlusions of ~1 cm, with and without the tutor's hand), fig8 and
+random demos, development seeds 0-59; on held-out seeds 100-299 pause F1 0.997 (95 %
+interval 0.996-0.999; with the hand 0.997, 0.994-0.998), no hesitation of 770 taken for a
+pause, 6 false sub-goals over 400 continuous demos. The shortest pause (0.5 s) lasts
+longer than the longest hesitation (0.28 s) but the fit erodes it: pause_min_s 0.45 s
+finds a few more short pauses (F1 0.999) and takes 3 hesitations; 0.6 s (the rule before,
+over 0.8 s at 0.04 m/s) misses them (F1 0.970). A limit: on much slower moves than the
+tutor's (8-25 cm in 1.2-2 s) an instant stop at a waypoint can last as long as a short
+pause (17 false sub-goals over 25 continuous tracks, against 3 with the rule before). The
 first pause is the initial state, the last the goal, the ones between sub-goals. A track
 that ends out of view (for at least ``pause_min_s``) has a hidden goal. With no sub-goal
 pause the paper picks an intermediate state at random; here the candidates are returned
@@ -29,11 +35,14 @@ from services.common.errors import BadRequest
 
 @dataclass(frozen=True)
 class PauseParams:
-    pause_speed_mps: float = 0.04
-    pause_min_s: float = 0.6
-    smooth_s: float = 0.8
+    pause_speed_mps: float = 0.03
+    pause_min_s: float = 0.5
+    smooth_s: float = 0.6
     n_candidates: int = 5
     seed: int = 0
+    exit_speed_mps: float = 0.045  # hysteresis: a pause ends when the speed rises above this
+    merge_gap_s: float = 0.4  # two still stretches this close in time, and
+    merge_m: float = 0.02  # this close in place, are one pause split by a jolt
 
 
 def check_track(t: np.ndarray, position: np.ndarray, visible: np.ndarray
@@ -104,11 +113,30 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def find_pauses(t: np.ndarray, p: np.ndarray, visible: np.ndarray, params: PauseParams
                 ) -> list[tuple[int, int]]:
-    """Index runs (inclusive) of visible frames slower than the threshold for >= min time."""
-    vel, _ = smoothed(t, p, visible, params.smooth_s)
+    """Index runs (inclusive) of visible frames held still for at least ``pause_min_s``.
+
+    Still: the speed stays below ``exit_speed_mps`` and somewhere drops below
+    ``pause_speed_mps`` (hysteresis: tremor and noise near one threshold do not cut a pause
+    in two); still stretches at most ``merge_gap_s`` apart whose fitted positions are within
+    ``merge_m`` are one pause broken by a jolt (an occlusion moving the perceived centre).
+    """
+    vel, fit = smoothed(t, p, visible, params.smooth_s)
     speed = np.linalg.norm(vel, axis=1)
-    slow = visible & np.isfinite(speed) & (speed < params.pause_speed_mps)
-    return [(a, b) for a, b in _runs(slow) if t[b] - t[a] >= params.pause_min_s]
+    ok = visible & np.isfinite(speed)
+    low = ok & (speed < params.pause_speed_mps)
+    calm = ok & (speed < max(params.exit_speed_mps, params.pause_speed_mps))
+    cs = np.r_[0, np.cumsum(low)]
+    runs = [(a, b) for a, b in _runs(calm) if cs[b + 1] > cs[a]]
+    merged: list[tuple[int, int]] = []
+    for a, b in runs:
+        if merged:
+            a0, b0 = merged[-1]
+            if (t[a] - t[b0] <= params.merge_gap_s
+                    and np.linalg.norm(fit[b0] - fit[a]) <= params.merge_m):
+                merged[-1] = (a0, b)
+                continue
+        merged.append((a, b))
+    return [(a, b) for a, b in merged if t[b] - t[a] >= params.pause_min_s]
 
 
 def segment(t: np.ndarray, position: np.ndarray, visible: np.ndarray,

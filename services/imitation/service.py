@@ -145,7 +145,9 @@ class ImitationService(Service):
     # ---- recording ------------------------------------------------------------------------
     def _params(self, p: dict | None = None) -> P.PauseParams:
         c = self.config
-        base = P.PauseParams(c.pause_speed_mps, c.pause_min_s, c.smooth_s, c.n_candidates)
+        base = P.PauseParams(c.pause_speed_mps, c.pause_min_s, c.smooth_s, c.n_candidates,
+                             exit_speed_mps=c.pause_exit_speed_mps,
+                             merge_gap_s=c.pause_merge_gap_s, merge_m=c.pause_merge_m)
         if p:
             over = {k: p[k] for k in ("pause_speed_mps", "pause_min_s", "smooth_s", "seed")
                     if p.get(k) is not None}

@@ -84,3 +84,14 @@ def test_data_dir(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
     assert data_dir_from_args(_args("--data-dir", str(tmp_path))) == tmp_path.resolve()
     monkeypatch.setenv("SCAFFOLD_DATA_DIR", str(tmp_path / "e"))
     assert data_dir_from_args(_args()) == (tmp_path / "e").resolve()
+
+
+def test_the_pause_rule_settings_reach_the_segmenter() -> None:
+    from services.imitation.config import ImitationConfig
+    from services.imitation.service import ImitationService
+
+    cfg = ImitationConfig(pause_exit_speed_mps=0.05, pause_merge_gap_s=0.3, pause_merge_m=0.01)
+    params = ImitationService._params(type("S", (), {"config": cfg})())
+    assert (params.exit_speed_mps, params.merge_gap_s, params.merge_m) == (0.05, 0.3, 0.01)
+    with pytest.raises(ConfigError, match="pause_exit_speed_mps"):
+        ImitationConfig(pause_exit_speed_mps=0.01)

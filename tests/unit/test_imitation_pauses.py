@@ -1,4 +1,5 @@
-"""Pause detection on synthetic demonstrations: minimum-jerk moves, 1 cm noise, 30 Hz."""
+"""Pause detection on synthetic demonstrations: the idealised tutor with 1 cm noise (sy.track)
+and the realistic one (sy.tutor_track: tremor, pace, hesitations, drops, occlusions)."""
 
 from __future__ import annotations
 
@@ -14,15 +15,19 @@ FIG8 = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.0, -0
 
 
 def _random(seed: int, pauses: bool) -> tuple:
+    """Random moves of 8-25 cm at the tutor's 12-20 cm/s, by the realistic tutor."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 6))
-    moves = []
+    moves, durations = [], []
     for _ in range(n):
         d = rng.normal(size=3)
-        moves.append(tuple(d / np.linalg.norm(d) * rng.uniform(0.08, 0.25)))
+        length = rng.uniform(0.08, 0.25)
+        moves.append(tuple(d / np.linalg.norm(d) * length))
+        durations.append(float(np.clip(length / rng.uniform(0.12, 0.2), 0.8, 3.0)))
     hold = [float(rng.uniform(0.6, 1.5)) if pauses else 0.0 for _ in range(n)]
-    return sy.track(moves, hold, seg_s=float(rng.uniform(1.2, 2.0)), seed=seed,
-                    out_of_view_end=bool(rng.integers(2)))
+    tr = sy.tutor_track(moves, hold, durations=durations, seed=seed,
+                        out_of_view_end=bool(rng.integers(2)))
+    return tr.t, tr.position, tr.visible, tr.pauses
 
 
 def test_fig8_five_subgoals_last_one_hidden() -> None:
@@ -54,6 +59,39 @@ def test_pause_f1_over_seeded_tracks_and_no_false_subgoals_without_pauses() -> N
         assert (cont["fallback"] is not None and len(cont["candidates"]) == 5) == (n_sub == 0)
     assert np.mean(f1) >= 0.95, f1
     assert false_sub <= 3  # of about 60 waypoints where the hand stops for an instant
+
+
+def test_short_pauses_are_subgoals_and_hesitations_are_not() -> None:
+    """0.52-0.58 s pauses (the real tutor's shortest) and 0.28 s hesitations (its longest):
+    the rule before (0.6 s at 0.04 m/s over 0.8 s) missed most such pauses; a shorter
+    pause_min_s (0.45 s) finds them all but takes 2 of these hesitations for pauses."""
+    model = sy.TutorModel(pause_s=None, max_hesitations=2, hesitation_s=(0.28, 0.28))
+    missed = taken = n_hes = 0
+    for seed in range(20):
+        tr = sy.tutor_track(FIG8, [0.52, 0.58, 0.52, 0.55, 0.0], durations=1.6,
+                            out_of_view_end=True, model=model, seed=seed)
+        det = [(q["t0"], q["t1"]) for q in segment(tr.t, tr.position, tr.visible)["pauses"]]
+        m = match_pauses(det, [(a, b) for a, b, _ in tr.pauses])
+        missed += m["n_true"] - m["tp"]
+        n_hes += len(tr.hesitations)
+        taken += sum(any(min(b, h1) > max(a, h0) for h0, h1 in tr.hesitations)
+                     for a, b in det)
+    assert n_hes >= 20 and taken == 0
+    assert missed <= 10, missed  # of 80 sub-goal pauses
+
+
+def test_a_jolt_inside_a_pause_does_not_split_it() -> None:
+    """An occlusion moves the perceived centre by 1.5 cm for 0.3 s in the middle of a
+    pause: without the merge the pause breaks into two, both too short."""
+    tr = sy.tutor_track(FIG8[:2], [0.9, 0.0], model=sy.IDEAL, seed=2)
+    a, b, _ = tr.pauses[1]
+    p = tr.position.copy()
+    jolt = (tr.t > (a + b) / 2 - 0.15) & (tr.t < (a + b) / 2 + 0.15)
+    p[jolt] += [0.0, 0.015, 0.0]
+    kinds = [q["kind"] for q in segment(tr.t, p, tr.visible)["pauses"]]
+    assert kinds == ["initial", "subgoal", "final"]
+    split = segment(tr.t, p, tr.visible, PauseParams(merge_gap_s=0.0))
+    assert [q["kind"] for q in split["pauses"]] != kinds
 
 
 def test_noise_needs_the_smoothing() -> None:

@@ -20,15 +20,17 @@ class HandMade:
 
     behaviors = ["grasp", "release", "push"]
 
-    def __init__(self, rollable: bool = True, push_only: bool = False) -> None:
+    def __init__(self, rollable: bool = True, push_only: bool = False,
+                 rest_z: float = TABLE_Z["sphere"]) -> None:
         self.rollable = rollable
+        self.rest_z = rest_z  # the object's centre height on the table
         if push_only:
             self.behaviors = ["push"]
 
     def predict(self, f0: np.ndarray, behavior: str, rho: np.ndarray) -> np.ndarray:
         rho = np.atleast_2d(rho)
         d = np.zeros((len(rho), len(f0)))
-        z, rest = f0[POS.start + 2], TABLE_Z["sphere"]
+        z, rest = f0[POS.start + 2], self.rest_z
         if behavior == "grasp":
             d[:, POS] = rho
             d[:, POS.start + 2] = np.maximum(z + rho[:, 2], rest) - z

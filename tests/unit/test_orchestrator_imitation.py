@@ -1,4 +1,8 @@
-"""The imitation half's trees and commands against a fake stack at the bus seam."""
+"""The imitation half's trees and commands against a fake stack at the bus seam.
+
+The tree tests below are tree-wiring tests: the fake's observer and planner return the
+expected answer, so they check the trees' steps, retries and reports, not segmentation or
+planning (tests/unit/test_motionese_real.py runs the real segmenter and planner)."""
 
 from __future__ import annotations
 
@@ -75,6 +79,8 @@ def test_pause_f1_matches_by_interval_overlap_one_to_one() -> None:
 
 
 def test_fig8_imitation_reaches_every_subgoal_with_the_papers_behaviours() -> None:
+    """Tree wiring: the fake plans Table I's sequence; the real planner's own test is in
+    tests/unit/test_motionese_real.py."""
     fake = FakeImitationStack()
     res, v = imitate(fake)
     assert res.status == Status.SUCCESS, res.reason
@@ -313,6 +319,8 @@ def test_scaffold_demos_lists_the_bundled_ones() -> None:
 
 def test_imitation_eval_compares_motionese_with_continuous(fake_services, tmp_path: Path
                                                           ) -> None:
+    """Tree wiring: the fake observer answers what the demo says; the real segmenter's
+    motionese-against-continuous test is in tests/unit/test_motionese_real.py."""
     out = io.StringIO()
     rc = cli.main(["run", "imitation-eval", "--n", "2", "--json", "--settle-s", "0",
                    "--runs-dir", str(tmp_path / "runs"), "--data-dir", str(tmp_path)], out=out)
