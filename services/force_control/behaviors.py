@@ -12,6 +12,14 @@ touch near the target; release opens it fully at the final point and backs off; 
 the hand as it is (opening it first if something is held) and drives through the object
 toward the final point.
 
+A release whose final point rests the object on the table is a put-down, done the way a
+hand sets a thing down: the carry stops a little above the table, the hand lowers at a
+slow constant speed until the wrist feels the table take the load (the upward force rises
+over what it read while holding still above), opens slowly, backs away from the object
+sideways and only then rises. Opening in the air dropped the object from wherever the
+hand's estimate of it had put it (the grip slips, so the estimate goes stale), and a
+diagonal retreat dragged the palm over it: a ball rolled off.
+
 The hand works sideways: palm facing +y (left), index side up, fingers pointing forward and
 horizontal, so the fingers wrap the object's front and the mounting tilt keeps the wrist
 above the table. The "hand point" is where the object's centre sits relative to the palm:
@@ -99,6 +107,20 @@ class Behavior(Activity):
         self.palm_final = np.zeros(3)
         self.path: MinJerkPose | None = None
         self.legs: list[tuple[np.ndarray, float, str]] = []
+        # put-down (release onto the table): the lowering's state, preallocated
+        self.put_down = self.behavior == "release" and bool(
+            self.final_goal[2] - self.extent[2] / 2 - cfg.bh_table_z_m <= cfg.bh_setdown_near_m)
+        self.z_floor = 0.0  # lowest palm height the lowering may reach
+        self.p_low = np.zeros(3)
+        self.up_row = np.zeros(3)  # world z in the sensor frame (fixed hand orientation)
+        self.f_ref = 0.0
+        self.f_filt = 0.0
+        self.n_ref = 0
+        self.lowered_m = 0.0
+        self.support = False
+        self.t_lower = 0.0
+        self.t_phase = 0.0
+        self.open_s = cfg.hand_s
 
     # ------------------------------------------------------------------ geometry
     def _target(self) -> np.ndarray:
@@ -127,6 +149,24 @@ class Behavior(Activity):
             zmin = max(zmin, self.extent[2] / 2 + cfg.bh_put_clear_m - self.e[2])
         p[2] = max(p[2], zmin)
         return p
+
+    def _carry_goal(self) -> np.ndarray:
+        """Where the carry with the object ends: a put-down stops above the table, and the
+        lowering may go on below the estimated contact height (the estimate goes stale when
+        the grip slips)."""
+        cfg = self.ctl.cfg
+        p = self._palm_goal(True)
+        if self.put_down:
+            self.z_floor = max(cfg.bh_setdown_min_z, p[2] - cfg.bh_setdown_below_m)
+            p[2] += cfg.bh_setdown_above_m
+        return p
+
+    def _up_force(self) -> float:
+        """Upward force on the hand along world z from the raw wrist reading (N). The hand
+        keeps its orientation while it lowers, so the compensation's terms are constant and
+        drop out of the rise over the reference; plain floats, no allocation."""
+        w, u = self.ctl.wrench, self.up_row
+        return -(u[0] * w[0] + u[1] * w[1] + u[2] * w[2])
 
     # ------------------------------------------------------------------ sensing
     def _in_hand(self) -> bool:
@@ -186,7 +226,7 @@ class Behavior(Activity):
                 ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), cfg.hand_s)
                 self._queue(self._palm_goal(False), cfg.bh_push_speed, "push")
             else:
-                self._queue(self._palm_goal(True), cfg.bh_carry_speed, "carry")
+                self._queue(self._carry_goal(), cfg.bh_carry_speed, "carry")
             self._next_leg(t)
             return
         # not held: open, go round to the initial point (over the top), approach the target
@@ -217,15 +257,30 @@ class Behavior(Activity):
                 return self._begin_close(t)
         if ph == "close":
             if t - self.t_phase >= cfg.bh_close_s + cfg.hand_settle_s:
-                self._queue(self._palm_goal(True), cfg.bh_carry_speed, "carry")
+                self._queue(self._carry_goal(), cfg.bh_carry_speed, "carry")
                 if not self._next_leg(t):
                     return self._end_of_motion(t)
             return Status.RUNNING
+        if ph == "feel":
+            self.f_ref += self._up_force()
+            self.n_ref += 1
+            if t - self.t_phase >= cfg.bh_feel_s:
+                self.f_ref /= self.n_ref
+                self.f_filt = self.f_ref
+                self.t_lower = t
+                self.phase = "lower"
+            return Status.RUNNING
+        if ph == "lower":
+            return self._lower(t, dt)
         if ph == "open":
-            if t - self.t_phase >= cfg.hand_s + cfg.hand_settle_s:
+            if t - self.t_phase >= self.open_s + cfg.hand_settle_s:
                 p, _ = ctl.palm_command_pose()
-                self._queue(p + np.array([0.0, -cfg.bh_retreat_side_m, cfg.bh_retreat_up_m]),
-                            cfg.move_speed, "retreat")
+                # away from the object first (the palm would drag it), then up
+                p[1] -= self.side * cfg.bh_retreat_side_m
+                self._queue(p, cfg.bh_retreat_speed, "retreat")
+                p = p.copy()
+                p[2] += cfg.bh_retreat_up_m
+                self._queue(p, cfg.move_speed, "retreat")
                 self._measure_final()
                 if not self._next_leg(t):
                     return Status.DONE
@@ -274,12 +329,46 @@ class Behavior(Activity):
         ctl = self.ctl
         if self.behavior == "release":
             ctl.hold_here()
-            ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), ctl.cfg.hand_s)
-            self.t_phase = t
-            self.phase = "open"
-            return Status.RUNNING
+            if self.put_down and self._in_hand():
+                # hold still to read the load, then lower onto the table
+                self.p_low[:], _ = ctl.palm_command_pose()
+                self.up_row[:] = ctl.kin.sensor_rotation(ctl.q)[2]
+                self.f_ref, self.n_ref = 0.0, 0
+                self.t_phase = t
+                self.phase = "feel"
+                return Status.RUNNING
+            return self._begin_open(t)
         self.t_phase = t
         self.phase = "settle"
+        return Status.RUNNING
+
+    def _lower(self, t: float, dt: float) -> Status:
+        """Lower at constant speed (ramped in) until the wrist feels support, or the floor."""
+        cfg = self.ctl.cfg
+        f = self._up_force()
+        self.f_filt += cfg.bh_support_filter * (f - self.f_filt)
+        if self.f_filt - self.f_ref >= cfg.bh_support_n:
+            self.support = True
+            return self._begin_open(t)
+        ramp = min(1.0, (t - self.t_lower) / cfg.bh_setdown_ramp_s)
+        z = self.p_low[2] - ramp * cfg.bh_setdown_speed * dt
+        if z <= self.z_floor:
+            z = self.z_floor
+            if self.ctl.pos_err < cfg.tol_m or t - self.t_lower > cfg.bh_setdown_max_s:
+                return self._begin_open(t)
+        self.lowered_m += self.p_low[2] - z
+        self.p_low[2] = z
+        self.ctl.set_target(self.p_low, R_SIDE)
+        return Status.RUNNING
+
+    def _begin_open(self, t: float) -> Status:
+        """Open the hand (slowly when setting down: a sudden opening kicks the object)."""
+        ctl = self.ctl
+        ctl.hold_here()
+        self.open_s = ctl.cfg.bh_open_s if self.put_down else ctl.cfg.hand_s
+        ctl.move_hand(np.array(ctl.kin.spec.hand_open_q), self.open_s)
+        self.t_phase = t
+        self.phase = "open"
         return Status.RUNNING
 
     def _measure_final(self) -> None:
@@ -295,6 +384,8 @@ class Behavior(Activity):
                 "in_hand_after": self._in_hand(), "skipped_initial": self.skipped_initial,
                 "touched": self.touched, "hand_final": hf,
                 "final_error_m": float(np.linalg.norm(hf - self.final_goal)),
+                "put_down": self.put_down, "support_sensed": self.support,
+                "lowered_m": self.lowered_m,
                 "duration_s": max(0.0, self.ctl.t - self.t_start)}
 
 

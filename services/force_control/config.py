@@ -80,8 +80,24 @@ class ForceControlConfig:
     bh_carry_speed: float = 0.12  # m/s with the object in the hand
     bh_push_speed: float = 0.5  # m/s mean speed of the push stroke
     bh_push_flip_m: float = 0.02  # a push this far to the right works from the object's left
-    bh_retreat_up_m: float = 0.06  # release: back off up and to the right after opening
+    bh_retreat_up_m: float = 0.06  # release: back off to the right, then up, after opening
     bh_retreat_side_m: float = 0.03
+    bh_retreat_speed: float = 0.06  # m/s of the sideways part (the palm leaves the object)
+    # put-down (a release whose final point rests the object on the table): stop the carry
+    # above the table, lower until the wrist feels support, open slowly
+    bh_setdown_near_m: float = 0.03  # asked object bottom this near the table: a put-down
+    bh_setdown_above_m: float = 0.04  # the carry stops this far above the contact estimate
+    bh_setdown_below_m: float = 0.03  # the lowering may go this far below it
+    # ... and below bh_palm_min_z: the wrist stops it when the hand meets the table (a small
+    # object held low in the palm is otherwise dropped from the palm's lowest height)
+    bh_setdown_min_z: float = 0.025
+    bh_setdown_speed: float = 0.04  # m/s, constant (a steady wrist reading)
+    bh_setdown_ramp_s: float = 0.15  # the lowering's speed ramps in over this long
+    bh_setdown_max_s: float = 4.0  # longest lowering before opening anyway
+    bh_feel_s: float = 0.25  # hold still this long to read the reference load
+    bh_support_n: float = 0.6  # upward force rise over the reference that means support
+    bh_support_filter: float = 0.1  # smoothing of the wrist reading while lowering (0, 1]
+    bh_open_s: float = 1.5  # the put-down's opening time
     bh_settle_s: float = 0.4
     bh_close_s: float = 0.8  # finger closing time of grasp / release
     # where a grasped object ends up relative to where it was when the fingers began to
@@ -104,7 +120,9 @@ class ForceControlConfig:
                     "min_duration_s", "tol_m", "tol_rad", "reach_limit_m", "hand_s",
                     "reach_speed", "approach_speed", "lift_s", "calib_move_s", "calib_avg_s",
                     "replay_lead_speed", "ik_damping", "bh_carry_speed",
-                    "bh_push_speed", "bh_default_extent_m", "bh_max_rho_m"}
+                    "bh_push_speed", "bh_default_extent_m", "bh_max_rho_m",
+                    "bh_retreat_speed", "bh_setdown_speed", "bh_setdown_ramp_s",
+                    "bh_setdown_max_s", "bh_support_n", "bh_open_s"}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float) and not math.isfinite(v):
@@ -118,8 +136,10 @@ class ForceControlConfig:
             raise ConfigError("bh_close_shift_m", "expected 3 finite numbers within 0.1 m")
         if self.dt > 0.1:
             raise ConfigError("dt", f"must be <= 0.1 s, got {self.dt}")
-        if not 0 < self.smoothing <= 1:
-            raise ConfigError("smoothing", f"must be in (0, 1], got {self.smoothing}")
+        for name in ("smoothing", "bh_support_filter"):
+            v = getattr(self, name)
+            if not 0 < v <= 1:
+                raise ConfigError(name, f"must be in (0, 1], got {v}")
         if self.calib_poses < 12:
             raise ConfigError("calib_poses", f"need >= 12 poses for the 10-term fit, got "
                               f"{self.calib_poses}")
