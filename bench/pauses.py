@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator.sweep import parse_seeds
 from services.common.demo import load_demo, random_demo
 from services.imitation import synthetic as sy
 from services.imitation.pauses import PauseParams, match_pauses, segment
@@ -58,14 +59,6 @@ def run(seeds: list[int], hand: bool, params: PauseParams | None = None) -> dict
             "seeds_below_1": int((vals < 1).sum()), "hesitations_taken": taken,
             "hesitations": n_hes, "false_subgoals_continuous": int(false_sub),
             "per_seed": per_seed}
-
-
-def parse_seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b or a) + 1))
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

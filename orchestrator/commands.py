@@ -227,6 +227,11 @@ def _episodes(recs: list[dict]) -> list[dict]:
 
 
 def _outcome(recs: list[dict]) -> dict[str, Any]:
+    """The counts of _counts and the episodes themselves."""
+    return {**_counts(recs), "episodes": _episodes(recs)}
+
+
+def _counts(recs: list[dict]) -> dict[str, Any]:
     """Counts: ``lifted`` by ground truth (the figure), ``successes`` by the robot's own
     judgement, and their agreement over the episodes where ground truth is known."""
     rates = curve_rates(recs)
@@ -238,8 +243,7 @@ def _outcome(recs: list[dict]) -> dict[str, Any]:
             "first_try_successes": int(sum(bool((r.get("tries") or [{}])[0].get("success"))
                                            for r in recs)),
             "first_try_lifted": int(sum(bool((r.get("tries") or [{}])[0].get("lifted"))
-                                        for r in recs)),
-            "episodes": _episodes(recs)}
+                                        for r in recs))}
 
 
 def _finish(args: argparse.Namespace, out: TextIO, tree: str, result: RunResult,
@@ -388,9 +392,8 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
                **_outcome(recs)}
     if cfg.eval_objects:
         results["eval_objects"] = list(cfg.eval_objects)
-        results["by_object"] = {o: {k: v for k, v in _outcome(
-            [r for r in recs if r.get("object") == o]).items() if k != "episodes"}
-            for o in objects}
+        results["by_object"] = {o: _counts([r for r in recs if r.get("object") == o])
+                                for o in objects}
     text = (f"autonomous grasps of {results['object']} ({cfg.mode}): lifted {results['lifted']}/"
             f"{results['n']} (ground truth; first try {results['first_try_lifted']}), judged "
             f"{results['successes']}/{results['n']} by the robot; agreement "

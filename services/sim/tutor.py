@@ -267,6 +267,8 @@ class Tutor:
         # It is never a grasp: the robot is not part of it, and the robot's grasps hold by
         # friction alone (nothing in services/force_control or the world creates one).
         # A demo ends (or a reset/stop comes) before the robot acts: it is removed then.
+        # The visible hand (tutor_hand) is a visual body with no collision shape and no
+        # constraint: it only shows where this grip is.
         self.constraint = pb.createConstraint(
             rec.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], self.offset.tolist(),
             centre.tolist(), [0, 0, 0, 1], orn, physicsClientId=cid)
