@@ -177,6 +177,9 @@ _RIDGES = (1e-3, 1e-2, 1e-1, 1.0)
 _BASIS_W = (0.0, 0.1, 1.0)
 
 
+#: samples each outcome (held afterwards or not) needs for its own regression and a hold
+#: classifier; an outcome seen less often is a constant effect at its frequency
+SPLIT_MIN = 3
 N_RHO_IN = 5  # rho_f (3), its horizontal length, its length: how far the hand travels
 
 
@@ -392,11 +395,22 @@ def _fit_behavior(x0: np.ndarray, r: np.ndarray, x1: np.ndarray, hb: np.ndarray
     if 0 < vis1.sum() < len(vis1):
         vis = _KRR.fit(u, vis1[:, None], "visibility")
     effect_held = hold = None
-    if (keep & hb).sum() >= 3 and (keep & ~hb).sum() >= 3:
-        free, with_hand = keep & ~hb, keep & hb
+    free, with_hand = keep & ~hb, keep & hb
+    n_free, n_held = int(free.sum()), int(with_hand.sum())
+    if n_held >= SPLIT_MIN and n_free >= SPLIT_MIN:
         effect = _KRR.fit_effect(u[free], delta[free], r[free])
         effect_held = _KRR.fit_effect(u[with_hand], delta[with_hand], r[with_hand])
         hold = _KRR.fit(u, hb.astype(np.float64)[:, None], "visibility")
+    elif min(n_free, n_held) >= 1 and max(n_free, n_held) >= SPLIT_MIN:
+        # a rare outcome (a carried object that slipped out once): its few samples are
+        # kept as their own mean effect at their observed frequency, not averaged into the
+        # common outcome's regression, where one 28 cm drop among five exact carries made
+        # a linear basis predict that every carry rises 13 cm
+        if n_held > n_free:
+            effect_held = _KRR.fit_effect(u[with_hand], delta[with_hand], r[with_hand])
+            effect, mean_delta = None, delta[free].mean(axis=0)
+        else:
+            effect = _KRR.fit_effect(u[free], delta[free], r[free])
     else:
         effect = _KRR.fit_effect(u[keep], delta[keep], r[keep]) if keep.sum() >= 3 else None
     return _BehaviorModel(mu, sd, effect, vis, float(vis1.mean()), r.min(axis=0),

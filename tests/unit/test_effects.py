@@ -214,6 +214,29 @@ def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
                                                                               trho), atol=1e-12)
 
 
+def test_a_rare_drop_is_its_own_outcome_not_averaged_into_the_carries() -> None:
+    """Carries from the hand: five held objects go exactly where the hand went, one slipped
+    out and fell 28 cm. Too few drops for a regression of their own, so they are a constant
+    effect at their frequency: a carry still predicts that the object follows the hand,
+    away from the samples too (one regression over all six had a carry rise 13 cm)."""
+    rng = np.random.default_rng(3)
+    f0 = np.array([sy.features("box", lift=0.2) for _ in range(6)])
+    f0[:, E.HELD] = 1.0
+    f0[:, 3] += rng.uniform(-0.05, 0.1, 6)
+    rho = rng.uniform([-0.06, -0.13, -0.07], [0.04, 0.08, 0.13], (6, 3))
+    f1 = f0.copy()
+    f1[:, 1:4] += rho
+    f1[5, 1:4] = f0[5, 1:4] + [0.04, -0.17, -0.28]
+    f1[5, E.HELD] = 0.0
+    m = E.EffectModel().fit(f0, ["grasp"] * 6, rho, f1)
+    probe = sy.features("box", lift=0.35)
+    probe[E.HELD] = 1.0
+    want = np.array([[-0.006, 0.032, 0.005], [0.0, -0.1, 0.1], [0.03, 0.0, -0.05]])
+    d, _, hold = m.predict_outcome(probe, "grasp", want)
+    np.testing.assert_allclose(hold, 5 / 6)
+    assert np.abs(d[:, E.POS] - want).max() < 0.005, d[:, E.POS] - want
+
+
 def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> None:
     """Pushes on the table slide the object by about rho_f; pushes from the hand (held 1)
     drop it to the table. Each context has its own model; a release tried only from the
