@@ -442,7 +442,8 @@ def run_imitate_cmd(args: argparse.Namespace, out: TextIO, *, contract: bool) ->
         doc = contract_doc(v) if contract else {
             "tree": "imitate", **contract_doc(v), "log": v.get("log", []),
             "replans": v.get("replans", []), "budget": v.get("budget"),
-            "pause_eval": v.get("pause_eval"), "run_dir": str(run_dir) if run_dir else None}
+            "pause_eval": v.get("pause_eval"), "evaluation": v.get("evaluation"),
+            "run_dir": str(run_dir) if run_dir else None}
         out.write(_cli().dumps(doc) + "\n")
     else:
         out.write(imitation_text(v) + (f"\nreport: {run_dir / 'report.md'}" if run_dir else "")
@@ -557,6 +558,9 @@ def run_imitation_eval(args: argparse.Namespace, out: TextIO) -> int:
                              "plan": [p["behavior"] for p in r["plan"]],
                              "pause_f1": ev.get("f1"), "tp": ev.get("tp"), "fp": ev.get("fp"),
                              "fn": ev.get("fn"), "fallback": v["observed"].get("fallback"),
+                             "replans": int(v["evaluation"].get("replans") or 0),
+                             "plan_time_max_s": max(v["evaluation"].get("plan_times_s")
+                                                    or [0.0]),
                              "wall_s": round(float(v.get("wall_s", 0.0)), 1)})
                 track = track_of(v.get("track_record"))
                 if track is not None and len(pause_runs) < 6:

@@ -673,6 +673,7 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                "predicted": np.asarray(s.get("predicted", []), dtype=np.float64),
                "act": act, "held": row in [int(h) for h in seen.get("held") or []],
                "in_hand_after": bool(act.get("in_hand_after", False)),
+               "plan_time_s": float(v["plan"].get("plan_time_s") or 0.0),
                "notes": [n["message"] for n in seen.get("notes") or []]}
         v["steps"].append(rec)
         n_steps = len(v["steps"]) - int(v[p + "first_step"])
@@ -827,7 +828,8 @@ def summarise(ns: str, cfg: ImitationConfig) -> Compute:
         v["evaluation"] = {"success": demo["success"], "demo_score": demo,
                            "subgoal_score": per_subgoal, "references": refs,
                            "true_references": bool(true_refs), "used": used,
-                           "attempts": list(v["attempts"]),
+                           "attempts": list(v["attempts"]), "replans": replans,
+                           "plan_times_s": [float(s.get("plan_time_s", 0.0)) for s in steps],
                            "visible_fraction": [a.get("visible_fraction") for a in achieved]}
         passed = sum(r["passed"] for r in demo["waypoints"])
         return (f"{'SUCCESS' if demo['success'] else 'failure'} ({used}): {passed} of "
