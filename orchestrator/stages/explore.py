@@ -21,18 +21,17 @@ from orchestrator.behaviours import Compute, Condition, StepFailed, View, reques
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.imitation import (
     ACT_HZ,
-    SPOT,
     camera_rate,
     clear_view,
-    first_rows,
-    held_by,
-    next_rows,
     params_cm,
     settle_and_perceive,
     target_of,
+    visible_objects,
 )
 from orchestrator.trees import Timeouts, loop, perceive, settle
+from services.common.effects import object_features
 from services.common.errors import ConfigError
+from services.imitation.world_model import Rows, held_by, next_rows
 
 Node = py_trees.behaviour.Behaviour
 
@@ -241,6 +240,17 @@ def metric_text(behavior: str, m: dict[str, Any]) -> str:
             f"{'-' if acc is None else f'{float(acc):.2f}'}, n_test {m.get('n_test')}")
 
 
+def explored_row(snapshot: dict[str, Any]) -> Rows | None:
+    """S0 of an episode from the robot's own look: the episode puts one object on the
+    table, so the explored object is the largest one perception sees (where the
+    experimenter put it is never used); None when it sees nothing."""
+    objs = visible_objects(snapshot)
+    if not objs:
+        return None
+    o = max(objs, key=lambda o: int(o.get("n_voxels", 0) or 0))
+    return Rows([int(o["id"])], np.asarray([object_features(o)], dtype=np.float64))
+
+
 def build_explore(ns: str, cfg: ExploreConfig) -> Node:
     t = cfg.timeouts
 
@@ -251,8 +261,8 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
 
     def see(v: View) -> str:
         p = v["plan"]
-        rows = first_rows(v["snap"], (SPOT + np.asarray(p["xy"]))[None, :])
-        if rows.ids[0] is None:
+        rows = explored_row(v["snap"])
+        if rows is None:
             raise StepFailed(f"perception does not see the {p['name']}")
         v["rows"], v["in_hand"] = rows, False
         return f"{p['name']} seen at {np.round(rows.state[0, 1:4], 3).tolist()}"

@@ -44,21 +44,12 @@ from orchestrator.behaviours import (
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
-
-# the world-model library, for the explore stage, which tracks its one object in-process
-from services.imitation.world_model import (  # noqa: F401 - re-exported for explore
-    Rows,
-    assign,
-    held_by,
-    next_rows,
-    partly_hidden,
-)
+from services.imitation.world_model import Rows
 
 Node = py_trees.behaviour.Behaviour
 MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
-SPOT = np.array([0.60, 0.0])  # the default object spot (README, sim config), robot frame
 # Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
 # right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
 # the left it blocks neither the tutor nor the camera (which looks from the robot's right).
@@ -171,22 +162,6 @@ def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
 def visible_objects(snapshot: Mapping[str, Any]) -> list[dict]:
     return [o for o in snapshot.get("objects", []) if o.get("visible", True)
             and int(o.get("n_voxels", 1)) > 0]
-
-
-def first_rows(snapshot: Mapping[str, Any], anchors_xy: np.ndarray) -> Rows:
-    """The explore stage's S0: the visible object nearest the spot it put the object on.
-    (Imitation's rows come from imitation/world/reset instead.)"""
-    fx = _effects()
-    objs = visible_objects(snapshot)
-    centres = np.array([np.asarray(o["center"], dtype=np.float64)[:2] for o in objs]
-                       ).reshape(-1, 2)
-    pick = assign(centres, np.asarray(anchors_xy, dtype=np.float64).reshape(-1, 2), 0.15)
-    ids: list[int | None] = [None if k is None else int(objs[k]["id"]) for k in pick]
-    state = [fx.invisible_features(None) if k is None else fx.object_features(objs[k])
-             for k in pick]
-    if all(i is None for i in ids):
-        raise StepFailed("perception sees none of the objects")
-    return Rows(ids, np.asarray(state, dtype=np.float64))
 
 
 def robot_objects(snapshot: Mapping[str, Any]) -> list[dict]:

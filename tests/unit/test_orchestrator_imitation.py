@@ -352,3 +352,18 @@ def test_imitation_eval_observe_only_measures_pause_f1(fake_services, tmp_path: 
     assert "force_control/behavior" not in fake_services.paths()
     lines = (Path(doc["run_dir"]) / "rows.jsonl").read_text().splitlines()
     assert len(lines) == 2
+
+
+def test_explore_takes_its_object_from_its_own_look_not_the_spawn_spot() -> None:
+    """The explored object is the largest one perception sees, wherever it lies."""
+    from orchestrator.stages.explore import explored_row
+
+    def obj(i: int, x: float, n: int, visible: bool = True) -> dict:
+        return {"id": i, "center": [x, 0.3, 0.05], "extent": [0.05, 0.05, 0.05],
+                "visible": visible, "n_voxels": n}
+
+    rows = explored_row({"objects": [obj(4, 0.3, 12), obj(9, 0.9, 300), obj(2, 0.6, 900,
+                                                                            False)]})
+    assert rows is not None and rows.ids == [9]
+    np.testing.assert_allclose(rows.state[0, 1:4], [0.9, 0.3, 0.05])
+    assert explored_row({"objects": [obj(1, 0.6, 50, False)]}) is None
