@@ -747,8 +747,8 @@ def attempt(ns: str, cfg: ImitationConfig, mode: str, *, must_succeed: bool) -> 
                         reads=["seen", "rows", "acting", "act", "plan", "goals", "steps",
                                "log", "replans", *keys],
                         writes=["rows", "steps", "log", "replans", *keys]),
-                request("ground truth (evaluation)", "sim", "gt/objects", {}, namespace=ns,
-                        result_key="gt", timeout_s=t.query_s),
+                request("ground truth (evaluation)", "sim", "gt/objects", {"visibility": True},
+                        namespace=ns, result_key="gt", timeout_s=t.query_s),
                 Compute("record the truth (evaluation)", record_truth, namespace=ns,
                         reads=["gt", "steps", "eval_rows", "spawned", "demo"],
                         writes=["steps"])])])])

@@ -112,7 +112,7 @@ class SimService(Service):
         self.add_query("scene/spawn", self._q_spawn, S.SPAWN_IN)
         self.add_query("scene/reset", self._q_reset, S.RESET_IN)
         self.add_query("scene/catalog", lambda _r: {"objects": catalog()}, S.EMPTY)
-        self.add_query("gt/objects", self._q_gt_objects, S.EMPTY)
+        self.add_query("gt/objects", self._q_gt_objects, S.GT_OBJECTS_IN)
         self.add_query("gt/labels", lambda _r: self.world.labels(), S.EMPTY)
         self.add_query("caregiver/push", self._q_push, S.PUSH_IN)
         self.add_query("caregiver/config", self._q_caregiver_config, S.CAREGIVER_CONFIG_IN)
@@ -453,10 +453,14 @@ class SimService(Service):
         self.frames += 1
         return self.world.render()
 
-    def _q_gt_objects(self, _req: Request) -> dict:
-        """Poses and true visibility (evaluation, the simulated humans): never the robot's."""
+    def _q_gt_objects(self, req: Request) -> dict:
+        """Poses, and true visibility when asked (evaluation, the simulated humans): never
+        the robot's. Visibility renders once per object, so only the evaluation pays it."""
+        poses = self.world.object_poses()
+        if not req.payload.get("visibility"):
+            return {"objects": poses}
         seen = self.world.visibility()
-        return {"objects": [{**o, **seen[o["id"]]} for o in self.world.object_poses()]}
+        return {"objects": [{**o, **seen[o["id"]]} for o in poses]}
 
     def _q_camera_config(self, req: Request) -> dict:
         self.camera_rate = float(req.payload["rate_hz"])

@@ -4,6 +4,7 @@ of it is where perception looks. Evaluation only; the robot never reads it."""
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pybullet as pb
@@ -88,13 +89,18 @@ def test_an_object_out_of_the_frustum_or_workspace_is_out_of_view(world):
     assert seen["in_view"] and 0.2 < seen["visible_fraction"] < 0.8
 
 
-def test_gt_objects_reply_carries_visibility(tmp_path: Path):
+def test_gt_objects_reply_carries_visibility_when_asked(tmp_path: Path):
     svc = SimService(BusConfig(), tmp_path, SimConfig(camera_rate_hz=0.0))
     svc.world = World(svc.config)
     try:
         svc.world.spawn("ball", (0.0, 0.0), shape=BALL)
-        reply = S.GT_OBJECTS_OUT.validate(svc._q_gt_objects(None))
-        (obj,) = reply["objects"]
+        ask = lambda msg: S.GT_OBJECTS_OUT.validate(svc._q_gt_objects(  # noqa: E731
+            SimpleNamespace(payload=S.GT_OBJECTS_IN.validate(msg))))
+        (obj,) = ask({"visibility": True})["objects"]
         assert obj["in_view"] and obj["visible_fraction"] > 0.9
+        # poses alone unless asked: the grasp judges do not pay a render per object
+        (plain,) = ask({})["objects"]
+        assert plain.get("visible_fraction") is None and plain.get("in_view") is None
+        np.testing.assert_allclose(plain["position"], obj["position"])
     finally:
         svc.world.close()

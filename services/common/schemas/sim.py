@@ -106,14 +106,19 @@ GT_OBJECT = Schema(
         Field("handle_position", "array", required=False, **V3,
               doc="world centre of the handle links (handled objects)"),
         Field("visible_fraction", "float", required=False, finite=True, min=0.0, max=1.0,
-              doc="share of what it would show the camera unoccluded that it shows now "
-                  "(other bodies, the hand, the image's edges hide it)"),
+              doc="(visibility asked for) share of what it would show the camera unoccluded "
+                  "that it shows now (other bodies, the hand, the image's edges hide it)"),
         Field("in_view", "bool", required=False,
               doc="some of it is inside the camera's frustum and perception's workspace "
                   "box, hidden or not"),
     ],
 )
 GT_OBJECTS_OUT = Schema("sim.gt_objects", [Field("objects", "list", item=GT_OBJECT)])
+GT_OBJECTS_IN = Schema("sim.gt_objects_in", [
+    Field("visibility", "bool", required=False,
+          doc="also each object's visible_fraction and in_view (one extra segmentation "
+              "render per object, about 0.2 s; what the imitation evaluation asks for)"),
+])
 GT_LABELS_OUT = Schema(
     "sim.gt_labels",
     [
@@ -252,7 +257,7 @@ register(
     KeyDoc("sim", "scene/reset", "query", RESET_IN, RESET_OUT,
            "remove objects, robot home, humans idle; deterministic for a seed"),
     KeyDoc("sim", "scene/catalog", "query", EMPTY, CATALOG_OUT, "bundled objects"),
-    KeyDoc("sim", "gt/objects", "query", EMPTY, GT_OBJECTS_OUT,
+    KeyDoc("sim", "gt/objects", "query", GT_OBJECTS_IN, GT_OBJECTS_OUT,
            "ground truth poses (evaluation, simulated humans only)"),
     KeyDoc("sim", "gt/labels", "query", EMPTY, GT_LABELS_OUT,
            "ground truth per-pixel object/handle labels of the last frame"),
