@@ -23,6 +23,11 @@ within ``MATCH_M`` of the row's last position (Hungarian again), else not seen. 
 hand holds is where the hand is; a row not seen whose last position lies in the hand's
 shadow (the hand near the line of sight from the camera) is hidden, not gone; a row seen
 shrunk beside the one acted on is partly hidden and keeps its state.
+
+Reasons to re-plan (``why``, each with the row and a message): the sub-goal missed as
+perceived or seen with the wrong visibility; an object lost from view; a released object
+resting away from where the hand let it go (it rolled or was kicked); an object that was in
+the hand and left it during a carry (it slipped).
 """
 
 from __future__ import annotations
@@ -356,6 +361,16 @@ class World:
         out: dict[str, Any] = {"ids": list(rows.ids), "state": rows.state,
                                "held": sorted(held), "notes": notes}
         why = [n for n in notes if n["kind"] == "lost"]
+        if (act and acted is not None and act.get("behavior") == "grasp"
+                and self.rows.state[acted, E.HELD] >= 0.5 and acted not in held):
+            # it was in the hand before this carry and the fingers now feel nothing: it
+            # slipped out (a release or a push from the hand opens it on purpose)
+            seen = rows.state[acted, E.VIS] >= 0.5
+            where = (f"now seen at {np.round(rows.state[acted, E.POS], 3).tolist()}" if seen
+                     else "not seen since")
+            why.append({"row": acted, "kind": "dropped",
+                        "message": f"object {acted} left the hand during the "
+                                   f"{act.get('behavior')} ({where})"})
         if (act and acted is not None and act.get("behavior") == "release"
                 and acted not in held and act.get("hand_final") is not None
                 and rows.state[acted, E.VIS] >= 0.5):

@@ -139,6 +139,46 @@ def test_a_release_that_left_the_object_elsewhere_is_a_reason_to_replan() -> Non
     assert kinds["not_where_released"]["distance_m"] == pytest.approx(0.09)
 
 
+def test_a_cube_that_slips_out_during_a_carry_is_a_reason_to_replan_from_the_table() -> None:
+    """Recovery: the carry's reply says the fingers feel nothing; the cube is seen back on
+    the table, the check says why, and the real planner starts again with a grasp from
+    where it now lies (not from where the hand went)."""
+    from services.imitation.planner import plan
+    from tests.unit.test_imitation_planner import HandMade
+
+    w = world([0.6, 0.0, 0.03])
+    lift = {"behavior": "grasp", "in_hand_after": True, "hand_final": np.array([0.6, 0.0, 0.2])}
+    assert w.update([], act=lift, acted=0)["held"] == [0]
+    goal = E.goal_state(w.s0, 0, np.array([0.6, 0.15, 0.2]), True)
+    carry = {"behavior": "grasp", "in_hand_after": False,
+             "hand_final": np.array([0.6, 0.15, 0.2])}
+    out = w.update([obj(1, [0.62, 0.05, 0.03])], act=carry, acted=0, goal=goal)
+    assert out["reached"] is False and out["held"] == []
+    kinds = {y["kind"]: y for y in out["why"]}
+    assert set(kinds) == {"missed", "dropped"}
+    assert kinds["dropped"]["message"] == ("object 0 left the hand during the grasp (now seen "
+                                           "at [0.62, 0.05, 0.03])")
+    assert out["state"][0, E.POS].tolist() == [0.62, 0.05, 0.03]
+    again = plan(HandMade(rest_z=0.03), out["state"], [goal], "imitation")
+    first = again["plan"][0]
+    assert first["behavior"] == "grasp" and again["feasible"]
+    np.testing.assert_allclose(first["predicted"][0, E.POS], goal[0, E.POS], atol=0.03)
+
+
+def test_a_ball_that_rolls_off_after_a_release_is_lost_and_said_so() -> None:
+    """Recovery: released on the table, the ball rolled out of view: the row is unseen (not
+    kept where it was let go), and the reasons name the loss, so the robot re-plans from
+    what it sees and stops when nothing can reach the sub-goal."""
+    w = world([0.6, 0.0, 0.03])
+    act = {"behavior": "release", "in_hand_after": False,
+           "hand_final": np.array([0.6, 0.1, 0.05])}
+    goal = E.goal_state(w.s0, 0, np.array([0.6, 0.1, 0.03]), True)
+    out = w.update([], act=act, acted=0, goal=goal, hand=np.array([0.35, -0.25, 0.4]),
+                   viewpoint=CAMERA)
+    assert out["state"][0, E.VIS] == 0.0 and out["reached"] is False
+    assert [y["kind"] for y in out["why"]] == ["visibility", "lost"]
+
+
 def test_a_bad_update_names_the_field_and_leaves_the_rows_as_they_were() -> None:
     w = world([0.6, 0.0, 0.03])
     before = w.rows.state.copy()
