@@ -323,6 +323,10 @@ class _BehaviorModel:
     effect_held: _KRR | None = None  # delta f[1:] on samples held afterwards
     hold: _KRR | None = None  # held afterwards (None: constant hold_const)
     hold_const: float = 0.0
+    # how far the hand travelled (|rho_f|) in the samples: the box alone lets the planner
+    # pick a 1 cm push, shorter than any explored, whose outcome the model only guesses
+    rho_norm_lo: float = 0.0
+    rho_norm_hi: float = float("inf")
 
     def vis_score(self, u: np.ndarray) -> np.ndarray:
         if self.vis is None:
@@ -351,7 +355,8 @@ class _BehaviorModel:
                 "rho_hi": self.rho_hi, "n": self.n, "mean_delta": self.mean_delta,
                 "effect_held": None if self.effect_held is None
                 else self.effect_held.to_dict(), "hold": None if self.hold is None
-                else self.hold.to_dict(), "hold_const": self.hold_const}
+                else self.hold.to_dict(), "hold_const": self.hold_const,
+                "rho_norm_lo": self.rho_norm_lo, "rho_norm_hi": self.rho_norm_hi}
 
     @classmethod
     def from_dict(cls, d: dict) -> _BehaviorModel:
@@ -363,7 +368,8 @@ class _BehaviorModel:
                    arr("mean_delta"),
                    None if d.get("effect_held") is None else _KRR.from_dict(d["effect_held"]),
                    None if d.get("hold") is None else _KRR.from_dict(d["hold"]),
-                   float(d.get("hold_const", 0.0)))
+                   float(d.get("hold_const", 0.0)), float(d.get("rho_norm_lo", 0.0)),
+                   float(d.get("rho_norm_hi", float("inf"))))
 
 
 def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
@@ -413,9 +419,10 @@ def _fit_behavior(x0: np.ndarray, r: np.ndarray, x1: np.ndarray, hb: np.ndarray
             effect = _KRR.fit_effect(u[free], delta[free], r[free])
     else:
         effect = _KRR.fit_effect(u[keep], delta[keep], r[keep]) if keep.sum() >= 3 else None
+    norms = np.linalg.norm(r, axis=1)
     return _BehaviorModel(mu, sd, effect, vis, float(vis1.mean()), r.min(axis=0),
                           r.max(axis=0), len(x0), mean_delta, effect_held, hold,
-                          float(hb.mean()))
+                          float(hb.mean()), float(norms.min()), float(norms.max()))
 
 
 class EffectModel:
@@ -541,6 +548,11 @@ class EffectModel:
         if not ms:
             self._model(behavior)  # raises, naming what is known
         return (np.min([m.rho_lo for m in ms], axis=0), np.max([m.rho_hi for m in ms], axis=0))
+
+    def rho_norm_bounds(self, behavior: str, f0: np.ndarray) -> tuple[float, float]:
+        """The shortest and longest hand travel |rho_f| explored from f0's context."""
+        m = self._model(behavior, float(np.asarray(f0).reshape(-1)[HELD]) >= 0.5)
+        return m.rho_norm_lo, m.rho_norm_hi
 
     def evaluate(self, f0: np.ndarray, behavior: np.ndarray | list[str], rho_f: np.ndarray,
                  f1: np.ndarray) -> dict:

@@ -98,6 +98,24 @@ def _bounds(model: Predictor, behavior: str, p: PlannerParams, f0: np.ndarray
     return lo, np.maximum(hi, lo + 1e-6)
 
 
+def _norm_bounds(model: Predictor, behavior: str, f0: np.ndarray) -> tuple[float, float]:
+    get = getattr(model, "rho_norm_bounds", None)
+    if get is None:
+        return 0.0, float("inf")
+    lo, hi = get(behavior, f0)
+    return float(lo), float(hi)
+
+
+def _within_travel(rho: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Scale each rho_f (in place) so the hand travels as far as some explored sample did,
+    no shorter and no longer: outside that the model's outcome is a guess."""
+    n = np.linalg.norm(rho, axis=1)
+    want = np.clip(n, lo, hi)
+    scale = np.where(n > 1e-9, want / np.maximum(n, 1e-9), 1.0)
+    rho *= scale[:, None]
+    return rho
+
+
 def search_rho(model: Predictor, state: np.ndarray, obj: int, behavior: str, goal: np.ndarray,
                p: PlannerParams, rng: np.random.Generator
                ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -125,15 +143,18 @@ def search_rho(model: Predictor, state: np.ndarray, obj: int, behavior: str, goa
             err = err + p.hold_margin * (1.0 - np.abs(2.0 * ph - 1.0))
         return err, f1
 
+    nlo, nhi = _norm_bounds(model, behavior, f0)
     wanted = np.clip(g[POS] - f0[POS], lo, hi)
-    cand = np.vstack([wanted, rng.uniform(lo, hi, (p.n_samples, 3))])
+    cand = _within_travel(np.vstack([wanted, rng.uniform(lo, hi, (p.n_samples, 3))]), nlo,
+                          nhi)
     err, f1 = score(cand)
     total = err + p.rho_cost * np.linalg.norm(cand, axis=1)
     sigma = 0.15 * (hi - lo)
     for _ in range(p.n_rounds):
         elite = cand[np.argsort(total)[:p.n_elite]]
-        new = np.clip(np.repeat(elite, p.per_elite, axis=0)
-                      + rng.normal(0.0, 1.0, (len(elite) * p.per_elite, 3)) * sigma, lo, hi)
+        new = _within_travel(np.clip(np.repeat(elite, p.per_elite, axis=0)
+                                     + rng.normal(0.0, 1.0, (len(elite) * p.per_elite, 3))
+                                     * sigma, lo, hi), nlo, nhi)
         e2, f2 = score(new)
         cand = np.vstack([cand, new])
         err = np.concatenate([err, e2])

@@ -185,3 +185,28 @@ def test_the_planner_uses_a_behaviour_only_where_it_was_explored() -> None:
     for st in out["plan"]:
         if st["behavior"] == "push":  # only the last step, from the table
             assert st["goal_index"] == len(goals) - 1, out["plan"]
+
+
+class Vanishing(HandMade):
+    """A push model learned from long pushes only (6-40 cm), which made every ball roll out
+    of view, and which wrongly "predicts" the same for a push that barely touches it."""
+
+    behaviors = ["push"]
+
+    def rho_norm_bounds(self, behavior: str, f0: np.ndarray) -> tuple[float, float]:
+        return 0.06, 0.40
+
+    def predict(self, f0: np.ndarray, behavior: str, rho: np.ndarray) -> np.ndarray:
+        d = np.zeros((len(rho), len(f0)))
+        d[:, VIS] = -f0[VIS]
+        return d
+
+
+def test_the_planner_keeps_the_hand_travel_within_what_was_explored() -> None:
+    """Asked to make a ball vanish, the planner picks a push at least as long as the shortest
+    explored, not a 1 cm touch the model knows nothing of."""
+    s0, _ = _fig8()
+    goal = goal_state(s0, 0, s0[0, POS] + [0.0, -0.005, 0.0], False)
+    out = plan(Vanishing(), s0, [goal], "emulation")
+    rho = np.asarray(out["plan"][0]["rho_f"])
+    assert 0.06 - 1e-9 <= float(np.linalg.norm(rho)) <= 0.40 + 1e-9, rho
