@@ -33,6 +33,7 @@ from orchestrator.stages.curriculum import (
     curriculum_initial,
 )
 from orchestrator.stages.explore import (
+    AREAS,
     KINDS,
     SHAPE_NAMES,
     ExploreConfig,
@@ -239,7 +240,8 @@ def explore_config(args: argparse.Namespace) -> ExploreConfig:
     shapes = tuple(x for x in (args.explore_shapes or "").split(",") if x) or SHAPE_NAMES
     kinds = parse_acts(args.explore_acts) if args.explore_acts else KINDS
     return ExploreConfig(trials=explore_trials(args), seed=int(args.seed), shapes=shapes,
-                         kinds=kinds, settle_s=_settle(args), timeouts=_timeouts(args))
+                         kinds=kinds, area=str(getattr(args, "explore_area", None) or "table"),
+                         settle_s=_settle(args), timeouts=_timeouts(args))
 
 
 def run_explore(args: argparse.Namespace, out: TextIO) -> int:
@@ -896,6 +898,9 @@ def extend_run(run: argparse.ArgumentParser) -> None:
                      help="curriculum: camera rate between recordings (default 5 Hz)")
     run.add_argument("--explore-shapes", metavar="S1,S2,...",
                      help=f"explore: objects, cycled (default {','.join(SHAPE_NAMES)})")
+    run.add_argument("--explore-area", choices=AREAS, default="table",
+                     help="explore: where episodes put the object (default table: anywhere "
+                          "reachable and in view; spot: within 5 cm of the default spot)")
     run.add_argument("--explore-acts", metavar="A,B+C,...",
                      help="explore: what an episode does, cycled (default "
                           + ",".join("+".join(k) for k in KINDS) + ")")

@@ -89,10 +89,31 @@ def parse_acts(text: str) -> tuple[tuple[str, ...], ...]:
     return tuple(out)
 
 
+AREAS = ("table", "spot")
+
+
+def table_point(rng: np.random.Generator) -> np.ndarray:
+    """An object position (relative to the default spot) drawn uniformly over the area the
+    arm reaches and the camera sees whole (services/common/demo_gen.REACH_POLYGON)."""
+    from services.common.demo_gen import REACH_POLYGON, SPOT, reachable
+
+    lo, hi = REACH_POLYGON.min(axis=0), REACH_POLYGON.max(axis=0)
+    while True:
+        p = rng.uniform(lo, hi, (16, 2))
+        ok = np.flatnonzero(reachable(p))
+        if len(ok):
+            return np.round(p[ok[0]] - np.asarray(SPOT), 3)
+
+
 @dataclass(frozen=True)
 class ExploreConfig:
     trials: int = 16
     seed: int = 0
+    #: where episodes put the object: "table", anywhere an imitation may find it (the
+    #: reachable, visible area the random demonstrations start in); "spot", within
+    #: xy_jitter_m of the default spot. An effect model whose samples all lie at the spot
+    #: has never seen an object 20 cm away, and its kernels then answer with the prior
+    area: str = "table"
     xy_jitter_m: float = 0.05
     settle_s: float = 0.6
     holdout: float = 0.25
@@ -109,6 +130,8 @@ class ExploreConfig:
             raise ConfigError("kinds", "empty")
         if self.trials < 1:
             raise ConfigError("trials", "must be >= 1")
+        if self.area not in AREAS:
+            raise ConfigError("area", f"{self.area!r}: choose from {list(AREAS)}")
         if not 0.0 <= self.xy_jitter_m <= 0.1:
             raise ConfigError("xy_jitter_m", "must be in [0, 0.1] m")
         if not 0.0 < self.holdout < 1.0:
@@ -121,7 +144,8 @@ class ExploreConfig:
             rng = np.random.default_rng([self.seed, k])
             spec = SHAPES[SHAPE_NAMES.index(self.shapes[k % len(self.shapes)])]
             kinds = self.kinds[(k // len(self.shapes) + k) % len(self.kinds)]
-            xy = rng.uniform(-self.xy_jitter_m, self.xy_jitter_m, 2)
+            xy = (table_point(rng) if self.area == "table"
+                  else rng.uniform(-self.xy_jitter_m, self.xy_jitter_m, 2))
             acts = []
             for i, b in enumerate(kinds):
                 lo, hi = np.array(RANGES[f"{b}@{'table' if i == 0 else 'hand'}"]).T
