@@ -327,6 +327,17 @@ class _BehaviorModel:
     # pick a 1 cm push, shorter than any explored, whose outcome the model only guesses
     rho_norm_lo: float = 0.0
     rho_norm_hi: float = float("inf")
+    # the explored rho_f: a visibility change is believed only near them (support)
+    rho_seen: np.ndarray | None = None
+
+    def support(self, rho: np.ndarray) -> np.ndarray:
+        """How near each rho_f [K, 3] lies to an explored one: exp(-d^2 / 2), d the
+        distance to the nearest in units of the explored spread (1 at a sample)."""
+        if self.rho_seen is None or not len(self.rho_seen):
+            return np.ones(len(rho))
+        sd = self.sd[D - 1:D + 2]
+        a, b = rho / sd, self.rho_seen / sd
+        return np.exp(-0.5 * _sqdist(a, b).min(axis=1))
 
     def vis_score(self, u: np.ndarray) -> np.ndarray:
         if self.vis is None:
@@ -356,7 +367,8 @@ class _BehaviorModel:
                 "effect_held": None if self.effect_held is None
                 else self.effect_held.to_dict(), "hold": None if self.hold is None
                 else self.hold.to_dict(), "hold_const": self.hold_const,
-                "rho_norm_lo": self.rho_norm_lo, "rho_norm_hi": self.rho_norm_hi}
+                "rho_norm_lo": self.rho_norm_lo, "rho_norm_hi": self.rho_norm_hi,
+                "rho_seen": self.rho_seen}
 
     @classmethod
     def from_dict(cls, d: dict) -> _BehaviorModel:
@@ -369,7 +381,8 @@ class _BehaviorModel:
                    None if d.get("effect_held") is None else _KRR.from_dict(d["effect_held"]),
                    None if d.get("hold") is None else _KRR.from_dict(d["hold"]),
                    float(d.get("hold_const", 0.0)), float(d.get("rho_norm_lo", 0.0)),
-                   float(d.get("rho_norm_hi", float("inf"))))
+                   float(d.get("rho_norm_hi", float("inf"))),
+                   None if d.get("rho_seen") is None else arr("rho_seen").reshape(-1, 3))
 
 
 def _as2d(a: np.ndarray, cols: int, field: str) -> np.ndarray:
@@ -422,7 +435,8 @@ def _fit_behavior(x0: np.ndarray, r: np.ndarray, x1: np.ndarray, hb: np.ndarray
     norms = np.linalg.norm(r, axis=1)
     return _BehaviorModel(mu, sd, effect, vis, float(vis1.mean()), r.min(axis=0),
                           r.max(axis=0), len(x0), mean_delta, effect_held, hold,
-                          float(hb.mean()), float(norms.min()), float(norms.max()))
+                          float(hb.mean()), float(norms.min()), float(norms.max()),
+                          np.array(r, dtype=np.float64))
 
 
 class EffectModel:
@@ -531,7 +545,12 @@ class EffectModel:
             u = model.norm(f0[rows], rho[rows])
             hold[rows] = model.hold_score(u)
             out[rows, 1:] = model.delta(u, rho[rows], hold[rows])
-            vis[rows] = model.vis_score(u)
+            # far from every explored rho_f the object is believed to stay as it is seen:
+            # a model whose pushes all swept a ball off the table otherwise said that any
+            # push, even a nudge forward, makes it vanish (on the stack it then nudged four
+            # times); the position effect is left as the regression says
+            sup = model.support(rho[rows])
+            vis[rows] = sup * model.vis_score(u) + (1.0 - sup) * f0[rows, VIS]
         out[:, VIS] = (vis >= 0.5).astype(np.float64) - f0[:, VIS]
         out[:, HELD] = (hold >= 0.5).astype(np.float64) - f0[:, HELD]
         return out, vis, hold

@@ -280,3 +280,23 @@ def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> 
     assert info.value.field == "behavior" and "from the table" in str(info.value)
     back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
     np.testing.assert_allclose(back.predict(hand, "push", r), m.predict(hand, "push", r))
+
+
+def test_a_vanishing_is_believed_only_near_the_pushes_that_made_one() -> None:
+    """Every explored push swept the ball 25-45 cm right, off the table and out of view. A
+    long rightward push is predicted to make it vanish; a short forward one, unlike any
+    explored, leaves it in view (object permanence, not the samples' mean)."""
+    rng = np.random.default_rng(5)
+    n = 8
+    f0 = np.array([sy.features("sphere") for _ in range(n)])
+    f0[:, E.POS] += rng.uniform(-0.1, 0.1, (n, 3)) * [1, 1, 0]
+    rho = np.c_[rng.uniform(-0.03, 0.03, n), rng.uniform(-0.45, -0.25, n),
+                rng.uniform(0.01, 0.04, n)]
+    f1 = np.array([E.invisible_features(f) for f in f0])
+    m = E.EffectModel().fit(f0, ["push"] * n, rho, f1)
+    _, vis, _ = m.predict_outcome(sy.features("sphere"), "push",
+                                  np.array([[0.0, -0.35, 0.02], [0.06, 0.0, 0.04]]))
+    assert vis[0] < 0.5 < vis[1], vis
+    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    np.testing.assert_allclose(back.predict_outcome(sy.features("sphere"), "push",
+                                                    np.array([[0.06, 0.0, 0.04]]))[1], vis[1:])
