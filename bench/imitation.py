@@ -92,6 +92,8 @@ def run_model(model: int, args: argparse.Namespace) -> dict[str, Any]:
     stack = Stack(f"bim{model}", f"tcp/127.0.0.1:{_free_port()}", data_dir)
     stack.start(wait=True, timeout=300)
     try:
+        if args.retrain and (root / "explore.json").exists():
+            retrain(stack, model, root)
         for name, a in todo:
             t0 = time.monotonic()
             try:
@@ -105,6 +107,17 @@ def run_model(model: int, args: argparse.Namespace) -> dict[str, Any]:
     finally:
         stack.stop()
     return done
+
+
+def retrain(stack: Stack, model: int, root: Path) -> None:
+    """Refit the effect model on the stored samples with this code (the samples stay)."""
+    from services.common.bus import Bus
+
+    with Bus(stack.bus_cfg) as bus:
+        out = bus.request("affordance", "effect/train", {"holdout": 0.25, "seed": model},
+                          timeout=600)
+    (root / "retrain.json").write_text(json.dumps(
+        {k: out.get(k) for k in ("version", "n")}, default=str))
 
 
 # --- figures ---------------------------------------------------------------------------------
@@ -258,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", help="write the figure group here (docs/results/*.json)")
     ap.add_argument("--only-results", action="store_true", help="run nothing, only --results")
     ap.add_argument("--json", action="store_true", help="(the output is JSON already)")
+    ap.add_argument("--retrain", action="store_true",
+                    help="refit each explored model on its stored samples before the rest")
     args = ap.parse_args(argv)
     args.argv = argv
     models = _seed_list(args.models)
