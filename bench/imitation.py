@@ -28,6 +28,7 @@ import argparse
 import datetime as _dt
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -40,6 +41,7 @@ from typing import Any
 from deploy.compose import Stack
 
 TABLE_I = ["grasp", "grasp", "grasp", "release", "push"]
+_LIVE: set[Stack] = set()  # stacks running now: stopped on SIGINT / SIGTERM
 
 
 def _free_port() -> int:
@@ -90,6 +92,7 @@ def run_model(model: int, args: argparse.Namespace) -> dict[str, Any]:
     if not todo:
         return done
     stack = Stack(f"bim{model}", f"tcp/127.0.0.1:{_free_port()}", data_dir)
+    _LIVE.add(stack)
     stack.start(wait=True, timeout=300)
     try:
         if args.retrain and (root / "explore.json").exists():
@@ -106,6 +109,7 @@ def run_model(model: int, args: argparse.Namespace) -> dict[str, Any]:
             done["ran"].append(name)
     finally:
         stack.stop()
+        _LIVE.discard(stack)
     return done
 
 
@@ -279,9 +283,21 @@ def main(argv: list[str] | None = None) -> int:
     args.random_models = set(_seed_list(args.random_models))
     if not args.only_results:
         args.out.mkdir(parents=True, exist_ok=True)
-        with ThreadPoolExecutor(max(1, args.workers)) as pool:
+
+        def interrupted(_sig: int, _frame: object) -> None:
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, interrupted)
+        pool = ThreadPoolExecutor(max(1, args.workers))
+        try:
             for res in pool.map(lambda m: run_model(m, args), models):
                 print(json.dumps(res), flush=True)
+        except KeyboardInterrupt:
+            for stack in list(_LIVE):  # the steps' commands then fail and the workers end
+                stack.stop()
+            pool.shutdown(wait=True, cancel_futures=True)
+            return 130
+        pool.shutdown()
     rows = model_rows(args.out)
     (args.out / "rows.json").write_text(json.dumps(rows, indent=1))
     if args.results:
