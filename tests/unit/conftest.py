@@ -13,6 +13,16 @@ from services.force_control.kinematics import Kinematics, RobotSpec
 
 
 @pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """One headless sim world per test module (camera off; tests render when they need)."""
+    from services.sim.config import SimConfig
+    from services.sim.world import World
+
+    with World(SimConfig(camera_rate_hz=0.0), data_dir=tmp_path_factory.mktemp("sim")) as w:
+        yield w
+
+
+@pytest.fixture(scope="module")
 def kin() -> Iterator[Kinematics]:
     """The robot's self-model (its own pybullet DIRECT client), one per test module."""
     k = Kinematics(RobotSpec.from_robot_model())

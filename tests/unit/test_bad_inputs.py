@@ -50,12 +50,6 @@ MISSING_MESH = """<?xml version="1.0"?>
 OUT_OF_VIEW_XY = (0.42, -0.45)  # on the table (the far right corner), outside the frustum
 
 
-@pytest.fixture(scope="module")
-def world():
-    with World(SimConfig(camera_rate_hz=0.0)) as w:
-        yield w
-
-
 def _bodies(w: World) -> int:
     return pb.getNumBodies(physicsClientId=w.client)
 

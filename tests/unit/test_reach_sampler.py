@@ -7,16 +7,8 @@ import pybullet as pb
 import pytest
 
 from orchestrator.stages.reach_sampler import ReachSampler, palm_rotation
-from services.sim.config import SimConfig
 from services.sim.objects import body_aabb
 from services.sim.world import World
-
-
-@pytest.fixture(scope="module")
-def world():
-    w = World(SimConfig(camera_rate_hz=0.0))
-    yield w
-    w.close()
 
 
 def _object_box(world: World, oid: int) -> tuple[np.ndarray, np.ndarray]:

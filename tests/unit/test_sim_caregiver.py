@@ -9,17 +9,9 @@ import pytest
 from services.common import robot_model as rm
 from services.common.errors import ConfigError, Impossible
 from services.sim.caregiver import CaregiverConfig, Stage
-from services.sim.config import SimConfig
 from services.sim.objects import catalog
-from services.sim.world import World
 
 HOME = np.array(rm.HOME_Q)
-
-
-@pytest.fixture(scope="module")
-def world():
-    with World(SimConfig(camera_rate_hz=0.0)) as w:
-        yield w
 
 
 def test_catalog_sets():

@@ -27,12 +27,6 @@ from services.sim.world import World
 AWAY = np.concatenate([WATCH_ARM_Q, rm.HAND_OPEN_Q])  # the arm out of the tutor's way
 
 
-@pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    with World(SimConfig(camera_rate_hz=0.0), data_dir=tmp_path_factory.mktemp("sim")) as w:
-        yield w
-
-
 def _scene(w: World, demo: dict, settle: int = 480, q: np.ndarray = AWAY) -> list[int]:
     w.reset(0)
     ids = [w.spawn(r["object"], r["xy"], 0.0, shape=r.get("shape"))["id"]

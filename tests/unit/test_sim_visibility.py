@@ -8,7 +8,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pybullet as pb
-import pytest
 
 from services.common.config import BusConfig
 from services.common.schemas import sim as S
@@ -18,12 +17,6 @@ from services.sim.world import World
 
 BALL = {"shape": "sphere", "size": np.array([0.035])}
 WALL = {"shape": "box", "size": np.array([0.16, 0.03, 0.22]), "mass": 3.0}
-
-
-@pytest.fixture(scope="module")
-def world():
-    with World(SimConfig(camera_rate_hz=0.0)) as w:
-        yield w
 
 
 def _settle(w: World, n: int = 120) -> None:

@@ -16,12 +16,6 @@ from services.sim.world import World
 HOME = np.array(rm.HOME_Q)
 
 
-@pytest.fixture(scope="module")
-def world():
-    with World(SimConfig(camera_rate_hz=0.0)) as w:
-        yield w
-
-
 def _settle(w: World, n: int = 240) -> None:
     for _ in range(n):
         w.step(HOME)
