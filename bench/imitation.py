@@ -175,6 +175,7 @@ def model_rows(out: Path) -> list[dict[str, Any]]:
             times = [float(r["plan_time_max_s"]) for r in rr if r.get("plan_time_max_s")]
             if times:
                 part["plan_time_max_s"] = max(times)
+                part["plan_time_median_s"] = float(sorted(times)[len(times) // 2])
             row[key] = part
         rows.append(row)
     return rows
@@ -242,7 +243,11 @@ def figure_group(rows: Sequence[dict[str, Any]], args: argparse.Namespace,
                      "per_seed": [{"seed": r["model"], "value": round(
                          r["random"]["plan_time_max_s"], 3)} for r in rs],
                      "goal": "<= 0.5 s", "met": all(r["random"]["plan_time_max_s"] <= 0.5
-                                                     for r in rs)})
+                                                     for r in rs),
+                     "note": "median over the demonstrations of each one's slowest plan: "
+                             + "; ".join(f"{r['model']}: "
+                                         f"{r['random'].get('plan_time_median_s', 0):.3f} s"
+                                         for r in rs)})
     seeds = sorted({r["model"] for r in rows})
     return {"id": Path(args.results).stem, "section": "imitation",
             "title": "Imitation on held-out seeds with the realistic tutor, each effect model "
