@@ -15,7 +15,23 @@ is judged on ground truth.
 - rolled off: the share of releases after which the object leaves the table top or moves
   more than 3 cm from where it was set.
 
+Held means the world's ground truth (World.lifted): raised >= 5 cm and touching the hand
+only. An object carried pinched against the wrist (the flange is an arm link, with no touch
+sensing) is not held, but is counted apart (``wrist_after_lift``), as is any object raised
+off the table whatever holds it (``raised_after_lift``), so a drop and a wrist pinch read
+differently.
+
+Placement: ``--place reach`` (default) draws the object's centre uniformly from
+demo_gen.REACH_POLYGON, as demo_gen draws a demonstration's start (the table area the arm
+was measured to reach with the behaviours' hand pose); ``--place spot`` is the earlier
+draw, spot + U(-4, 8) cm x U(-10, 10) cm, more than half of whose centres lie outside that
+polygon (near and to the left, where the elbow limit bites). ``--shapes explore`` runs the
+exploration stage's objects (orchestrator/stages/explore.py SHAPES: a 3.5 cm ball, 3 x 10 cm
+cylinders, a 5 cm cube) placed as that stage does (spot +- 5 cm, yaw U(0, 180) deg)
+instead of demo_gen's draws.
+
     python -m bench.manipulation [--trials 10] [--seed0 0] [--kinds ball,cube] [--json]
+        [--place reach|spot] [--shapes demo|explore]
 """
 
 from __future__ import annotations
@@ -43,6 +59,25 @@ ROLL_OFF_M = 0.03  # a release that leaves the object farther than this from whe
 AFTER_S = 1.0  # drift is read this long after the hand has left
 NOISE_M = 0.005  # perceived-centre noise (uniform, per axis)
 LIFT_M = 0.15
+RAISED_M = 0.05  # raised this far above its rest (World.lifted's height)
+EXPLORE_JITTER_M = 0.05  # orchestrator/stages/explore.py ExploreConfig.xy_jitter_m
+
+
+def explore_shapes() -> dict[str, dict[str, Any]]:
+    """The exploration stage's objects by name (imported: that stage owns them)."""
+    from orchestrator.stages.explore import SHAPES, shape_name
+
+    return {shape_name(s): dict(s) for s in SHAPES}
+
+
+def place(rng: np.random.Generator, how: str) -> tuple[float, float]:
+    """An object's xy offset from the sim's spot (see the module docstring)."""
+    if how == "spot":
+        return float(rng.uniform(-0.04, 0.08)), float(rng.uniform(-0.10, 0.10))
+    poly = demo_gen.REACH_POLYGON
+    cand = rng.uniform(poly.min(axis=0), poly.max(axis=0), size=(demo_gen.TRIES, 2))
+    xy = cand[int(np.argmax(demo_gen.reachable(cand)))] - np.asarray(C.DEFAULT_OBJECT_SPOT)
+    return float(xy[0]), float(xy[1])
 
 
 class Bench:
@@ -115,25 +150,46 @@ class Bench:
     def touching(self) -> set[str]:
         return set(self.world.lifted(next(iter(self.world.objects)))["touching"])
 
+    def hold_state(self) -> tuple[bool, bool, bool]:
+        """(held by the hand alone, raised off the table by anything, wrist touching)."""
+        st = self.world.lifted(next(iter(self.world.objects)))
+        touching = set(st["touching"])
+        raised = st["lift_height_m"] >= RAISED_M and not touching & {"table", "floor"}
+        wrist = any(t.startswith("robot:") for t in touching)
+        return bool(st["lifted"]), bool(raised), wrist
 
-def trial(b: Bench, kind: str, seed: int) -> dict[str, Any]:
+
+def trial(b: Bench, kind: str, seed: int, place_how: str = "reach",
+          shapes: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Grasp-lift, carry, release one seeded object; the figures of this trial."""
-    rng = np.random.default_rng([seed, demo_gen.KINDS.index(kind)])
-    spec = demo_gen.random_object(rng, kind)
-    b.reset(seed)
-    xy = (float(rng.uniform(-0.04, 0.08)), float(rng.uniform(-0.10, 0.10)))
-    # unrotated, as demo_gen places its objects
-    b.uid = b.world.objects[b.world.spawn(kind, xy, 0.0, shape=spec)["id"]].uid
+    if shapes is None:
+        rng = np.random.default_rng([seed, demo_gen.KINDS.index(kind)])
+        spec = demo_gen.random_object(rng, kind)
+        b.reset(seed)
+        xy = place(rng, place_how)
+        yaw = 0.0  # unrotated, as demo_gen places its objects
+    else:
+        rng = np.random.default_rng([seed, list(shapes).index(kind), 0xE4])
+        spec = shapes[kind]
+        b.reset(seed)
+        xy = tuple(float(v) for v in rng.uniform(-EXPLORE_JITTER_M, EXPLORE_JITTER_M, 2))
+        yaw = float(rng.uniform(0.0, 180.0))
+    b.uid = b.world.objects[b.world.spawn(kind, xy, yaw, shape=spec)["id"]].uid
     b.settle(0.3)
     rest = b.centre()
     out: dict[str, Any] = {"kind": kind, "seed": seed, "size": spec["size"],
-                           "mass": spec["mass"], "friction": spec["friction"]}
+                           "mass": spec["mass"], "friction": spec.get("friction"),
+                           "xy": [round(v, 3) for v in xy]}
     b.behave("grasp", np.array([0.0, 0.0, LIFT_M]), rng)
     start = b.marks.get("carry")  # the closing has ended, the lift begins
     carry = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.12, 0.12),
                       rng.uniform(-0.03, 0.05)])
-    held = b.world.lifted(next(iter(b.world.objects)))["lifted"]
-    out["held_after_lift"] = bool(held)
+    if "close" in b.marks and "end:close" in b.marks:
+        # how far the closing fingers moved the object (config bh_close_shift_m estimates it)
+        out["close_shift"] = np.round(b.marks["end:close"][0] - b.marks["close"][0],
+                                      4).tolist()
+    held, raised, wrist = b.hold_state()
+    out.update(held_after_lift=held, raised_after_lift=raised, wrist_after_lift=wrist)
     if held:
         b.behave("grasp", carry, rng)
         held = b.world.lifted(next(iter(b.world.objects)))["lifted"]
@@ -181,6 +237,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"trials": len(rows),
             "held_after_lift": sum(r["held_after_lift"] for r in rows),
             "held_after_carry": sum(r["held_after_carry"] for r in rows),
+            "raised_after_lift": sum(r.get("raised_after_lift", False) for r in rows),
+            "wrist_after_lift": sum(r.get("wrist_after_lift", False) for r in rows),
             "releases": len(rel),
             "release_drift_m": _stats([r["drift_m"] for r in rel]),
             "release_drop_m": _stats([r["drop_m"] for r in rel]),
@@ -195,14 +253,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench.manipulation")
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--seed0", type=int, default=0, help="first seed (development: < 100)")
-    ap.add_argument("--kinds", default=",".join(demo_gen.KINDS))
+    ap.add_argument("--kinds", default=None, help="comma-separated (default: all of --shapes)")
+    ap.add_argument("--place", choices=("reach", "spot"), default="reach")
+    ap.add_argument("--shapes", choices=("demo", "explore"), default="demo",
+                    help="demo_gen's seeded draws, or the exploration stage's objects")
     ap.add_argument("--rows", action="store_true", help="include every trial's figures")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    kinds = [k for k in args.kinds.split(",") if k]
-    bad = [k for k in kinds if k not in demo_gen.KINDS]
+    shapes = explore_shapes() if args.shapes == "explore" else None
+    names = list(shapes) if shapes is not None else list(demo_gen.KINDS)
+    kinds = [k for k in (args.kinds or ",".join(names)).split(",") if k]
+    bad = [k for k in kinds if k not in names]
     if bad:
-        ap.error(f"unknown kinds {bad}; choose from {list(demo_gen.KINDS)}")
+        ap.error(f"unknown kinds {bad}; choose from {names}")
     seeds = list(range(args.seed0, args.seed0 + args.trials))
     t0 = time.monotonic()
     rows: list[dict[str, Any]] = []
@@ -211,12 +274,13 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for kind in kinds:
                 for s in seeds:
-                    rows.append(trial(b, kind, s))
+                    rows.append(trial(b, kind, s, args.place, shapes))
                     if not args.json:
                         print(json.dumps(rows[-1]), flush=True)
         finally:
             b.close()
-    out: dict[str, Any] = {"seeds": [seeds[0], seeds[-1]], "roll_off_m": ROLL_OFF_M,
+    out: dict[str, Any] = {"seeds": [seeds[0], seeds[-1]], "place": args.place,
+                           "shapes": args.shapes, "roll_off_m": ROLL_OFF_M,
                            "after_s": AFTER_S, "noise_m": NOISE_M,
                            "kinds": {k: summarise([r for r in rows if r["kind"] == k])
                                      for k in kinds},
@@ -226,12 +290,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"{'kind':>17} {'held':>5} {'drift mean/max cm':>18} {'slip mean/max cm':>17} "
-              f"{'rolled off':>10}")
+        print(f"{'kind':>17} {'lift':>5} {'carry':>5} {'wrist':>5} {'drift mean/max cm':>18} "
+              f"{'slip mean/max cm':>17} {'rolled off':>10}")
         for k, s in out["kinds"].items():
             d, sl = _cm(s["release_drift_m"]), _cm(s["slip_m"])
-            print(f"{k:>17} {s['held_after_carry']:>2}/{s['trials']:<2} {d:>18} {sl:>17} "
-                  f"{s['rolled_off_rate']!s:>10}")
+            print(f"{k:>17} {s['held_after_lift']:>2}/{s['trials']:<2} "
+                  f"{s['held_after_carry']:>2}/{s['trials']:<2} {s['wrist_after_lift']:>5} "
+                  f"{d:>18} {sl:>17} {s['rolled_off_rate']!s:>10}")
     return 0
 
 

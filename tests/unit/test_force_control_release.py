@@ -184,7 +184,7 @@ def test_bench_json_shape(monkeypatch):
         def close(self) -> None:
             pass
 
-    def fake_trial(b, kind: str, seed: int) -> dict:
+    def fake_trial(b, kind: str, seed: int, place_how: str = "reach", shapes=None) -> dict:
         row = {"kind": kind, "seed": seed, "held_after_lift": True,
                "held_after_carry": seed % 2 == 0, "slip_m": 0.01 * seed}
         if row["held_after_carry"]:
@@ -204,3 +204,4 @@ def test_bench_json_shape(monkeypatch):
     assert ball["rolled_off_rate"] == 0.5  # seeds 0 and 2 released; 2 rolled off
     assert ball["release_drift_m"] == {"n": 2, "mean": 0.02, "median": 0.02, "max": 0.04}
     assert ball["slip_m"]["n"] == 4
+    assert ball["wrist_after_lift"] == 0 and ball["raised_after_lift"] == 0
