@@ -1,6 +1,6 @@
 """Measure guided grasps, the naive centre grasp, replay and retarget (in-process harness).
 
-    python scripts/measure_guided.py [--objects mug,cup,...] [--yaws 30,60,...]
+    python -m scripts.measure_guided [--objects mug,cup,...] [--yaws 30,60,...]
 
 The default yaws are the six the guided stage should use at the default spot (yaw 0 = handle
 pointing away from the robot, 90 = to its left): handle away-left (30, 60) and toward the
@@ -22,18 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from grasp_harness import Harness, episode  # noqa: E402
-
-from services.force_control.activity import ActivityKind  # noqa: E402
-from services.force_control.kinematics import retarget  # noqa: E402
-from services.sim.caregiver import CaregiverConfig  # noqa: E402
-from services.sim.objects import catalog  # noqa: E402
+from scripts.grasp_harness import Harness, episode
+from services.force_control.activity import ActivityKind
+from services.force_control.kinematics import retarget
+from services.sim.caregiver import CaregiverConfig
+from services.sim.objects import catalog
 
 GUIDED_YAWS = (30, 60, 150, 165, 180, 195)
 

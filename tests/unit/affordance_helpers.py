@@ -9,13 +9,7 @@ from typing import Any
 from services.affordance.config import AffordanceConfig
 from services.affordance.service import AffordanceService
 from services.common.config import BusConfig
-
-
-class FakeBus:
-    session = SimpleNamespace(declare_queryable=lambda key, cb: SimpleNamespace())
-
-    def key(self, service: str, path: str) -> str:
-        return f"scaffold/t/{service}/{path}"
+from tests.unit.fakes import FakeBus
 
 
 def make_service(tmp_path: Path) -> AffordanceService:

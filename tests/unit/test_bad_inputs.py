@@ -14,7 +14,6 @@ import pybullet as pb
 import pytest
 from py_trees.common import Status
 
-from orchestrator.fake import FakeStack
 from orchestrator.stages.handles import build_detect, by_object, summarise
 from orchestrator.stages.judge import NothingSeen, pick_object, prf
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
@@ -29,6 +28,7 @@ from services.sim.service import SimService
 from services.sim.world import World
 from tests.unit.affordance_helpers import call, make_service
 from tests.unit.conftest import Req
+from tests.unit.fake_stack import FakeStack
 
 MALFORMED = """<?xml version="1.0"?>
 <robot name="bad">

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from orchestrator import cli
-from orchestrator.fake import FakeStack
 from tests.unit.conftest import run_cli, serve
+from tests.unit.fake_stack import FakeStack
 
 
 @pytest.fixture

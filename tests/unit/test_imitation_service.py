@@ -16,26 +16,21 @@ from services.imitation import synthetic as sy
 from services.imitation.config import ImitationConfig
 from services.imitation.service import ImitationService
 from tests.unit.conftest import Req
+from tests.unit.fakes import FakeBus
 
 FIG8 = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.0, -0.39),
         (0.0, -0.6, 0.0)]
 
 
-class _FakeBus:
-    session = SimpleNamespace(declare_queryable=lambda key, cb: SimpleNamespace())
-    dropped: dict = {}
+class _FakeBus(FakeBus):
+    """The service seam, plus the affordance service answering effect/model requests."""
 
     def __init__(self) -> None:
+        super().__init__()
         self.model: dict | None = None
         self.version = 1
         self.asked: list[dict] = []
         self.silent = False
-
-    def key(self, service: str, path: str) -> str:
-        return f"scaffold/t/{service}/{path}"
-
-    def subscribe(self, *_a: object, **_k: object) -> SimpleNamespace:
-        return SimpleNamespace()
 
     def request(self, service: str, path: str, payload: dict, *, timeout: float) -> dict:
         assert (service, path) == ("affordance", "effect/model") and timeout <= 5

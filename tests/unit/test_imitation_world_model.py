@@ -10,7 +10,6 @@ import pytest
 from py_trees.common import Status
 
 from orchestrator import imitation_commands as ic
-from orchestrator.fake import FakeImitationStack
 from orchestrator.stages.imitation import ImitationConfig
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common import effects as E
@@ -18,6 +17,7 @@ from services.common.demo import load_demo
 from services.common.errors import BadRequest, Impossible
 from services.common.schemas import imitation as S
 from services.imitation import world_model as W
+from tests.unit.fake_stack import FakeImitationStack
 
 CAMERA = np.array([0.60, -0.95, 0.80])
 GOAL = [{"position": np.array([0.9, 0.35, 0.2]), "visible": True}]
@@ -257,14 +257,13 @@ def test_the_service_builds_its_world_from_what_it_observed(tmp_path) -> None:  
     from services.common.errors import NotReady
     from services.imitation.config import ImitationConfig as ServiceConfig
     from services.imitation.service import ImitationService
+    from tests.unit.fakes import FakeBus
 
     def call(handler, schema, msg: dict) -> dict:  # noqa: ANN001
         return handler(SimpleNamespace(payload=schema.validate(msg)))
 
     svc = ImitationService(BusConfig(), tmp_path, ServiceConfig())
-    svc.bus = SimpleNamespace(session=SimpleNamespace(declare_queryable=lambda k, cb: None),
-                              key=lambda s, p: f"scaffold/t/{s}/{p}",
-                              subscribe=lambda *a, **k: None)  # type: ignore[assignment]
+    svc.bus = FakeBus()  # type: ignore[assignment]
     svc.setup()
     with pytest.raises(NotReady):
         call(svc._world_update, S.WORLD_UPDATE, {"objects": []})

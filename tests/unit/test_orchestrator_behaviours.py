@@ -9,9 +9,9 @@ import pytest
 from py_trees.common import Status
 
 from orchestrator.behaviours import BusRequest, Compute, SetupError, StepFailed, request
-from orchestrator.fake import FakeStack
 from orchestrator.trees import board, new_namespace, read_board, run_tree
 from services.common.errors import RemoteError
+from tests.unit.fake_stack import FakeStack
 
 
 def tick_until_done(root: py_trees.behaviour.Behaviour, limit_s: float = 5.0) -> int:

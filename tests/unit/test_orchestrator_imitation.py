@@ -16,7 +16,6 @@ from py_trees.common import Status
 
 from orchestrator import cli
 from orchestrator import imitation_commands as ic
-from orchestrator.fake import FakeImitationStack
 from orchestrator.stages.curriculum import StagePlan, build_curriculum, curriculum_initial
 from orchestrator.stages.explore import ExploreConfig, build_explore
 from orchestrator.stages.imitation import (
@@ -28,6 +27,7 @@ from orchestrator.stages.imitation import (
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common.demo import load_demo
 from tests.unit.conftest import serve
+from tests.unit.fake_stack import FakeImitationStack
 
 FAST = Timeouts(settle_s=0.0)
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orchestrator.fake import FakeStack, mug_voxels
 from orchestrator.stages.judge import (
     JudgeConfig,
     NothingSeen,
@@ -18,6 +17,7 @@ from orchestrator.stages.judge import (
     trials_to_reach,
 )
 from services.common.errors import ConfigError
+from tests.unit.fake_stack import FakeStack, mug_voxels
 
 
 def obj(center, zmin, n=100, visible=True) -> dict:

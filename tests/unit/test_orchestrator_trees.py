@@ -10,7 +10,6 @@ import pytest
 from py_trees.common import Status
 from scipy.spatial.transform import Rotation
 
-from orchestrator.fake import FakeStack
 from orchestrator.stages.grasping import (
     GraspConfig,
     build_autonomous,
@@ -29,6 +28,7 @@ from orchestrator.trees import (
     run_tree,
 )
 from services.common.errors import ConfigError
+from tests.unit.fake_stack import FakeStack
 
 
 def run(build, initial: dict, fake: FakeStack, keys: list[str], out=None):

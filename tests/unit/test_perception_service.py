@@ -4,7 +4,6 @@ calibration that survives a restart, and refusals that name the field."""
 from __future__ import annotations
 
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -23,68 +22,9 @@ from services.common.schemas.perception import (
 from services.perception import synthetic as S
 from services.perception.config import PerceptionConfig
 from services.perception.service import PerceptionService
+from tests.unit.fakes import FakeBus, FakeQuery
 
 CAM = S.Camera()
-
-
-class FakePub:
-    def __init__(self) -> None:
-        self.sent: list[dict] = []
-
-    def put(self, obj) -> None:
-        self.sent.append(decode(encode(obj)))  # through the real codec
-
-    def undeclare(self) -> None:
-        pass
-
-
-class FakeQuery:
-    def __init__(self, key: str, payload) -> None:
-        self.key_expr = key
-        self.parameters: list = []
-        raw = encode(payload) if not isinstance(payload, bytes) else payload
-        self.payload = type("P", (), {"to_bytes": lambda _s: raw})()
-        self.ok = None
-        self.err = None
-
-    def reply(self, _key, data: bytes) -> None:
-        self.ok = decode(data)
-
-    def reply_err(self, data: bytes) -> None:
-        self.err = decode(data)
-
-    def drop(self) -> None:
-        pass
-
-
-class FakeBus:
-    """The seam the Service base uses: key(), publisher(), subscribe(), session queryables."""
-
-    def __init__(self) -> None:
-        self.queryables: dict[str, object] = {}
-        self.subs: dict[str, tuple] = {}
-        self.pubs: dict[str, FakePub] = {}
-        self.dropped: Counter = Counter()
-        bus = self
-
-        class Session:
-            def declare_queryable(self, key, cb):
-                bus.queryables[key] = cb
-                return FakePub()
-
-        self.session = Session()
-
-    def key(self, service: str, path: str) -> str:
-        return f"{service}/{path}"
-
-    def publisher(self, service: str, path: str, *, express: bool = True,
-                  block: bool = False) -> FakePub:
-        self.pubs[f"{service}/{path}"] = FakePub()
-        return self.pubs[f"{service}/{path}"]
-
-    def subscribe(self, service, path, callback, *, schema=None):
-        self.subs[f"{service}/{path}"] = (callback, schema)
-        return FakePub()
 
 
 def make(tmp_path: Path, **cfg) -> PerceptionService:

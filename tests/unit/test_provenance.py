@@ -11,9 +11,9 @@ from typing import Any
 import pytest
 
 from orchestrator import provenance, report
-from orchestrator.fake import FakeImitationStack, FakeStack
 from services.common.errors import BusTimeout
 from tests.unit.conftest import run_cli, serve
+from tests.unit.fake_stack import FakeImitationStack, FakeStack
 
 HEX40 = re.compile(r"^[0-9a-f]{40}$")
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
 from services.common.service import Service
+from tests.unit.fakes import FakeBus
 
 
 @dataclass(frozen=True)
@@ -32,10 +32,6 @@ class Probe(Service):
 
     def state(self) -> dict:
         return {"ticks": 3}
-
-
-class FakeBus:
-    dropped: Counter[str] = Counter()
 
 
 def reply(config: object) -> dict:

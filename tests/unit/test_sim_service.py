@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.world import World
 from tests.unit.conftest import Req
+from tests.unit.fakes import FakeBus, FakePub
 
 
 class _Payload:
@@ -39,21 +39,6 @@ class FakeSub:
 
     def try_recv(self) -> _Sample | None:
         return self.samples.pop(0) if self.samples else None
-
-
-class FakePub:
-    def __init__(self) -> None:
-        self.sent: list[dict] = []
-
-    def put(self, obj: dict) -> None:
-        self.sent.append(decode(encode(obj)))  # through the real codec
-
-
-class FakeBus:
-    def __init__(self) -> None:
-        self.dropped: Counter[str] = Counter()
-
-
 
 
 def later(delay_s: float, fn) -> threading.Timer:
