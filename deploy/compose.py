@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -1190,12 +1190,31 @@ def run_supervisor(stack: Stack) -> int:
 
 
 def forward_config(args: argparse.Namespace) -> None:
-    """A ``--config`` file reaches every child the way services read it: SCAFFOLD_CONFIG."""
+    """A ``--config`` file and ``--set SECTION.FIELD=VALUE`` reach every child the way
+    services read them: SCAFFOLD_CONFIG and SCAFFOLD_<SECTION>_<FIELD> (checked here
+    against the service's config dataclass, so a typo fails before anything starts)."""
     path = getattr(args, "config", None)
     if path:
         if not Path(path).is_file():
             raise ConfigError("--config", f"no such file {path}")
         os.environ["SCAFFOLD_CONFIG"] = str(Path(path).resolve())
+    for name, value in scoped_overrides(getattr(args, "set", None) or []).items():
+        os.environ[name] = value
+
+
+def scoped_overrides(items: Sequence[str]) -> dict[str, str]:
+    """``["sim.range_noise_m=0.02", ...]`` -> {SCAFFOLD_SIM_RANGE_NOISE_M: "0.02", ...}."""
+    from services.common.config import service_override
+
+    out: dict[str, str] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or "." not in key:
+            raise ConfigError(f"--set {item}", "want SECTION.FIELD=VALUE, e.g. "
+                              "sim.range_noise_m=0.02 (a service's config field)")
+        name, v = service_override(key.strip().lower().replace("-", "_"), value.strip())
+        out[name] = v
+    return out
 
 
 def add_stack_args(parser: argparse.ArgumentParser, *, topology: bool = True) -> None:

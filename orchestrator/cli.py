@@ -97,7 +97,13 @@ def services(args: argparse.Namespace, needs: Sequence[str]) -> Iterator[Any]:
     cfg = bus_config_from_args(args)
     compose.forward_config(args)
     stack: compose.Stack | None = None
-    if not compose.port_accepts(cfg.endpoint):
+    running = compose.port_accepts(cfg.endpoint)
+    if running and getattr(args, "set", None):
+        raise CliError(
+            f"--set {' '.join(args.set)}: a service's config is read when it starts, and the "
+            f"stack at {cfg.endpoint} (ns {cfg.ns}) is running: stop it (`scaffold down`) "
+            "and give --set to `scaffold up` or to this command")
+    if not running:
         if args.no_launch:
             raise CliError(
                 f"no scaffold stack at {cfg.endpoint} (ns {cfg.ns}): start one with "
@@ -157,6 +163,24 @@ def cmd_objects(args: argparse.Namespace, out: TextIO) -> int:
     for o in objs:
         out.write(f"{o['name']:<{width}}  {'yes' if o.get('handled') else 'no':<6}  "
                   f"{o['path']}\n")
+    return 0
+
+
+def cmd_config(args: argparse.Namespace, out: TextIO) -> int:
+    """Each service's configuration as a stack started by this command would load it:
+    defaults < --config file < SCAFFOLD_<SECTION>_<FIELD> < --set SECTION.FIELD=VALUE."""
+    from services.common.config import effective_configs
+
+    compose.forward_config(args)
+    conf = effective_configs()
+    if args.json:
+        out.write(dumps(conf) + "\n")
+        return 0
+    for section, fields in conf.items():
+        out.write(f"[{section}]\n")
+        for k, v in fields.items():
+            out.write(f"{k} = {json.dumps(v.tolist() if hasattr(v, 'tolist') else v)}\n")
+        out.write("\n")
     return 0
 
 
@@ -340,6 +364,13 @@ def build_parser() -> argparse.ArgumentParser:
                 bus=True)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_objects)
+
+    conf = sub.add_parser("config", help="the services' effective configuration")
+    csub = conf.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    p = _common(csub.add_parser("show", help="each service's config as a stack started here "
+                                              "would load it (TOML; --json)"), bus=False)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_config)
 
     scene = sub.add_parser("scene", help="spawn objects, reset the scene")
     ssub = scene.add_subparsers(dest="scene_command", required=True, metavar="ACTION")

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import datetime as _dt
 import difflib
 import fcntl
@@ -39,25 +38,17 @@ import socket
 import subprocess
 import sys
 import time
-import typing
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from services.common import config as cfgmod
 from services.common.errors import ConfigError, ScaffoldError
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-# service config sections (services/common/config.py load_config: the section is the service
-# name) and the dataclass each service loads
-SECTIONS: dict[str, tuple[str, str]] = {
-    "sim": ("services.sim.config", "SimConfig"),
-    "perception": ("services.perception.config", "PerceptionConfig"),
-    "force_control": ("services.force_control.config", "ForceControlConfig"),
-    "affordance": ("services.affordance.config", "AffordanceConfig"),
-    "imitation": ("services.imitation.config", "ImitationConfig"),
-}
+SECTIONS = cfgmod.SECTIONS  # each service's config section and dataclass
 # stage options the sweep sets itself for every trial
 RESERVED = frozenset({"seed", "seeds", "json", "no_launch", "ns", "endpoint", "data_dir",
                       "runs_dir", "set", "config", "topology", "no_report"})
@@ -180,37 +171,16 @@ def parse_grid_item(item: str) -> tuple[str, list[str]]:
     return key, values
 
 
-def config_class(section: str) -> type:
-    mod, name = SECTIONS[section]
-    return getattr(importlib.import_module(mod), name)
-
-
-def env_name(section: str, name: str) -> str:
-    """The variable services/common/config.py load_config reads: SCAFFOLD_<SECTION>_<FIELD>."""
-    return f"SCAFFOLD_{section.upper()}_{name.upper()}"
+config_class = cfgmod.config_class
+env_name = cfgmod.env_name
 
 
 def service_env(key: str, value: str) -> tuple[str, str]:
     """Check ``section.field=value`` against the service's config dataclass; its env var."""
-    from services.common import config as cfgmod
-
-    section, _, name = key.partition(".")
-    if section not in SECTIONS:
-        raise SweepUsageError(f"--set {key}: unknown service section {section!r} (known: "
-                              f"{', '.join(SECTIONS)})")
-    cls = config_class(section)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    if name not in names:
-        near = difflib.get_close_matches(name, names, n=1)
-        raise SweepUsageError(f"--set {key}: {cls.__name__} has no field {name!r}"
-                              + (f" (did you mean {section}.{near[0]}?)" if near else "")
-                              + f"; see services/{section}/config.py")
-    hint = typing.get_type_hints(cls)[name]
     try:
-        cls(**{name: cfgmod._coerce(key, hint, value)})  # the service's own reading of it
-    except (ConfigError, TypeError, ValueError) as exc:
-        raise SweepUsageError(f"--set {key}={value}: {exc}") from exc
-    return env_name(section, name), value
+        return cfgmod.service_override(key, value)
+    except ConfigError as exc:
+        raise SweepUsageError(str(exc)) from exc
 
 
 @functools.lru_cache(maxsize=1)

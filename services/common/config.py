@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
+import importlib
 import os
 import re
 import tomllib
@@ -62,7 +64,9 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     parser.add_argument("--config", help="TOML config file (env SCAFFOLD_CONFIG)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one config field (repeatable)")
+                        help="override one config field (repeatable); from the scaffold CLI "
+                             "SECTION.FIELD=VALUE, e.g. sim.range_noise_m=0.02, for the stack "
+                             "it starts")
     parser.add_argument("--log-level", default=os.environ.get("SCAFFOLD_LOG_LEVEL", "INFO"))
     return parser
 
@@ -163,3 +167,56 @@ def load_config(cls: type[T], args: argparse.Namespace | None, section: str) -> 
             raise ConfigError(f"--set {k}", f"unknown field of {section} (known: {sorted(fields)})")
         values[k] = _coerce(k, hints[k], v)
     return cls(**values)
+
+
+# --- one service's config field from outside: ``--set SECTION.FIELD=VALUE`` -----------------
+
+#: each service's config section and its dataclass (module, class), imported on demand
+SECTIONS: dict[str, tuple[str, str]] = {
+    "sim": ("services.sim.config", "SimConfig"),
+    "perception": ("services.perception.config", "PerceptionConfig"),
+    "force_control": ("services.force_control.config", "ForceControlConfig"),
+    "affordance": ("services.affordance.config", "AffordanceConfig"),
+    "imitation": ("services.imitation.config", "ImitationConfig"),
+}
+
+
+def config_class(section: str) -> type:
+    mod, name = SECTIONS[section]
+    return getattr(importlib.import_module(mod), name)
+
+
+def env_name(section: str, name: str) -> str:
+    """The variable load_config reads for one field: SCAFFOLD_<SECTION>_<FIELD>."""
+    return f"SCAFFOLD_{section.upper()}_{name.upper()}"
+
+
+def service_override(key: str, value: str) -> tuple[str, str]:
+    """``section.field`` = value checked against the service's config dataclass (the
+    service's own reading of it); returns the environment variable that carries it to the
+    service's process. ConfigError naming the key when anything is wrong."""
+    section, _, name = key.partition(".")
+    if section not in SECTIONS:
+        raise ConfigError(f"--set {key}", f"unknown service section {section!r} (known: "
+                                          f"{', '.join(SECTIONS)})")
+    cls = config_class(section)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    if name not in names:
+        near = difflib.get_close_matches(name, names, n=1)
+        raise ConfigError(f"--set {key}", f"{cls.__name__} has no field {name!r}"
+                          + (f" (did you mean {section}.{near[0]}?)" if near else "")
+                          + f"; see services/{section}/config.py")
+    hint = typing.get_type_hints(cls)[name]
+    try:
+        cls(**{name: _coerce(key, hint, value)})
+    except ConfigError as exc:
+        raise ConfigError(f"--set {key}={value}", exc.message) from exc
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--set {key}={value}", str(exc)) from exc
+    return env_name(section, name), value
+
+
+def effective_configs() -> dict[str, Any]:
+    """Every service's config as its process would load it here (file, environment)."""
+    return {section: dataclasses.asdict(load_config(config_class(section), None, section))
+            for section in SECTIONS}

@@ -117,3 +117,20 @@ def test_cli_embedded_default_starts_and_stops_a_stack(bus_cfg: BusConfig,
     assert_all_gone(pids, bus_cfg)
     r = scaffold(["objects", "--no-launch"], bus_cfg, tmp_path, 30)
     assert r.returncode == 1 and "scaffold up" in r.stderr
+
+
+def test_cli_set_reaches_the_services_of_the_stack_it_starts(bus_cfg: BusConfig,
+                                                             tmp_path: Path) -> None:
+    """`--set SECTION.FIELD=VALUE` on a command that starts a stack is what that service
+    runs with; a typo fails before anything starts, naming the field."""
+    r = scaffold(["state", "sim", "--json", "--set", "sim.stall_limit_s=7.25"], bus_cfg,
+                 tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["stall_limit_s"] == 7.25
+    r = scaffold(["state", "sim", "--set", "sim.stall_limit=7"], bus_cfg, tmp_path, 60)
+    assert r.returncode != 0 and "did you mean sim.stall_limit_s" in r.stderr
+    assert "starting one" not in r.stderr
+    shown = scaffold(["config", "show", "--json", "--set", "sim.stall_limit_s=7.25"],
+                     bus_cfg, tmp_path, 60)
+    assert shown.returncode == 0, shown.stderr
+    assert json.loads(shown.stdout)["sim"]["stall_limit_s"] == 7.25
