@@ -184,10 +184,21 @@ class Service:
         self._declared.append(self.bus.subscribe(service, path, on_msg, schema=schema))
         self.subscribed.append(f"{service}/{path}")
 
-    def publisher(self, path: str, *, express: bool = True, block: bool = False) -> Pub:
-        pub = self.bus.publisher(self.name, path, express=express, block=block)
+    def publisher(self, path: str, *, express: bool = True, block: bool = False,
+                  service: str | None = None) -> Pub:
+        """A publisher on ``<service>/<path>``: this service's own key unless ``service``
+        names another (force_control publishes the sim's command key)."""
+        pub = self.bus.publisher(service or self.name, path, express=express, block=block)
         self._declared.append(pub)
         return pub
+
+    def declare(self, entity: Any, subscribed: str | None = None) -> Any:
+        """Keep a zenoh entity declared by hand (a FIFO subscriber, a liveliness
+        subscriber) so it is undeclared on stop; ``subscribed`` lists its key."""
+        self._declared.append(entity)
+        if subscribed is not None:
+            self.subscribed.append(subscribed)
+        return entity
 
     def post(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on the main thread (from any thread)."""

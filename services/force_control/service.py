@@ -100,8 +100,7 @@ class ForceControlService(Service):
         self.last_state_wall = 0.0
         self._cmd = {"tick": 0, "q": None, "idle": True}
         self._last_state: tuple[int, float] | None = None
-        self.cmd_pub = self.bus.publisher("sim", "robot/command", express=True)
-        self._declared.append(self.cmd_pub)
+        self.cmd_pub = self.publisher("robot/command", service="sim", express=True)
         # every state is answered, in order: with pipelined lockstep two can be in flight
         self.add_subscription("sim", "robot/state", self._on_state)
         for path, (kind, schema) in MOTIONS.items():

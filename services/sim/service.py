@@ -98,15 +98,12 @@ class SimService(Service):
         # the command key is read by the main thread itself from a FIFO channel (no Python
         # callback thread, no queue hop): that is the lockstep loop's latency
         self._cmd_key = self.bus.key("sim", "robot/command")
-        self._cmd_sub = self.bus.session.declare_subscriber(
-            self._cmd_key, zenoh.handlers.FifoChannel(256))
-        self._declared.append(self._cmd_sub)
-        self.subscribed.append("sim/robot/command")
+        self._cmd_sub = self.declare(self.bus.session.declare_subscriber(
+            self._cmd_key, zenoh.handlers.FifoChannel(256)), "sim/robot/command")
         # with no controller up, no command can be in flight: requests are served while the
         # sim waits (a sim-only stack, or a controller of one's own not started yet)
-        self._ctl_sub = self.bus.session.liveliness().declare_subscriber(
-            alive_key(self.bus_cfg.ns, "force_control"), self._on_controller, history=True)
-        self._declared.append(self._ctl_sub)
+        self._ctl_sub = self.declare(self.bus.session.liveliness().declare_subscriber(
+            alive_key(self.bus_cfg.ns, "force_control"), self._on_controller, history=True))
         self.add_query("camera/capture", self._q_capture, S.EMPTY)
         self.add_query("camera/config", self._q_camera_config, S.CAMERA_CONFIG_IN)
         self.add_query("scene/spawn", self._q_spawn, S.SPAWN_IN)

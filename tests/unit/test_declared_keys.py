@@ -1,0 +1,87 @@
+"""Every service answers exactly the keys the schemas declare for it, with the declared
+input schema: a key served but undeclared (missing from docs/keys and the malformed-payload
+tests) or declared but never served fails here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from services.common.config import BusConfig
+from services.common.schemas import all_keys
+from tests.unit.fakes import FakeBus, FakePub
+
+
+class RecordingBus(FakeBus):
+    """FakeBus that also takes the hand-declared entities the sim uses and records each
+    queryable's input schema through the service base's add_query."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.session.declare_subscriber = lambda *_a, **_k: FakePub()  # type: ignore[attr-defined]
+        self.session.liveliness = lambda: SimpleNamespace(  # type: ignore[attr-defined]
+            declare_subscriber=lambda *_a, **_k: FakePub(),
+            declare_token=lambda *_a, **_k: FakePub())
+
+
+def _service(name: str, tmp_path: Path) -> Any:
+    if name == "sim":
+        from services.sim.config import SimConfig
+        from services.sim.service import SimService
+        return SimService(BusConfig(), tmp_path, SimConfig(camera_rate_hz=0.0))
+    if name == "perception":
+        from services.perception.config import PerceptionConfig
+        from services.perception.service import PerceptionService
+        return PerceptionService(BusConfig(), tmp_path, PerceptionConfig())
+    if name == "force_control":
+        from services.force_control.config import ForceControlConfig
+        from services.force_control.service import ForceControlService
+        return ForceControlService(BusConfig(), tmp_path, ForceControlConfig())
+    if name == "affordance":
+        from services.affordance.config import AffordanceConfig
+        from services.affordance.service import AffordanceService
+        return AffordanceService(BusConfig(), tmp_path, AffordanceConfig())
+    from services.imitation.config import ImitationConfig
+    from services.imitation.service import ImitationService
+    return ImitationService(BusConfig(), tmp_path, ImitationConfig())
+
+
+@pytest.mark.parametrize("name", ["sim", "perception", "force_control", "affordance",
+                                  "imitation"])
+def test_a_service_answers_exactly_its_declared_keys(name: str, tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    svc = _service(name, tmp_path)
+    svc.bus = RecordingBus()
+    schemas: dict[str, Any] = {}
+    add = type(svc).add_query
+
+    def recording(self: Any, path: str, handler: Any, schema_in: Any = None, **kw: Any) -> None:
+        schemas[path] = schema_in
+        add(self, path, handler, schema_in, **kw)
+
+    monkeypatch.setattr(type(svc), "add_query", recording)
+    try:
+        svc.setup()
+        # what run() adds to every service
+        svc.add_query("health", lambda _r: {}, inline=True)
+        svc.add_query("state", svc._state_reply)
+        declared = {k.path: k for k in all_keys() if k.service == name and k.kind == "query"}
+        assert set(svc.query_paths) == set(declared), (
+            f"served, not declared: {sorted(set(svc.query_paths) - set(declared))}; "
+            f"declared, not served: {sorted(set(declared) - set(svc.query_paths))}")
+        assert len(svc.query_paths) == len(set(svc.query_paths)), "a key served twice"
+        for path, k in declared.items():
+            if path in ("health", "state"):
+                continue
+            got = schemas[path]
+            assert got is k.schema_in or (got is not None and k.schema_in is not None
+                                          and got.name == k.schema_in.name), (
+                f"{name}/{path}: served with input schema {getattr(got, 'name', got)}, "
+                f"declared {getattr(k.schema_in, 'name', k.schema_in)}")
+    finally:
+        teardown = getattr(svc, "teardown", None)
+        if teardown is not None:
+            teardown()
