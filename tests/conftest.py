@@ -12,6 +12,10 @@ import pytest
 from services.common.bus import open_session
 from services.common.config import BusConfig
 
+# every reply a service sends in the suite (and in the stacks it starts) is checked against
+# its key's declared output schema: a mismatch fails the request, naming the field
+os.environ.setdefault("SCAFFOLD_VALIDATE_REPLIES", "1")
+
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

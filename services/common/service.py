@@ -43,13 +43,34 @@ log = logging.getLogger("scaffold.service")
 Handler = Callable[["Request"], "dict | None"]
 
 
+VALIDATE_ENV = "SCAFFOLD_VALIDATE_REPLIES"
+
+
+def validate_replies() -> bool:
+    """Check every reply against its key's declared output schema (the test suite sets
+    SCAFFOLD_VALIDATE_REPLIES=1; off in production, where it would cost a re-decode)."""
+    return os.environ.get(VALIDATE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def reply_schema(service: str, path: str) -> Schema | None:
+    from services.common.schemas import all_keys
+
+    for k in all_keys():
+        if k.service == service and k.path == path and k.kind == "query":
+            return k.schema_out
+    return None
+
+
 class Request:
     """A received query; answer it once with reply() or fail(), now or later (deferred)."""
 
-    __slots__ = ("_query", "payload", "key", "params", "done", "_service", "received")
+    __slots__ = ("_query", "payload", "key", "params", "done", "_service", "received",
+                 "schema_out")
 
-    def __init__(self, query: zenoh.Query, payload: dict, service: Service) -> None:
+    def __init__(self, query: zenoh.Query, payload: dict, service: Service,
+                 schema_out: Schema | None = None) -> None:
         self._query = query
+        self.schema_out = schema_out
         self.payload = payload
         self.key = str(query.key_expr)
         self.params = {k: v for k, v in query.parameters}
@@ -60,6 +81,16 @@ class Request:
     def reply(self, obj: Any) -> None:
         if self.done:
             return
+        if self.schema_out is not None:
+            try:  # what the client will decode, against the key's declared reply
+                self.schema_out.validate(decode(encode(obj)))
+            except (RequestError, CodecError) as exc:
+                field = getattr(exc, "field", "payload")
+                log.error("reply on %s does not match %s: %s", self.key, self.schema_out.name,
+                          exc)
+                self.fail(Internal(f"the reply does not match its declared schema "
+                                   f"{self.schema_out.name}: {field}: {exc}"))
+                return
         self.done = True
         try:
             self._query.reply(self._query.key_expr, encode(obj))
@@ -112,6 +143,7 @@ class Service:
     ) -> None:
         """Declare ``<service>/<path>``; the handler returns a reply map, or None to defer."""
         key = self.bus.key(self.name, path)
+        schema_out = reply_schema(self.name, path) if validate_replies() else None
 
         def on_query(query: zenoh.Query) -> None:
             self.counters["queries"] += 1
@@ -128,7 +160,7 @@ class Service:
             except RequestError as exc:
                 Request(query, {}, self).fail(exc)
                 return
-            req = Request(query, payload, self)
+            req = Request(query, payload, self, schema_out)
             if inline:
                 self._dispatch(handler, req)
             else:
