@@ -1,10 +1,19 @@
-"""Print the key space as a markdown table: ``python -m services.common.schemas``."""
+"""The key space as markdown, generated from the schemas the services validate with.
+
+``python -m services.common.schemas`` prints the key table;
+``python -m services.common.schemas --write docs/keys.md`` regenerates docs/keys.md;
+``python -m services.common.schemas --check docs/keys.md`` exits 1 when that file is stale.
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
+from pathlib import Path
 
 from services.common.schemas import all_keys
+
+REGENERATE = "python -m services.common.schemas --write docs/keys.md"
 
 
 def key_table() -> str:
@@ -29,5 +38,43 @@ def key_table() -> str:
     return "\n".join(rows)
 
 
-if __name__ == "__main__":
+def keys_doc() -> str:
+    """The whole of docs/keys.md: a short header, then the key table."""
+    head = [
+        "# Key space",
+        "",
+        f"Generated from the schemas (`services/common/schemas/`) by `{REGENERATE}`; do not",
+        "edit by hand. `tests/unit/test_readme.py` fails when this file is stale.",
+        "",
+        "Every key is `scaffold/<ns>/<service>/<path>`; every service answers `health` and",
+        "`state` and holds the liveliness token `scaffold/<ns>/alive/<service>` while up.",
+        "Payload fields marked `?` are optional; `float64[N,3]` is a numpy array of that dtype",
+        "and shape (N any length). \"deferred\" queries reply when the action ends. How the",
+        "services use these keys: [architecture.md](architecture.md).",
+        "",
+    ]
+    return "\n".join(head) + key_table() + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.common.schemas",
+                                     description="print or write the key-space table")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--write", metavar="PATH", help="write the key-space doc (docs/keys.md)")
+    group.add_argument("--check", metavar="PATH", help="exit 1 if PATH is not current")
+    args = parser.parse_args(argv)
+    if args.write:
+        Path(args.write).write_text(keys_doc())
+        return 0
+    if args.check:
+        path = Path(args.check)
+        if not path.exists() or path.read_text() != keys_doc():
+            sys.stderr.write(f"{path} is stale: run `{REGENERATE}`\n")
+            return 1
+        return 0
     sys.stdout.write(key_table() + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
