@@ -259,7 +259,10 @@ def explore_results(v: dict[str, Any], wall_s: float) -> dict[str, Any]:
     for s in samples:
         by[s["behavior"]] = by.get(s["behavior"], 0) + 1
     tr = v.get("trained") or {}
+    unseen = [int(o["k"]) for o in v.get("outcomes") or []
+              if o.get("skipped") == "object not seen"]
     return {"n_samples": len(samples), "by_behavior": by, "metrics": tr.get("metrics"),
+            "skipped_unseen": unseen,
             "version": tr.get("version"), "n_trained": tr.get("n"), "wall_s": round(wall_s, 1),
             "samples": [{"behavior": s["behavior"], "object": s["object"],
                          "params_cm": [round(100 * float(x), 1) for x in

@@ -291,6 +291,16 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         v["rows"], v["in_hand"] = rows, False
         return f"{p['name']} seen at {np.round(rows.state[0, 1:4], 3).tolist()}"
 
+    def unseen(v: View) -> str:
+        """An object the robot does not see (hidden by the arm, at the view's edge) is not
+        explored: the episode is skipped and said so, the others go on."""
+        if explored_row(v["snap"]) is not None:
+            raise StepFailed("seen")
+        p = v["plan"]
+        v["outcomes"].append({"k": int(p["k"]), "i": 0, "skipped": "object not seen",
+                              "xy": np.asarray(p["xy"], np.float64)})
+        return f"perception does not see the {p['name']}: episode skipped"
+
     def take(v: View) -> str:
         k = int(v["episode"])
         v["plan"] = v["plans"][k]
@@ -307,9 +317,14 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
                 result_key="spawned", timeout_s=t.query_s),
         settle(ns, t, t.settle_s),
         perceive(ns, t, "snap", "perceive before"),
-        Compute("f0", see, namespace=ns, reads=["snap", "plan"], writes=["rows", "in_hand"]),
-        _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True),
-        *(_act_nodes(ns, cfg, i) for i in range(1, MAX_ACTS))]
+        py_trees.composites.Selector("seen?", memory=True, children=[
+            Condition("object unseen? (skip the episode)", unseen, namespace=ns,
+                      reads=["snap", "plan", "outcomes"]),
+            py_trees.composites.Sequence("explore the object", memory=True, children=[
+                Compute("f0", see, namespace=ns, reads=["snap", "plan"],
+                        writes=["rows", "in_hand"]),
+                _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True),
+                *(_act_nodes(ns, cfg, i) for i in range(1, MAX_ACTS))])])]
 
     def index(v: View) -> None:
         v["indices"] = list(range(len(v["plans"])))

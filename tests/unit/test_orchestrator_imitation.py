@@ -367,3 +367,26 @@ def test_explore_takes_its_object_from_its_own_look_not_the_spawn_spot() -> None
     assert rows is not None and rows.ids == [9]
     np.testing.assert_allclose(rows.state[0, 1:4], [0.9, 0.3, 0.05])
     assert explored_row({"objects": [obj(1, 0.6, 50, False)]}) is None
+
+
+def test_explore_skips_an_episode_whose_object_it_does_not_see() -> None:
+    """Tree wiring: the first episode's object is not perceived (the view's edge, the arm):
+    that episode is skipped and recorded, the rest are explored; the stage succeeds."""
+    fake = FakeImitationStack()
+    real = fake._perception_snapshot
+    seen = {"n": 0}
+
+    def blind_first(p: dict) -> dict:
+        seen["n"] += 1
+        out = real(p)
+        return {**out, "objects": []} if seen["n"] == 1 else out
+
+    fake.overrides[("perception", "snapshot")] = blind_first
+    cfg = ExploreConfig(trials=3, settle_s=0.0, timeouts=FAST)
+    res, v = run(lambda ns: build_explore(ns, cfg), cfg.initial(), fake,
+                 ["samples", "outcomes"])
+    assert res.status == Status.SUCCESS, res.reason
+    assert [o["k"] for o in v["outcomes"] if o.get("skipped") == "object not seen"] == [0]
+    plans = cfg.episodes()
+    assert [s["behavior"] for s in fake.effect_samples] == [
+        a["behavior"] for p in plans[1:] for a in p["acts"]]
