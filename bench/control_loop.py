@@ -17,7 +17,6 @@ import time
 import uuid
 
 import numpy as np
-import pybullet as pb
 
 from deploy.compose import Stack
 from services.common import robot_model as rm
@@ -44,7 +43,7 @@ def bare_rates(n: int = 3000) -> dict:
             world.step(q)
         t0 = time.perf_counter()
         for _ in range(n):
-            pb.stepSimulation(physicsClientId=world.client)
+            world.physics.stepSimulation()
         bare = n / (time.perf_counter() - t0)
         t0 = time.perf_counter()
         for _ in range(n):

@@ -108,7 +108,7 @@ class Bench:
         self.q = self.ctl.tick(self.world.state.to_msg())
 
     def centre(self) -> np.ndarray:
-        lo, hi = pb.getAABB(self.uid, -1, physicsClientId=self.world.client)
+        lo, hi = self.world.physics.getAABB(self.uid, -1)
         return (np.array(lo) + np.array(hi)) / 2
 
     def in_palm(self) -> np.ndarray:
@@ -121,8 +121,7 @@ class Bench:
                max_s: float = 40.0) -> dict:
         """Run one behaviour; ``marks[phase]`` = (true centre, in-palm) when a phase begins
         and ``marks["end:" + phase]`` when it ends."""
-        lo, hi = (np.array(v) for v in pb.getAABB(self.uid, -1,
-                                                  physicsClientId=self.world.client))
+        lo, hi = (np.array(v) for v in self.world.physics.getAABB(self.uid, -1))
         c = (lo + hi) / 2 + rng.uniform(-NOISE_M, NOISE_M, 3)
         box: dict = {}
         act = self.ctl.start(ActivityKind.BEHAVIOR,

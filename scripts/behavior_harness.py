@@ -21,7 +21,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
 from services.force_control.activity import ActivityKind
 from services.force_control.config import ForceControlConfig
@@ -91,7 +90,7 @@ class Harness:
     def box_of(self, oid: int) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth AABB centre and size (stands in for the perceived ones)."""
         uid = self.world.objects[oid].uid
-        lo, hi = (np.array(v) for v in pb.getAABB(uid, -1, physicsClientId=self.world.client))
+        lo, hi = (np.array(v) for v in self.world.physics.getAABB(uid, -1))
         return (lo + hi) / 2, hi - lo
 
     def behave(self, behavior: str, oid: int, rho: np.ndarray, noise: float = 0.0,

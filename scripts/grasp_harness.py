@@ -70,10 +70,9 @@ class Harness:
 
 def centre_of(world: World) -> np.ndarray:
     """Approximate a perceived centre: the body link's AABB centre."""
-    import pybullet as pb
 
     rec = next(iter(world.objects.values()))
-    lo, hi = pb.getAABB(rec.uid, -1, physicsClientId=world.client)
+    lo, hi = world.physics.getAABB(rec.uid, -1)
     return (np.array(lo) + np.array(hi)) / 2
 
 

@@ -8,10 +8,14 @@ hand joints (thumb 4, index 3, middle 3, ring 3, little 3).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from services.common.assets import make_robot as _geom
+
+if TYPE_CHECKING:
+    from services.common.physics import Physics
 
 ARM_JOINTS: tuple[str, ...] = tuple(f"arm_joint_{i}" for i in range(1, 8))
 FINGERS: tuple[str, ...] = ("index", "middle", "ring", "little")
@@ -83,28 +87,22 @@ def clip(q: np.ndarray) -> np.ndarray:
     return np.clip(q, LOWER, UPPER)
 
 
-def joint_indices(client: int, body: int) -> dict[str, int]:
+def joint_indices(physics: Physics, body: int) -> dict[str, int]:
     """pybullet joint index of every joint of `body` by name (fixed joints included)."""
-    import pybullet as pb
-
-    n = pb.getNumJoints(body, physicsClientId=client)
-    return {
-        pb.getJointInfo(body, i, physicsClientId=client)[1].decode(): i for i in range(n)
-    }
+    n = physics.getNumJoints(body)
+    return {physics.getJointInfo(body, i)[1].decode(): i for i in range(n)}
 
 
-def link_indices(client: int, body: int) -> dict[str, int]:
+def link_indices(physics: Physics, body: int) -> dict[str, int]:
     """pybullet link index by link name (the base link is -1)."""
-    import pybullet as pb
-
-    n = pb.getNumJoints(body, physicsClientId=client)
-    out = {pb.getBodyInfo(body, physicsClientId=client)[0].decode(): -1}
+    n = physics.getNumJoints(body)
+    out = {physics.getBodyInfo(body)[0].decode(): -1}
     for i in range(n):
-        out[pb.getJointInfo(body, i, physicsClientId=client)[12].decode()] = i
+        out[physics.getJointInfo(body, i)[12].decode()] = i
     return out
 
 
-def q_indices(client: int, body: int) -> np.ndarray:
+def q_indices(physics: Physics, body: int) -> np.ndarray:
     """pybullet joint indices in JOINTS order, as an int array for the batched calls."""
-    idx = joint_indices(client, body)
+    idx = joint_indices(physics, body)
     return np.array([idx[j] for j in JOINTS], dtype=np.int64)

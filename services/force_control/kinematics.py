@@ -15,6 +15,7 @@ import numpy as np
 import pybullet as pb
 
 from services.common.geometry import matrix_to_rotvec
+from services.common.physics import Physics
 
 try:  # numpy's gufunc behind linalg.solve, without its ~10 us of Python-side checks
     from numpy.linalg import _umath_linalg
@@ -178,26 +179,26 @@ class Kinematics:
     robot base frame. Not thread-safe: one controller owns one instance.
     """
 
-    def __init__(self, spec: RobotSpec, client: int | None = None) -> None:
+    def __init__(self, spec: RobotSpec, physics: Physics | None = None) -> None:
         self.spec = spec
-        self._own = client is None
-        self.client = pb.connect(pb.DIRECT) if client is None else client
-        if self.client < 0:
-            raise RuntimeError("could not open a pybullet DIRECT client")
+        self._own = physics is None
         try:
-            self.body = pb.loadURDF(spec.urdf, [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
-                                    flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                    physicsClientId=self.client)
+            self.physics = Physics(pb.DIRECT) if physics is None else physics
+        except RuntimeError as exc:
+            raise RuntimeError("could not open a pybullet DIRECT client") from exc
+        try:
+            self.body = self.physics.loadURDF(spec.urdf, [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
+                                              flags=pb.URDF_USE_INERTIA_FROM_FILE)
         except pb.error as exc:
             self.close()
             raise ValueError(f"cannot load URDF {spec.urdf}: {exc}") from exc
-        cid = self.client
+        phys = self.physics
         names: dict[str, int] = {}
         links: dict[str, int] = {}
         movable: list[int] = []
         lower, upper, vmax = {}, {}, {}
-        for j in range(pb.getNumJoints(self.body, physicsClientId=cid)):
-            info = pb.getJointInfo(self.body, j, physicsClientId=cid)
+        for j in range(phys.getNumJoints(self.body)):
+            info = phys.getJointInfo(self.body, j)
             jname, jtype, link = info[1].decode(), info[2], info[12].decode()
             names[jname] = j
             links[link] = j
@@ -249,12 +250,11 @@ class Kinematics:
 
     # -- lifecycle
     def close(self) -> None:
-        if self._own and self.client >= 0:
+        if self._own and self.physics.connected:
             try:
-                pb.disconnect(self.client)
+                self.physics.disconnect()
             except pb.error:
                 pass
-            self.client = -1
 
     def __enter__(self) -> Kinematics:
         return self
@@ -269,21 +269,18 @@ class Kinematics:
         return q
 
     def set_arm(self, q_arm: np.ndarray) -> None:
-        pb.resetJointStatesMultiDof(self.body, self._arm_idx, [[float(x)] for x in q_arm],
-                                    physicsClientId=self.client)
+        self.physics.resetJointStatesMultiDof(self.body, self._arm_idx, [[float(x)] for x in q_arm])
         for k, d in enumerate(self._dof_arm):
             self._full[d] = float(q_arm[k])
 
     def set_q(self, q: np.ndarray) -> None:
-        pb.resetJointStatesMultiDof(self.body, self._all_idx, [[float(x)] for x in q],
-                                    physicsClientId=self.client)
+        self.physics.resetJointStatesMultiDof(self.body, self._all_idx, [[float(x)] for x in q])
         for k, d in enumerate(self._dof_all):
             self._full[d] = float(q[k])
 
     # -- queries (after set_arm / set_q)
     def _frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        s = pb.getLinkState(self.body, link, computeForwardKinematics=True,
-                            physicsClientId=self.client)
+        s = self.physics.getLinkState(self.body, link, computeForwardKinematics=True)
         return np.array(s[4]), np.array(pb.getMatrixFromQuaternion(s[5])).reshape(3, 3)
 
     def palm_frame(self) -> tuple[np.ndarray, np.ndarray]:
@@ -292,14 +289,13 @@ class Kinematics:
 
     def palm_com_rotation(self) -> np.ndarray:
         """Rotation of the palm's inertial frame: the frame the wrist F/T reading is in."""
-        s = pb.getLinkState(self.body, self.palm_index, computeForwardKinematics=True,
-                            physicsClientId=self.client)
+        s = self.physics.getLinkState(self.body, self.palm_index, computeForwardKinematics=True)
         return np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
 
     def palm_jacobian(self) -> np.ndarray:
         """6 x n_arm Jacobian (linear; angular) of the palm frame origin, world frame."""
-        lin, ang = pb.calculateJacobian(self.body, self.palm_index, [0.0, 0.0, 0.0], self._full,
-                                        self._zeros, self._zeros, physicsClientId=self.client)
+        lin, ang = self.physics.calculateJacobian(self.body, self.palm_index, [0.0, 0.0, 0.0],
+                                                  self._full, self._zeros, self._zeros)
         J = np.empty((6, self.n_arm))
         J[:3] = np.asarray(lin)[:, self._arm_cols]
         J[3:] = np.asarray(ang)[:, self._arm_cols]
@@ -308,8 +304,7 @@ class Kinematics:
     def link_positions(self, links: list[int]) -> np.ndarray:
         if not links:
             return np.zeros((0, 3))
-        states = pb.getLinkStates(self.body, links, computeForwardKinematics=True,
-                                  physicsClientId=self.client)
+        states = self.physics.getLinkStates(self.body, links, computeForwardKinematics=True)
         return np.array([s[4] for s in states], dtype=np.float64)
 
     # -- convenience
@@ -474,12 +469,12 @@ class LinkSurfaces:
 
     def __init__(self, kin: Kinematics) -> None:
         self.kin = kin
-        cid, body = kin.client, kin.body
+        phys, body = kin.physics, kin.body
         self.local: dict[int, np.ndarray] = {}
         for name in kin.spec.touch_links:
             link = kin.link_index[name]
             parts = []
-            for s in pb.getCollisionShapeData(body, link, physicsClientId=cid):
+            for s in phys.getCollisionShapeData(body, link):
                 pts = _shape_points(int(s[2]), s[3])
                 R = np.array(pb.getMatrixFromQuaternion(s[6])).reshape(3, 3)
                 parts.append(pts @ R.T + np.asarray(s[5]))  # in the link's inertial frame
@@ -492,8 +487,7 @@ class LinkSurfaces:
         out = []
         for name in link_names:
             link = kin.link_index[name]
-            s = pb.getLinkState(kin.body, link, computeForwardKinematics=True,
-                                physicsClientId=kin.client)
+            s = kin.physics.getLinkState(kin.body, link, computeForwardKinematics=True)
             R = np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
             out.append(self.local[link] @ R.T + np.asarray(s[0]))
         return np.vstack(out) if out else np.zeros((0, 3))

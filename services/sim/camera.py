@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as pb
 
 from services.common.geometry import look_at
+from services.common.physics import Physics
 from services.sim.config import SimConfig
 
 _SEG_MASK = (1 << 24) - 1
@@ -35,8 +36,8 @@ class Intrinsics:
 class RangeCamera:
     """Renders range + amplitude from a fixed pose; the pose never leaves the sim."""
 
-    def __init__(self, client: int, cfg: SimConfig, rng: np.random.Generator) -> None:
-        self.client = client
+    def __init__(self, physics: Physics, cfg: SimConfig, rng: np.random.Generator) -> None:
+        self.physics = physics
         self.cfg = cfg
         self.rng = rng
         w, h = cfg.camera_width, cfg.camera_height
@@ -45,10 +46,9 @@ class RangeCamera:
         # TinyRenderer's rows sit half a pixel lower than OpenGL's convention: cy = h/2 - 1
         # (measured against ray casts, tests/unit/test_sim_camera.py)
         self.intrinsics = Intrinsics(w / (2 * th), h / (2 * tv), w / 2 - 0.5, h / 2 - 1.0, w, h)
-        self._view = pb.computeViewMatrix(cfg.camera_eye, cfg.camera_target, (0.0, 0.0, 1.0),
-                                          physicsClientId=client)
-        self._proj = pb.computeProjectionMatrixFOV(cfg.camera_vfov_deg, th / tv, cfg.camera_near,
-                                                   cfg.camera_far, physicsClientId=client)
+        self._view = physics.computeViewMatrix(cfg.camera_eye, cfg.camera_target, (0.0, 0.0, 1.0))
+        self._proj = physics.computeProjectionMatrixFOV(cfg.camera_vfov_deg, th / tv,
+                                                        cfg.camera_near, cfg.camera_far)
         k = self.intrinsics
         u = (np.arange(w) - k.cx) / k.fx
         v = (np.arange(h) - k.cy) / k.fy
@@ -70,12 +70,12 @@ class RangeCamera:
         such as the calibration LED: they saturate the amplitude as an LED does a ToF pixel.
         """
         cfg, k = self.cfg, self.intrinsics
-        _, _, rgb, depth, seg = pb.getCameraImage(
+        _, _, rgb, depth, seg = self.physics.getCameraImage(
             k.width, k.height, self._view, self._proj, shadow=0,
             lightDirection=(0.3, -0.4, 1.0), lightAmbientCoeff=0.6, lightDiffuseCoeff=0.4,
             lightSpecularCoeff=0.0,
             flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-            renderer=self.renderer, physicsClientId=self.client)
+            renderer=self.renderer)
         rgb = np.asarray(rgb, dtype=np.uint8).reshape(k.height, k.width, 4)
         depth = np.asarray(depth, dtype=np.float32).reshape(k.height, k.width)
         self.seg = np.asarray(seg, dtype=np.int32).reshape(k.height, k.width)
@@ -138,31 +138,31 @@ class VisibilityProbe:
         self.tv = math.tan(math.radians(cfg.camera_vfov_deg) / 2)
         self.pitch = (2 * self.th / self.size[0], 2 * self.tv / self.size[1])  # per pixel
         self.margin = float(margin)
-        self.client = -1
+        self.physics: Physics | None = None  # the private client, opened on first use
         self._bodies: dict[int, tuple[str, int]] = {}  # scene uid -> (URDF path, lone uid)
 
     def close(self) -> None:
-        if self.client >= 0:
-            pb.disconnect(physicsClientId=self.client)
-            self.client = -1
+        if self.physics is not None:
+            self.physics.disconnect()
+            self.physics = None
         self._bodies = {}
 
     def scene_mask(self) -> np.ndarray:
         """Body uid per pixel (-1 none) of the whole scene, at the probe's resolution."""
         w, h = self.size
         cam = self.camera
-        seg = pb.getCameraImage(w, h, cam._view, cam._proj, shadow=0, renderer=cam.renderer,
-                                physicsClientId=cam.client)[4]
+        seg = cam.physics.getCameraImage(w, h, cam._view, cam._proj, shadow=0,
+                                         renderer=cam.renderer)[4]
         return np.asarray(seg, dtype=np.int32).reshape(h, w)
 
     def alone(self, uid: int, path: str) -> np.ndarray:
         """World points (N,3) of the object's camera-facing surface, one per lone pixel."""
         lone = self._mirror(uid, path)
-        cfg, cid = self.camera.cfg, self.client
+        cfg, phys = self.camera.cfg, self.physics
         pose = self.camera.pose()
-        lo, hi = pb.getAABB(lone, -1, physicsClientId=cid)
-        for j in range(pb.getNumJoints(lone, physicsClientId=cid)):
-            a, b = pb.getAABB(lone, j, physicsClientId=cid)
+        lo, hi = phys.getAABB(lone, -1)
+        for j in range(phys.getNumJoints(lone)):
+            a, b = phys.getAABB(lone, j)
             lo, hi = np.minimum(lo, a), np.maximum(hi, b)
         corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
         pc = (corners - pose[:3, 3]) @ pose[:3, :3]
@@ -185,11 +185,10 @@ class VisibilityProbe:
         x1, y1 = x0 + n[0] * px[0], y0 + n[1] * px[1]
         near = cfg.camera_near
         # OpenGL's frustum has y up, the optical frame y down
-        proj = pb.computeProjectionMatrix(x0 * near, x1 * near, -y1 * near, -y0 * near, near,
-                                          cfg.camera_far, physicsClientId=cid)
-        _, _, _, depth, seg = pb.getCameraImage(int(n[0]), int(n[1]), self.camera._view, proj,
-                                                shadow=0, renderer=self.camera.renderer,
-                                                physicsClientId=cid)
+        proj = phys.computeProjectionMatrix(x0 * near, x1 * near, -y1 * near, -y0 * near, near,
+                                            cfg.camera_far)
+        _, _, _, depth, seg = phys.getCameraImage(int(n[0]), int(n[1]), self.camera._view, proj,
+                                                  shadow=0, renderer=self.camera.renderer)
         seg = np.asarray(seg, dtype=np.int32).reshape(n[1], n[0])
         hit = seg == lone
         d = np.asarray(depth, dtype=np.float64).reshape(n[1], n[0])[hit]
@@ -201,22 +200,21 @@ class VisibilityProbe:
 
     def _mirror(self, uid: int, path: str) -> int:
         """The lone copy of a scene body, posed as it is now (base and movable joints)."""
-        if self.client < 0:
-            self.client = pb.connect(pb.DIRECT)
+        if self.physics is None:
+            self.physics = Physics(pb.DIRECT)
         known = self._bodies.get(uid)
         if known is None or known[0] != path:
             if known is not None:
-                pb.removeBody(known[1], physicsClientId=self.client)
-            lone = pb.loadURDF(path, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                               physicsClientId=self.client)
+                self.physics.removeBody(known[1])
+            lone = self.physics.loadURDF(path, flags=pb.URDF_USE_INERTIA_FROM_FILE)
             known = self._bodies[uid] = (path, lone)
-        lone, src, cid = known[1], self.camera.client, self.client
-        pos, orn = pb.getBasePositionAndOrientation(uid, physicsClientId=src)
-        pb.resetBasePositionAndOrientation(lone, pos, orn, physicsClientId=cid)
-        for j in range(pb.getNumJoints(uid, physicsClientId=src)):
-            if pb.getJointInfo(uid, j, physicsClientId=src)[2] != pb.JOINT_FIXED:
-                q = pb.getJointState(uid, j, physicsClientId=src)[0]
-                pb.resetJointState(lone, j, q, physicsClientId=cid)
+        lone, src, phys = known[1], self.camera.physics, self.physics
+        pos, orn = src.getBasePositionAndOrientation(uid)
+        phys.resetBasePositionAndOrientation(lone, pos, orn)
+        for j in range(src.getNumJoints(uid)):
+            if src.getJointInfo(uid, j)[2] != pb.JOINT_FIXED:
+                q = src.getJointState(uid, j)[0]
+                phys.resetJointState(lone, j, q)
         return lone
 
     def fraction(self, mask: np.ndarray, uid: int, n_alone: int) -> float:

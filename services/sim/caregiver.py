@@ -41,6 +41,7 @@ from services.common.geometry import matrix_to_rotvec
 from services.sim.objects import body_aabb
 
 if TYPE_CHECKING:
+    from services.common.physics import Physics
     from services.sim.world import SpawnedObject, World
 
 FINGER_CLEAR_M = 0.006  # finger surface to the bar's inner face, hooking pose
@@ -129,11 +130,11 @@ class Bar:
     size: tuple[float, float, float]  # full extents, local axes
 
 
-def find_bar(cid: int, uid: int, handle_links: tuple[int, ...]) -> Bar | None:
+def find_bar(phys: Physics, uid: int, handle_links: tuple[int, ...]) -> Bar | None:
     """The largest collision box of the handle links (None if the handle has no box)."""
     best: tuple[float, Bar] | None = None
     for link in handle_links:
-        for s in pb.getCollisionShapeData(uid, link, physicsClientId=cid):
+        for s in phys.getCollisionShapeData(uid, link):
             if s[2] != pb.GEOM_BOX:
                 continue
             size = tuple(float(v) for v in s[3])
@@ -221,15 +222,14 @@ class Caregiver:
     def hook_frames(self, world: World, bar: Bar, R_hand: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(bar centre, grasp position P1, palm rotation R) for the bar's current pose."""
-        cid = world.client
-        ls = pb.getLinkState(bar.uid, bar.link, computeForwardKinematics=True,
-                             physicsClientId=cid)
+        phys = world.physics
+        ls = phys.getLinkState(bar.uid, bar.link, computeForwardKinematics=True)
         c, orn = pb.multiplyTransforms(ls[0], ls[1], bar.local_pos, bar.local_orn)
         c = np.array(c)
         Rb = _rot(orn)
         k = int(np.argmax(bar.size))
         a = Rb[:, k]
-        body = np.array(pb.getBasePositionAndOrientation(bar.uid, physicsClientId=cid)[0])
+        body = np.array(phys.getBasePositionAndOrientation(bar.uid)[0])
         to_body = body - c
         n = to_body - (to_body @ a) * a
         if np.linalg.norm(n) < 1e-6:
@@ -297,9 +297,8 @@ class Caregiver:
         obj = next((o for o in world.objects.values() if o.bar is not None), None)
         if obj is None:
             return
-        cid, robot, palm = world.client, world.robot, world.palm
-        s = pb.getLinkState(robot, palm, computeLinkVelocity=1, computeForwardKinematics=True,
-                            physicsClientId=cid)
+        phys, robot, palm = world.physics, world.robot, world.palm
+        s = phys.getLinkState(robot, palm, computeLinkVelocity=1, computeForwardKinematics=True)
         p, R = np.array(s[4]), _rot(s[5])
         v, w = np.array(s[6]), np.array(s[7])
         t = world.t
@@ -376,24 +375,22 @@ class Caregiver:
 
     def _hand_bottom(self, world: World) -> float:
         """Lowest point of the hand's links (their bounding boxes; ground truth)."""
-        cid, robot = world.client, world.robot
+        phys, robot = world.physics, world.robot
         if self._hand_links is None:
-            links = rm.link_indices(cid, robot)
+            links = rm.link_indices(phys, robot)
             self._hand_links = [links[n] for n in rm.TOUCH_LINKS]
-        return min(pb.getAABB(robot, i, physicsClientId=cid)[0][2] for i in self._hand_links)
+        return min(phys.getAABB(robot, i)[0][2] for i in self._hand_links)
 
     @staticmethod
     def _object_top(world: World, obj: SpawnedObject) -> float:
-        return float(body_aabb(world.client, obj.uid)[1][2])
+        return float(body_aabb(world.physics, obj.uid)[1][2])
 
     def _apply(self, world: World, f: np.ndarray, m: np.ndarray, com: tuple) -> None:
-        cid = world.client
+        phys = world.physics
         if np.any(f):
-            pb.applyExternalForce(world.robot, world.palm, f.tolist(), com, pb.WORLD_FRAME,
-                                  physicsClientId=cid)
+            phys.applyExternalForce(world.robot, world.palm, f.tolist(), com, pb.WORLD_FRAME)
         if np.any(m):
-            pb.applyExternalTorque(world.robot, world.palm, m.tolist(), pb.WORLD_FRAME,
-                                   physicsClientId=cid)
+            phys.applyExternalTorque(world.robot, world.palm, m.tolist(), pb.WORLD_FRAME)
         if not self.pushed_this_episode:
             self.pushed_this_episode = True
             self.pushes += 1

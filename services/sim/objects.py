@@ -9,22 +9,22 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 
 from services.common.demo import check_shape
 from services.common.errors import BadRequest, Impossible
+from services.common.physics import Physics
 from services.sim.assets.make_objects import SETS, SHAPE_FRICTION, primitive
 
 OBJECTS_DIR = Path(__file__).with_name("assets") / "objects"
 SET_NAMES = ("training", "novel", "shape")
 
 
-def body_aabb(cid: int, uid: int, links: Iterable[int] | None = None
+def body_aabb(phys: Physics, uid: int, links: Iterable[int] | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) corners of the box around a body's links (all of them by default, the base
     included): one place for placing, framing and following a whole object."""
-    ids = range(-1, pb.getNumJoints(uid, physicsClientId=cid)) if links is None else links
-    boxes = np.array([pb.getAABB(uid, i, physicsClientId=cid) for i in ids])  # (k, 2, 3)
+    ids = range(-1, phys.getNumJoints(uid)) if links is None else links
+    boxes = np.array([phys.getAABB(uid, i) for i in ids])  # (k, 2, 3)
     return boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)
 
 

@@ -50,6 +50,7 @@ from services.sim.config import SimConfig
 from services.sim.objects import body_aabb
 
 if TYPE_CHECKING:
+    from services.common.physics import Physics
     from services.sim.world import SpawnedObject, World
 
 #: perception's workspace box over the table (services/perception/config.py), robot frame
@@ -242,18 +243,18 @@ class Tutor:
         style = style or Style()
         if tremor_m is not None:
             style = replace(style, tremor_m=float(tremor_m))
-        cid = world.client
+        phys = world.physics
         self.result = None
         self._reset_state()
         self.style = style
-        com, orn = pb.getBasePositionAndOrientation(rec.uid, physicsClientId=cid)
-        lo, hi = body_aabb(cid, rec.uid)
+        com, orn = phys.getBasePositionAndOrientation(rec.uid)
+        lo, hi = body_aabb(phys, rec.uid)
         centre = (lo + hi) / 2
         self.half = (hi - lo) / 2
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         self.offset = rot.T @ (centre - np.array(com))  # the centre in the COM frame
         self.orn = orn
-        self.cid = cid
+        self.physics: Physics = phys
         self.rec = rec
         self.dt = world.cfg.dt
         self.cam_pose = world.camera.pose()
@@ -269,11 +270,11 @@ class Tutor:
         # A demo ends (or a reset/stop comes) before the robot acts: it is removed then.
         # The visible hand (tutor_hand) is a visual body with no collision shape and no
         # constraint: it only shows where this grip is.
-        self.constraint = pb.createConstraint(
+        self.constraint = phys.createConstraint(
             rec.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], self.offset.tolist(),
-            centre.tolist(), [0, 0, 0, 1], orn, physicsClientId=cid)
-        pb.changeConstraint(self.constraint, centre.tolist(), orn, maxForce=float(max_force_n),
-                            erp=CONSTRAINT_ERP, physicsClientId=cid)
+            centre.tolist(), [0, 0, 0, 1], orn)
+        phys.changeConstraint(self.constraint, centre.tolist(), orn, maxForce=float(max_force_n),
+                              erp=CONSTRAINT_ERP)
         self.max_force = float(max_force_n)
         if style.hand:
             self.hand = self._make_hand(world, centre)
@@ -284,13 +285,13 @@ class Tutor:
     def _make_hand(self, world: World, centre: np.ndarray) -> int:
         """The visible hand: one visual-only body (no collision shape, so it moves nothing)."""
         parts = hand_parts(self.half)
-        cid = world.client
-        vs = pb.createVisualShapeArray(
+        phys = world.physics
+        vs = phys.createVisualShapeArray(
             [pb.GEOM_BOX] * len(parts), halfExtents=[list(h) for h, _, _ in parts],
             visualFramePositions=[list(c) for _, c, _ in parts],
             visualFrameOrientations=[list(q) for _, _, q in parts],
-            rgbaColors=[list(HAND_RGBA)] * len(parts), physicsClientId=cid)
-        uid = pb.createMultiBody(0, -1, vs, basePosition=centre.tolist(), physicsClientId=cid)
+            rgbaColors=[list(HAND_RGBA)] * len(parts))
+        uid = phys.createMultiBody(0, -1, vs, basePosition=centre.tolist())
         world._luts = None  # ground-truth labels: a new body id (never one of the objects)
         return uid
 
@@ -387,12 +388,13 @@ class Tutor:
     def stop(self, world: World) -> bool:
         """Let go where the object is now (it falls if held up); True if one was playing."""
         was = self.active
-        if world.client >= 0:
-            for remove, uid in ((pb.removeConstraint, self.constraint),
-                                (pb.removeBody, self.hand)):
+        phys = world.physics
+        if phys.connected:
+            for remove, uid in ((phys.removeConstraint, self.constraint),
+                                (phys.removeBody, self.hand)):
                 if uid >= 0:
                     try:
-                        remove(uid, physicsClientId=world.client)
+                        remove(uid)
                     except pb.error:
                         pass
             if self.hand >= 0:
@@ -407,7 +409,7 @@ class Tutor:
 
     # ---- per tick -------------------------------------------------------------------------
     def centre(self) -> np.ndarray:
-        com, orn = pb.getBasePositionAndOrientation(self.rec.uid, physicsClientId=self.cid)
+        com, orn = self.physics.getBasePositionAndOrientation(self.rec.uid)
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         return np.array(com) + rot @ self.offset
 
@@ -428,8 +430,8 @@ class Tutor:
         ph = phases[self.k]
         self.segment = ph.index
         if not (world.tick & 7 or self.robot_contact):  # a robot in the way spoils the demo
-            self.robot_contact = bool(pb.getContactPoints(
-                bodyA=self.rec.uid, bodyB=world.robot, physicsClientId=self.cid))
+            self.robot_contact = bool(self.physics.getContactPoints(
+                bodyA=self.rec.uid, bodyB=world.robot))
         t = now + self.dt
         if ph.kind == "move":
             s = min_jerk((t - ph.t0) / (ph.t1 - ph.t0))
@@ -439,11 +441,9 @@ class Tutor:
         if self.tremor_m > 0.0:
             tgt = tgt + self.tremor_m / 3.0 * np.sin(self._tr_f * t + self._tr_ph).sum(axis=1)
         pos = (float(tgt[0]), float(tgt[1]), float(tgt[2]))
-        pb.changeConstraint(self.constraint, pos, self.orn, maxForce=self.max_force,
-                            physicsClientId=self.cid)
+        self.physics.changeConstraint(self.constraint, pos, self.orn, maxForce=self.max_force)
         if self.hand >= 0:  # the hand is where the grip aims; the object follows it
-            pb.resetBasePositionAndOrientation(self.hand, pos, (0.0, 0.0, 0.0, 1.0),
-                                               physicsClientId=self.cid)
+            self.physics.resetBasePositionAndOrientation(self.hand, pos, (0.0, 0.0, 0.0, 1.0))
 
     def _finish(self, world: World) -> None:
         pauses = [{"t0": p.t0, "t1": p.t1, "kind": p.pause_kind, "nominal_s": p.nominal}

@@ -1,7 +1,8 @@
 """The pybullet world: table, robot on its stand, objects, sensors, caregiver pushes.
 
 Pure simulation, no bus: `World(cfg).step(q_cmd) -> RobotState`. The world owns its
-pybullet client id (no module-global physics state). Per-tick work is kept to a handful of
+pybullet client, `World.physics` (a services.common.physics.Physics: every pybullet call goes
+through it; no module-global physics state). Per-tick work is kept to a handful of
 pybullet calls (motor command, step, one getJointStates incl. the F/T joint, one
 getLinkState for the cable model, one getContactPoints) because this is the control loop's
 hot path. Reset rebuilds the whole simulation so a seed gives the same run every time.
@@ -24,6 +25,7 @@ import pybullet as pb
 
 from services.common import robot_model as rm
 from services.common.errors import BadRequest, Impossible
+from services.common.physics import Physics
 from services.sim import config as C
 from services.sim.camera import RangeCamera, VisibilityProbe
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
@@ -74,9 +76,7 @@ class World:
             prefix="scaffold_sim_")
         self.data_dir = Path(data_dir) if data_dir is not None else Path(self._tmp.name)
         self.tutor = Tutor()
-        self.client = pb.connect(pb.GUI if self.cfg.gui else pb.DIRECT)
-        if self.client < 0:
-            raise RuntimeError("could not connect to pybullet")
+        self.physics = Physics(pb.GUI if self.cfg.gui else pb.DIRECT)
         self.seed = self.cfg.seed
         self.scene = -1  # scene resets so far: a frame's ``scene`` tells a new episode
         self.caregiver = Caregiver(CaregiverConfig())
@@ -85,9 +85,7 @@ class World:
 
     # ---- lifecycle ------------------------------------------------------------------------
     def close(self) -> None:
-        if self.client >= 0:
-            pb.disconnect(physicsClientId=self.client)
-            self.client = -1
+        self.physics.disconnect()
         if self.probe is not None:
             self.probe.close()
         if self._tmp is not None:
@@ -102,18 +100,18 @@ class World:
 
     def reset(self, seed: int | None = None) -> int:
         """Rebuild the scene: no objects, robot at HOME_Q, caregiver idle, LED off."""
-        cfg, cid = self.cfg, self.client
+        cfg, phys = self.cfg, self.physics
         self.seed = int(self.cfg.seed if seed is None else seed)
         self.scene += 1
         ss = np.random.SeedSequence(self.seed)
         ft_ss, cam_ss = ss.spawn(2)
-        pb.resetSimulation(physicsClientId=cid)
-        pb.setGravity(0, 0, -9.81, physicsClientId=cid)
-        pb.setTimeStep(cfg.dt, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations,
-                                     deterministicOverlappingPairs=1, physicsClientId=cid)
+        phys.resetSimulation()
+        phys.setGravity(0, 0, -9.81)
+        phys.setTimeStep(cfg.dt)
+        phys.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations,
+                                       deterministicOverlappingPairs=1)
         if cfg.gui:
-            pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=cid)
+            phys.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
         self._build_static()
         self._build_robot()
         self.objects: dict[int, SpawnedObject] = {}
@@ -130,7 +128,7 @@ class World:
         sigma = np.array([cfg.ft_noise_force] * 3 + [cfg.ft_noise_torque] * 3)
         self._ft_noise = NoiseBlock(np.random.default_rng(ft_ss), sigma)
         self._cam_seed = int(cam_ss.generate_state(1)[0])
-        self.camera = RangeCamera(cid, cfg, np.random.default_rng(cam_ss))
+        self.camera = RangeCamera(phys, cfg, np.random.default_rng(cam_ss))
         if self.probe is not None:
             self.probe.close()  # its copies are of bodies gone with the old scene
         self.probe = VisibilityProbe(self.camera)
@@ -140,31 +138,29 @@ class World:
         return self.seed
 
     def _build_static(self) -> None:
-        cid = self.client
+        phys = self.physics
         hx = (C.TABLE_X[1] - C.TABLE_X[0]) / 2
         hy = (C.TABLE_Y[1] - C.TABLE_Y[0]) / 2
         half = [hx, hy, C.TABLE_THICKNESS / 2]
         centre = [(C.TABLE_X[0] + C.TABLE_X[1]) / 2, (C.TABLE_Y[0] + C.TABLE_Y[1]) / 2,
                   C.TABLE_TOP_Z - C.TABLE_THICKNESS / 2]
-        self.table = pb.createMultiBody(
-            0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=cid),
-            pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_RGBA,
-                                 physicsClientId=cid),
-            basePosition=centre, physicsClientId=cid)
-        pb.changeDynamics(self.table, -1, lateralFriction=0.6, physicsClientId=cid)
+        self.table = phys.createMultiBody(
+            0, phys.createCollisionShape(pb.GEOM_BOX, halfExtents=half),
+            phys.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_RGBA),
+            basePosition=centre)
+        phys.changeDynamics(self.table, -1, lateralFriction=0.6)
         fh = [3.0, 3.0, 0.01]
-        self.floor = pb.createMultiBody(
-            0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=fh, physicsClientId=cid),
-            pb.createVisualShape(pb.GEOM_BOX, halfExtents=fh, rgbaColor=FLOOR_RGBA,
-                                 physicsClientId=cid),
-            basePosition=[0.5, 0.0, C.FLOOR_Z - 0.01], physicsClientId=cid)
+        self.floor = phys.createMultiBody(
+            0, phys.createCollisionShape(pb.GEOM_BOX, halfExtents=fh),
+            phys.createVisualShape(pb.GEOM_BOX, halfExtents=fh, rgbaColor=FLOOR_RGBA),
+            basePosition=[0.5, 0.0, C.FLOOR_Z - 0.01])
 
     def _build_robot(self) -> None:
-        cfg, cid = self.cfg, self.client
-        self.robot = pb.loadURDF(str(rm.urdf_path()), [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
-                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
-        joints = rm.joint_indices(cid, self.robot)
-        links = rm.link_indices(cid, self.robot)
+        cfg, phys = self.cfg, self.physics
+        self.robot = phys.loadURDF(str(rm.urdf_path()), [0, 0, 0], [0, 0, 0, 1], useFixedBase=True,
+                                   flags=pb.URDF_USE_INERTIA_FROM_FILE)
+        joints = rm.joint_indices(phys, self.robot)
+        links = rm.link_indices(phys, self.robot)
         self.q_idx = [joints[j] for j in rm.JOINTS]
         self.arm_idx = self.q_idx[: rm.N_ARM]
         self.hand_idx = self.q_idx[rm.N_ARM:]
@@ -172,21 +168,20 @@ class World:
         self.palm = links[rm.PALM_LINK]
         self.marker = links[rm.MARKER_LINK]
         self._read_idx = self.q_idx + [self.ft_idx]
-        pb.enableJointForceTorqueSensor(self.robot, self.ft_idx, True, physicsClientId=cid)
+        phys.enableJointForceTorqueSensor(self.robot, self.ft_idx, True)
         for name in rm.TOUCH_LINKS:
-            pb.changeDynamics(self.robot, links[name], lateralFriction=cfg.friction_hand,
-                              spinningFriction=cfg.spinning_friction, physicsClientId=cid)
+            phys.changeDynamics(self.robot, links[name], lateralFriction=cfg.friction_hand,
+                                spinningFriction=cfg.spinning_friction)
         for j in self.hand_idx:
-            pb.changeDynamics(self.robot, j, maxJointVelocity=cfg.hand_max_velocity,
-                              physicsClientId=cid)
+            phys.changeDynamics(self.robot, j, maxJointVelocity=cfg.hand_max_velocity)
         for j, v in zip(self.arm_idx, rm.ARM_MAX_VELOCITY, strict=True):
-            pb.changeDynamics(self.robot, j, maxJointVelocity=float(v), physicsClientId=cid)
+            phys.changeDynamics(self.robot, j, maxJointVelocity=float(v))
         arm_links = {joints[j] for j in rm.ARM_JOINTS}
         self._hand_links = {i for i in links.values() if i not in arm_links and i >= 0}
         self.touch_map = TouchMap(self.robot, {links[n]: i for i, n in enumerate(rm.TOUCH_LINKS)},
-                                  pb.getNumJoints(self.robot, physicsClientId=cid))
+                                  phys.getNumJoints(self.robot))
         for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
-            pb.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=cid)
+            phys.resetJointState(self.robot, j, float(v), 0.0)
         self._arm_target = np.array(rm.HOME_Q[: rm.N_ARM], dtype=float)
         self._arm_cmd = self._arm_target.copy()
         self._q_cmd = np.array(rm.HOME_Q, dtype=float)
@@ -200,16 +195,16 @@ class World:
 
     # ---- control --------------------------------------------------------------------------
     def _send_arm(self) -> None:
-        pb.setJointMotorControlArray(
+        self.physics.setJointMotorControlArray(
             self.robot, self.arm_idx, pb.POSITION_CONTROL,
             targetPositions=self._arm_target.tolist(),
-            forces=self._arm_forces, positionGains=self._arm_gains, physicsClientId=self.client)
+            forces=self._arm_forces, positionGains=self._arm_gains)
 
     def _send_hand(self) -> None:
-        pb.setJointMotorControlArray(
+        self.physics.setJointMotorControlArray(
             self.robot, self.hand_idx, pb.POSITION_CONTROL,
             targetPositions=self._hand_target.tolist(), forces=[self._hand_force] * rm.N_HAND,
-            positionGains=self._hand_gains, physicsClientId=self.client)
+            positionGains=self._hand_gains)
 
     def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
         """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
@@ -231,41 +226,41 @@ class World:
         """Apply a command (optional: else keep the last targets), step once, read sensors."""
         if q is not None:
             self.command(q, hand_max_force)
-        cid = self.client
+        phys = self.physics
         tgt = self._arm_target
         if (self._arm_cmd != tgt).any():
             tgt += self.cfg.arm_smoothing * (self._arm_cmd - tgt)
             self._send_arm()
         if self._push_ticks > 0:
-            pos = pb.getLinkState(self.robot, self.palm, physicsClientId=cid)[0]
-            pb.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
-                                  pb.WORLD_FRAME, physicsClientId=cid)
+            pos = phys.getLinkState(self.robot, self.palm)[0]
+            phys.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
+                                    pb.WORLD_FRAME)
             if np.any(self._push_m):
-                pb.applyExternalTorque(self.robot, self.palm, self._push_m.tolist(),
-                                       pb.WORLD_FRAME, physicsClientId=cid)
+                phys.applyExternalTorque(self.robot, self.palm, self._push_m.tolist(),
+                                         pb.WORLD_FRAME)
             self._push_ticks -= 1
         if self.caregiver.cfg.enabled:
             self.caregiver.step(self)
         if self.tutor.active:
             self.tutor.step(self)
-        pb.stepSimulation(physicsClientId=cid)
+        phys.stepSimulation()
         self.tick += 1
         self.t = self.tick * self.cfg.dt
         self.state = self._read()
         return self.state
 
     def _read(self) -> RobotState:
-        cid, robot = self.client, self.robot
-        js = pb.getJointStates(robot, self._read_idx, physicsClientId=cid)
+        phys, robot = self.physics, self.robot
+        js = phys.getJointStates(robot, self._read_idx)
         n = rm.N_JOINTS
         qd = np.array([s[:2] for s in js[:n]]).T  # (2, 23): one conversion for q and dq
         q, dq = qd[0], qd[1]
-        orn = pb.getLinkState(robot, self.palm, physicsClientId=cid)[5]
+        orn = phys.getLinkState(robot, self.palm)[5]
         m = pb.getMatrixFromQuaternion(orn)  # row-major R; g = R^T (0, 0, -1) = -(row 3)
         wrench = np.array(js[n][2])
         wrench += self.cable.wrench_from_g(-m[6], -m[7], -m[8])
         wrench += self._ft_noise.next()
-        touch = self.touch_map.read(pb.getContactPoints(bodyA=robot, physicsClientId=cid))
+        touch = self.touch_map.read(phys.getContactPoints(bodyA=robot))
         return RobotState(self.tick, self.t, q, dq, wrench, touch)
 
     # ---- caregiver and LED ----------------------------------------------------------------
@@ -301,9 +296,8 @@ class World:
 
     def set_led(self, on: bool) -> bool:
         self.led_on = bool(on)
-        pb.changeVisualShape(self.robot, self.marker,
-                             rgbaColor=LED_ON_RGBA if self.led_on else LED_OFF_RGBA,
-                             physicsClientId=self.client)
+        self.physics.changeVisualShape(self.robot, self.marker,
+                                       rgbaColor=LED_ON_RGBA if self.led_on else LED_OFF_RGBA)
         return self.led_on
 
     # ---- objects --------------------------------------------------------------------------
@@ -318,7 +312,7 @@ class World:
         wholly): placing it out of view is allowed, but perception will not see it there.
         A URDF that does not load fails naming the file and why; nothing is left behind.
         """
-        cid = self.client
+        phys = self.physics
         if shape is not None:
             name, path = write_shape(shape, obj, self.data_dir / "objects")
         else:
@@ -333,8 +327,7 @@ class World:
             raise Impossible(f"({x:.3f}, {y:.3f}) is off the table", "xy")
         orn = pb.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
         try:
-            uid = pb.loadURDF(str(path), [x, y, 1.0], orn, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                              physicsClientId=cid)
+            uid = phys.loadURDF(str(path), [x, y, 1.0], orn, flags=pb.URDF_USE_INERTIA_FROM_FILE)
         except pb.error as exc:
             why = urdf_problem(path) or f"pybullet says {exc}"
             raise Impossible(f"cannot load {path}: {why}", "object") from exc
@@ -342,7 +335,7 @@ class World:
             rec = self._place(uid, name, path)
         except BaseException as exc:
             # a body that loaded but could not be placed must not stay in the world
-            pb.removeBody(uid, physicsClientId=cid)
+            phys.removeBody(uid)
             if isinstance(exc, pb.error):
                 raise Impossible(f"cannot place {path}: pybullet says {exc}", "object") from exc
             raise
@@ -365,20 +358,19 @@ class World:
 
     def _place(self, uid: int, name: str, path: Path) -> SpawnedObject:
         """Rest a loaded body on the table top; find its handle links and bar."""
-        cid = self.client
-        n_links = pb.getNumJoints(uid, physicsClientId=cid)
-        shift = body_aabb(cid, uid)[0][2] - (C.TABLE_TOP_Z + 0.0005)
-        com, corn = pb.getBasePositionAndOrientation(uid, physicsClientId=cid)
-        pb.resetBasePositionAndOrientation(uid, [com[0], com[1], com[2] - shift], corn,
-                                           physicsClientId=cid)
+        phys = self.physics
+        n_links = phys.getNumJoints(uid)
+        shift = body_aabb(phys, uid)[0][2] - (C.TABLE_TOP_Z + 0.0005)
+        com, corn = phys.getBasePositionAndOrientation(uid)
+        phys.resetBasePositionAndOrientation(uid, [com[0], com[1], com[2] - shift], corn)
         handles = tuple(
             i for i in range(n_links)
-            if pb.getJointInfo(uid, i, physicsClientId=cid)[12].decode().startswith("handle"))
-        if pb.getBodyInfo(uid, physicsClientId=cid)[0].decode().startswith("handle"):
+            if phys.getJointInfo(uid, i)[12].decode().startswith("handle"))
+        if phys.getBodyInfo(uid)[0].decode().startswith("handle"):
             handles = (-1, *handles)
         rest = self._origin_pose(uid)[0][2]
         return SpawnedObject(self._next_id, uid, name, path, handles, rest,
-                             find_bar(cid, uid, handles) if handles else None)
+                             find_bar(phys, uid, handles) if handles else None)
 
     def view_fraction(self, uid: int) -> float:
         """How much of a body's bounding box the camera's frustum holds: 0 none, 1 all.
@@ -388,8 +380,8 @@ class World:
         nearer than ``camera_near`` or farther than ``camera_far``. Occlusion is not
         considered. Evaluation and messages only: perception never reads it.
         """
-        cid, cam, cfg = self.client, self.camera, self.cfg
-        lo, hi = body_aabb(cid, uid)
+        phys, cam, cfg = self.physics, self.camera, self.cfg
+        lo, hi = body_aabb(phys, uid)
         corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
                             for c in (lo[2], hi[2])])
         pose = cam.pose()
@@ -437,13 +429,13 @@ class World:
             raise Impossible(f"no object {object_id}", "id")
         if self.tutor.active and self.tutor.rec is rec:
             self.tutor.stop(self)
-        pb.removeBody(rec.uid, physicsClientId=self.client)
+        self.physics.removeBody(rec.uid)
         self._luts = None
 
     def _origin_pose(self, uid: int) -> tuple[tuple, tuple]:
-        cid = self.client
-        com, corn = pb.getBasePositionAndOrientation(uid, physicsClientId=cid)
-        lpos, lorn = pb.getDynamicsInfo(uid, -1, physicsClientId=cid)[3:5]
+        phys = self.physics
+        com, corn = phys.getBasePositionAndOrientation(uid)
+        lpos, lorn = phys.getDynamicsInfo(uid, -1)[3:5]
         ipos, iorn = pb.invertTransform(lpos, lorn)
         return pb.multiplyTransforms(com, corn, ipos, iorn)
 
@@ -451,7 +443,7 @@ class World:
         """World centre of the handle links' bounding box (None without a handle)."""
         if not rec.handle_links:
             return None
-        lo, hi = body_aabb(self.client, rec.uid, rec.handle_links)
+        lo, hi = body_aabb(self.physics, rec.uid, rec.handle_links)
         return (lo + hi) / 2
 
     def object_poses(self) -> list[dict]:
@@ -477,12 +469,12 @@ class World:
         rec = self.objects.get(object_id)
         if rec is None:
             raise Impossible(f"no object {object_id}", "id")
-        cid = self.client
+        phys = self.physics
         height = float(self._origin_pose(rec.uid)[0][2] - rec.rest_z)
         names = {self.table: "table", self.floor: "floor"}
         names.update({o.uid: o.name for o in self.objects.values()})
         touching: set[str] = set()
-        for c in pb.getContactPoints(bodyA=rec.uid, physicsClientId=cid):
+        for c in phys.getContactPoints(bodyA=rec.uid):
             other, link = c[2], c[4]
             if other == self.robot:
                 touching.add("hand" if link in self._hand_links else f"robot:{link}")
@@ -515,10 +507,10 @@ class World:
         return {"tick": self._label_tick, "object": obj, "handle": handle}
 
     def _build_luts(self) -> tuple[np.ndarray, np.ndarray]:
-        cid = self.client
-        n_bodies = max([pb.getBodyUniqueId(i, physicsClientId=cid)
-                        for i in range(pb.getNumBodies(physicsClientId=cid))] + [0]) + 1
-        max_links = max([pb.getNumJoints(r.uid, physicsClientId=cid)
+        phys = self.physics
+        n_bodies = max([phys.getBodyUniqueId(i)
+                        for i in range(phys.getNumBodies())] + [0]) + 1
+        max_links = max([phys.getNumJoints(r.uid)
                          for r in self.objects.values()] + [0]) + 1
         obj = np.full(n_bodies, -1, dtype=np.int32)
         handle = np.zeros((n_bodies, max_links), dtype=np.uint8)
@@ -530,11 +522,9 @@ class World:
 
     # ---- introspection --------------------------------------------------------------------
     def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        s = pb.getLinkState(self.robot, self.palm, computeForwardKinematics=True,
-                            physicsClientId=self.client)
+        s = self.physics.getLinkState(self.robot, self.palm, computeForwardKinematics=True)
         return np.array(s[4]), np.array(s[5])
 
     def marker_position(self) -> np.ndarray:
-        s = pb.getLinkState(self.robot, self.marker, computeForwardKinematics=True,
-                            physicsClientId=self.client)
+        s = self.physics.getLinkState(self.robot, self.marker, computeForwardKinematics=True)
         return np.array(s[4])

@@ -51,7 +51,7 @@ OUT_OF_VIEW_XY = (0.42, -0.45)  # on the table (the far right corner), outside t
 
 
 def _bodies(w: World) -> int:
-    return pb.getNumBodies(physicsClientId=w.client)
+    return w.physics.getNumBodies()
 
 
 # --- 1. a URDF that does not load -------------------------------------------------------------

@@ -13,7 +13,7 @@ from services.sim.world import World
 
 def _object_box(world: World, oid: int) -> tuple[np.ndarray, np.ndarray]:
     """A stand-in for the perceived object: its AABB corners and their centre."""
-    lo, hi = body_aabb(world.client, world.objects[oid].uid)
+    lo, hi = body_aabb(world.physics, world.objects[oid].uid)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                         for z in (lo[2], hi[2])])
     return corners, 0.5 * (lo + hi)

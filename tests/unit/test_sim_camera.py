@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from services.common import robot_model as rm
@@ -53,8 +52,7 @@ def test_range_matches_ray_casts(exact):
     d_world = d_cam.reshape(-1, 3) @ pose[:3, :3].T
     eye = pose[:3, 3]
     far = 4.0
-    hits = pb.rayTestBatch([eye.tolist()] * len(d_world), (eye + far * d_world).tolist(),
-                           physicsClientId=exact.client)
+    hits = exact.physics.rayTestBatch([eye.tolist()] * len(d_world), (eye + far * d_world).tolist())
     ray = np.array([h[2] * far if h[0] >= 0 else 0.0 for h in hits])
     img = f["range"][v, u].ravel()
     both = (ray > 0) & (img > 0)
@@ -118,7 +116,7 @@ def test_handle_hidden_when_facing_away():
 
 
 def test_led_switches_marker_brightness(exact):
-    links = rm.link_indices(exact.client, exact.robot)
+    links = rm.link_indices(exact.physics, exact.robot)
     exact.set_led(False)
     off = exact.render()["amplitude"].astype(float)
     seg = exact.camera.seg

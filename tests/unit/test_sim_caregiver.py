@@ -75,7 +75,7 @@ def test_pushes_toward_the_handle_bounded_and_stops_at_touch(world):
     (rec,) = world.objects.values()
     _, p1, R1 = cg.hook_frames(world, rec.bar, np.eye(3))
     assert cg._aims(p1, R1)[Stage.ALIGN][0] < 0.56
-    assert not pb.getNumConstraints(physicsClientId=world.client)
+    assert not world.physics.getNumConstraints()
     world.caregiver.configure(CaregiverConfig(enabled=False))
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from services.common import robot_model as rm
@@ -100,7 +99,7 @@ def test_short_demo_tracks_waypoints_and_pauses(world):
 
 
 def _aabb_centre(w: World, oid: int) -> np.ndarray:
-    lo, hi = pb.getAABB(w.objects[oid].uid, -1, physicsClientId=w.client)
+    lo, hi = w.physics.getAABB(w.objects[oid].uid, -1)
     return (np.array(lo) + np.array(hi)) / 2
 
 
@@ -153,10 +152,10 @@ def test_spawn_shapes_sizes_and_lying(world):
         assert out["name"] == f"my_{spec['shape']}"
         assert str(world.data_dir / "objects") in out["path"]
         uid = world.objects[out["id"]].uid
-        lo, hi = pb.getAABB(uid, -1, physicsClientId=world.client)
+        lo, hi = world.physics.getAABB(uid, -1)
         ext_got = np.subtract(hi, lo)  # + Bullet collision margins
         assert np.allclose(ext_got, ext, atol=0.007), (spec, ext_got)
-        mass = pb.getDynamicsInfo(uid, -1, physicsClientId=world.client)[0]
+        mass = world.physics.getDynamicsInfo(uid, -1)[0]
         assert abs(mass - spec["mass"]) < 1e-9
     for _ in range(240):
         world.step()
@@ -183,8 +182,7 @@ def test_a_lying_cylinder_and_a_sphere_roll(world):
         world.step()
     c0 = [_aabb_centre(world, i) for i in ids]
     for i, r in zip(ids, (0.04, 0.035), strict=True):
-        pb.resetBaseVelocity(world.objects[i].uid, [0.2, 0, 0], [0, 0.2 / r, 0],
-                             physicsClientId=world.client)
+        world.physics.resetBaseVelocity(world.objects[i].uid, [0.2, 0, 0], [0, 0.2 / r, 0])
     for _ in range(240):
         world.step()
     for i, c in zip(ids, c0, strict=True):
@@ -279,8 +277,8 @@ def test_watch_pose_keeps_the_arm_out_of_view_and_out_of_the_demos(world):
     world.reset(0)
     for _ in range(480):
         world.step(AWAY)
-    n = pb.getNumJoints(world.robot, physicsClientId=world.client)
-    boxes = np.array([pb.getAABB(world.robot, i, physicsClientId=world.client)
+    n = world.physics.getNumJoints(world.robot)
+    boxes = np.array([world.physics.getAABB(world.robot, i)
                       for i in range(n)])  # (n, 2, 3)
     corners = boxes[:, [[0, 0, 0], [1, 1, 1], [0, 1, 0], [1, 0, 1]], [0, 1, 2]]
     assert not visible_mask(corners.reshape(-1, 3), world.cfg, world.camera.pose()).any()

@@ -7,7 +7,6 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-import pybullet as pb
 
 from services.common.config import BusConfig
 from services.common.schemas import sim as S
@@ -26,7 +25,7 @@ def _settle(w: World, n: int = 120) -> None:
 
 def _move(w: World, object_id: int, xyz: tuple[float, float, float]) -> None:
     uid = w.objects[object_id].uid
-    pb.resetBasePositionAndOrientation(uid, xyz, (0, 0, 0, 1), physicsClientId=w.client)
+    w.physics.resetBasePositionAndOrientation(uid, xyz, (0, 0, 0, 1))
 
 
 def test_an_object_in_the_open_shows_all_it_can(world):

@@ -8,6 +8,7 @@ import pytest
 
 from services.common import robot_model as rm
 from services.common.errors import BadRequest, Impossible
+from services.common.physics import Physics
 from services.sim.config import SimConfig
 from services.sim.objects import catalog, resolve
 from services.sim.sensors import CableModel
@@ -31,8 +32,8 @@ def _physics_part(w: World, wrench: np.ndarray) -> np.ndarray:
 
 
 def _hand_mass(w: World) -> float:
-    links = rm.link_indices(w.client, w.robot)
-    return sum(pb.getDynamicsInfo(w.robot, i, physicsClientId=w.client)[0]
+    links = rm.link_indices(w.physics, w.robot)
+    return sum(w.physics.getDynamicsInfo(w.robot, i)[0]
                for n, i in links.items() if n != "base" and not n.startswith("arm_"))
 
 
@@ -97,21 +98,19 @@ def test_touch_detects_contact_with_an_object(world):
     world.reset(3)
     _settle(world, 120)
     assert not world.state.touch.any()
-    links = rm.link_indices(world.client, world.robot)
-    tip = np.array(pb.getLinkState(world.robot, links["middle_distal"],
-                                   physicsClientId=world.client)[0])
+    links = rm.link_indices(world.physics, world.robot)
+    tip = np.array(world.physics.getLinkState(world.robot, links["middle_distal"])[0])
     # a fixed block whose surface reaches 3 mm into the middle fingertip
     half = 0.02
     centre = tip + np.array([0.0, 0.0, -(half + rm.FINGER_RADIUS - 0.003)])
-    block = pb.createMultiBody(
-        0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[half] * 3,
-                                   physicsClientId=world.client),
-        basePosition=centre.tolist(), physicsClientId=world.client)
+    block = world.physics.createMultiBody(
+        0, world.physics.createCollisionShape(pb.GEOM_BOX, halfExtents=[half] * 3),
+        basePosition=centre.tolist())
     touch = world.step(HOME).touch
     assert touch.dtype == np.uint8 and touch.shape == (len(rm.TOUCH_LINKS),)
     assert touch[rm.TOUCH_LINKS.index("middle_distal")] == 1
     assert touch[rm.TOUCH_LINKS.index("thumb_proximal")] == 0
-    pb.removeBody(block, physicsClientId=world.client)
+    world.physics.removeBody(block)
 
 
 def test_spawn_places_objects_on_table(world):
@@ -180,23 +179,22 @@ def test_hand_closes_and_arm_tracks(world):
     assert np.abs(s.q[7:] - q[7:]).max() < 0.05
 
 
-def _dls_to(kin: tuple[int, int, int], q: np.ndarray, pos: np.ndarray, orn: np.ndarray,
+def _dls_to(kin: tuple[Physics, int, int], q: np.ndarray, pos: np.ndarray, orn: np.ndarray,
             iters: int = 15) -> np.ndarray:
     """Damped least squares on a kinematics-only copy of the robot (as force_control does)."""
     from scipy.spatial.transform import Rotation
 
-    cid, body, palm = kin
-    idx = rm.q_indices(cid, body)
+    phys, body, palm = kin
+    idx = rm.q_indices(phys, body)
     q = q.copy()
     target = Rotation.from_quat(orn)
     for _ in range(iters):
         for j, v in zip(idx, q, strict=True):
-            pb.resetJointState(body, int(j), float(v), physicsClientId=cid)
-        s = pb.getLinkState(body, palm, computeForwardKinematics=True, physicsClientId=cid)
+            phys.resetJointState(body, int(j), float(v))
+        s = phys.getLinkState(body, palm, computeForwardKinematics=True)
         e = np.concatenate([pos - np.array(s[4]),
                             (target * Rotation.from_quat(s[5]).inv()).as_rotvec()])
-        jl, ja = pb.calculateJacobian(body, palm, [0, 0, 0], q.tolist(), [0.0] * 23, [0.0] * 23,
-                                      physicsClientId=cid)
+        jl, ja = phys.calculateJacobian(body, palm, [0, 0, 0], q.tolist(), [0.0] * 23, [0.0] * 23)
         jac = np.vstack([np.array(jl), np.array(ja)])[:, :7]
         q[:7] = np.clip(q[:7] + jac.T @ np.linalg.solve(jac @ jac.T + 0.0025 * np.eye(6), e),
                         rm.LOWER[:7], rm.UPPER[:7])
@@ -207,9 +205,9 @@ def test_hand_hooks_the_mug_handle_and_lifts_it_by_friction():
     """Fingers through the handle's gap, close, lift 12 cm: the mug comes along upright."""
     from scipy.spatial.transform import Rotation, Slerp
 
-    kc = pb.connect(pb.DIRECT)
-    kb = pb.loadURDF(str(rm.urdf_path()), useFixedBase=True, physicsClientId=kc)
-    kin = (kc, kb, rm.link_indices(kc, kb)[rm.PALM_LINK])
+    kp = Physics(pb.DIRECT)
+    kb = kp.loadURDF(str(rm.urdf_path()), useFixedBase=True)
+    kin = (kp, kb, rm.link_indices(kp, kb)[rm.PALM_LINK])
     try:
         with World(SimConfig(camera_rate_hz=0.0)) as w:
             w.spawn("mug", yaw_deg=180.0)  # handle toward the robot
@@ -245,9 +243,9 @@ def test_hand_hooks_the_mug_handle_and_lifts_it_by_friction():
             tilt = np.degrees(np.arccos(Rotation.from_quat(pose["orientation"]).apply(up)[2]))
             assert pose["position"][2] > 0.09 and tilt < 30.0
             assert s.touch[:-1].sum() >= 4  # held by the fingers
-            assert not pb.getNumConstraints(physicsClientId=w.client)  # friction only
+            assert not w.physics.getNumConstraints()  # friction only
     finally:
-        pb.disconnect(kc)
+        kp.disconnect()
 
 
 def test_bundled_object_urdfs_match_their_generator():

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pybullet as pb
 import pytest
 
 from services.common import robot_model as rm
@@ -222,12 +221,12 @@ def test_ideal_style_is_the_demo_as_written(world):
 def test_the_visible_hand_occludes_is_not_perceived_and_goes(world):
     demo = load_demo("short")
     oid = _scene(world, demo)
-    n_bodies = pb.getNumBodies(physicsClientId=world.client)
+    n_bodies = world.physics.getNumBodies()
     pcfg = PerceptionConfig()
     cam = look_at(CFG.camera_eye, CFG.camera_target)
     world.tutor.play(world, demo, oid, seed=2, style=dataclasses.replace(NATURAL, hand=True))
     hand = world.tutor.hand
-    assert hand >= 0 and pb.getNumBodies(physicsClientId=world.client) == n_bodies + 1
+    assert hand >= 0 and world.physics.getNumBodies() == n_bodies + 1
     hidden, errs, shift, base = [], [], [], []
     while world.tutor.result is None:
         world.step()
@@ -237,8 +236,7 @@ def test_the_visible_hand_occludes_is_not_perceived_and_goes(world):
         centres, obj_px = [], []
         for away in (False, True):  # this frame with the hand, then with it moved away
             if away:
-                pb.resetBasePositionAndOrientation(hand, [0, 0, -5], [0, 0, 0, 1],
-                                                   physicsClientId=world.client)
+                world.physics.resetBasePositionAndOrientation(hand, [0, 0, -5], [0, 0, 0, 1])
             f = world.render()
             labels = world.labels()["object"]
             if not away:
@@ -263,24 +261,24 @@ def test_the_visible_hand_occludes_is_not_perceived_and_goes(world):
     assert np.median(errs) < 0.02 and max(errs) < 0.03, (np.median(errs), max(errs))
     assert np.median(errs) < np.median(base) + 0.005, (np.median(errs), np.median(base))
     assert np.median(shift) < 0.006 and max(shift) < 0.015, (np.median(shift), max(shift))
-    assert world.tutor.hand == -1 and pb.getNumBodies(physicsClientId=world.client) == n_bodies
+    assert world.tutor.hand == -1 and world.physics.getNumBodies() == n_bodies
 
 
 def test_the_hand_goes_on_stop_and_on_reset(world):
     demo = load_demo("short")
     oid = _scene(world, demo)
-    n = pb.getNumBodies(physicsClientId=world.client)
+    n = world.physics.getNumBodies()
     world.tutor.play(world, demo, oid, style=Style(hand=True))
     for _ in range(10):
         world.step()
-    assert pb.getNumBodies(physicsClientId=world.client) == n + 1
+    assert world.physics.getNumBodies() == n + 1
     assert world.tutor.stop(world) and world.tutor.hand == -1
-    assert pb.getNumBodies(physicsClientId=world.client) == n
+    assert world.physics.getNumBodies() == n
     world.tutor.play(world, demo, oid, style=Style(hand=True))
     world.step()
     world.reset(0)
     assert world.tutor.hand == -1 and not world.tutor.active
-    assert pb.getNumBodies(physicsClientId=world.client) == n - 1  # the object went too
+    assert world.physics.getNumBodies() == n - 1  # the object went too
 
 
 class _Req:
