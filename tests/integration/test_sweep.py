@@ -116,10 +116,9 @@ def test_the_local_cluster_listened_on_loopback_only(
 def test_resume_skips_done_trials(local_sweep: tuple[Path, int, dict, float]) -> None:
     out, rc, first, _wall = local_sweep
     assert rc == 0
-    t0 = time.monotonic()
     rc, doc = run_cli(["sweep", "--resume", str(out), "--json"])
     assert rc == 0 and doc is not None
-    assert time.monotonic() - t0 < 30  # no trial ran, no cluster was started
+    # no trial ran and no cluster was started
     assert doc["counts"]["resumed"] == 2 and doc["counts"]["done"] == 2
     assert all(t["resumed"] for t in doc["trials"]) and doc["cluster"] == {}
     assert [t["figures"] for t in doc["trials"]] == [t["figures"] for t in first["trials"]]

@@ -142,6 +142,11 @@ BEHAVIOR_OUT = Schema("force_control.behavior_out", [
     Field("touched", "bool", doc="the hand touched something on the way to the target"),
     Field("hand_final", "array", **V3, doc="hand point (palm + object offset) at the end"),
     Field("final_error_m", "float", doc="|hand_final - (center + rho_f)|, clamps included"),
+    Field("put_down", "bool", required=False,
+          doc="a release onto the table: lowered until the wrist felt support, then opened"),
+    Field("support_sensed", "bool", required=False,
+          doc="the put-down's lowering ended on the wrist's sensed support (not its floor)"),
+    Field("lowered_m", "float", required=False, doc="how far the put-down lowered the hand"),
     Field("duration_s", "float", doc="sim time"),
 ])
 CANCEL_OUT = Schema("force_control.cancel_out", [Field("cancelled", "bool")])
