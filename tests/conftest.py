@@ -41,7 +41,10 @@ def router(bus_cfg: BusConfig) -> Iterator[BusConfig]:
 
 @pytest.fixture(autouse=True)
 def _no_global_endpoint(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Tests never inherit a user's endpoint or namespace from the environment."""
+    """Tests never inherit a user's endpoint, namespace or settings from the environment;
+    reply validation stays on for every test (and for module-scoped stacks started before
+    this fixture runs, which is why it is also set at import)."""
     for k in list(os.environ):
-        if k.startswith("SCAFFOLD_"):
+        if k.startswith("SCAFFOLD_") and k != "SCAFFOLD_VALIDATE_REPLIES":
             monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("SCAFFOLD_VALIDATE_REPLIES", "1")
