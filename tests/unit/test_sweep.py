@@ -540,7 +540,8 @@ def test_plan_from_args_and_resume_fill_in(tmp_path: Path) -> None:
         "sim.range_noise_m=0.02", "--grid", "orientations=3,6", "--out", str(tmp_path)])
     plan = sweep.plan_from_args(args)
     assert plan.stages == ("guided-grasp", "autonomous-grasp") and len(plan.trials) == 4
-    assert plan.env == {"SCAFFOLD_SIM_RANGE_NOISE_M": "0.02"}
+    # the suite keeps reply validation on (tests/conftest.py); a sweep passes it to its trials
+    assert plan.env == {"SCAFFOLD_SIM_RANGE_NOISE_M": "0.02", "SCAFFOLD_VALIDATE_REPLIES": "1"}
     assert plan.out_dir == tmp_path.resolve() and plan.trials[0].topology
     (tmp_path / "sweep.json").write_text(json.dumps(plan.spec_doc()))
     again = sweep.plan_from_args(cli.build_parser().parse_args(["sweep", "--resume",

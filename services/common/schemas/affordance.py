@@ -99,6 +99,8 @@ LOOKUP_OUT = Schema("affordance.lookup_out", [
     Field("experience_id", "int"), Field("key", "array", **V3), Field("distance_m", "float"),
     Field("trajectory", "array", dtype="float64", shape=(None, 23)),
     Field("object", "str"), Field("orientation_deg", "float", required=False),
+    Field("key_source", "str", required=False,
+          doc="where the entry's key came from: handle (the detected region) | touch"),
 ])
 
 register(
