@@ -284,17 +284,16 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
                 "xy": np.asarray(p["xy"], np.float64), "yaw_deg": float(p["yaw_deg"])}
 
     def see(v: View) -> str:
-        p = v["plan"]
-        rows = explored_row(v["snap"])
-        if rows is None:
-            raise StepFailed(f"perception does not see the {p['name']}")
-        v["rows"], v["in_hand"] = rows, False
-        return f"{p['name']} seen at {np.round(rows.state[0, 1:4], 3).tolist()}"
+        """f0 is the row the check below found (perceived once per episode)."""
+        return (f"{v['plan']['name']} seen at "
+                f"{np.round(v['rows'].state[0, 1:4], 3).tolist()}")
 
     def unseen(v: View) -> str:
         """An object the robot does not see (hidden by the arm, at the view's edge) is not
         explored: the episode is skipped and said so, the others go on."""
-        if explored_row(v["snap"]) is not None:
+        rows = explored_row(v["snap"])
+        if rows is not None:
+            v["rows"], v["in_hand"] = rows, False
             raise StepFailed("seen")
         p = v["plan"]
         v["outcomes"].append({"k": int(p["k"]), "i": 0, "skipped": "object not seen",
@@ -319,10 +318,9 @@ def build_explore(ns: str, cfg: ExploreConfig) -> Node:
         perceive(ns, t, "snap", "perceive before"),
         py_trees.composites.Selector("seen?", memory=True, children=[
             Condition("object unseen? (skip the episode)", unseen, namespace=ns,
-                      reads=["snap", "plan", "outcomes"]),
+                      reads=["snap", "plan", "outcomes"], writes=["rows", "in_hand"]),
             py_trees.composites.Sequence("explore the object", memory=True, children=[
-                Compute("f0", see, namespace=ns, reads=["snap", "plan"],
-                        writes=["rows", "in_hand"]),
+                Compute("f0", see, namespace=ns, reads=["plan", "rows"]),
                 _act_nodes(ns, cfg, 0), _act_nodes(ns, cfg, 0, retry=True),
                 *(_act_nodes(ns, cfg, i) for i in range(1, MAX_ACTS))])])]
 

@@ -81,9 +81,17 @@ class Request:
     def reply(self, obj: Any) -> None:
         if self.done:
             return
+        try:
+            data = encode(obj)  # once: validated (when asked) and sent
+        except CodecError as exc:
+            self.done = True
+            log.error("could not reply on %s: %s", self.key, exc)
+            self._service.counters["errors"] += 1
+            self._query.drop()
+            return
         if self.schema_out is not None:
             try:  # what the client will decode, against the key's declared reply
-                self.schema_out.validate(decode(encode(obj)))
+                self.schema_out.validate(decode(data))
             except (RequestError, CodecError) as exc:
                 field = getattr(exc, "field", "payload")
                 log.error("reply on %s does not match %s: %s", self.key, self.schema_out.name,
@@ -93,8 +101,8 @@ class Request:
                 return
         self.done = True
         try:
-            self._query.reply(self._query.key_expr, encode(obj))
-        except (zenoh.ZError, CodecError) as exc:
+            self._query.reply(self._query.key_expr, data)
+        except zenoh.ZError as exc:
             log.error("could not reply on %s: %s", self.key, exc)
             self._service.counters["errors"] += 1
         finally:
