@@ -1204,7 +1204,7 @@ def forward_config(args: argparse.Namespace) -> None:
 
 def scoped_overrides(items: Sequence[str]) -> dict[str, str]:
     """``["sim.range_noise_m=0.02", ...]`` -> {SCAFFOLD_SIM_RANGE_NOISE_M: "0.02", ...}."""
-    from services.common.config import service_override
+    from services.common.config import normalise_key, service_override
 
     out: dict[str, str] = {}
     for item in items:
@@ -1212,7 +1212,7 @@ def scoped_overrides(items: Sequence[str]) -> dict[str, str]:
         if not eq or "." not in key:
             raise ConfigError(f"--set {item}", "want SECTION.FIELD=VALUE, e.g. "
                               "sim.range_noise_m=0.02 (a service's config field)")
-        name, v = service_override(key.strip().lower().replace("-", "_"), value.strip())
+        name, v = service_override(normalise_key(key), value.strip())
         out[name] = v
     return out
 

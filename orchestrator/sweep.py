@@ -140,13 +140,7 @@ def parse_stages(text: str, known: Sequence[str] | None = None) -> tuple[str, ..
     return stages
 
 
-def normalise_key(key: str) -> str:
-    """``Sim.Range-Noise-M`` -> ``sim.range_noise_m``; ``camera-only`` -> ``camera_only``."""
-    key = key.strip()
-    if "." in key:
-        section, _, name = key.partition(".")
-        return f"{section.strip().lower()}.{name.strip().lower().replace('-', '_')}"
-    return key.replace("-", "_")
+normalise_key = cfgmod.normalise_key
 
 
 def parse_assignment(item: str, what: str = "--set") -> tuple[str, str]:

@@ -191,6 +191,15 @@ def env_name(section: str, name: str) -> str:
     return f"SCAFFOLD_{section.upper()}_{name.upper()}"
 
 
+def normalise_key(key: str) -> str:
+    """``Sim.Range-Noise-M`` -> ``sim.range_noise_m``; ``camera-only`` -> ``camera_only``."""
+    key = key.strip()
+    if "." in key:
+        section, _, name = key.partition(".")
+        return f"{section.strip().lower()}.{name.strip().lower().replace('-', '_')}"
+    return key.replace("-", "_")
+
+
 def service_override(key: str, value: str) -> tuple[str, str]:
     """``section.field`` = value checked against the service's config dataclass (the
     service's own reading of it); returns the environment variable that carries it to the
