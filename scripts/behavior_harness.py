@@ -1,109 +1,28 @@
-"""In-process harness for the imitation behaviours: World (sim) + Controller, no bus.
+"""Tune and measure force_control's grasp / release / push in process (tests/support/physics.py).
 
-Tunes and measures force_control's grasp / release / push (services/force_control/
-behaviors.py) on simple convex objects. The "perceived" centre and extent are the object's
-ground-truth bounding box plus optional noise (perception is not in the loop here); success
-is judged on ground truth (sim.world.lifted, object poses). Objects are written as URDFs
-under /tmp with the size, mass and friction asked for.
+The behaviours (services/force_control/behaviors.py) on simple convex objects, written as
+URDFs under /tmp with the size, mass and friction asked for. The "perceived" centre and
+extent are the object's ground-truth box plus optional noise; success is judged on ground
+truth (sim.world.lifted, object poses).
 
-    .venv/bin/python scripts/behavior_harness.py grasp --shape sphere --trials 10 --noise 0.01
-    .venv/bin/python scripts/behavior_harness.py fig8 --shape sphere
-    .venv/bin/python scripts/behavior_harness.py push --shape sphere --rho 0,0.25,0
-    .venv/bin/python scripts/behavior_harness.py reach --shape cube --size 0.05,0.05,0.05
-    .venv/bin/python scripts/behavior_harness.py detour --shape cube --size 0.05,0.05,0.05
+    python -m scripts.behavior_harness grasp --shape sphere --trials 10 --noise 0.01
+    python -m scripts.behavior_harness fig8 --shape sphere
+    python -m scripts.behavior_harness push --shape sphere --rho 0,0.25,0
+    python -m scripts.behavior_harness reach --shape cube --size 0.05,0.05,0.05
+    python -m scripts.behavior_harness detour --shape cube --size 0.05,0.05,0.05
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from services.force_control.activity import ActivityKind
 from services.force_control.config import ForceControlConfig
-from services.force_control.controller import Controller
-from services.force_control.kinematics import Kinematics, RobotSpec
-from services.sim.config import SimConfig
-from services.sim.objects import write_shape
-from services.sim.world import World
+from tests.support.physics import SHAPES, Harness, in_view, object_urdf
 
-OUT = Path(tempfile.gettempdir()) / "scaffold_behavior_objects"
-
-
-def object_urdf(shape: str, size: list[float], mass: float = 0.1, friction: float = 0.6,
-                lying: bool = False) -> Path:
-    """The sim's own URDF for a shape spec (services.sim.objects.write_shape), under /tmp."""
-    spec = {"shape": shape, "size": size, "mass": mass, "lying": lying, "friction": friction}
-    return write_shape(spec, shape, OUT)[1]
-
-
-SHAPES = {
-    "sphere": ("sphere", [0.04]),
-    "cylinder": ("cylinder", [0.035, 0.13]),
-    "cylinder_lying": ("cylinder", [0.035, 0.13]),
-    "box": ("box", [0.07, 0.07, 0.07]),
-    "cube": ("box", [0.06, 0.06, 0.06]),
-}
-
-
-class Harness:
-    def __init__(self, fc: ForceControlConfig | None = None) -> None:
-        self.world = World(SimConfig(camera_rate_hz=0.0))
-        self.kin = Kinematics(RobotSpec.from_robot_model())
-        self.ctl = Controller(self.kin, fc or ForceControlConfig())
-        self.q = self.ctl.tick(self.world.state.to_msg())
-
-    def tick(self) -> None:
-        s = self.world.step(self.q)
-        self.q = self.ctl.tick(s.to_msg())
-
-    def run(self, kind: ActivityKind, params: dict, max_s: float = 60.0) -> dict:
-        box: dict = {}
-        self.ctl.start(kind, params, lambda r, e: box.update(r=r, e=e))
-        t_end = self.world.t + max_s
-        while not box and self.world.t < t_end:
-            self.tick()
-        if not box:
-            raise TimeoutError(kind)
-        if box["e"] is not None:
-            raise box["e"]
-        return box["r"]
-
-    def settle(self, s: float) -> None:
-        for _ in range(int(s / self.world.cfg.dt)):
-            self.tick()
-
-    def reset(self, seed: int = 0) -> None:
-        self.world.reset(seed)
-        self.q = self.ctl.tick(self.world.state.to_msg())
-
-    def spawn(self, name: str, xy: tuple[float, float] = (0.0, 0.0), yaw: float = 0.0,
-              mass: float = 0.1, friction: float = 0.6, size: list[float] | None = None,
-              ) -> int:
-        shape, default = SHAPES[name]
-        path = object_urdf(shape, size or default, mass, friction, lying=name.endswith("lying"))
-        return self.world.spawn(str(path), xy, yaw)["id"]
-
-    def box_of(self, oid: int) -> tuple[np.ndarray, np.ndarray]:
-        """Ground-truth AABB centre and size (stands in for the perceived ones)."""
-        uid = self.world.objects[oid].uid
-        lo, hi = (np.array(v) for v in self.world.physics.getAABB(uid, -1))
-        return (lo + hi) / 2, hi - lo
-
-    def behave(self, behavior: str, oid: int, rho: np.ndarray, noise: float = 0.0,
-               rng: np.random.Generator | None = None) -> dict:
-        c, ext = self.box_of(oid)
-        if noise > 0 and rng is not None:
-            c = c + rng.uniform(-noise, noise, 3)
-        r = self.run(ActivityKind.BEHAVIOR, {"behavior": behavior, "center": c, "extent": ext,
-                                             "rho_f": np.asarray(rho, dtype=float)})
-        c1, _ = self.box_of(oid)
-        r["obj_before"], r["obj_after"] = c, c1
-        r["obj_error_m"] = float(np.linalg.norm(c1 - (c + rho)))
-        return r
+__all__ = ["Harness", "in_view"]  # tests/unit/test_force_control_behaviors.py imports them here
 
 
 def _fmt(r: dict) -> dict:
@@ -172,18 +91,6 @@ def fig8(h: Harness, shape: str, mass: float, friction: float, seed: int = 0,
     return rows
 
 
-def in_view(p: np.ndarray, cfg: SimConfig | None = None) -> bool:
-    """What perception can see of a point (ground truth): the sim's own rule
-    (services.sim.tutor.visible_mask: the camera's frustum and the watched volume over the
-    table; an object on the floor is outside it)."""
-    from services.common.geometry import look_at
-    from services.sim.tutor import visible_mask
-
-    cfg = cfg or SimConfig()
-    pose = look_at(np.array(cfg.camera_eye), np.array(cfg.camera_target))
-    return bool(visible_mask(np.asarray(p, dtype=float)[None, :], cfg, pose)[0])
-
-
 def push_trials(h: Harness, shape: str, rho: np.ndarray, mass: float, friction: float,
                 trials: int = 1, noise: float = 0.0, wait_s: float = 4.0) -> list[dict]:
     rng = np.random.default_rng(0)
@@ -243,8 +150,8 @@ def reach(h: Harness, shape: str, mass: float, friction: float) -> None:
                                "lifted": h.world.lifted(oid)["lifted"]})), flush=True)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m scripts.behavior_harness")
     ap.add_argument("mode", choices=("grasp", "fig8", "push", "reach", "detour"))
     ap.add_argument("--shape", default="sphere", choices=sorted(SHAPES))
     ap.add_argument("--trials", type=int, default=10)
@@ -255,11 +162,11 @@ def main() -> None:
     ap.add_argument("--yaw", type=float, default=0.0)
     ap.add_argument("--size", default="", help="comma-separated sizes (m), else the default")
     ap.add_argument("--set", action="append", default=[], help="ForceControlConfig key=value")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     over = {k: float(v) for k, v in (kv.split("=") for kv in a.set)}
     h = Harness(ForceControlConfig(**over))
     if a.size:
-        SHAPES[a.shape] = (SHAPES[a.shape][0], [float(v) for v in a.size.split(",")])
+        h.shapes[a.shape] = (h.shapes[a.shape][0], [float(v) for v in a.size.split(",")])
     if a.mode == "grasp":
         print(json.dumps(grasp_trials(h, a.shape, a.trials, a.noise, a.mass, a.friction,
                                       yaw=a.yaw)))

@@ -1,4 +1,4 @@
-"""Measure guided grasps, the naive centre grasp, replay and retarget (in-process harness).
+"""Measure guided grasps, the naive centre grasp, replay and retarget (tests/support/physics.py).
 
     python -m scripts.measure_guided [--objects mug,cup,...] [--yaws 30,60,...]
 
@@ -25,22 +25,11 @@ import math
 
 import numpy as np
 
-from scripts.grasp_harness import Harness, episode
-from services.force_control.activity import ActivityKind
 from services.force_control.kinematics import retarget
-from services.sim.caregiver import CaregiverConfig
 from services.sim.objects import catalog
+from tests.support.physics import Harness, episode, replay
 
 GUIDED_YAWS = (30, 60, 150, 165, 180, 195)
-
-
-def replay(h: Harness, obj: str, yaw: float, traj: np.ndarray, dt: float) -> dict:
-    h.reset(0)
-    h.world.caregiver.configure(CaregiverConfig(enabled=False))
-    h.world.spawn(obj, (0.0, 0.0), yaw)
-    h.settle(0.3)
-    r = h.run(ActivityKind.REPLAY, {"trajectory": traj, "dt": dt, "close_on_touch": True})
-    return {"touched": r["touched"], "grasped": r["grasped"], **h.world.lifted()}
 
 
 def main() -> None:
@@ -51,6 +40,7 @@ def main() -> None:
     ap.add_argument("--turn-deg", type=float, default=20.0)
     a = ap.parse_args()
     h = Harness()
+    h.load_or_calibrate()
     tally = {"naive": [0, 0], "guided": [0, 0], "replay": [0, 0], "retarget": [0, 0]}
     for obj in a.objects.split(","):
         for yaw in (float(y) for y in a.yaws.split(",")):

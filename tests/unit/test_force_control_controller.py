@@ -9,7 +9,7 @@ from services.force_control.activity import ActivityKind
 from services.force_control.config import ForceControlConfig
 from services.force_control.controller import Controller
 from services.force_control.kinematics import Kinematics, RobotSpec
-from services.force_control.testbed import PhysicsBed
+from tests.support.physics import PhysicsBed
 
 SPEC = RobotSpec.from_robot_model()
 
