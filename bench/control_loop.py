@@ -1,7 +1,8 @@
 """Control-loop benchmark: lockstep sim + force_control in separate processes, admittance on.
 
 The bare pybullet step rate of the same scene (arm + hand in free space, camera off) is
-measured in the same run, before the stack starts, so the ratio compares like with like.
+measured in the same run, before the stack starts, so the ratio compares like with like, and
+so is the cost of one damped-least-squares IK step, which force_control takes every tick.
 
     python -m bench.control_loop [--seconds 8] [--latency 0 1]
 """
@@ -22,8 +23,13 @@ from deploy.compose import Stack
 from services.common import robot_model as rm
 from services.common.bus import Bus
 from services.common.config import BusConfig
+from services.force_control.kinematics import DlsIk, Kinematics, RobotSpec
 from services.sim.config import SimConfig
 from services.sim.world import World
+
+# the loop's goal is 1,000 ticks/s: 1 ms a tick for the physics step, both hops and the
+# controller, so the IK step the controller takes every tick should stay within half of it
+IK_STEP_GOAL_US = 500.0
 
 
 def _free_port() -> int:
@@ -52,6 +58,24 @@ def bare_rates(n: int = 3000) -> dict:
     finally:
         world.close()
     return {"bare_steps_per_s": bare, "world_steps_per_s": stepped}
+
+
+def ik_step_cost(n: int = 500) -> dict:
+    """Mean wall time of one DlsIk step, tracking a palm goal 5 cm off home."""
+    kin = Kinematics(RobotSpec.from_robot_model())
+    try:
+        ik = DlsIk(kin)
+        q = np.array(kin.spec.home_q)[:7]
+        p0, R0 = kin.palm(q)
+        goal = p0 + 0.05
+        t0 = time.perf_counter()
+        for _ in range(n):
+            q, _, _ = ik.step(q, goal, R0)
+        us = (time.perf_counter() - t0) / n * 1e6
+    finally:
+        kin.close()
+    return {"ik_step_us": us, "ik_step_goal_us": IK_STEP_GOAL_US,
+            "ik_step_meets_goal": us < IK_STEP_GOAL_US}
 
 
 def stack_rate(latency: int, seconds: float) -> dict:
@@ -98,15 +122,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     bare = bare_rates()
+    ik = ik_step_cost()
     runs = [stack_rate(lat, args.seconds) for lat in args.latency]
     for r in runs:
         r["ratio_to_bare"] = r["ticks_per_s"] / bare["bare_steps_per_s"]
-    out = {**bare, "runs": runs, "cpu_count": os.cpu_count()}
+    out = {**bare, **ik, "runs": runs, "cpu_count": os.cpu_count()}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"bare pybullet step: {bare['bare_steps_per_s']:.0f} steps/s; "
               f"World.step (motors + sensors): {bare['world_steps_per_s']:.0f} steps/s")
+        print(f"DLS IK step: {ik['ik_step_us']:.0f} µs (goal < {IK_STEP_GOAL_US:.0f} µs): "
+              f"{'met' if ik['ik_step_meets_goal'] else 'NOT met'}")
         print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'uncmd':>6} "
               f"{'of bare':>7} {'sim s / wall s':>14}")
         for r in runs:

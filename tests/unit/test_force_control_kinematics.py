@@ -1,7 +1,5 @@
 """Self-model kinematics: FK agrees with pybullet, the Jacobian with finite differences, DLS
-converges, min-jerk paths have the right ends; and the per-step cost is measured."""
-
-import time
+converges, min-jerk paths have the right ends (the IK step's cost is in bench.control_loop)."""
 
 import numpy as np
 import pytest
@@ -87,20 +85,6 @@ def test_dls_reaches_pose_and_clamps(kin):
     ik.max_step_rad = 0.01
     q1, _, _ = ik.step(q0, goal + 0.3, Rg)
     assert np.abs(q1 - q0).max() <= 0.01 + 1e-12
-
-
-def test_ik_step_cost_is_fit_for_every_tick(kin):
-    ik = DlsIk(kin)
-    q = np.array(kin.spec.home_q)[:7]
-    p0, R0 = kin.palm(q)
-    goal = p0 + 0.05
-    n = 500
-    t = time.perf_counter()
-    for _ in range(n):
-        q, _, _ = ik.step(q, goal, R0)
-    us = (time.perf_counter() - t) / n * 1e6
-    print(f"DLS IK step: {us:.0f} us")
-    assert us < 2000  # generous on a loaded 2-core machine; typically ~100-150 us
 
 
 def test_dls_moves_on_with_a_joint_held_at_its_limit(kin):
