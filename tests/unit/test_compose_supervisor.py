@@ -132,7 +132,7 @@ def test_readiness_timeout_is_a_clear_error_and_cleans_up(dummy: str, tmp_path: 
     t0 = time.monotonic()
     with pytest.raises(StartupError) as info:
         stack.start(wait=True)
-    assert time.monotonic() - t0 < 6.0
+    assert time.monotonic() - t0 < 6.0  # gave up at the 1 s readiness timeout, did not hang
     msg = str(info.value)
     assert "slow" in msg and "not ready after 1 s" in msg and "hello from" in msg
     assert len(stack.all_pids) == 2  # "never" was never started
@@ -173,7 +173,8 @@ def test_restart_after_kill_with_doubling_backoff(dummy: str, tmp_path: Path, bu
         assert stack.process("a")["restarts"] == 0
         assert any("killed by SIGKILL; restart 1 in 0.2 s" in m for _, m in events)
         assert any("restart 3 in 0.8 s" in m for _, m in events)
-    # backoff 0.2, 0.4, 0.8 s (plus polling slack)
+    # backoff 0.2, 0.4, 0.8 s: never sooner (the doubling), and not held up past it by more
+    # than the 50 ms supervisor poll plus a loaded machine's spawn time
     for got, want in zip(delays, (0.2, 0.4, 0.8), strict=True):
         assert want - 0.05 <= got <= want + 0.7, delays
 
@@ -213,7 +214,7 @@ def test_stop_kills_whole_groups_and_stubborn_processes(dummy: str, tmp_path: Pa
     assert all(alive(p) for p in pids)
     t0 = time.monotonic()
     stack.stop()
-    assert time.monotonic() - t0 < 4.0
+    assert time.monotonic() - t0 < 4.0  # the stubborn one is killed after its 0.5 s grace
     wait_until(lambda: not any(alive(p) for p in pids), timeout=3)
     log = (stack.log_dir / "compose.log").read_text()
     assert "stubborn: still running after 0.5 s, SIGKILL" in log

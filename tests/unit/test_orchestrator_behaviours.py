@@ -24,14 +24,16 @@ def tick_until_done(root: py_trees.behaviour.Behaviour, limit_s: float = 5.0) ->
 
 
 def test_request_does_not_block_the_tick_and_stores_the_reply() -> None:
-    fake = FakeStack(delay_s=0.3)
+    fake = FakeStack(delay_s=1.0)
     ns = new_namespace("t")
     node = BusRequest("reach", "force_control", "reach_grasp_lift",
                       {"target": [0.6, 0.0, 0.05]}, namespace=ns, result_key="act")
     node.setup(bus=fake, alive={"force_control"})
     t0 = time.monotonic()
     node.tick_once()
-    assert time.monotonic() - t0 < 0.1 and node.status == Status.RUNNING
+    # the tick only sends the request: one that waited would take the whole 1 s motion
+    # (0.5 s leaves room for a loaded machine)
+    assert time.monotonic() - t0 < 0.5 and node.status == Status.RUNNING
     tick_until_done(node)
     assert node.status == Status.SUCCESS
     assert read_board(ns, ["act"])["act"]["grasped"] is True
@@ -91,6 +93,7 @@ def test_timeout_decorator_fires_and_terminate_cancels_the_motion() -> None:
         n.setup(bus=fake, alive={"force_control"})
     t0 = time.monotonic()
     tick_until_done(root)
+    # gave up at its 0.2 s timeout, not when the 5 s motion would have answered
     assert root.status == Status.FAILURE and time.monotonic() - t0 < 2.0
     assert "timed out" in root.feedback_message
     assert ("force_control", "cancel", {}) in fake.calls

@@ -116,16 +116,18 @@ def test_requests_wait_for_the_command_unless_no_controller_is_up(svc):
     later(0.4, lambda: svc._cmd_sub.samples.append(_cmd(0)))
     t0 = time.monotonic()
     svc._lockstep_tick()
+    # served only once the command came, at 0.4 s (a lower bound: load only delays it)
     assert served and served[0] - t0 >= 0.39 and svc.world.tick == 1
     svc.controller_up = False
     served.clear()
     later(0.05, ask)
-    stopper = threading.Timer(0.5, svc.stop)  # not through the sim's queue
+    stopper = threading.Timer(1.0, svc.stop)  # not through the sim's queue
     stopper.start()
     t0 = time.monotonic()
     svc._lockstep_tick()
     stopper.join()
-    assert served and served[0] - t0 < 0.4, "served only after the wait ended"
+    # asked at 0.05 s, the wait ends at 1 s: 0.8 s leaves room for a loaded machine
+    assert served and served[0] - t0 < 0.8, "served only after the wait ended"
     assert svc.world.tick == 1 and len(svc.world.object_poses()) == 2
 
 
