@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import dataclasses
 import fcntl
 import json
 import os
@@ -137,6 +138,7 @@ class ProcessSpec:
     env: Mapping[str, str] = field(default_factory=dict)
     grace_s: float = 5.0
     cwd: str | None = None
+    optional: bool = False  # started only when asked for by name (e.g. the recorder)
 
     def __post_init__(self) -> None:
         if not _NAME_RE.match(self.name) or self.name == "compose":
@@ -192,6 +194,31 @@ class Topology:
         for p in self.processes:
             depth[p.name] = 1 + max((depth[d] for d in p.depends_on), default=-1)
         return depth
+
+    def default(self, extra: Iterable[str] = ()) -> Topology:
+        """The processes a plain start runs: every one not optional, plus ``extra``."""
+        for n in extra:
+            self.get(n)
+        return self.subset([p.name for p in self.processes if not p.optional] + list(extra))
+
+    def without(self, names: Iterable[str]) -> Topology:
+        """The topology with ``names`` left out; a process that depended on one of them
+        depends on what that one depended on (a replay runs perception with no sim)."""
+        drop = set(names)
+        for n in drop:
+            self.get(n)
+        deps = {p.name: p.depends_on for p in self.processes}
+
+        def through(d: str) -> list[str]:
+            return [x for dd in deps[d] for x in through(dd)] if d in drop else [d]
+
+        kept = []
+        for p in self.processes:
+            if p.name in drop:
+                continue
+            new = tuple(dict.fromkeys(x for d in p.depends_on for x in through(d)))
+            kept.append(dataclasses.replace(p, depends_on=new))
+        return Topology(tuple(kept), self.source)
 
     def subset(self, names: Iterable[str]) -> Topology:
         """The named processes plus everything they depend on, in start order."""
@@ -270,7 +297,8 @@ def parse_topology(data: Mapping[str, Any], source: str = "<memory>") -> Topolog
         if not isinstance(raw, dict):
             raise ConfigError(where, "must be a table")
         raw = dict(raw)
-        unknown = set(raw) - {"command", "depends_on", "ready", "restart", "env", "grace_s", "cwd"}
+        unknown = set(raw) - {"command", "depends_on", "ready", "restart", "env", "grace_s", "cwd",
+                              "optional"}
         if unknown:
             raise ConfigError(f"{where}.{sorted(unknown)[0]}", "unknown key")
         command = _typed(f"{where}.command", raw.get("command"), list)
@@ -290,6 +318,7 @@ def parse_topology(data: Mapping[str, Any], source: str = "<memory>") -> Topolog
                 grace_s=float(_typed(f"{where}.grace_s", raw.get("grace_s", d_grace),
                                      (int, float))),
                 cwd=raw.get("cwd"),
+                optional=bool(_typed(f"{where}.optional", raw.get("optional", False), bool)),
             )
         )
     return Topology(tuple(_order(specs)), source)
@@ -509,7 +538,8 @@ class Stack:
     >>> with Stack("t1", "tcp/127.0.0.1:7601", tmp).start() as stack:
     ...     stack.status()["processes"]
 
-    ``services`` limits the stack to those processes and what they depend on.
+    ``services`` limits the stack to those processes and what they depend on; without it
+    the stack is every process not marked optional, plus ``extra`` (e.g. ``["recorder"]``).
     ``on_event`` receives the supervisor's event lines (they also go to ``compose.log``).
     """
 
@@ -521,6 +551,7 @@ class Stack:
         *,
         topology: Topology | str | os.PathLike[str] | None = None,
         services: Iterable[str] | None = None,
+        extra: Iterable[str] = (),
         on_event: Callable[[str], None] | None = None,
         mode: str = "embedded",
         poll_s: float = 0.05,
@@ -536,7 +567,8 @@ class Stack:
             topo = topology
         else:
             topo = load_topology(topology if topology is not None else DEFAULT_TOPOLOGY)
-        self.topology = topo.subset(services) if services is not None else topo
+        self.topology = (topo.subset([*services, *extra]) if services is not None
+                         else topo.default(extra))
         self.mode = mode
         self.poll_s = poll_s
         self.probe_interval_s = probe_interval_s

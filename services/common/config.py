@@ -178,6 +178,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "force_control": ("services.force_control.config", "ForceControlConfig"),
     "affordance": ("services.affordance.config", "AffordanceConfig"),
     "imitation": ("services.imitation.config", "ImitationConfig"),
+    "recorder": ("services.recorder.config", "RecorderConfig"),
 }
 
 

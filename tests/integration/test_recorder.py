@@ -1,0 +1,186 @@
+"""The recorder on a real stack: an MCAP every tool can open, replayed into perception alone,
+and the live Foxglove view over a WebSocket."""
+
+from __future__ import annotations
+
+import json
+import struct
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deploy.compose import Stack, load_topology
+from services.common.bus import Bus
+from services.common.config import BusConfig
+from services.recorder.replay import read_streams, replay
+from services.recorder.view import LiveView
+from tests.conftest import free_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
+    """A stack with the recorder: spawn a mug, look at it, move the arm, then stop."""
+    data_dir = tmp_path_factory.mktemp("data")
+    path = data_dir / "rec.mcap"
+    mp = pytest.MonkeyPatch()
+    mp.setenv("SCAFFOLD_RECORDER_PATH", str(path))
+    ns = f"rec{uuid.uuid4().hex[:8]}"
+    st = Stack(ns, f"tcp/127.0.0.1:{free_port()}", data_dir, extra=["recorder"])
+    st.start(wait=True, timeout=180)
+    live: dict = {}
+    try:
+        with Bus(BusConfig(endpoint=st.endpoint, ns=ns)) as bus:
+            view = LiveView(bus, port=0)
+            try:
+                got = _ws_messages(view.port, ("/camera/range", "/tf"), bus)
+            finally:
+                view.close()
+            live["ws"] = got
+            bus.request("sim", "scene/reset", {"seed": 3}, timeout=30)
+            bus.request("sim", "scene/spawn", {"object": "mug", "xy": np.zeros(2),
+                                               "yaw_deg": 30.0}, timeout=30)
+            for _ in range(3):
+                bus.request("perception", "snapshot", {"fresh": True}, timeout=30)
+            bus.request("force_control", "move_joints",
+                        {"q": np.array([0.5, 0.6, -0.5, -1.6, 0.5, 0.7, 1.1]),
+                         "duration_s": 0.5}, timeout=60)
+            for _ in range(2):
+                bus.request("perception", "snapshot", {"fresh": True}, timeout=30)
+            live["state"] = bus.request("recorder", "state", {}, timeout=10)
+    finally:
+        st.stop()
+        mp.undo()
+    yield {"path": path, "data_dir": data_dir, **live}
+
+
+def _ws_messages(port: int, topics: tuple[str, ...], bus: Bus) -> dict[str, int]:
+    """Subscribe like Foxglove does; count binary messages per topic for a few seconds."""
+    from websockets.sync.client import connect
+
+    counts = dict.fromkeys(topics, 0)
+    stop = threading.Event()
+
+    def poke() -> None:  # keep frames coming while the client listens
+        while not stop.is_set():
+            try:
+                bus.request("sim", "camera/capture", {}, timeout=5)
+                bus.request("sim", "clock", {"step_s": 0.05}, timeout=5)
+            except Exception:  # noqa: BLE001 - only a source of traffic
+                pass
+            time.sleep(0.05)
+
+    th = threading.Thread(target=poke, daemon=True)
+    th.start()
+    try:
+        with connect(f"ws://127.0.0.1:{port}",
+                     subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+            channels: dict[int, str] = {}
+            subs: dict[int, str] = {}
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not all(counts.values()):
+                try:
+                    msg = ws.recv(timeout=1.0)
+                except TimeoutError:
+                    continue
+                if isinstance(msg, str):
+                    doc = json.loads(msg)
+                    if doc.get("op") == "advertise":
+                        new = []
+                        for ch in doc["channels"]:
+                            channels[ch["id"]] = ch["topic"]
+                            if ch["topic"] in topics:
+                                sid = len(subs) + 1
+                                subs[sid] = ch["topic"]
+                                new.append({"id": sid, "channelId": ch["id"]})
+                        if new:
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                elif msg[0] == 1:
+                    (sid,) = struct.unpack_from("<I", msg, 1)
+                    if sid in subs:
+                        counts[subs[sid]] += 1
+    finally:
+        stop.set()
+        th.join(timeout=10)
+    return counts
+
+
+def test_live_view_serves_images_and_transforms(recorded: dict) -> None:
+    assert recorded["ws"]["/camera/range"] > 0 and recorded["ws"]["/tf"] > 0, recorded["ws"]
+
+
+def test_recording_opens_and_every_channel_has_a_schema(recorded: dict) -> None:
+    from mcap.reader import make_reader
+
+    with open(recorded["path"], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {}
+    for ch in summary.channels.values():
+        assert ch.schema_id in summary.schemas, ch.topic
+        topics[ch.topic] = summary.schemas[ch.schema_id].name
+    for t, schema in (("/camera/range", "foxglove.RawImage"), ("/tf", "foxglove.FrameTransforms"),
+                      ("/perception/objects", "foxglove.SceneUpdate"),
+                      ("/bus/sim/robot/state", "scaffold.sim/robot/state")):
+        assert topics.get(t) == schema, (t, topics)
+    counts = summary.statistics.channel_message_counts
+    assert all(counts.get(ch.id, 0) > 0 for ch in summary.channels.values()
+               if ch.topic in ("/camera/range", "/tf", "/bus/sim/robot/state"))
+    assert recorded["state"]["dropped"] == 0
+
+
+def test_replay_gives_perception_the_same_objects(recorded: dict) -> None:
+    """Perception alone (no sim) on the replayed frames finds what it found live."""
+    path = recorded["path"]
+    live = [m for _t, _k, m in read_streams(path, ["perception/objects"])]
+    assert any(m["objects"] for m in live), "no objects were perceived while recording"
+    ns = f"rep{uuid.uuid4().hex[:8]}"
+    topo = load_topology().without(["sim"])
+    st = Stack(ns, f"tcp/127.0.0.1:{free_port()}", recorded["data_dir"], topology=topo,
+               services=["perception"])
+    st.start(wait=True, timeout=120)
+    got: list[dict] = []
+    try:
+        with Bus(BusConfig(endpoint=st.endpoint, ns=ns)) as bus:
+            bus.subscribe("perception", "objects", lambda m, _k: got.append(m))
+            out = replay(bus, path, rate=1.0)
+            assert out["published"].get("sim/camera/range", 0) > 0
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and len(got) < len(live):
+                time.sleep(0.1)
+    finally:
+        st.stop()
+    # frames are matched in order by (tick, t): the sim's clock restarts with each reset
+    pairs, j = [], 0
+    for a in live:
+        while j < len(got) and (got[j]["tick"], got[j]["t"]) != (a["tick"], a["t"]):
+            j += 1
+        if j < len(got):
+            pairs.append((a, got[j]))
+            j += 1
+    assert len(pairs) >= 0.9 * len(live), (len(pairs), len(live), len(got))
+    worst = 0.0
+    for a, b in pairs:
+        oa_ = sorted(a["objects"], key=lambda o: tuple(o["center"]))
+        ob_ = sorted(b["objects"], key=lambda o: tuple(o["center"]))
+        assert len(oa_) == len(ob_), (a["tick"], a["t"])
+        for oa, ob in zip(oa_, ob_, strict=True):
+            worst = max(worst, float(np.max(np.abs(np.asarray(oa["center"])
+                                                   - np.asarray(ob["center"])))))
+    assert worst <= 1e-3, worst
+
+
+def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path, recorded: dict) -> None:
+    """Cut the file mid-way (as a kill leaves it): read up to the last whole chunk."""
+    data = recorded["path"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    status: dict = {}
+    n = sum(1 for _ in read_streams(cut, ["sim/robot/state"], status))
+    assert status["truncated"] and n > 0

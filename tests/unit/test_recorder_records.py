@@ -1,0 +1,79 @@
+"""Recording records round-trip exactly; the recorder's queue is bounded; optional processes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deploy.compose import load_topology
+from services.common.errors import ConfigError
+from services.common.schemas import sim as S
+from services.recorder.bridge import SampleQueue, SimClock
+from services.recorder.records import from_record, json_schema, to_record
+from services.recorder.replay import raw_image
+
+
+def test_a_robot_state_round_trips_through_json_with_its_dtypes() -> None:
+    rng = np.random.default_rng(0)
+    msg = {"tick": 7, "t": 0.029, "q": rng.normal(size=23), "dq": rng.normal(size=23),
+           "wrench": rng.normal(size=6), "touch": rng.integers(0, 2, 16).astype(np.uint8)}
+    back = from_record(json.loads(json.dumps(to_record(msg))), S.ROBOT_STATE)
+    for k in ("q", "dq", "wrench", "touch"):
+        assert back[k].dtype == msg[k].dtype and np.array_equal(back[k], msg[k]), k
+    assert back["tick"] == 7 and back["t"] == 0.029
+
+
+def test_a_large_array_keeps_its_bytes_and_nan_survives() -> None:
+    img = np.random.default_rng(1).random((9, 11)).astype(np.float32)
+    img[2, 3] = np.nan
+    small = np.array([1.0, np.nan, 3.0])
+    rec = json.loads(json.dumps(to_record({"range": img, "v": small}), allow_nan=False))
+    back = from_record(rec, None)
+    assert back["range"].dtype == np.float32 and back["range"].tobytes() == img.tobytes()
+    assert rec["v"] == [1.0, None, 3.0]
+
+
+def test_json_schema_names_every_declared_field() -> None:
+    doc = json_schema(S.ROBOT_STATE, "scaffold.sim/robot/state")
+    assert doc["title"] == "scaffold.sim/robot/state"
+    assert set(doc["properties"]) == {f.name for f in S.ROBOT_STATE.fields}
+
+
+def test_raw_image_reads_the_foxglove_protobuf() -> None:
+    from foxglove import messages as fm
+
+    img = np.arange(12, dtype=np.uint16).reshape(3, 4)
+    data = fm.RawImage(width=4, height=3, encoding="16UC1", step=8, data=img.tobytes()).encode()
+    assert np.array_equal(raw_image(data), img)
+
+
+def test_the_queue_drops_the_newest_when_full() -> None:
+    q = SampleQueue(3)
+    for i in range(5):
+        q.put(i, "k")
+    seen: list[int] = []
+    assert q.drain(lambda _k, v: seen.append(v), 10) == 3
+    assert seen == [0, 1, 2] and q.dropped == 2
+
+
+def test_sim_time_continues_across_resets() -> None:
+    c = SimClock()
+    assert c.advance(1.0) == 1_000_000_000
+    assert c.advance(0.5) == 1_500_000_000  # a reset: the new episode follows the old one
+    assert c.ns() == 1_500_000_000
+
+
+def test_optional_processes_start_only_when_asked_for() -> None:
+    topo = load_topology()
+    assert "recorder" not in topo.default().names
+    assert "recorder" in topo.default(["recorder"]).names
+    with pytest.raises(ConfigError):
+        topo.default(["nonesuch"])
+
+
+def test_without_rewires_dependents_to_what_the_dropped_one_needed() -> None:
+    topo = load_topology().without(["sim"])
+    assert "sim" not in topo.names
+    assert topo.get("perception").depends_on == ("router",)
