@@ -17,7 +17,10 @@ def table(**procs: dict) -> dict:
 
 
 def test_shipped_stack_router_first_then_five_services() -> None:
-    t = compose.load_topology()
+    full = compose.load_topology()
+    assert [p.name for p in full.processes if p.optional] == ["recorder"]
+    assert full.get("recorder").restart.policy == "no"
+    t = full.default()
     assert t.names[0] == "router"
     assert set(t.names[1:]) == {"sim", "perception", "force_control", "affordance", "imitation"}
     assert t.get("router").ready.kind == "tcp"
