@@ -79,6 +79,8 @@ class AffordanceService(Service):
         self.add_query("train", self._train, S.TRAIN)
         self.add_query("classify", self._classify, S.CLASSIFY)
         self.add_query("lookup", self._lookup, S.LOOKUP)
+        # each classification also goes out as a sample, for viewers and recordings
+        self.classified_pub = self.publisher("classified", express=False)
         self._setup_effects()
 
     # ---- experiences ----------------------------------------------------------------------
@@ -200,8 +202,11 @@ class AffordanceService(Service):
         handle, score = learner.detector.classify(voxels, tau, center=p["center"])
         label, regs = det.regions(voxels, handle, p["center"], self.config.voxel_m,
                                   self.config.min_region_voxels)
-        return {"handle": handle.astype(np.uint8), "score": score, "tau": float(tau),
-                "regions": [r.to_dict() for r in regs], "region": label}
+        reply = {"handle": handle.astype(np.uint8), "score": score, "tau": float(tau),
+                 "regions": [r.to_dict() for r in regs], "region": label}
+        self.classified_pub.put({"learner": p["learner"], "voxels": voxels,
+                                 "center": p["center"], **reply})
+        return reply
 
     def _lookup(self, req: Request) -> dict:
         p = req.payload

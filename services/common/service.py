@@ -44,6 +44,34 @@ Handler = Callable[["Request"], "dict | None"]
 
 
 VALIDATE_ENV = "SCAFFOLD_VALIDATE_REPLIES"
+LOG_RATE = 50.0  # log records per second a service publishes at most (a burst: one second's)
+
+
+class BusLogHandler(logging.Handler):
+    """A service's log records on ``<service>/log`` too, for the recorder and ``scaffold
+    echo``: level, logger, message, wall time. Rate-limited (a token bucket of ``LOG_RATE``
+    per second) so a looping warning cannot flood the bus; what is held back is counted."""
+
+    def __init__(self, pub: Pub, level: int = logging.INFO) -> None:
+        super().__init__(level)
+        self.pub = pub
+        self.tokens = LOG_RATE
+        self.stamp = time.monotonic()
+        self.suppressed = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        now = time.monotonic()
+        self.tokens = min(LOG_RATE, self.tokens + (now - self.stamp) * LOG_RATE)
+        self.stamp = now
+        if self.tokens < 1.0:
+            self.suppressed += 1
+            return
+        self.tokens -= 1.0
+        try:
+            self.pub.put({"level": record.levelname, "logger": record.name,
+                          "message": record.getMessage(), "wall_t": record.created})
+        except Exception:  # noqa: BLE001 - logging must never raise into the service
+            self.suppressed += 1
 
 
 def validate_replies() -> bool:
@@ -308,6 +336,8 @@ class Service:
     def run(self) -> int:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.bus = Bus(self.bus_cfg)
+        log_handler = BusLogHandler(self.bus.publisher(self.name, "log", express=False))
+        self.log.addHandler(log_handler)
         try:
             self.setup()
             self.add_query("health", lambda _r: self.health(), inline=True)
@@ -320,6 +350,7 @@ class Service:
             return 0
         finally:
             self.stopping = True
+            self.log.removeHandler(log_handler)
             if self._token is not None:
                 self._token.undeclare()
             for d in self._declared:

@@ -77,3 +77,13 @@ def test_without_rewires_dependents_to_what_the_dropped_one_needed() -> None:
     topo = load_topology().without(["sim"])
     assert "sim" not in topo.names
     assert topo.get("perception").depends_on == ("router",)
+
+
+def test_the_shipped_foxglove_layout_is_current() -> None:
+    from services.recorder import layout
+
+    assert layout.main(["--check", str(layout.DEFAULT_PATH)]) == 0
+    doc = json.loads(layout.DEFAULT_PATH.read_text())
+    text = json.dumps(doc)
+    for topic in ("/camera/range", "/perception/objects", "/affordance/voxels", "/log"):
+        assert topic in text
