@@ -122,6 +122,36 @@ class LiveDisplay:
         return not node.children and node.status == Status.SUCCESS
 
 
+class StatusPublisher:
+    """Post-tick handler: each status change of a leaf (and of the root) as a sample on
+    ``orchestrator/status``, so a recording or a live view shows what the tree did when."""
+
+    def __init__(self, bus: BusLike) -> None:
+        self.put = getattr(bus, "put", None)  # test buses without publications: a no-op
+        self.t0 = time.monotonic()
+        self._last: dict[uuid.UUID, tuple[Status, str]] = {}
+
+    def __call__(self, tree: py_trees.trees.BehaviourTree) -> None:
+        if self.put is None:
+            return
+        root = tree.root
+        for node in root.iterate():
+            now = (node.status, node.feedback_message)
+            if self._last.get(node.id) == now:
+                continue
+            self._last[node.id] = now
+            if node.status == Status.INVALID or (node.children and node is not root
+                                                 and node.status != Status.FAILURE):
+                continue
+            try:
+                self.put("orchestrator", "status", {
+                    "tree": root.name, "node": node.name, "status": node.status.value,
+                    "message": node.feedback_message or "",
+                    "wall_s": round(time.monotonic() - self.t0, 3)})
+            except Exception:  # noqa: BLE001 - showing the tree must never stop it
+                self.put = None
+
+
 def failure_reason(root: py_trees.behaviour.Behaviour) -> str:
     """The deepest failed node's feedback: what went wrong, in its own words."""
     reason = ""
@@ -154,6 +184,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, bus: BusLike, *, out: TextIO | 
     if alive is None:
         alive = bus.alive()
     tree.setup(bus=bus, alive=alive)
+    tree.add_post_tick_handler(StatusPublisher(bus))
     if out is not None:
         snapshot = py_trees.visitors.SnapshotVisitor()
         tree.add_visitor(snapshot)

@@ -181,8 +181,15 @@ class Bridge:
         if handler is not None and isinstance(obj, dict):
             handler(obj, ns)  # before the record: replay finds a frame's images first
         elif rel.endswith("/log") and isinstance(obj, dict):
-            self.log(str(obj.get("message", "")), rel[: -len("/log")],
+            self.log(str(obj.get("message", "")), str(obj.get("logger", rel[: -len("/log")])),
                      str(obj.get("level", "INFO")), ns)
+        elif rel == "orchestrator/status" and isinstance(obj, dict):
+            status = str(obj.get("status", ""))
+            msg = f"{obj.get('node')}: {status}"
+            if obj.get("message"):
+                msg += f" -- {obj['message']}"
+            self.log(msg, f"tree/{obj.get('tree')}",
+                     "WARNING" if status == "FAILURE" else "INFO", ns)
         self._record(rel, obj, ns)
 
     def log(self, message: str, name: str, level: str = "INFO", ns: int | None = None) -> None:
