@@ -58,6 +58,7 @@ class SimService(Service):
         self.stalled: dict | None = None
         self.held = False
         self.holds = 0
+        self._was_pushing = False
         self.controller_up = False  # force_control holds its liveliness token
         self.heartbeats = 0
         self._steps: list[tuple[int, Request]] = []  # sim/clock step requests: (tick, req)
@@ -92,6 +93,7 @@ class SimService(Service):
         self.world = World(self.config, data_dir=self.data_dir)
         self._restart_clock()
         self._state_pub = self.publisher("robot/state")
+        self._push_pub = self.publisher("gt/caregiver", express=False)
         # every frame reaches perception (blocking, never dropped): its tracker's history,
         # and so the run, is then the seed's
         self._frame_pub = self.publisher("camera/range", express=False, block=True)
@@ -408,6 +410,12 @@ class SimService(Service):
 
     def _publish_state(self) -> None:
         self._state_pub.put(self.world.state.to_msg())
+        cg = self.world.caregiver
+        if cg.pushing or self._was_pushing:  # ground truth for reports: the human's push
+            self._was_pushing = cg.pushing
+            if self.world.tick % 4 == 0 or not cg.pushing:
+                self._push_pub.put({"tick": self.world.tick, "t": self.world.t,
+                                    "force": cg.last_force, "torque": cg.last_torque})
 
     def _publish_frame(self, held: bool = False) -> None:
         frame = self.world.render()

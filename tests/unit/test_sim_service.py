@@ -59,7 +59,7 @@ def svc(tmp_path: Path):
     s.bus = FakeBus()
     s.world = World(s.config)
     s._restart_clock()
-    s._state_pub, s._frame_pub = FakePub(), FakePub()
+    s._state_pub, s._frame_pub, s._push_pub = FakePub(), FakePub(), FakePub()
     s._cmd_sub = FakeSub()
     s._cmd_key = "scaffold/test/sim/robot/command"
     s.controller_up = True  # as in a stack: force_control holds its liveliness token
@@ -204,3 +204,19 @@ def test_handlers(svc):
     out = svc._q_clock(Req({"mode": "realtime", "stall_limit_s": None}))
     assert out["mode"] == "realtime" and out["stall_limit_s"] == 0.05 and out["tick"] == 0
     S.GT_LABELS_OUT.validate(decode(encode(svc.world.labels())))
+
+
+def test_the_caregivers_push_is_published_as_ground_truth_while_it_lasts(svc):
+    cg = svc.world.caregiver
+    svc._publish_state()
+    assert svc._push_pub.sent == []  # nobody pushes: nothing
+    cg.last_force = np.array([1.5, 0.0, -0.5])
+    for _ in range(8):
+        svc._publish_state()
+        svc.world.tick += 1
+    cg.last_force, cg.last_torque = np.zeros(3), np.zeros(3)
+    svc._publish_state()  # the end of the push is published once
+    svc._publish_state()
+    sent = svc._push_pub.sent
+    assert 2 <= len(sent) <= 4 and np.allclose(sent[0]["force"], [1.5, 0.0, -0.5])
+    assert np.allclose(sent[-1]["force"], 0.0)
