@@ -24,7 +24,7 @@ import py_trees
 
 from orchestrator import provenance, report
 from orchestrator import report_imitation as rep
-from orchestrator.behaviours import BusLike, Compute, StepFailed, View, request
+from orchestrator.nodes import BusLike, Compute, StepFailed, View, request
 from orchestrator.report import jsonable
 from orchestrator.stages.curriculum import (
     ORDER,

@@ -16,7 +16,7 @@ from typing import Any, TextIO
 import py_trees
 from py_trees.common import Access, Status
 
-from orchestrator.behaviours import BusLike, Compute, StepFailed, View, request
+from orchestrator.nodes import BusLike, Compute, StepFailed, View, request
 from services.common.errors import ConfigError, ScaffoldError
 
 

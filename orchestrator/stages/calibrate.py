@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from orchestrator.behaviours import BusLike, Procedure, StepFailed, View, request
 from orchestrator.calibration import CameraCalibrationConfig, calibrate_camera, calibrate_wrench
+from orchestrator.nodes import BusLike, Procedure, StepFailed, View, request
 from orchestrator.trees import Timeouts
 
 

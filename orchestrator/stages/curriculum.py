@@ -17,7 +17,7 @@ from typing import Any
 
 import py_trees
 
-from orchestrator.behaviours import Compute, Condition, StepFailed, View
+from orchestrator.nodes import Compute, Condition, StepFailed, View
 
 Node = py_trees.behaviour.Behaviour
 ORDER = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "explore",

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from orchestrator.behaviours import Compute, Condition, StepFailed, View, request
+from orchestrator.nodes import Compute, Condition, StepFailed, View, request
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.imitation import (
     ACT_HZ,

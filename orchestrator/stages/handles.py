@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from orchestrator.behaviours import Compute, StepFailed, View, request
+from orchestrator.nodes import Compute, StepFailed, View, request
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.grasping import (
     GraspConfig,

@@ -32,7 +32,7 @@ import py_trees
 from py_trees.common import Access, Status
 from scipy.optimize import linear_sum_assignment
 
-from orchestrator.behaviours import (
+from orchestrator.nodes import (
     BusLike,
     Compute,
     Condition,

@@ -235,7 +235,7 @@ def test_explore_skips_in_hand_behaviours_when_the_grasp_did_not_hold() -> None:
 
 
 def test_curriculum_skips_what_is_done_and_marks_what_it_ran(tmp_path: Path) -> None:
-    from orchestrator.behaviours import Compute
+    from orchestrator.nodes import Compute
 
     ran: list[str] = []
 

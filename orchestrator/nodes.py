@@ -1,4 +1,4 @@
-"""Thin py_trees behaviours over the bus: send in initialise(), poll in update().
+"""Thin py_trees nodes over the bus: send in initialise(), poll in update().
 
 A tick never blocks on the bus. ``initialise()`` starts the request on a worker thread and the
 reply lands in a slot (a Future); ``update()`` only looks at the slot: RUNNING until it is

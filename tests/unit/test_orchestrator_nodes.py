@@ -1,4 +1,4 @@
-"""The thin bus behaviours on a fake bus: non-blocking requests, failure, timeout, cancel."""
+"""The thin bus nodes on a fake bus: non-blocking requests, failure, timeout, cancel."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import py_trees
 import pytest
 from py_trees.common import Status
 
-from orchestrator.behaviours import BusRequest, Compute, SetupError, StepFailed, request
+from orchestrator.nodes import BusRequest, Compute, SetupError, StepFailed, request
 from orchestrator.trees import board, new_namespace, read_board, run_tree
 from services.common.errors import RemoteError
 from tests.unit.fake_stack import FakeStack
