@@ -21,7 +21,6 @@ import contextlib
 import datetime as _dt
 import difflib
 import fcntl
-import functools
 import hashlib
 import importlib
 import importlib.util
@@ -115,15 +114,14 @@ def format_seeds(seeds: Sequence[int]) -> str:
     return ",".join(out)
 
 
-def stage_names() -> tuple[str, ...]:
-    from orchestrator import commands, imitation_commands
+# each stage's ``scaffold run STAGE`` parser: what a stage option must satisfy (the command
+# line gives them, orchestrator/cli/sweep.py; this module imports no CLI)
+StageParsers = Mapping[str, argparse.ArgumentParser]
 
-    return tuple(commands.TREES) + tuple(imitation_commands.TREES)
 
-
-def parse_stages(text: str, known: Sequence[str] | None = None) -> tuple[str, ...]:
+def parse_stages(text: str, known: Sequence[str]) -> tuple[str, ...]:
     """``guided-grasp,autonomous-grasp`` -> the stages of one trial, in order."""
-    known = tuple(known if known is not None else stage_names())
+    known = tuple(known)
     stages = tuple(s.strip() for s in (text or "").split(",") if s.strip())
     if not stages:
         raise SweepUsageError(f"STAGES: empty (one or more of {', '.join(known)})")
@@ -177,16 +175,8 @@ def service_env(key: str, value: str) -> tuple[str, str]:
         raise SweepUsageError(str(exc)) from exc
 
 
-@functools.lru_cache(maxsize=1)
-def _parsers() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
-    """(the scaffold parser, its ``run`` subparser): what a stage option must satisfy."""
-    from orchestrator import cli
-
-    root = cli.build_parser()
-    for action in root._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return root, action.choices["run"]
-    raise AssertionError("scaffold has no subcommands")
+def _option(parser: argparse.ArgumentParser, opt: str) -> argparse.Action | None:
+    return next((a for a in parser._actions if opt in a.option_strings), None)
 
 
 def parse_bool(text: str) -> bool | None:
@@ -194,14 +184,15 @@ def parse_bool(text: str) -> bool | None:
     return True if t in _TRUE else False if t in _FALSE else None
 
 
-def stage_flags(key: str, value: str) -> list[str]:
-    """``orientations=3`` -> ``--orientations=3``; a flag: true gives it, false omits it."""
-    _root, run = _parsers()
+def stage_flags(key: str, value: str, parsers: StageParsers) -> list[str]:
+    """``orientations=3`` -> ``--orientations=3``; a flag: true gives it, false omits it.
+    Some stage of ``parsers`` (the trial's) must have the option."""
     opt = "--" + key.replace("_", "-")
-    action = next((a for a in run._actions if opt in a.option_strings), None)
+    action = next((a for p in parsers.values() if (a := _option(p, opt)) is not None), None)
     if action is None:
-        raise SweepUsageError(f"--set {key}: `scaffold run` has no option {opt} (a service "
-                              "config field is SECTION.FIELD, e.g. sim.range_noise_m)")
+        raise SweepUsageError(f"--set {key}: `scaffold run {'|'.join(parsers)}` has no option "
+                              f"{opt} (a service config field is SECTION.FIELD, e.g. "
+                              "sim.range_noise_m)")
     if key in RESERVED or action.dest in RESERVED:
         raise SweepUsageError(f"--set {key}: the sweep sets {opt} itself for every trial")
     if action.nargs == 0:  # store_true and friends: true gives the flag, false omits it
@@ -212,13 +203,13 @@ def stage_flags(key: str, value: str) -> list[str]:
     return [f"{opt}={value}"]
 
 
-def check_stage_argv(stage: str, flags: Sequence[str]) -> None:
+def check_stage_argv(stage: str, flags: Sequence[str], parser: argparse.ArgumentParser
+                     ) -> None:
     """Parse ``scaffold run STAGE --seed 0 FLAGS`` with the real parser: bad values fail here."""
-    root, _run = _parsers()
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            root.parse_args(["run", stage, "--seed", "0", *flags])
+            parser.parse_args(["--seed", "0", *flags])
     except SystemExit as exc:
         lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
         why = lines[-1] if lines else f"exit {exc.code}"
@@ -226,17 +217,29 @@ def check_stage_argv(stage: str, flags: Sequence[str]) -> None:
                               f"{why}") from None
 
 
-def settings_for(items: Mapping[str, str]) -> tuple[list[str], dict[str, str]]:
-    """One trial's settings -> (stage CLI flags, service environment)."""
-    flags: list[str] = []
+def settings_for(items: Mapping[str, str], parsers: StageParsers
+                 ) -> tuple[dict[str, list[str]], dict[str, str]]:
+    """One trial's settings -> (each stage's CLI flags, service environment): a stage option
+    goes to every stage of the trial whose parser has it."""
+    flags: dict[str, list[str]] = {stage: [] for stage in parsers}
     env: dict[str, str] = {}
     for key, value in items.items():
         if "." in key:
             name, v = service_env(key, value)
             env[name] = v
-        else:
-            flags += stage_flags(key, value)
+            continue
+        given = stage_flags(key, value, parsers)
+        opt = "--" + key.replace("_", "-")
+        for stage, parser in parsers.items():
+            if _option(parser, opt) is not None:
+                flags[stage] += given
     return flags, env
+
+
+def all_flags(items: Mapping[str, str], parsers: StageParsers) -> list[str]:
+    """The trial's stage flags, each once, in the order given (a trial's fingerprint)."""
+    return [f for key, value in items.items() if "." not in key
+            for f in stage_flags(key, value, parsers)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -262,6 +265,9 @@ class TrialSpec:
     topology: str | None = None
     config: str | None = None
     cwd: str | None = None
+    # each stage's share of ``flags`` (the options its parser has); a function of flags and
+    # stages, so not in the fingerprint
+    stage_flags: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def fingerprint(self) -> str:
@@ -320,7 +326,8 @@ def trial_ids(points: Sequence[tuple[tuple[str, str], ...]], seeds: Sequence[int
 
 
 def build_trials(stages: Sequence[str], seeds: Sequence[int], settings: Mapping[str, str],
-                 grid: Mapping[str, Sequence[str]], *, out_dir: str | Path, sweep_id: str,
+                 grid: Mapping[str, Sequence[str]], parsers: StageParsers, *,
+                 out_dir: str | Path, sweep_id: str,
                  base_env: Mapping[str, str] | None = None, stage_timeout_s: float = 3600.0,
                  startup_timeout_s: float = 360.0, topology: str | None = None,
                  config: str | None = None, cwd: str | None = None) -> list[TrialSpec]:
@@ -331,21 +338,23 @@ def build_trials(stages: Sequence[str], seeds: Sequence[int], settings: Mapping[
     points = grid_points(grid)
     if len(points) * len(seeds) > MAX_TRIALS:
         raise SweepUsageError(f"{len(points) * len(seeds)} trials: more than {MAX_TRIALS}")
-    per_point: dict[tuple, tuple[list[str], dict[str, str]]] = {}
+    own = {stage: parsers[stage] for stage in stages}
+    per_point: dict[tuple, tuple[list[str], dict[str, list[str]], dict[str, str]]] = {}
     for p in points:
-        flags, env = settings_for({**settings, **dict(p)})
+        items = {**settings, **dict(p)}
+        per_stage, env = settings_for(items, own)
         for stage in stages:
-            check_stage_argv(stage, flags)
-        per_point[p] = (flags, {**(base_env or {}), **env})
+            check_stage_argv(stage, per_stage[stage], own[stage])
+        per_point[p] = (all_flags(items, own), per_stage, {**(base_env or {}), **env})
     trials = []
     for index, (p, seed, tid) in enumerate(trial_ids(points, seeds)):
-        flags, env = per_point[p]
+        flags, per_stage, env = per_point[p]
         trials.append(TrialSpec(
             trial_id=tid, index=index, seed=int(seed), grid=p, stages=tuple(stages),
             flags=tuple(flags), env=tuple(sorted(env.items())), out_dir=str(out_dir),
             sweep_id=sweep_id, stage_timeout_s=float(stage_timeout_s),
             startup_timeout_s=float(startup_timeout_s), topology=topology, config=config,
-            cwd=cwd))
+            cwd=cwd, stage_flags=tuple((s, tuple(per_stage[s])) for s in stages)))
     return trials
 
 
@@ -557,7 +566,8 @@ def stage_argv(spec: TrialSpec, stage: str, stack: TrialStack, data_dir: Path) -
     return [sys.executable, "-m", "orchestrator.cli", "run", stage, "--seed", str(spec.seed),
             "--json", "--no-launch", "--ns", stack.ns, "--endpoint", stack.endpoint,
             "--data-dir", str(data_dir), "--runs-dir", str(spec.dir / "runs"),
-            *(["--seeds", str(spec.seed)] if stage in SEEDED_DEMOS else []), *spec.flags]
+            *(["--seeds", str(spec.seed)] if stage in SEEDED_DEMOS else []),
+            *dict(spec.stage_flags).get(stage, spec.flags)]
 
 
 def _error_line(log: Path) -> str | None:
@@ -1597,164 +1607,10 @@ def run_sweep(plan: SweepPlan, runner: Runner, err: TextIO | None = None) -> dic
 
 
 # ---------------------------------------------------------------------------------------
-# Command line
+# The exit code (the command line is orchestrator/cli/sweep.py)
 # ---------------------------------------------------------------------------------------
-
-
-def _new_out_dir(root: Path) -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    for n in range(100):
-        path = root / (f"sweep-{stamp}" if n == 0 else f"sweep-{stamp}-{n}")
-        if not path.exists():
-            return path
-    raise SweepUsageError(f"cannot make a sweep directory under {root}")
-
-
-def _startup_timeout(topology: str | None) -> float:
-    from deploy import compose
-
-    try:
-        topo = compose.load_topology(topology or compose.DEFAULT_TOPOLOGY)
-    except ConfigError as exc:
-        raise SweepUsageError(f"--topology: {exc}") from exc
-    return sum(p.ready.timeout_s for p in topo.processes) + 30.0
-
-
-def plan_from_args(args: argparse.Namespace) -> SweepPlan:
-    """Validate the command line into a plan; a resumed sweep fills in what was not given."""
-    for opt in ("endpoint", "ns", "data_dir"):
-        if getattr(args, opt, None):
-            raise SweepUsageError(f"--{opt.replace('_', '-')}: every trial has its own "
-                                  "(sweep does not take it)")
-    if args.resume and args.out and Path(args.resume).resolve() != Path(args.out).resolve():
-        raise SweepUsageError("--resume and --out name different directories")
-    saved: dict[str, Any] = {}
-    if args.resume:
-        out_dir = Path(args.resume).resolve()
-        saved = _read_json(out_dir / "sweep.json") or {}
-        if not saved:
-            raise SweepUsageError(f"--resume {args.resume}: no sweep.json there")
-    elif args.out:
-        out_dir = Path(args.out).resolve()
-        saved = _read_json(out_dir / "sweep.json") or {}
-    else:
-        out_dir = _new_out_dir(Path("runs").resolve())
-    stages_text = args.stages or ",".join(saved.get("stages") or [])
-    if not stages_text:
-        raise SweepUsageError("STAGES is required (e.g. calibrate or guided-grasp,"
-                              "autonomous-grasp)")
-    stages = parse_stages(stages_text)
-    if args.seeds:
-        seeds = parse_seeds(args.seeds)
-    elif saved.get("seeds"):
-        seeds = [int(s) for s in saved["seeds"]]
-    else:
-        raise SweepUsageError("--seeds is required (e.g. --seeds 100-109)")
-    settings: dict[str, str] = {}
-    given = list(args.set or []) or [f"{k}={v}" for k, v in (saved.get("set") or {}).items()]
-    for item in given:
-        k, v = parse_assignment(item, "--set")
-        if k in settings:
-            raise SweepUsageError(f"--set {k} given twice")
-        settings[k] = v
-    grid: dict[str, list[str]] = {}
-    gitems = list(args.grid or []) or [f"{k}={'|'.join(v)}"
-                                       for k, v in (saved.get("grid") or {}).items()]
-    for item in gitems:
-        k, vals = parse_grid_item(item)
-        if k in grid:
-            raise SweepUsageError(f"--grid {k} given twice")
-        grid[k] = vals
-    if args.workers < 1:
-        raise SweepUsageError("--workers must be >= 1")
-    if not args.trial_timeout > 0:
-        raise SweepUsageError("--trial-timeout must be > 0")
-    if args.scheduler and not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://\S+$", args.scheduler):
-        raise SweepUsageError(f"--scheduler {args.scheduler!r}: want tcp://HOST:PORT")
-    config = args.config or os.environ.get("SCAFFOLD_CONFIG")
-    if config:
-        if not Path(config).is_file():
-            raise SweepUsageError(f"--config: no such file {config}")
-        config = str(Path(config).resolve())
-    topology = str(Path(args.topology).resolve()) if getattr(args, "topology", None) else None
-    base_env = {k: v for k, v in os.environ.items()
-                if k.startswith("SCAFFOLD_") and k not in BUS_ENV}
-    sweep_id = uuid.uuid4().hex[:6]
-    set_env = settings_for(settings)[1]
-    trials = build_trials(stages, seeds, settings, grid, out_dir=out_dir, sweep_id=sweep_id,
-                          base_env=base_env, stage_timeout_s=args.trial_timeout,
-                          startup_timeout_s=_startup_timeout(topology), topology=topology,
-                          config=config, cwd=os.getcwd())
-    return SweepPlan(stages=stages, seeds=seeds, settings=settings, grid=grid, out_dir=out_dir,
-                     trials=trials, workers=args.workers, scheduler=args.scheduler,
-                     dashboard=args.dashboard, trial_timeout_s=args.trial_timeout,
-                     topology=topology, config=config, env={**base_env, **set_env},
-                     argv=["scaffold", *(getattr(args, "argv", None) or [])],
-                     sweep_id=sweep_id)
 
 
 def exit_code(summary: Mapping[str, Any]) -> int:
     c = summary["counts"]
     return 0 if c["done"] == c["total"] else 1
-
-
-def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
-    err = sys.stderr
-    try:
-        plan = plan_from_args(args)
-    except (SweepUsageError, ConfigError) as exc:
-        print(f"error: {exc}", file=err)
-        return 2
-    runner = DaskRunner(plan.workers, plan.scheduler, plan.dashboard, err)
-    try:
-        summary = run_sweep(plan, runner, err)
-    except SweepUsageError as exc:
-        print(f"error: {exc}", file=err)
-        return 2
-    except Exception as exc:  # noqa: BLE001 - e.g. no scheduler at --scheduler; summary written
-        print(f"error: the sweep stopped: {type(exc).__name__}: {exc}", file=err)
-        return 1
-    if args.json:
-        out.write(json.dumps(summary, indent=2, default=str) + "\n")
-    else:
-        c = summary["counts"]
-        out.write(f"sweep {summary['status']}: {c['done']} done, {c['failed']} failed of "
-                  f"{c['total']} trials\nsummary: {plan.out_dir / 'summary.md'}\n")
-    return exit_code(summary)
-
-
-def add_parser(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> None:
-    """``scaffold sweep`` (``common`` is cli._common: --config, --topology, --set, ...)."""
-    p = common(sub.add_parser(
-        "sweep", help="run stages over seeds (and a grid) on Dask, with 95 %% intervals",
-        description="Each seed x grid point is one trial: a whole stack of its own (namespace,"
-                    " loopback port, data directory) running STAGES in order with --seed S."),
-        bus=False)
-    for action in p._actions:
-        if "--set" in action.option_strings:
-            action.help = ("SECTION.FIELD=V: a service config field for every trial (env "
-                           "SCAFFOLD_SECTION_FIELD); KEY=V: `scaffold run` option --KEY V for "
-                           "every stage (flags: true/false). Repeatable")
-    p.add_argument("stages", nargs="?", metavar="STAGES",
-                   help="a stage of `scaffold run`, or several comma-separated (run in order "
-                        "on one stack), e.g. guided-grasp,autonomous-grasp; or curriculum")
-    p.add_argument("--seeds", metavar="SEEDS", help="e.g. 100-109, 100,105,107, 100-102,200")
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
-                   help="a setting to vary (as --set; values with commas: V1|V2); trials = "
-                        "the cartesian product x seeds. Repeatable")
-    p.add_argument("--workers", type=int, default=1,
-                   help="local Dask worker processes (default 1: one trial uses ~2 cores)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="submit to this Dask scheduler instead of a local cluster (the output "
-                        "directory must be reachable from its workers)")
-    p.add_argument("--json", action="store_true", help="print summary.json on stdout")
-    p.add_argument("--out", metavar="DIR",
-                   help="the sweep directory (default runs/sweep-<timestamp>); an existing "
-                        "one resumes")
-    p.add_argument("--resume", metavar="DIR",
-                   help="resume the sweep in DIR: done trials are kept, failed ones rerun")
-    p.add_argument("--dashboard", action="store_true",
-                   help="serve the Dask dashboard on 127.0.0.1 (a random port; needs bokeh)")
-    p.add_argument("--trial-timeout", type=float, default=3600.0, metavar="S",
-                   help="per stage of a trial, seconds, before its processes are killed")
-    p.set_defaults(func=cmd_sweep)

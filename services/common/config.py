@@ -53,8 +53,9 @@ class BusConfig:
         return int(self.endpoint.rsplit(":", 1)[1])
 
 
-def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The flags every scaffold program takes."""
+def add_common_args(parser: argparse.ArgumentParser, *, set_help: str | None = None
+                    ) -> argparse.ArgumentParser:
+    """The flags every scaffold program takes (``set_help``: a command's own --set meaning)."""
     parser.add_argument(
         "--endpoint", help=f"router endpoint (env SCAFFOLD_ENDPOINT, default {DEFAULT_ENDPOINT})"
     )
@@ -64,9 +65,10 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     parser.add_argument("--config", help="TOML config file (env SCAFFOLD_CONFIG)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one config field (repeatable); from the scaffold CLI "
-                             "SECTION.FIELD=VALUE, e.g. sim.range_noise_m=0.02, for the stack "
-                             "it starts")
+                        help=set_help or (
+                            "override one config field (repeatable); from the scaffold CLI "
+                            "SECTION.FIELD=VALUE, e.g. sim.range_noise_m=0.02, for the stack "
+                            "it starts"))
     parser.add_argument("--log-level", default=os.environ.get("SCAFFOLD_LOG_LEVEL", "INFO"))
     return parser
 

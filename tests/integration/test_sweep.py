@@ -19,7 +19,9 @@ import psutil
 import pytest
 
 from deploy import compose
-from orchestrator import cli, sweep
+from orchestrator import sweep
+from orchestrator.cli.app import main
+from orchestrator.cli.parser import stage_parsers
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -28,7 +30,7 @@ STAGE = ["calibrate", "--set", "camera_only=true"]
 
 def run_cli(argv: list[str]) -> tuple[int, dict[str, Any] | None]:
     out = io.StringIO()
-    rc = cli.main(argv, out=out)
+    rc = main(argv, out=out)
     text = out.getvalue()
     return rc, json.loads(text) if text.strip() else None
 
@@ -167,7 +169,8 @@ def test_a_taken_port_is_retried_on_another(tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     topo = tmp_path / "router.toml"
     topo.write_text(ROUTER_ONLY)
-    (t,) = sweep.build_trials(["calibrate"], [1], {}, {}, out_dir=tmp_path, sweep_id="race01",
+    (t,) = sweep.build_trials(["calibrate"], [1], {}, {}, stage_parsers(), out_dir=tmp_path,
+                              sweep_id="race01",
                               topology=str(topo), startup_timeout_s=60)
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

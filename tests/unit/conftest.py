@@ -45,22 +45,24 @@ class Req:
         self.errors.append(exc)
 
 
-def serve(monkeypatch: pytest.MonkeyPatch, bus: Any) -> Any:
-    """The CLI's services() yields ``bus`` (a fake at the bus seam) instead of a stack."""
-    from orchestrator import cli
+class FakeConnector:
+    """A Connector yielding ``bus`` (a fake at the bus seam) instead of reaching a stack;
+    it records the services each command asked for."""
+
+    def __init__(self, bus: Any) -> None:
+        self.bus = bus
+        self.needs: list[list[str]] = []
 
     @contextlib.contextmanager
-    def services(_args: Any, _needs: Any) -> Iterator[Any]:
-        yield bus
-
-    monkeypatch.setattr(cli, "services", services)
-    return bus
+    def __call__(self, _args: Any, needs: Any) -> Iterator[Any]:
+        self.needs.append(list(needs))
+        yield self.bus
 
 
-def run_cli(argv: list[str]) -> tuple[int, str]:
-    """``scaffold ARGV`` in-process: exit code and what it printed on stdout."""
-    from orchestrator import cli
+def run_cli(argv: list[str], bus: Any = None) -> tuple[int, str]:
+    """``scaffold ARGV`` in-process (against ``bus`` when given): exit code and stdout."""
+    from orchestrator.cli.app import main
 
     out = io.StringIO()
-    rc = cli.main(argv, out=out)
+    rc = main(argv, out=out, connect=None if bus is None else FakeConnector(bus))
     return rc, out.getvalue()

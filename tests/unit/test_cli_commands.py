@@ -10,9 +10,11 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from orchestrator import cli
+from orchestrator.cli import common
+from orchestrator.cli.app import main
+from orchestrator.cli.parser import build_parser
 from services.common.errors import RemoteError
-from tests.unit.conftest import serve
+from tests.unit.conftest import FakeConnector
 
 
 class FakeBus:
@@ -27,17 +29,29 @@ class FakeBus:
         return self.handlers[(service, path)](payload or {})
 
 
+class Fake:
+    """``fake(handlers)`` makes the bus; ``fake.run(argv)`` runs scaffold against it."""
+
+    def __init__(self) -> None:
+        self.connect: FakeConnector | None = None
+
+    def __call__(self, handlers: dict[tuple[str, str], Callable[[dict], object]]) -> FakeBus:
+        bus = FakeBus(handlers)
+        self.connect = FakeConnector(bus)
+        return bus
+
+    def run(self, argv: list[str]) -> tuple[int, str]:
+        return run(argv, self.connect)
+
+
 @pytest.fixture
-def fake(monkeypatch: pytest.MonkeyPatch) -> Callable[[dict], FakeBus]:
-    def install(handlers: dict) -> FakeBus:
-        return serve(monkeypatch, FakeBus(handlers))
-
-    return install
+def fake() -> Fake:
+    return Fake()
 
 
-def run(argv: list[str]) -> tuple[int, str]:
+def run(argv: list[str], connect: FakeConnector | None = None) -> tuple[int, str]:
     out = io.StringIO()
-    rc = cli.main(argv, out=out)
+    rc = main(argv, out=out, connect=connect)
     return rc, out.getvalue()
 
 
@@ -49,7 +63,7 @@ def snapshot() -> dict:
 
 
 def test_every_command_takes_the_common_flags() -> None:
-    parser = cli.build_parser()
+    parser = build_parser()
     common = ["--ns", "n1", "--endpoint", "tcp/127.0.0.1:7555", "--data-dir", "/tmp/x"]
     for argv in (["up", "--detach"], ["down"], ["status", "--json"], ["logs", "sim"],
                  ["state", "sim", "--json"], ["objects"], ["scene", "spawn", "--object", "mug"],
@@ -60,14 +74,14 @@ def test_every_command_takes_the_common_flags() -> None:
 
 
 def test_spawn_arguments() -> None:
-    a = cli.build_parser().parse_args(
+    a = build_parser().parse_args(
         ["scene", "spawn", "--object", "mug", "--xy", "0.1,-0.05", "--yaw", "90"])
     assert a.xy == (0.1, -0.05) and a.yaw == 90.0 and a.object == "mug"
     for bad in (["--xy", "0.1"], ["--xy", "a,b"], ["--yaw", "nan"]):
         with pytest.raises(SystemExit):
-            cli.build_parser().parse_args(["scene", "spawn", "--object", "mug", *bad])
+            build_parser().parse_args(["scene", "spawn", "--object", "mug", *bad])
     with pytest.raises(SystemExit):
-        cli.build_parser().parse_args(["scene", "spawn"])  # --object is required
+        build_parser().parse_args(["scene", "spawn"])  # --object is required
 
 
 def test_no_launch_without_a_stack_is_a_clear_error(capsys: pytest.CaptureFixture) -> None:
@@ -83,10 +97,10 @@ def test_no_launch_without_a_stack_is_a_clear_error(capsys: pytest.CaptureFixtur
 def test_state_json_has_arrays_as_lists(fake) -> None:
     fake({("sim", "state"): lambda _p: {"q": np.arange(23.0), "img": np.zeros((100, 100)),
                                         "bus": {"queries": 3}}})
-    rc, out = run(["state", "sim", "--json"])
+    rc, out = fake.run(["state", "sim", "--json"])
     doc = json.loads(out)
     assert rc == 0 and doc["q"] == list(range(23)) and len(doc["img"]) == 100
-    rc, out = run(["state", "sim"])
+    rc, out = fake.run(["state", "sim"])
     doc = json.loads(out)
     assert doc["img"] == "<float64 array 100x100>" and doc["q"][-1] == 22
 
@@ -96,7 +110,7 @@ def test_remote_error_prints_code_and_field_and_exits_2(fake, capsys) -> None:
         raise RemoteError("impossible", "unknown object 'zz'", "object", "scaffold/x/sim/spawn")
 
     bus = fake({("sim", "scene/spawn"): spawn})
-    rc, _ = run(["scene", "spawn", "--object", "zz", "--xy", "0.05,0", "--yaw", "30"])
+    rc, _ = fake.run(["scene", "spawn", "--object", "zz", "--xy", "0.05,0", "--yaw", "30"])
     err = capsys.readouterr().err
     assert rc == 2
     assert err.strip() == "error: impossible: unknown object 'zz' (field object)"
@@ -109,19 +123,19 @@ def test_spawn_passes_local_paths_absolute(fake, tmp_path, monkeypatch) -> None:
     (tmp_path / "cup.urdf").write_text("<robot name='cup'/>")
     monkeypatch.chdir(tmp_path)
     bus = fake({("sim", "scene/spawn"): lambda p: {"id": 1, "name": "cup", "path": p["object"]}})
-    rc, out = run(["scene", "spawn", "--object", "cup.urdf"])
+    rc, out = fake.run(["scene", "spawn", "--object", "cup.urdf"])
     assert rc == 0 and bus.calls[0][2]["object"] == str(tmp_path / "cup.urdf")
     assert "spawned cup (id 1)" in out
 
 
 def test_perceive_text_and_json(fake) -> None:
     fake({("perception", "snapshot"): lambda p: snapshot() if p.get("fresh") else None})
-    rc, out = run(["perceive"])
+    rc, out = fake.run(["perceive"])
     assert rc == 0 and "1 object(s)" in out and "[0.551, 0.002, 0.050]" in out
-    rc, out = run(["perceive", "--json"])
+    rc, out = fake.run(["perceive", "--json"])
     obj = json.loads(out)["objects"][0]
     assert "points" not in obj and "voxels" not in obj and obj["n_points"] == 812
-    rc, out = run(["perceive", "--json", "--points"])
+    rc, out = fake.run(["perceive", "--json", "--points"])
     obj = json.loads(out)["objects"][0]
     assert len(obj["points"]) == 812 and obj["points"][0] == [0.0, 0.0, 0.0]
 
@@ -130,7 +144,7 @@ def test_objects_table(fake) -> None:
     fake({("sim", "scene/catalog"): lambda _p: {"objects": [
         {"name": "mug", "path": "/a/mug.urdf", "handled": True},
         {"name": "box", "path": "/a/box.urdf", "handled": False}]}})
-    rc, out = run(["objects"])
+    rc, out = fake.run(["objects"])
     lines = out.splitlines()
     assert rc == 0 and lines[0].startswith("NAME") and "mug   yes" in lines[1]
 
@@ -145,7 +159,7 @@ def test_demo_uses_existing_calibration_and_reports_error_vs_truth(fake) -> None
             {"id": 7, "name": "mug", "position": np.array([0.551, 0.012, 0.0]),
              "orientation": np.array([0, 0, 0, 1.0]), "yaw_deg": 0.0}]},
     })
-    rc, out = run(["demo", "--seed", "3"])
+    rc, out = fake.run(["demo", "--seed", "3"])
     assert rc == 0
     assert [c[:2] for c in bus.calls] == [("perception", "calibration"), ("sim", "scene/reset"),
                                           ("sim", "scene/spawn"), ("perception", "snapshot"),
@@ -155,7 +169,7 @@ def test_demo_uses_existing_calibration_and_reports_error_vs_truth(fake) -> None
 
 
 def test_to_json_handles_numpy_and_nonfinite() -> None:
-    doc = cli.to_json({"a": np.float32(1.5), "b": np.array([1, 2], np.uint8), "c": float("nan"),
+    doc = common.to_json({"a": np.float32(1.5), "b": np.array([1, 2], np.uint8), "c": float("nan"),
                        "d": (1, 2), "e": b"xyz"})
     assert doc == {"a": 1.5, "b": [1, 2], "c": None, "d": [1, 2], "e": "<3 bytes>"}
     json.dumps(doc)

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import cli
-from tests.unit.conftest import run_cli, serve
+from orchestrator.cli.parser import build_parser
+from tests.unit.conftest import run_cli
 from tests.unit.fake_stack import FakeStack
 
 
 @pytest.fixture
-def fake(monkeypatch: pytest.MonkeyPatch) -> FakeStack:
-    return serve(monkeypatch, FakeStack())
+def fake() -> FakeStack:
+    return FakeStack()
 
 
 run = run_cli
@@ -26,7 +26,7 @@ COMMON = ["--ns", "n1", "--endpoint", "tcp/127.0.0.1:7555", "--data-dir", "/tmp/
 
 
 def test_contract_arguments_parse() -> None:
-    p = cli.build_parser()
+    p = build_parser()
     a = p.parse_args(["run", "guided-grasp", "--object", "mug", "--orientations", "4",
                       "--json", *COMMON])
     assert (a.tree, a.object, a.orientations, a.json) == ("guided-grasp", "mug", 4, True)
@@ -51,7 +51,7 @@ def test_contract_arguments_parse() -> None:
 def test_guided_grasp_json_and_report(fake: FakeStack, tmp_path: Path,
                                       capsys: pytest.CaptureFixture) -> None:
     rc, out = run(["run", "guided-grasp", "--orientations", "2", "--json",
-                   "--runs-dir", str(tmp_path)])
+                   "--runs-dir", str(tmp_path)], fake)
     assert rc == 0
     doc = json.loads(out)
     assert doc["status"] == "SUCCESS" and doc["n"] == 2 and doc["successes"] == 2
@@ -67,7 +67,7 @@ def test_guided_grasp_json_and_report(fake: FakeStack, tmp_path: Path,
 
 
 def test_detect_handles_json_contract(fake: FakeStack, tmp_path: Path) -> None:
-    rc, out = run(["detect-handles", "--object", "mug", "--yaw", "30", "--json"])
+    rc, out = run(["detect-handles", "--object", "mug", "--yaw", "30", "--json"], fake)
     assert rc == 0
     doc = json.loads(out)
     assert list(doc) == ["object_pose", "voxels", "handle", "gt_handle", "tau", "precision",
@@ -85,13 +85,13 @@ def test_detect_handles_json_contract(fake: FakeStack, tmp_path: Path) -> None:
 def test_detect_handles_without_a_detector_says_what_to_run(
         fake: FakeStack, capsys: pytest.CaptureFixture) -> None:
     fake.learners.clear()
-    rc, _ = run(["detect-handles", "--object", "mug"])
+    rc, _ = run(["detect-handles", "--object", "mug"], fake)
     err = capsys.readouterr().err
     assert rc == 1 and "scaffold run guided-grasp" in err and "Traceback" not in err
 
 
 def test_grasp_json_contract(fake: FakeStack) -> None:
-    rc, out = run(["grasp", "--object", "mug", "--yaw", "90", "--mode", "lookup", "--json"])
+    rc, out = run(["grasp", "--object", "mug", "--yaw", "90", "--mode", "lookup", "--json"], fake)
     assert rc == 0
     doc = json.loads(out)
     assert doc == {"success": True, "lifted": True, "lift_height_m": 0.1, "mode": "lookup"}
@@ -101,14 +101,14 @@ def test_grasp_json_contract(fake: FakeStack) -> None:
 
 def test_grasp_reports_a_failed_lift_by_the_robots_own_judgement(fake: FakeStack) -> None:
     fake.lift_ok = lambda _p: False
-    rc, out = run(["grasp", "--object", "mug", "--json"])
+    rc, out = run(["grasp", "--object", "mug", "--json"], fake)
     assert rc == 0 and json.loads(out) == {"success": False, "lifted": False,
                                            "lift_height_m": 0.0, "mode": "retarget"}
 
 
 def test_train_handles_scores_training_and_novel_sets(fake: FakeStack, tmp_path: Path) -> None:
-    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"])[0] == 0
-    rc, out = run(["run", "train-handles", "--json", "--runs-dir", str(tmp_path)])
+    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"], fake)[0] == 0
+    rc, out = run(["run", "train-handles", "--json", "--runs-dir", str(tmp_path)], fake)
     assert rc == 0
     doc = json.loads(out)
     assert set(doc["sets"]) == {"training", "novel"}  # mug trained; pan novel; box unhandled
@@ -122,7 +122,7 @@ def test_train_handles_scores_training_and_novel_sets(fake: FakeStack, tmp_path:
 
 def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
                                                 capsys: pytest.CaptureFixture) -> None:
-    rc, _ = run(["run", "train-handles", "--no-report"])
+    rc, _ = run(["run", "train-handles", "--no-report"], fake)
     err = capsys.readouterr().err
     assert rc == 1 and "scaffold run guided-grasp" in err
 
@@ -130,7 +130,8 @@ def test_a_stage_failure_exits_1_with_the_reason(fake: FakeStack,
 def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
                                                        tmp_path: Path) -> None:
     rc, out = run(["run", "guided-grasp", "--orientations", "2", "--eval-every", "1",
-                   "--stop-at", "2", "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
+                   "--stop-at", "2", "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)],
+                  fake)
     assert rc == 0
     doc = json.loads(out)
     assert [p["trials"] for p in doc["curve"]] == [1, 2]
@@ -138,9 +139,9 @@ def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
     assert (Path(doc["run_dir"]) / "learning_curve.png").stat().st_size > 1000
     # a later guided run without a curve does not hide the measured one
     assert run(["run", "guided-grasp", "--orientations", "1", "--json", "--runs-dir",
-                str(tmp_path)])[0] == 0
+                str(tmp_path)], fake)[0] == 0
     rc, out = run(["run", "self-explore", "--trials", "2", "--eval-every", "1",
-                   "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)])
+                   "--eval-yaws", "40", "--json", "--runs-dir", str(tmp_path)], fake)
     assert rc == 0
     self_doc = json.loads(out)
     run_dir = Path(self_doc["run_dir"])
@@ -153,9 +154,9 @@ def test_learning_curves_both_ways_and_their_comparison(fake: FakeStack,
 
 
 def test_train_handles_pools_each_object_over_its_yaws(fake: FakeStack, tmp_path: Path) -> None:
-    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"])[0] == 0
+    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"], fake)[0] == 0
     rc, out = run(["run", "train-handles", "--objects", "pan", "--detect-yaws", "30,90",
-                   "--json", "--runs-dir", str(tmp_path)])
+                   "--json", "--runs-dir", str(tmp_path)], fake)
     assert rc == 0
     doc = json.loads(out)
     pan = doc["by_object"]["pan"]
@@ -166,7 +167,7 @@ def test_train_handles_pools_each_object_over_its_yaws(fake: FakeStack, tmp_path
 
 def test_guided_grasp_teaches_on_several_objects(fake: FakeStack, tmp_path: Path) -> None:
     rc, out = run(["run", "guided-grasp", "--teach", "mug,pan,mug", "--per-object", "1",
-                   "--json", "--no-report"])
+                   "--json", "--no-report"], fake)
     assert rc == 0
     doc = json.loads(out)
     assert [(e["object"], e["yaw_deg"]) for e in doc["episodes"]] == [
@@ -175,4 +176,4 @@ def test_guided_grasp_teaches_on_several_objects(fake: FakeStack, tmp_path: Path
     assert spawned == ["mug", "pan", "mug"]
     assert [e["object"] for e in fake.experiences] == ["mug", "pan", "mug"]
     with pytest.raises(SystemExit):
-        cli.build_parser().parse_args(["run", "guided-grasp", "--per-object", "0"])
+        build_parser().parse_args(["run", "guided-grasp", "--per-object", "0"])

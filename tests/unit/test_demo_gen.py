@@ -172,10 +172,11 @@ def test_options_narrow_the_draw_and_bad_ones_name_themselves() -> None:
 
 
 def test_imitation_eval_seeds_default_to_the_held_out_ones() -> None:
-    from orchestrator import cli
-    from orchestrator.imitation_commands import StageFailed, eval_seeds
+    from orchestrator.cli.common import StageFailed
+    from orchestrator.cli.imitation_eval import eval_seeds
+    from orchestrator.cli.parser import build_parser
 
-    parser = cli.build_parser()
+    parser = build_parser()
     args = parser.parse_args(["run", "imitation-eval"])
     seeds = eval_seeds(args)
     assert seeds == list(range(100, 120)) and min(seeds) >= 100
@@ -193,8 +194,9 @@ def test_imitation_eval_seeds_default_to_the_held_out_ones() -> None:
 
 def test_a_sweep_trial_evaluates_its_own_seeds_demonstration(tmp_path) -> None:
     from orchestrator import sweep
+    from orchestrator.cli.parser import stage_parsers
 
-    trials = sweep.build_trials(["explore", "imitation-eval"], [105], {}, {},
+    trials = sweep.build_trials(["explore", "imitation-eval"], [105], {}, {}, stage_parsers(),
                                 out_dir=tmp_path, sweep_id="t", base_env={},
                                 stage_timeout_s=10.0, startup_timeout_s=10.0, topology=None,
                                 config=None, cwd=str(tmp_path))
@@ -206,4 +208,4 @@ def test_a_sweep_trial_evaluates_its_own_seeds_demonstration(tmp_path) -> None:
     assert argv[argv.index("--seeds") + 1] == "105" and argv[argv.index("--seed") + 1] == "105"
     assert "--seeds" not in sweep.stage_argv(trials[0], "explore", Stack(), tmp_path)
     with pytest.raises(sweep.SweepUsageError):
-        sweep.stage_flags("seeds", "1-3")
+        sweep.stage_flags("seeds", "1-3", {"imitation-eval": stage_parsers()["imitation-eval"]})

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from py_trees.common import Status
 
-from orchestrator import imitation_commands as ic
+from orchestrator.cli import imitation as ic
 from orchestrator.stages.imitation import ImitationConfig
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common import effects as E

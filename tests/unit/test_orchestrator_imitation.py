@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 from py_trees.common import Status
 
-from orchestrator import cli
-from orchestrator import imitation_commands as ic
+from orchestrator.cli import imitation as ic
 from orchestrator.stages.curriculum import StagePlan, build_curriculum, curriculum_initial
 from orchestrator.stages.explore import ExploreConfig, build_explore
 from orchestrator.stages.imitation import (
@@ -26,7 +25,7 @@ from orchestrator.stages.imitation import (
 )
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
 from services.common.demo import load_demo
-from tests.unit.conftest import serve
+from tests.unit.conftest import FakeConnector
 from tests.unit.fake_stack import FakeImitationStack
 
 FAST = Timeouts(settle_s=0.0)
@@ -262,14 +261,21 @@ def test_curriculum_skips_what_is_done_and_marks_what_it_ran(tmp_path: Path) -> 
 
 
 @pytest.fixture
-def fake_services(monkeypatch: pytest.MonkeyPatch) -> FakeImitationStack:
-    return serve(monkeypatch, FakeImitationStack())
+def fake_services() -> FakeImitationStack:
+    return FakeImitationStack()
+
+
+def main(argv: list[str], out: io.StringIO, stack: FakeImitationStack | None = None) -> int:
+    """scaffold ARGV against the fake stack (none: the commands that need no stack)."""
+    from orchestrator.cli.app import main as scaffold
+
+    return scaffold(argv, out=out, connect=None if stack is None else FakeConnector(stack))
 
 
 def test_scaffold_imitate_json_is_exactly_the_contract(fake_services, tmp_path: Path) -> None:
     out = io.StringIO()
-    rc = cli.main(["imitate", "--demo", "short", "--json", "--no-report", "--settle-s", "0",
-                   "--data-dir", str(tmp_path)], out=out)
+    rc = main(["imitate", "--demo", "short", "--json", "--no-report", "--settle-s", "0",
+              "--data-dir", str(tmp_path)], out, fake_services)
     assert rc == 0
     doc = json.loads(out.getvalue())
     assert set(doc) == {"subgoals", "plan", "achieved", "errors_cm", "success", "mode"}
@@ -284,16 +290,16 @@ def test_scaffold_imitate_json_is_exactly_the_contract(fake_services, tmp_path: 
     assert (tmp_path / "observations" / "short.json").is_file()
     fake_services.calls.clear()
     out = io.StringIO()
-    cli.main(["imitate", "--demo", "short", "--json", "--no-report", "--reuse", "--mode",
-              "auto", "--settle-s", "0", "--data-dir", str(tmp_path)], out=out)
+    main(["imitate", "--demo", "short", "--json", "--no-report", "--reuse", "--mode",
+         "auto", "--settle-s", "0", "--data-dir", str(tmp_path)], out, fake_services)
     assert "sim/tutor/play" not in fake_services.paths()
     assert json.loads(out.getvalue())["mode"] == "auto"
 
 
 def test_run_imitate_writes_the_report(fake_services, tmp_path: Path) -> None:
     out = io.StringIO()
-    rc = cli.main(["run", "imitate", "--demo", "fig8", "--runs-dir", str(tmp_path / "runs"),
-                   "--settle-s", "0", "--data-dir", str(tmp_path)], out=out)
+    rc = main(["run", "imitate", "--demo", "fig8", "--runs-dir", str(tmp_path / "runs"),
+              "--settle-s", "0", "--data-dir", str(tmp_path)], out, fake_services)
     assert rc == 0, out.getvalue()
     run_dir = next((tmp_path / "runs").iterdir())
     md = (run_dir / "report.md").read_text()
@@ -304,15 +310,15 @@ def test_run_imitate_writes_the_report(fake_services, tmp_path: Path) -> None:
 
 
 def test_bad_demo_and_missing_demo_are_clear_errors(fake_services, capsys) -> None:
-    assert cli.main(["imitate", "--demo", "nosuch"], out=io.StringIO()) == 1
+    assert main(["imitate", "--demo", "nosuch"], io.StringIO(), fake_services) == 1
     assert "neither a bundled demo" in capsys.readouterr().err
-    assert cli.main(["run", "imitate"], out=io.StringIO()) == 1
+    assert main(["run", "imitate"], io.StringIO(), fake_services) == 1
     assert "needs --demo" in capsys.readouterr().err
 
 
 def test_scaffold_demos_lists_the_bundled_ones() -> None:
     out = io.StringIO()
-    assert cli.main(["demos"], out=out) == 0
+    assert main(["demos"], out) == 0
     names = [line.split()[0] for line in out.getvalue().splitlines()[1:]]
     assert {"fig8", "short"} <= set(names)
 
@@ -322,8 +328,9 @@ def test_imitation_eval_compares_motionese_with_continuous(fake_services, tmp_pa
     """Tree wiring: the fake observer answers what the demo says; the real segmenter's
     motionese-against-continuous test is in tests/unit/test_motionese_real.py."""
     out = io.StringIO()
-    rc = cli.main(["run", "imitation-eval", "--n", "2", "--json", "--settle-s", "0",
-                   "--runs-dir", str(tmp_path / "runs"), "--data-dir", str(tmp_path)], out=out)
+    rc = main(["run", "imitation-eval", "--n", "2", "--json", "--settle-s", "0",
+              "--runs-dir", str(tmp_path / "runs"), "--data-dir", str(tmp_path)], out,
+              fake_services)
     assert rc == 0
     doc = json.loads(out.getvalue())
     rows = doc["rows"]
@@ -342,9 +349,9 @@ def test_imitation_eval_compares_motionese_with_continuous(fake_services, tmp_pa
 
 def test_imitation_eval_observe_only_measures_pause_f1(fake_services, tmp_path: Path) -> None:
     out = io.StringIO()
-    rc = cli.main(["run", "imitation-eval", "--n", "2", "--observe-only", "--json",
-                   "--settle-s", "0", "--runs-dir", str(tmp_path / "runs"), "--data-dir",
-                   str(tmp_path)], out=out)
+    rc = main(["run", "imitation-eval", "--n", "2", "--observe-only", "--json",
+              "--settle-s", "0", "--runs-dir", str(tmp_path / "runs"), "--data-dir",
+              str(tmp_path)], out, fake_services)
     assert rc == 0
     doc = json.loads(out.getvalue())
     assert [r["pauses"] for r in doc["rows"]] == [True, True]

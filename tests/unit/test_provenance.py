@@ -12,7 +12,7 @@ import pytest
 
 from orchestrator import provenance, report
 from services.common.errors import BusTimeout
-from tests.unit.conftest import run_cli, serve
+from tests.unit.conftest import run_cli
 from tests.unit.fake_stack import FakeImitationStack, FakeStack
 
 HEX40 = re.compile(r"^[0-9a-f]{40}$")
@@ -73,20 +73,19 @@ def test_services_without_a_liveliness_token_are_not_asked() -> None:
 # --- the reports of the CLI carry it ----------------------------------------------------------
 
 
-def _fake(monkeypatch: pytest.MonkeyPatch, stack: FakeStack) -> FakeStack:
+def _fake(stack: FakeStack) -> FakeStack:
     own = getattr(stack, "_sim_state", lambda _p: {})
     stack.overrides[("sim", "state")] = lambda p: {**own(p), "config": {"dt": 0.004}}
-    return serve(monkeypatch, stack)
+    return stack
 
 
 run = run_cli
 
 
-def test_a_stage_run_report_has_provenance(monkeypatch: pytest.MonkeyPatch,
-                                           tmp_path: Path) -> None:
-    _fake(monkeypatch, FakeStack())
+def test_a_stage_run_report_has_provenance(tmp_path: Path) -> None:
+    stack = _fake(FakeStack())
     rc, out = run(["run", "guided-grasp", "--orientations", "1", "--seed", "7", "--json",
-                   "--runs-dir", str(tmp_path)])
+                   "--runs-dir", str(tmp_path)], stack)
     assert rc == 0
     doc = json.loads(out)  # stdout stays one JSON document
     rep = json.loads((Path(doc["run_dir"]) / "report.json").read_text())
@@ -99,11 +98,10 @@ def test_a_stage_run_report_has_provenance(monkeypatch: pytest.MonkeyPatch,
     assert md.splitlines()[0] == "# scaffold run: guided-grasp"
 
 
-def test_a_failed_stage_run_still_writes_its_report(monkeypatch: pytest.MonkeyPatch,
-                                                    tmp_path: Path,
+def test_a_failed_stage_run_still_writes_its_report(tmp_path: Path,
                                                     capsys: pytest.CaptureFixture) -> None:
-    _fake(monkeypatch, FakeStack())  # no guided experiences: train-handles fails
-    rc, out = run(["run", "train-handles", "--json", "--runs-dir", str(tmp_path)])
+    stack = _fake(FakeStack())  # no guided experiences: train-handles fails
+    rc, out = run(["run", "train-handles", "--json", "--runs-dir", str(tmp_path)], stack)
     err = capsys.readouterr().err
     assert rc == 1 and out == "" and "scaffold run guided-grasp" in err
     (run_dir,) = [p.parent for p in tmp_path.glob("*/report.json")]
@@ -117,24 +115,23 @@ def test_a_failed_stage_run_still_writes_its_report(monkeypatch: pytest.MonkeyPa
     assert report.latest_results(tmp_path) == {}
 
 
-def test_no_report_collects_nothing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    stack = _fake(monkeypatch, FakeStack())
-    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"])[0] == 0
+def test_no_report_collects_nothing(tmp_path: Path) -> None:
+    stack = _fake(FakeStack())
+    assert run(["run", "guided-grasp", "--orientations", "1", "--no-report"], stack)[0] == 0
     assert ("sim", "state", {}) not in stack.calls
 
 
-def test_imitation_reports_have_provenance_and_failures_are_headed(
-        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    stack = _fake(monkeypatch, FakeImitationStack())
+def test_imitation_reports_have_provenance_and_failures_are_headed(tmp_path: Path) -> None:
+    stack = _fake(FakeImitationStack())
     base = ["--settle-s", "0", "--data-dir", str(tmp_path), "--runs-dir", str(tmp_path / "r")]
-    rc, out = run(["run", "imitate", "--demo", "short", "--json", *base])
+    rc, out = run(["run", "imitate", "--demo", "short", "--json", *base], stack)
     assert rc == 0
     run_dir = Path(json.loads(out)["run_dir"])
     rep = json.loads((run_dir / "report.json").read_text())
     assert rep["status"] == "success" and rep["provenance"]["services"]["sim"] == {"dt": 0.004}
     assert "| Step | Beh. Id |" in (run_dir / "report.md").read_text()
     stack.effects_trained = False  # imitate now fails: no effect model
-    rc, out = run(["run", "imitate", "--demo", "short", "--json", *base])
+    rc, out = run(["run", "imitate", "--demo", "short", "--json", *base], stack)
     assert rc == 1 and out == ""
     failed = [p.parent for p in (tmp_path / "r").glob("*/report.json") if p.parent != run_dir]
     rep = json.loads((failed[0] / "report.json").read_text())

@@ -10,10 +10,15 @@ from typing import Any
 
 import pytest
 
-from orchestrator import cli, stats, sweep
+from orchestrator import stats, sweep
+from orchestrator.cli import sweep as sweep_cli
+from orchestrator.cli.app import main
+from orchestrator.cli.parser import STAGES, build_parser, stage_parsers
 from orchestrator.sweep import SweepUsageError, TrialSpec
 from services.common.config import load_config
 from services.sim.config import SimConfig
+
+PARSERS = stage_parsers()  # each `scaffold run STAGE` parser, as the command line gives them
 
 # --- seeds, stages --------------------------------------------------------------------
 
@@ -47,16 +52,16 @@ def test_bad_seeds_say_what_is_wrong(text: str, why: str) -> None:
 
 
 def test_stages_sequence_and_errors() -> None:
-    assert sweep.parse_stages("guided-grasp,autonomous-grasp") == ("guided-grasp",
-                                                                   "autonomous-grasp")
-    assert sweep.parse_stages("curriculum") == ("curriculum",)
-    assert set(sweep.stage_names()) >= {"calibrate", "guided-grasp", "imitate", "curriculum"}
+    assert sweep.parse_stages("guided-grasp,autonomous-grasp", STAGES) == (
+        "guided-grasp", "autonomous-grasp")
+    assert sweep.parse_stages("curriculum", STAGES) == ("curriculum",)
+    assert set(STAGES) >= {"calibrate", "guided-grasp", "imitate", "curriculum"}
     with pytest.raises(SweepUsageError, match="unknown stage 'calibrat'.*did you mean calibrate"):
-        sweep.parse_stages("calibrat")
+        sweep.parse_stages("calibrat", STAGES)
     with pytest.raises(SweepUsageError, match="calibrate given twice"):
-        sweep.parse_stages("calibrate,calibrate")
+        sweep.parse_stages("calibrate,calibrate", STAGES)
     with pytest.raises(SweepUsageError, match="empty"):
-        sweep.parse_stages(" , ")
+        sweep.parse_stages(" , ", STAGES)
 
 
 # --- --set / --grid ---------------------------------------------------------------------
@@ -100,11 +105,12 @@ def test_bad_service_setting_names_the_key(key: str, value: str, words: list[str
 
 
 def test_stage_options_become_flags() -> None:
-    assert sweep.stage_flags("orientations", "3") == ["--orientations=3"]
-    assert sweep.stage_flags("xy", "-0.02,0.01") == ["--xy=-0.02,0.01"]
-    assert sweep.stage_flags("camera_only", "true") == ["--camera-only"]
-    assert sweep.stage_flags("camera_only", "False") == []
-    assert sweep.stage_flags(sweep.normalise_key("eval-every"), "2") == ["--eval-every=2"]
+    assert sweep.stage_flags("orientations", "3", PARSERS) == ["--orientations=3"]
+    assert sweep.stage_flags("xy", "-0.02,0.01", PARSERS) == ["--xy=-0.02,0.01"]
+    assert sweep.stage_flags("camera_only", "true", PARSERS) == ["--camera-only"]
+    assert sweep.stage_flags("camera_only", "False", PARSERS) == []
+    assert sweep.stage_flags(sweep.normalise_key("eval-every"), "2", PARSERS) == [
+        "--eval-every=2"]
 
 
 @pytest.mark.parametrize("key, value, words", [
@@ -116,17 +122,21 @@ def test_stage_options_become_flags() -> None:
 ])
 def test_bad_stage_option_names_the_key(key: str, value: str, words: list[str]) -> None:
     with pytest.raises(SweepUsageError) as exc:
-        sweep.stage_flags(key, value)
+        sweep.stage_flags(key, value, PARSERS)
     for w in words:
         assert w in str(exc.value)
 
 
 def test_stage_values_are_checked_by_the_real_parser() -> None:
-    sweep.check_stage_argv("guided-grasp", ["--orientations=3", "--camera-only"])
+    sweep.check_stage_argv("guided-grasp", ["--orientations=3"], PARSERS["guided-grasp"])
+    sweep.check_stage_argv("calibrate", ["--camera-only"], PARSERS["calibrate"])
     with pytest.raises(SweepUsageError, match="--orientations=abc.*not an integer"):
-        sweep.check_stage_argv("guided-grasp", ["--orientations=abc"])
+        sweep.check_stage_argv("guided-grasp", ["--orientations=abc"], PARSERS["guided-grasp"])
     with pytest.raises(SweepUsageError, match="--mode=sideways"):
-        sweep.check_stage_argv("autonomous-grasp", ["--mode=sideways"])
+        sweep.check_stage_argv("autonomous-grasp", ["--mode=sideways"],
+                               PARSERS["autonomous-grasp"])
+    with pytest.raises(SweepUsageError, match="--camera-only"):  # calibrate's, not guided's
+        sweep.check_stage_argv("guided-grasp", ["--camera-only"], PARSERS["guided-grasp"])
 
 
 def test_assignments_and_grid_items() -> None:
@@ -145,13 +155,15 @@ def test_assignments_and_grid_items() -> None:
 
 def _trials(tmp_path: Path, seeds: Sequence[int] = (1, 2, 3), **kw: Any) -> list[TrialSpec]:
     return sweep.build_trials(kw.pop("stages", ("guided-grasp",)), seeds,
-                              kw.pop("settings", {}), kw.pop("grid", {}), out_dir=tmp_path,
+                              kw.pop("settings", {}), kw.pop("grid", {}), PARSERS,
+                              out_dir=tmp_path,
                               sweep_id="abc123", **kw)
 
 
 def test_grid_product_times_seeds(tmp_path: Path) -> None:
     trials = _trials(tmp_path, settings={"sim.range_noise_m": "0.02", "camera_only": "true"},
-                     grid={"orientations": ["3", "6"], "perception.jump_m": ["0.01", "0.02"]})
+                     grid={"orientations": ["3", "6"], "perception.jump_m": ["0.01", "0.02"]},
+                     stages=("calibrate", "guided-grasp"))
     assert len(trials) == 2 * 2 * 3
     assert len({t.trial_id for t in trials}) == len({t.ns for t in trials}) == 12
     assert {t.index for t in trials} == set(range(12))
@@ -159,6 +171,9 @@ def test_grid_product_times_seeds(tmp_path: Path) -> None:
         "orientations": "6", "perception.jump_m": "0.01"})
     assert t.trial_id == "orientations-6_perception.jump_m-0.01-s2"
     assert set(t.flags) == {"--camera-only", "--orientations=6"}
+    # each stage gets the options its parser has
+    assert dict(t.stage_flags) == {"calibrate": ("--camera-only",),
+                                   "guided-grasp": ("--orientations=6",)}
     assert dict(t.env) == {"SCAFFOLD_SIM_RANGE_NOISE_M": "0.02",
                            "SCAFFOLD_PERCEPTION_JUMP_M": "0.01"}
     assert t.grid_label == "orientations=6 perception.jump_m=0.01"
@@ -204,10 +219,33 @@ def test_stage_argv_is_the_cli_contract(tmp_path: Path) -> None:
                           data_dir=tmp_path / "d", log=tmp_path / "l")
     argv = sweep.stage_argv(t, "guided-grasp", st, tmp_path / "d")
     assert argv[1:5] == ["-m", "orchestrator.cli", "run", "guided-grasp"]
-    args = cli.build_parser().parse_args(argv[3:])
+    args = build_parser().parse_args(argv[3:])
     assert (args.seed, args.json, args.no_launch, args.ns, args.endpoint, args.orientations) \
         == (7, True, True, t.ns, "tcp/127.0.0.1:7999", 3)
     assert Path(args.runs_dir) == t.dir / "runs"
+
+
+def test_a_stage_option_goes_to_each_stage_whose_parser_has_it(tmp_path: Path) -> None:
+    (t,) = _trials(tmp_path, seeds=[1], stages=("self-explore", "explore", "autonomous-grasp"),
+                   settings={"trials": "5", "mode": "lookup"})
+    st = sweep.TrialStack(popen=None, ns=t.ns, endpoint="tcp/127.0.0.1:7999",  # type: ignore
+                          data_dir=tmp_path / "d", log=tmp_path / "l")
+    argv = {s: sweep.stage_argv(t, s, st, tmp_path / "d") for s in t.stages}
+    assert argv["self-explore"][-2:] == ["--trials=5", "--mode=lookup"]
+    assert argv["explore"][-1] == "--trials=5" and "--mode=lookup" not in argv["explore"]
+    assert argv["autonomous-grasp"][-1] == "--mode=lookup"
+    assert "--trials=5" not in argv["autonomous-grasp"]
+    assert t.flags == ("--trials=5", "--mode=lookup")  # the fingerprint's, as before
+    for stage in t.stages:  # each stage's command line parses
+        build_parser().parse_args(argv[stage][3:])
+    (c,) = _trials(tmp_path, seeds=[1], stages=("curriculum",),
+                   settings={"teach": "mug,pan", "trials": "4", "demo": "short"})
+    assert set(dict(c.stage_flags)["curriculum"]) == {"--teach=mug,pan", "--trials=4",
+                                                      "--demo=short"}
+    with pytest.raises(SweepUsageError,
+                       match=r"`scaffold run guided-grasp\|explore` has no option --camera-only"):
+        _trials(tmp_path, seeds=[1], stages=("guided-grasp", "explore"),
+                settings={"camera_only": "true"})
 
 
 def test_trial_env_drops_the_workers_own_settings(tmp_path: Path,
@@ -508,13 +546,16 @@ def test_summary_md_tables(tmp_path: Path) -> None:
 
 def run_cli(argv: list[str]) -> tuple[int, str]:
     out = io.StringIO()
-    return cli.main(argv, out=out), out.getvalue()
+    return main(argv, out=out), out.getvalue()
 
 
 @pytest.mark.parametrize("argv, words", [
     (["sweep", "calibrate", "--seeds", "3-1"], "backwards"),
     (["sweep", "calibrate", "--seeds", "1", "--set", "sim.nope=1"], "sim.nope"),
-    (["sweep", "calibrate", "--seeds", "1", "--grid", "orientations=a,b"], "not an integer"),
+    (["sweep", "guided-grasp", "--seeds", "1", "--grid", "orientations=a,b"], "not an integer"),
+    # no stage of the trial has the option: refused, naming the stages
+    (["sweep", "calibrate", "--seeds", "1", "--grid", "orientations=3,6"],
+     "`scaffold run calibrate` has no option --orientations"),
     (["sweep", "calibrate"], "--seeds is required"),
     (["sweep", "--seeds", "1"], "STAGES is required"),
     (["sweep", "calibrate", "--seeds", "1", "--endpoint", "tcp/127.0.0.1:7448"], "--endpoint"),
@@ -535,16 +576,16 @@ def test_resume_needs_a_sweep_directory(tmp_path: Path,
 
 
 def test_plan_from_args_and_resume_fill_in(tmp_path: Path) -> None:
-    args = cli.build_parser().parse_args([
+    args = build_parser().parse_args([
         "sweep", "guided-grasp,autonomous-grasp", "--seeds", "1-2", "--set",
         "sim.range_noise_m=0.02", "--grid", "orientations=3,6", "--out", str(tmp_path)])
-    plan = sweep.plan_from_args(args)
+    plan = sweep_cli.plan_from_args(args)
     assert plan.stages == ("guided-grasp", "autonomous-grasp") and len(plan.trials) == 4
     # the suite keeps reply validation on (tests/conftest.py); a sweep passes it to its trials
     assert plan.env == {"SCAFFOLD_SIM_RANGE_NOISE_M": "0.02", "SCAFFOLD_VALIDATE_REPLIES": "1"}
     assert plan.out_dir == tmp_path.resolve() and plan.trials[0].topology
     (tmp_path / "sweep.json").write_text(json.dumps(plan.spec_doc()))
-    again = sweep.plan_from_args(cli.build_parser().parse_args(["sweep", "--resume",
+    again = sweep_cli.plan_from_args(build_parser().parse_args(["sweep", "--resume",
                                                                 str(tmp_path)]))
     assert [t.fingerprint for t in again.trials] == [t.fingerprint for t in plan.trials]
     assert [t.trial_id for t in again.trials] == [t.trial_id for t in plan.trials]

@@ -1,15 +1,14 @@
-"""The stage commands of the CLI: ``run <tree>``, ``detect-handles``, ``grasp``.
+"""The grasp half's commands: ``run calibrate|guided-grasp|train-handles|autonomous-grasp|
+self-explore``, ``detect-handles`` and ``grasp``.
 
-Each builds a tree, ticks it against the stack (the embedded default applies), draws it
-live on stderr (stdout when not --json), and writes the run's report under runs/<timestamp>/.
-The JSON shapes of detect-handles and grasp are fixed contracts (docs/contract_grasp.md).
+Each builds a tree, ticks it against the stack its connector gives, draws it live on stderr
+(stdout when not --json), and writes the run's report under runs/<timestamp>/. The JSON
+shapes of detect-handles and grasp are fixed contracts (docs/contract_grasp.md).
 """
 
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -18,12 +17,23 @@ from typing import Any, TextIO
 import numpy as np
 import py_trees
 
-from orchestrator import provenance, report
+from orchestrator import report
+from orchestrator.cli.common import (
+    StageFailed,
+    command,
+    display,
+    dumps,
+    emit,
+    object_arg,
+    provenance,
+    timeouts,
+    writes_report,
+)
+from orchestrator.cli.connect import Connector
 from orchestrator.stages import calibrate as cal_stage
 from orchestrator.stages.grasping import (
     EVAL_YAWS,
     GUIDED_YAWS,
-    MODES,
     GraspConfig,
     build_autonomous,
     build_guided,
@@ -45,10 +55,7 @@ from orchestrator.stages.handles import (
 )
 from orchestrator.stages.judge import JudgeConfig
 from orchestrator.trees import RunResult, Timeouts, board, new_namespace, read_board, run_tree
-from services.common.errors import ScaffoldError
-from services.common.schemas.affordance import DETECTORS
 
-TREES = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "self-explore")
 NEEDS = {
     "calibrate": ["sim", "perception", "force_control"],
     "guided-grasp": ["sim", "perception", "force_control", "affordance"],
@@ -61,46 +68,8 @@ EPISODE_KEYS = ("object", "yaw_deg", "success", "lifted", "lift_height_m", "gt_t
                 "plan", "tries")
 
 
-class StageFailed(ScaffoldError):
-    """A stage tree ended in FAILURE; the message names the step and what to run."""
-
-
-def _cli() -> Any:
-    from orchestrator import cli  # late: cli imports this module to build its parser
-
-    return cli
-
-
-def float_list(text: str) -> tuple[float, ...]:
-    cli = _cli()
-    try:
-        return tuple(cli.finite_float(s) for s in text.split(",") if s.strip())
-    except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"want comma-separated degrees: {exc}") from exc
-
-
-def positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def object_arg(obj: str) -> str:
-    """A local URDF path is sent absolute (the sim resolves it from its own cwd)."""
-    p = Path(obj)
-    return str(p.resolve()) if p.suffix == ".urdf" and p.is_file() else obj
-
-
-def _display(args: argparse.Namespace, out: TextIO) -> TextIO:
-    return sys.stderr if getattr(args, "json", False) else out
-
-
-def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[str], Any],
-             initial: dict[str, Any], keys: list[str],
+def _execute(args: argparse.Namespace, out: TextIO, connect: Connector, tree: str,
+             build: Callable[[str], Any], initial: dict[str, Any], keys: list[str],
              prepare: Callable[[Any], tuple[Callable[[str], Any], dict[str, Any]]] | None = None,
              ) -> tuple[RunResult, dict[str, Any]]:
     """Build, tick against the stack, read back the blackboard; FAILURE raises StageFailed.
@@ -111,16 +80,15 @@ def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[
     ``_finish``; a failed stage run writes its report (headed FAILED) before raising.
     """
     ns = new_namespace(tree)
-    cli = _cli()
     t0 = time.monotonic()
-    with cli.services(args, NEEDS.get(tree, ["sim", "perception", "force_control",
-                                             "affordance"])) as bus:
+    with connect(args, NEEDS.get(tree, ["sim", "perception", "force_control",
+                                        "affordance"])) as bus:
         if prepare is not None:
             build, initial = prepare(bus)
         board(ns, initial)
         root = build(ns)
-        result = run_tree(root, bus, out=_display(args, out))
-        args.provenance = _provenance(args, bus, time.monotonic() - t0)
+        result = run_tree(root, bus, out=display(args, out))
+        args.provenance = provenance(args, bus, time.monotonic() - t0)
     values = read_board(ns, keys)
     py_trees.blackboard.Blackboard.clear()
     if result.status != py_trees.common.Status.SUCCESS:
@@ -130,27 +98,10 @@ def _execute(args: argparse.Namespace, out: TextIO, tree: str, build: Callable[[
     return result, values
 
 
-def _writes_report(args: argparse.Namespace) -> bool:
-    """`run <tree>` writes runs/<timestamp>/ unless --no-report; detect-handles, grasp never."""
-    return hasattr(args, "runs_dir") and not getattr(args, "no_report", False)
-
-
-def _command(args: argparse.Namespace) -> str:
-    return "scaffold " + " ".join(shlex.quote(a) for a in (args.argv or []))
-
-
-def _provenance(args: argparse.Namespace, bus: Any, wall_s: float) -> dict[str, Any] | None:
-    """Collected only for a run that writes a report (it costs a state request per service)."""
-    if not _writes_report(args):
-        return None
-    return provenance.collect(argv=["scaffold", *(getattr(args, "argv", None) or [])],
-                              seeds=getattr(args, "seed", None), wall_s=wall_s, bus=bus)
-
-
 def _failure_report(args: argparse.Namespace, tree: str, result: RunResult,
                     values: dict[str, Any], reason: str) -> Path | None:
-    """A failed stage run's report: the reason, and the episodes it got through."""
-    if not _writes_report(args):
+    """A failed grasp stage's report: the reason, and the episodes it got through."""
+    if not writes_report(args):
         return None
     run_dir = report.new_run_dir(args.runs_dir, tree)
     results: dict[str, Any] = {"reason": reason, "ticks": result.ticks,
@@ -162,31 +113,30 @@ def _failure_report(args: argparse.Namespace, tree: str, result: RunResult,
         except (KeyError, TypeError, ValueError):  # a half-written record: the reason stands
             pass
     report.write_report(run_dir, tree, result.status.value, results, [], Path(args.runs_dir),
-                        _command(args), provenance=getattr(args, "provenance", None),
+                        command(args), provenance=getattr(args, "provenance", None),
                         error=reason)
     return run_dir
 
 
-def _timeouts(args: argparse.Namespace) -> Timeouts:
-    return Timeouts(query_s=max(args.timeout, 1.0), motion_s=args.motion_timeout)
-
-
 def _training_yaws(args: argparse.Namespace) -> tuple[float, ...]:
-    """--yaw-start spreads --orientations over the full turn; else over the reachable arcs."""
-    if args.yaw_start is not None:
-        return tuple(even_yaws(args.orientations, args.yaw_start))
-    return tuple(reachable_yaws(args.orientations))
+    """--yaw-start spreads --orientations over the full turn; else over the reachable arcs
+    (a stage without training orientations, autonomous-grasp, gets the default ones)."""
+    n = getattr(args, "orientations", len(GUIDED_YAWS))
+    if getattr(args, "yaw_start", None) is not None:
+        return tuple(even_yaws(n, args.yaw_start))
+    return tuple(reachable_yaws(n))
 
 
-def _grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
-    yaws = args.yaws or _training_yaws(args)
+def grasp_config(args: argparse.Namespace, **over: Any) -> GraspConfig:
+    yaws = getattr(args, "yaws", None) or _training_yaws(args)
     fields: dict[str, Any] = dict(
         object=object_arg(args.object), xy=tuple(args.xy), yaws=yaws, seed=args.seed,
-        lift_m=args.lift_m, learner=args.learner or "scaffold", mode=args.mode,
-        eval_every=args.eval_every, stop_at=getattr(args, "stop_at", 0.8), tau=args.tau,
+        lift_m=args.lift_m, learner=getattr(args, "learner", None) or "scaffold",
+        mode=args.mode, eval_every=getattr(args, "eval_every", 0),
+        stop_at=getattr(args, "stop_at", 0.8), tau=args.tau,
         detector=getattr(args, "detector", None),
         retries=getattr(args, "grasp_retries", 2),
-        timeouts=_timeouts(args),
+        timeouts=timeouts(args),
         judge=JudgeConfig(rise_m=args.rise_m), require_wrench_model=not args.allow_tare)
     if args.eval_yaws:
         fields["eval_yaws"] = args.eval_yaws
@@ -254,27 +204,18 @@ def _finish(args: argparse.Namespace, out: TextIO, tree: str, result: RunResult,
         run_dir = report.new_run_dir(args.runs_dir, tree)
         figs = figures(run_dir)
         report.write_report(run_dir, tree, result.status.value, results, figs,
-                            Path(args.runs_dir), _command(args),
+                            Path(args.runs_dir), command(args),
                             provenance=getattr(args, "provenance", None))
-    doc = {"tree": tree, "status": result.status.value, "wall_s": round(result.wall_s, 2),
-           **results, "run_dir": None if run_dir is None else str(run_dir)}
-    if args.json:
-        out.write(_cli().dumps(doc) + "\n")
-    else:
-        out.write(text + (f"\nreport: {run_dir / 'report.md'}" if run_dir else "") + "\n")
+    emit(args, out, tree, result, results, run_dir, text)
     return 0
 
 
 # --- run <tree> ---------------------------------------------------------------------------------
 
 
-def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
-    return RUNNERS[args.tree](args, out)
-
-
-def run_calibrate(args: argparse.Namespace, out: TextIO) -> int:
+def calibrate(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     t = Timeouts(query_s=max(args.timeout, 1.0))
-    res, v = _execute(args, out, "calibrate", lambda ns: cal_stage.build_calibrate(
+    res, v = _execute(args, out, connect, "calibrate", lambda ns: cal_stage.build_calibrate(
         ns, t, camera=not args.wrench_only, wrench=not args.camera_only,
         wrench_poses=args.wrench_poses), {}, ["calibration"])
     cal = v.get("calibration", {})
@@ -282,9 +223,9 @@ def run_calibrate(args: argparse.Namespace, out: TextIO) -> int:
                    cal_stage.summary(cal))
 
 
-def run_guided(args: argparse.Namespace, out: TextIO) -> int:
-    cfg = _grasp_config(args)
-    res, v = _execute(args, out, "guided-grasp", lambda ns: build_guided(ns, cfg),
+def guided(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    cfg = grasp_config(args)
+    res, v = _execute(args, out, connect, "guided-grasp", lambda ns: build_guided(ns, cfg),
                       cfg.initial(), ["episodes", "curve"])
     recs = v.get("episodes", [])
     results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
@@ -323,7 +264,7 @@ def _compare_label(c: dict) -> str:
     return f"learner {c['learner']}" if c.get("learner") else f"at tau {c['tau']:g}"
 
 
-def run_train(args: argparse.Namespace, out: TextIO) -> int:
+def train(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     chosen: dict[str, DetectConfig] = {}
 
     def prepare(bus: Any) -> tuple[Callable[[str], Any], dict[str, Any]]:
@@ -331,11 +272,11 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
         cfg = DetectConfig(objects=objects, learner=args.learner or "scaffold",
                            kinds=tuple(args.kinds), tau=args.tau, seed=args.seed,
                            detector=getattr(args, "detector", None),
-                           timeouts=_timeouts(args))
+                           timeouts=timeouts(args))
         chosen["cfg"] = cfg
         return (lambda ns: build_train(ns, cfg)), detect_initial(cfg)
 
-    res, v = _execute(args, out, "train-handles", lambda ns: None, {},
+    res, v = _execute(args, out, connect, "train-handles", lambda ns: None, {},
                       ["trained", "detections"], prepare=prepare)
     cfg = chosen["cfg"]
     trained, dets = v.get("trained", {}), v.get("detections", [])
@@ -367,8 +308,8 @@ def run_train(args: argparse.Namespace, out: TextIO) -> int:
     return _finish(args, out, "train-handles", res, results, figs, "\n".join(lines))
 
 
-def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
-    cfg = _grasp_config(args, store=False)
+def autonomous(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    cfg = grasp_config(args, store=False)
     trained: dict[str, list[float]] = {}
 
     def prepare(bus: Any) -> tuple[Callable[[str], Any], dict[str, Any]]:
@@ -380,7 +321,7 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
                                   if r.get("success")})
         return (lambda ns: build_autonomous(ns, cfg)), cfg.initial()
 
-    res, v = _execute(args, out, "autonomous-grasp", lambda ns: None, {}, ["evaluation"],
+    res, v = _execute(args, out, connect, "autonomous-grasp", lambda ns: None, {}, ["evaluation"],
                       prepare=prepare)
     recs = v.get("evaluation", [])
     yaws = trained.get("yaws", [])
@@ -406,12 +347,12 @@ def run_autonomous(args: argparse.Namespace, out: TextIO) -> int:
                    text)
 
 
-def run_self_explore(args: argparse.Namespace, out: TextIO) -> int:
+def self_explore(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     base = args.yaws or _training_yaws(args)
     trials = tuple(base[k % len(base)] for k in range(args.trials))
-    cfg = _grasp_config(args, yaws=trials, learner="self",
+    cfg = grasp_config(args, yaws=trials, learner="self",
                         eval_every=args.eval_every or max(args.trials // 6, 1))
-    res, v = _execute(args, out, "self-explore", lambda ns: build_self_explore(ns, cfg),
+    res, v = _execute(args, out, connect, "self-explore", lambda ns: build_self_explore(ns, cfg),
                       cfg.initial(), ["episodes", "curve"])
     recs = v.get("episodes", [])
     results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
@@ -433,20 +374,15 @@ def _curve_figures(args: argparse.Namespace, label: str, curve: list[dict],
     return figs
 
 
-RUNNERS: dict[str, Callable[[argparse.Namespace, TextIO], int]] = {
-    "calibrate": run_calibrate, "guided-grasp": run_guided, "train-handles": run_train,
-    "autonomous-grasp": run_autonomous, "self-explore": run_self_explore}
-
-
 # --- detect-handles, grasp (fixed JSON contracts) -----------------------------------------------
 
 
-def cmd_detect(args: argparse.Namespace, out: TextIO) -> int:
-    t = _timeouts(args)
+def detect(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    t = timeouts(args)
     learner = args.learner or "scaffold"
     initial = {"object": object_arg(args.object), "yaw": float(args.yaw),
                "xy": np.asarray(args.xy, dtype=np.float64), "episode": 0}
-    _res, v = _execute(args, out, "detect-handles", lambda ns: build_detect(
+    _res, v = _execute(args, out, connect, "detect-handles", lambda ns: build_detect(
         ns, t, learner=learner, tau=args.tau, seed=args.seed), initial,
         ["detection", "gt_objects", "spawned"])
     d, spawned = v["detection"], v["spawned"]
@@ -464,7 +400,7 @@ def cmd_detect(args: argparse.Namespace, out: TextIO) -> int:
     if d.get("gt_reason"):
         doc["gt_reason"] = str(d["gt_reason"])
     if args.json:
-        out.write(_cli().dumps(doc) + "\n")
+        out.write(dumps(doc) + "\n")
     else:
         scores = (f"precision {doc['precision']:.2f}, recall {doc['recall']:.2f}, F1 "
                   f"{doc['f1']:.2f}" if doc["f1"] is not None
@@ -475,19 +411,19 @@ def cmd_detect(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-def cmd_grasp(args: argparse.Namespace, out: TextIO) -> int:
+def grasp(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     cfg = GraspConfig(object=object_arg(args.object), xy=tuple(args.xy),
                       eval_yaws=(float(args.yaw),), mode=args.mode, seed=args.seed,
                       learner=args.learner or "scaffold", tau=args.tau, store=False,
                       detector=args.detector, retries=0,  # the contract: one grasp
-                      timeouts=_timeouts(args))
-    _res, v = _execute(args, out, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
+                      timeouts=timeouts(args))
+    _res, v = _execute(args, out, connect, "autonomous-grasp", lambda ns: build_autonomous(ns, cfg),
                        cfg.initial(), ["evaluation"])
     rec = v["evaluation"][-1]
     doc = {"success": bool(rec["success"]), "lifted": bool(rec.get("lifted")),
            "lift_height_m": float(rec.get("lift_height_m") or 0.0), "mode": cfg.mode}
     if args.json:
-        out.write(_cli().dumps(doc) + "\n")
+        out.write(dumps(doc) + "\n")
     else:
         out.write(f"grasp ({cfg.mode}): {'success' if doc['success'] else 'failure'} "
                   f"(robot's judgement); ground truth lifted {doc['lifted']}, "
@@ -495,85 +431,3 @@ def cmd_grasp(args: argparse.Namespace, out: TextIO) -> int:
     return 0
 
 
-# --- parsers -------------------------------------------------------------------------------------
-
-
-def add_parsers(sub: Any, common: Callable[..., argparse.ArgumentParser]) -> None:
-    cli = _cli()
-
-    def shared(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--json", action="store_true")
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--learner", help="learner name (default scaffold; self-explore: self)")
-        p.add_argument("--tau", type=cli.finite_float,
-                       help="handle threshold (default: the learner's automatic tau)")
-        p.add_argument("--detector", choices=DETECTORS, default=None,
-                       help="handle detector to train: shape (local geometry, the default) "
-                            "or paper (distance histograms, paper 2.4)")
-        p.add_argument("--motion-timeout", type=float, default=180.0,
-                       help="seconds per reach / replay before it is cancelled")
-
-    p = common(sub.add_parser("run", help="run a stage tree: " + ", ".join(TREES)), bus=True)
-    p.add_argument("tree", choices=TREES)
-    shared(p)
-    p.add_argument("--object", default="mug", help="bundled name or URDF path")
-    p.add_argument("--orientations", type=positive_int, default=len(GUIDED_YAWS))
-    p.add_argument("--yaw-start", type=cli.finite_float, default=None, metavar="DEG",
-                   help="spread --orientations over the full turn from here (default: over "
-                        "the yaws this arm can hook: 45,150,180 for 3)")
-    p.add_argument("--yaws", type=float_list, metavar="D1,D2,...",
-                   help="explicit training orientations (overrides --orientations)")
-    p.add_argument("--eval-yaws", type=float_list, metavar="D1,D2,...",
-                   help="the fixed evaluation orientations (default 15,30,60,165,195: each "
-                        ">= 15 deg from every default training yaw)")
-    p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
-    p.add_argument("--teach", metavar="O1,O2,...",
-                   help="guided-grasp: the caregiver teaches on these objects (names, URDF "
-                        "paths; 'training' = the bundled training set), each at --per-object "
-                        "of the training yaws; autonomous stages still use --object")
-    p.add_argument("--eval-objects", metavar="O1,O2,...",
-                   help="autonomous-grasp and the curves' evaluation: grasp each of these "
-                        "objects (names, URDF paths; 'novel', 'training' = a bundled set) at "
-                        "every --eval-yaws instead of --object")
-    p.add_argument("--per-object", type=positive_int, default=None,
-                   help="with --teach: guided grasps per object (default: every training yaw)")
-    p.add_argument("--mode", choices=MODES, default="retarget")
-    p.add_argument("--grasp-retries", type=int, default=2, choices=range(0, 6),
-                   metavar="N", help="autonomous-grasp: after a failure the robot judged, "
-                                     "look again and try the next candidate, N times at most")
-    p.add_argument("--lift-m", type=cli.finite_float)
-    p.add_argument("--rise-m", type=cli.finite_float, default=0.03,
-                   help="perceived rise that counts as lifted off the table")
-    p.add_argument("--eval-every", type=int, default=0,
-                   help="train and evaluate after every K trials (the learning curve)")
-    p.add_argument("--stop-at", type=cli.finite_float, default=0.8, metavar="RATE",
-                   help="a learning curve stops once a point's ground-truth rate reaches "
-                        "RATE (default 0.8; above 1: never)")
-    p.add_argument("--trials", type=positive_int, default=60, help="self-explore trials")
-    p.add_argument("--kinds", type=lambda s: [k for k in s.split(",") if k],
-                   default=["guided"], help="experience kinds to train on")
-    p.add_argument("--objects", type=lambda s: [k for k in s.split(",") if k],
-                   help="train-handles: objects to score (default: every handled object)")
-    p.add_argument("--detect-yaws", type=float_list, help="train-handles: scoring yaws")
-    p.add_argument("--no-score", action="store_true", help="train-handles: train only")
-    p.add_argument("--allow-tare", action="store_true",
-                   help="follow pushes on a tare instead of calibrating the wrench model first")
-    p.add_argument("--wrench-poses", type=int)
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--camera-only", action="store_true")
-    g.add_argument("--wrench-only", action="store_true")
-    p.add_argument("--runs-dir", default="runs", help="where runs/<timestamp>/ go")
-    p.add_argument("--no-report", action="store_true")
-    p.set_defaults(func=cmd_run)
-
-    for name, fn, helptext in (
-            ("detect-handles", cmd_detect, "spawn, perceive, classify the voxels (JSON contract)"),
-            ("grasp", cmd_grasp, "one autonomous grasp (JSON contract)")):
-        p = common(sub.add_parser(name, help=helptext), bus=True)
-        p.add_argument("--object", required=True, help="bundled name or URDF path")
-        p.add_argument("--xy", type=cli.parse_xy, default=(0.0, 0.0), metavar="DX,DY")
-        p.add_argument("--yaw", type=cli.finite_float, default=0.0, metavar="DEG")
-        shared(p)
-        if name == "grasp":
-            p.add_argument("--mode", choices=MODES, default="retarget")
-        p.set_defaults(func=fn)

@@ -1,0 +1,42 @@
+"""The stack's own commands: ``up``, ``down``, ``status``, ``logs`` (deploy/compose.py),
+``state`` (a service's state) and ``config show``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import TextIO
+
+from deploy import compose
+from orchestrator.cli.common import dumps
+from orchestrator.cli.connect import Connector
+
+
+def compose_command(args: argparse.Namespace, out: TextIO, _connect: Connector) -> int:
+    """up, down, status, logs: compose runs them (they manage the stack, not use it)."""
+    return compose.run_command(args, out)
+
+
+def state(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    with connect(args, [args.service]) as bus:
+        reply = bus.request(args.service, "state", {}, timeout=args.timeout)
+    out.write(dumps(reply, summarise=not args.json) + "\n")
+    return 0
+
+
+def config_show(args: argparse.Namespace, out: TextIO, _connect: Connector) -> int:
+    """Each service's configuration as a stack started by this command would load it:
+    defaults < --config file < SCAFFOLD_<SECTION>_<FIELD> < --set SECTION.FIELD=VALUE."""
+    from services.common.config import effective_configs
+
+    compose.forward_config(args)
+    conf = effective_configs()
+    if args.json:
+        out.write(dumps(conf) + "\n")
+        return 0
+    for section, fields in conf.items():
+        out.write(f"[{section}]\n")
+        for k, v in fields.items():
+            out.write(f"{k} = {json.dumps(v.tolist() if hasattr(v, 'tolist') else v)}\n")
+        out.write("\n")
+    return 0
