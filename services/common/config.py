@@ -69,7 +69,8 @@ def add_common_args(parser: argparse.ArgumentParser, *, set_help: str | None = N
                             "override one config field (repeatable); from the scaffold CLI "
                             "SECTION.FIELD=VALUE, e.g. sim.range_noise_m=0.02, for the stack "
                             "it starts"))
-    parser.add_argument("--log-level", default=os.environ.get("SCAFFOLD_LOG_LEVEL", "INFO"))
+    parser.add_argument("--log-level", default=os.environ.get("SCAFFOLD_LOG_LEVEL", "INFO"),
+                        help="DEBUG, INFO, WARNING, ... (env SCAFFOLD_LOG_LEVEL, default INFO)")
     return parser
 
 

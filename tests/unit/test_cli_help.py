@@ -40,6 +40,12 @@ def test_every_help_renders() -> None:
     assert seen > 10
 
 
+def test_every_option_has_help() -> None:
+    missing = {(p.prog, a.option_strings[0]) for p in _parsers(build_parser())
+               for a in p._actions if a.option_strings and not a.help}
+    assert not missing, sorted(missing)
+
+
 def test_every_handler_resolves_to_a_function() -> None:
     handlers = {p.get_default("handler") for p in _parsers(build_parser())} - {None}
     assert len(handlers) > 20
@@ -112,11 +118,12 @@ def test_the_parsers_constants_are_the_stages() -> None:
 
 def test_the_injected_connector_is_used_with_each_commands_needs() -> None:
     connect = FakeConnector(FakeStack())
+    nowhere = ["--no-launch", "--endpoint", "tcp/127.0.0.1:1"]  # the stack's connector fails
     out = io.StringIO()
-    assert main(["run", "guided-grasp", "--orientations", "1", "--no-report", "--json"],
-                out=out, connect=connect) == 0
+    assert main(["run", "guided-grasp", "--orientations", "1", "--no-report", "--json",
+                 *nowhere], out=out, connect=connect) == 0
     assert connect.needs == [["sim", "perception", "force_control", "affordance"]]
-    assert main(["detect-handles", "--object", "mug", "--json"], out=io.StringIO(),
+    assert main(["detect-handles", "--object", "mug", "--json", *nowhere], out=io.StringIO(),
                 connect=connect) == 0
     assert connect.needs[-1] == ["sim", "perception", "force_control", "affordance"]
 
