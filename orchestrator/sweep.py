@@ -267,7 +267,7 @@ class TrialSpec:
     cwd: str | None = None
     # each stage's share of ``flags`` (the options its parser has); a function of flags and
     # stages, so not in the fingerprint
-    stage_flags: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    per_stage: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def fingerprint(self) -> str:
@@ -354,7 +354,7 @@ def build_trials(stages: Sequence[str], seeds: Sequence[int], settings: Mapping[
             flags=tuple(flags), env=tuple(sorted(env.items())), out_dir=str(out_dir),
             sweep_id=sweep_id, stage_timeout_s=float(stage_timeout_s),
             startup_timeout_s=float(startup_timeout_s), topology=topology, config=config,
-            cwd=cwd, stage_flags=tuple((s, tuple(per_stage[s])) for s in stages)))
+            cwd=cwd, per_stage=tuple((s, tuple(per_stage[s])) for s in stages)))
     return trials
 
 
@@ -567,7 +567,7 @@ def stage_argv(spec: TrialSpec, stage: str, stack: TrialStack, data_dir: Path) -
             "--json", "--no-launch", "--ns", stack.ns, "--endpoint", stack.endpoint,
             "--data-dir", str(data_dir), "--runs-dir", str(spec.dir / "runs"),
             *(["--seeds", str(spec.seed)] if stage in SEEDED_DEMOS else []),
-            *dict(spec.stage_flags).get(stage, spec.flags)]
+            *dict(spec.per_stage).get(stage, spec.flags)]
 
 
 def _error_line(log: Path) -> str | None:

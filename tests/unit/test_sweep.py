@@ -172,7 +172,7 @@ def test_grid_product_times_seeds(tmp_path: Path) -> None:
     assert t.trial_id == "orientations-6_perception.jump_m-0.01-s2"
     assert set(t.flags) == {"--camera-only", "--orientations=6"}
     # each stage gets the options its parser has
-    assert dict(t.stage_flags) == {"calibrate": ("--camera-only",),
+    assert dict(t.per_stage) == {"calibrate": ("--camera-only",),
                                    "guided-grasp": ("--orientations=6",)}
     assert dict(t.env) == {"SCAFFOLD_SIM_RANGE_NOISE_M": "0.02",
                            "SCAFFOLD_PERCEPTION_JUMP_M": "0.01"}
@@ -240,7 +240,7 @@ def test_a_stage_option_goes_to_each_stage_whose_parser_has_it(tmp_path: Path) -
         build_parser().parse_args(argv[stage][3:])
     (c,) = _trials(tmp_path, seeds=[1], stages=("curriculum",),
                    settings={"teach": "mug,pan", "trials": "4", "demo": "short"})
-    assert set(dict(c.stage_flags)["curriculum"]) == {"--teach=mug,pan", "--trials=4",
+    assert set(dict(c.per_stage)["curriculum"]) == {"--teach=mug,pan", "--trials=4",
                                                       "--demo=short"}
     with pytest.raises(SweepUsageError,
                        match=r"`scaffold run guided-grasp\|explore` has no option --camera-only"):
