@@ -21,9 +21,9 @@ from services.force_control.compensation import CompensationModel, TareCompensat
 from services.force_control.config import ForceControlConfig
 from services.force_control.kinematics import (
     DlsIk,
+    JointPath,
     Kinematics,
     LinkSurfaces,
-    min_jerk,
     rotvec_to_matrix,
 )
 
@@ -33,25 +33,6 @@ DoneCallback = Callable[[dict | None, RequestError | None], None]
 def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     d = a - b
     return float(max(d.max(), -d.min()))
-
-
-class JointPath:
-    """Min-jerk interpolation between two joint vectors (any slice of q)."""
-
-    __slots__ = ("q0", "dq", "t0", "T")
-
-    def __init__(self, q0: np.ndarray, q1: np.ndarray, t0: float, duration: float) -> None:
-        self.q0 = np.array(q0, dtype=np.float64)
-        self.dq = np.asarray(q1, dtype=np.float64) - self.q0
-        self.t0 = t0
-        self.T = max(duration, 1e-9)
-
-    def sample(self, t: float, out: np.ndarray) -> bool:
-        """Write the point at time t into ``out``; True once the path has ended."""
-        tau = (t - self.t0) / self.T
-        np.multiply(self.dq, min_jerk(tau), out=out)
-        out += self.q0
-        return tau >= 1.0
 
 
 class Idle(Activity):

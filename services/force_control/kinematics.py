@@ -561,3 +561,22 @@ def retarget(ik: DlsIk, traj: np.ndarray, yaw_rad: float, pivot: np.ndarray,
     finally:
         ik.max_step_rad = saved
     return out, err_m, err_r
+
+
+class JointPath:
+    """Min-jerk interpolation between two joint vectors (any slice of q)."""
+
+    __slots__ = ("q0", "dq", "t0", "T")
+
+    def __init__(self, q0: np.ndarray, q1: np.ndarray, t0: float, duration: float) -> None:
+        self.q0 = np.array(q0, dtype=np.float64)
+        self.dq = np.asarray(q1, dtype=np.float64) - self.q0
+        self.t0 = t0
+        self.T = max(duration, 1e-9)
+
+    def sample(self, t: float, out: np.ndarray) -> bool:
+        """Write the point at time t into ``out``; True once the path has ended."""
+        tau = (t - self.t0) / self.T
+        np.multiply(self.dq, min_jerk(tau), out=out)
+        out += self.q0
+        return tau >= 1.0

@@ -16,8 +16,8 @@ import numpy as np
 from services.common.errors import BadRequest, Impossible
 from services.force_control.activity import Activity, ActivityKind, Status
 from services.force_control.compensation import fit, sample_wrist_poses
-from services.force_control.controller import JointPath
 from services.force_control.kinematics import (
+    JointPath,
     MinJerkPose,
     matrix_to_rotvec,
     quat_to_matrix,

@@ -13,17 +13,9 @@ import ast
 from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("services", "orchestrator", "deploy", "bench", "scripts")
 SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
-# cycles known and not yet removed (each a strongly connected component of the graph)
-KNOWN_CYCLES = {
-    # controller.py imports behaviors.ACTIVITIES inside a function to register them
-    frozenset({"services.force_control.behaviors", "services.force_control.primitives",
-               "services.force_control.controller"}),
-}
 
 
 def module_name(path: Path) -> str:
@@ -156,17 +148,9 @@ def test_the_graph_sees_function_level_imports() -> None:
 
 def test_no_import_cycle() -> None:
     graph = import_graph()
-    new = [c for c in components(graph) if frozenset(c) not in KNOWN_CYCLES]
+    new = components(graph)
     assert not new, "import cycles:\n" + "\n".join(
         " -> ".join(_one_cycle(graph, c)) for c in new)
-
-
-@pytest.mark.xfail(strict=True, reason="services.force_control.behaviors -> primitives -> "
-                   "controller -> behaviors (controller imports behaviors in a function)")
-def test_no_known_import_cycle_is_left() -> None:
-    graph = import_graph()
-    left = [c for c in components(graph) if frozenset(c) in KNOWN_CYCLES]
-    assert not left, "\n".join(" -> ".join(_one_cycle(graph, c)) for c in left)
 
 
 def test_a_cycle_is_found_and_named() -> None:
@@ -189,9 +173,16 @@ def test_no_service_imports_another() -> None:
         "\n".join(bad)
 
 
-def test_no_project_code_imports_the_tests() -> None:
+PRODUCT = ("services", "orchestrator", "deploy", "bench")  # what pyproject packages
+
+
+def test_no_product_code_imports_the_tests() -> None:
+    """scripts/ (development tools, not installed) may use tests/support/; nothing shipped
+    may."""
     bad = []
     for name, path in project_modules().items():
+        if name.split(".")[0] not in PRODUCT:
+            continue
         tree = ast.parse(path.read_text())
         for imp in imported_names(tree, name, path.name == "__init__.py"):
             if imp == "tests" or imp.startswith("tests."):
