@@ -237,9 +237,10 @@ def imitation_lines(result: Mapping[str, Any], evaluation: Mapping[str, Any],
 
 
 def imitation_report(runs_dir: str | Path, tree: str, status: str, values: Mapping[str, Any],
-                     command: str = "") -> Path:
-    """One imitation run: Fig. 8 paths, the pause plot, Table I."""
-    run_dir = new_run_dir(runs_dir, tree)
+                     command: str = "", run_dir: Path | None = None) -> Path:
+    """One imitation run: Fig. 8 paths, the pause plot, Table I (into ``run_dir`` if one is
+    reserved for the run already, e.g. holding its recording)."""
+    run_dir = run_dir if run_dir is not None else new_run_dir(runs_dir, tree)
     result, ev = values["result"], values["evaluation"]
     steps, observed = values["steps"], values["observed"]
     tutor = values.get("tutor")

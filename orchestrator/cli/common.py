@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -23,12 +24,37 @@ BIG_ARRAY = 64  # arrays with more elements are summarised in text output
 SETTLE_S = 0.6  # the imitation half's default --settle-s (wall seconds)
 
 
+EXIT_DONE, EXIT_FAILED, EXIT_USAGE, EXIT_STACK, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_CODES = ("exit codes: 0 done; 1 the task failed (a stage ended in failure, a grasp the "
+              "robot judged not lifted, an imitation that failed); 2 usage error (options, "
+              "names, files); 3 a service's error reply or no reachable stack; "
+              "130 interrupted")
+
+
 class CliError(ScaffoldError):
-    """An expected failure of a command: printed as one line, exit 1."""
+    """An expected failure of a command: printed as one line (a JSON object under --json)."""
+
+    exit_code = EXIT_FAILED
 
 
-class StageFailed(ScaffoldError):
+class UsageError(CliError):
+    """What was asked cannot be done as written (a name, a file, a combination): exit 2."""
+
+    exit_code = EXIT_USAGE
+
+
+class StackUnreachable(CliError):
+    """No stack answers where the command looked: exit 3."""
+
+    exit_code = EXIT_STACK
+
+
+class StageFailed(CliError):
     """A stage tree ended in FAILURE; the message names the step and what to run."""
+
+
+class TaskFailed(CliError):
+    """The command ran, and the robot's task did not succeed (its document still printed)."""
 
 
 # --- output -------------------------------------------------------------------------------------
@@ -151,6 +177,20 @@ def command(args: argparse.Namespace) -> str:
     return "scaffold " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or []))
 
 
+def run_dir_for(args: argparse.Namespace, tree: str) -> Path:
+    """The run's runs/<timestamp>/: the one reserved when it started (``--record`` puts the
+    recording there), else a new one."""
+    reserved = getattr(args, "run_dir", None)
+    if reserved is not None:
+        path = Path(reserved)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / "tree.txt").write_text(tree + "\n")
+        return path
+    from orchestrator import report
+
+    return report.new_run_dir(args.runs_dir, tree)
+
+
 def writes_report(args: argparse.Namespace) -> bool:
     """A stage run writes runs/<timestamp>/ unless --no-report; detect-handles, grasp never."""
     return hasattr(args, "runs_dir") and not getattr(args, "no_report", False)
@@ -176,7 +216,24 @@ def failure_report(args: argparse.Namespace, tree: str, reason: str,
     from orchestrator import report
     from orchestrator import report_imitation as rep
 
-    run_dir = run_dir or rep.new_run_dir(args.runs_dir, tree)
+    run_dir = run_dir or run_dir_for(args, tree)
     rep.write(run_dir, tree, "FAILURE", {"reason": reason}, [], [], command(args))
     report.stamp(run_dir, provenance=prov, status="FAILURE", error=reason)
     return run_dir
+
+
+# --- the GUI -------------------------------------------------------------------------------------
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def want_gui(args: argparse.Namespace) -> None:
+    """``--gui``: the sim opens pybullet's GUI (``sim.gui=true``), where a display exists."""
+    if not getattr(args, "gui", False):
+        return
+    if not has_display():
+        raise UsageError("--gui: no display here (DISPLAY and WAYLAND_DISPLAY are unset); run "
+                         "on a desktop session, or over `ssh -X`, or leave --gui out")
+    args.set = [*(getattr(args, "set", None) or []), "sim.gui=true"]

@@ -16,7 +16,15 @@ import py_trees
 
 from orchestrator import report
 from orchestrator import report_imitation as rep
-from orchestrator.cli.common import StageFailed, command, display, emit, failure_report, timeouts
+from orchestrator.cli.common import (
+    StageFailed,
+    command,
+    display,
+    emit,
+    failure_report,
+    run_dir_for,
+    timeouts,
+)
 from orchestrator.cli.connect import Connector
 from orchestrator.cli.grasp import grasp_config
 from orchestrator.cli.imitation import (
@@ -165,14 +173,15 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         iv = stage_values.get("imitate") or {}
         if iv.get("result"):
             run_dir = rep.imitation_report(args.runs_dir, "curriculum", "SUCCESS",
-                                           report_values(iv, demo), command(args))
+                                           report_values(iv, demo), command(args),
+                                           run_dir=getattr(args, "run_dir", None))
             md = run_dir / "report.md"
             md.write_text(md.read_text().replace(
                 "# scaffold run: curriculum (SUCCESS)",
                 "# scaffold run: curriculum (SUCCESS)\n\n" + "\n".join(
                     curriculum_lines(results)), 1))
         else:
-            run_dir = rep.new_run_dir(args.runs_dir, "curriculum")
+            run_dir = run_dir_for(args, "curriculum")
             rep.write(run_dir, "curriculum", "SUCCESS", results, [], curriculum_lines(results),
                       command(args))
         report.stamp(run_dir, provenance=box["provenance"])

@@ -19,6 +19,8 @@ import py_trees
 
 from orchestrator import report
 from orchestrator.cli.common import (
+    EXIT_DONE,
+    EXIT_FAILED,
     StageFailed,
     command,
     display,
@@ -26,6 +28,7 @@ from orchestrator.cli.common import (
     emit,
     object_arg,
     provenance,
+    run_dir_for,
     timeouts,
     writes_report,
 )
@@ -103,7 +106,7 @@ def _failure_report(args: argparse.Namespace, tree: str, result: RunResult,
     """A failed grasp stage's report: the reason, and the episodes it got through."""
     if not writes_report(args):
         return None
-    run_dir = report.new_run_dir(args.runs_dir, tree)
+    run_dir = run_dir_for(args, tree)
     results: dict[str, Any] = {"reason": reason, "ticks": result.ticks,
                                "wall_s": round(result.wall_s, 2)}
     for key in ("episodes", "evaluation"):
@@ -201,7 +204,7 @@ def _finish(args: argparse.Namespace, out: TextIO, tree: str, result: RunResult,
             text: str) -> int:
     run_dir = None
     if not args.no_report:
-        run_dir = report.new_run_dir(args.runs_dir, tree)
+        run_dir = run_dir_for(args, tree)
         figs = figures(run_dir)
         report.write_report(run_dir, tree, result.status.value, results, figs,
                             Path(args.runs_dir), command(args),
@@ -428,6 +431,6 @@ def grasp(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         out.write(f"grasp ({cfg.mode}): {'success' if doc['success'] else 'failure'} "
                   f"(robot's judgement); ground truth lifted {doc['lifted']}, "
                   f"{doc['lift_height_m'] * 100:.1f} cm\n")
-    return 0
+    return EXIT_DONE if doc["success"] else EXIT_FAILED  # the robot's own judgement
 
 

@@ -23,13 +23,17 @@ import py_trees
 from orchestrator import report
 from orchestrator import report_imitation as rep
 from orchestrator.cli.common import (
+    EXIT_DONE,
+    EXIT_FAILED,
     StageFailed,
+    UsageError,
     command,
     display,
     dumps,
     emit,
     failure_report,
     provenance,
+    run_dir_for,
     settle,
     timeouts,
 )
@@ -227,7 +231,7 @@ def finish_explore(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
                      f"| {'-' if acc is None else f'{float(acc):.2f}'} | {m.get('n_test')} |")
     run_dir = None
     if not args.no_report:
-        run_dir = rep.new_run_dir(args.runs_dir, "explore")
+        run_dir = run_dir_for(args, "explore")
         rep.write(run_dir, "explore", res.status.value, results, [], lines, command(args))
         report.stamp(run_dir, provenance=prov)
     text = (f"explore: {results['n_samples']} effect samples {results['by_behavior']}; "
@@ -297,9 +301,9 @@ def imitate_once(bus: BusLike, args: argparse.Namespace, out: TextIO | None, dem
 
 
 def needs_demo(args: argparse.Namespace, tree: str) -> None:
-    """A usage error of the stage (exit 1, like every stage failure), not of argparse."""
+    """A usage error (exit 2): observe-demo and imitate need a demonstration."""
     if not getattr(args, "demo", None):
-        raise StageFailed(f"`scaffold run {tree}` needs --demo NAME|PATH (see `scaffold demos`)")
+        raise UsageError(f"`scaffold run {tree}` needs --demo NAME|PATH (see `scaffold demos`)")
 
 
 def observe(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
@@ -330,7 +334,7 @@ def finish_observe(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
     ev = results["pause_eval"] or {}
     run_dir = None
     if not args.no_report:
-        run_dir = rep.new_run_dir(args.runs_dir, "observe-demo")
+        run_dir = run_dir_for(args, "observe-demo")
         figs = []
         track = track_of(v.get("track_record"))
         name = str(demo.get("name") or "demo")
@@ -382,11 +386,14 @@ def _imitate(args: argparse.Namespace, out: TextIO, connect: Connector, *,
     mode = args.imitate_mode or "imitation"
     with reporting(args, connect, "imitate", ALL, int(args.seed)) as (bus, box):
         v = imitate_once(bus, args, display(args, out), demo, mode, reuse=args.reuse)
+    ok = bool(v["result"]["success"])
     run_dir = None
     if not args.no_report:
-        run_dir = rep.imitation_report(args.runs_dir, "imitate", "SUCCESS",
-                                       report_values(v, demo), command(args))
-        report.stamp(run_dir, provenance=box["provenance"])
+        run_dir = rep.imitation_report(args.runs_dir, "imitate", "SUCCESS" if ok else "FAILURE",
+                                       report_values(v, demo), command(args),
+                                       run_dir=getattr(args, "run_dir", None))
+        report.stamp(run_dir, provenance=box["provenance"], status="SUCCESS" if ok else
+                     "FAILURE")
     if args.json:
         doc = contract_doc(v) if contract else {
             "tree": "imitate", **contract_doc(v), "log": v.get("log", []),
@@ -397,7 +404,7 @@ def _imitate(args: argparse.Namespace, out: TextIO, connect: Connector, *,
     else:
         out.write(imitation_text(v) + (f"\nreport: {run_dir / 'report.md'}" if run_dir else "")
                   + "\n")
-    return 0
+    return EXIT_DONE if ok else EXIT_FAILED
 
 
 def imitate_stage(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:

@@ -16,7 +16,7 @@ import py_trees
 
 from orchestrator import report
 from orchestrator import report_imitation as rep
-from orchestrator.cli.common import StageFailed, command, display, emit
+from orchestrator.cli.common import StageFailed, command, display, emit, run_dir_for
 from orchestrator.cli.connect import Connector
 from orchestrator.cli.imitation import (
     ALL,
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     pause_runs: list[dict[str, Any]] = []
     t0 = time.monotonic()
     disp = display(args, out)
-    run_dir = None if args.no_report else rep.new_run_dir(args.runs_dir, "imitation-eval")
+    run_dir = None if args.no_report else run_dir_for(args, "imitation-eval")
 
     def keep(row: dict[str, Any]) -> None:
         """One line per demonstration as it ends: a long evaluation cut short keeps them."""

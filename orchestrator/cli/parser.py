@@ -1,9 +1,8 @@
-"""The whole ``scaffold`` command line in one place.
+"""The whole ``scaffold`` command tree in one place (the stages' option groups: options.py).
 
 Every command names its handler by dotted path (``handler="orchestrator.cli.grasp:guided"``),
 resolved by the app at dispatch, so building the parser imports no command module: ``--help``
-stays fast and no command module can import the parser back. The choices below mirror the
-stages' constants (tests/unit/test_cli_help.py checks they agree) for the same reason.
+stays fast and no command module can import the parser back.
 
 ``scaffold run STAGE`` has one parser per stage holding only the options that stage reads;
 the sweep checks a stage option against these parsers (orchestrator/cli/sweep.py).
@@ -12,30 +11,48 @@ the sweep checks a stage option against these parsers (orchestrator/cli/sweep.py
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
-from typing import Any
+import json
+from typing import Any, ClassVar, NoReturn
 
 from deploy.compose import DEFAULT_TOPOLOGY
-from orchestrator.cli.common import finite_float, float_list, name_list, parse_xy, positive_int
+from orchestrator.cli.common import EXIT_CODES, finite_float, parse_xy, positive_int
+from orchestrator.cli.options import (
+    GRASP_MODES,
+    RUN_STAGES,
+    SERVICES,
+    STAGES,
+    _detector,
+    _imitation_mode,
+    _json,
+    _learner,
+    _motion,
+    _run_base,
+    _tutor,
+)
 from services.common.config import add_common_args
 
-SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
-GRASP_STAGES = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "self-explore")
-IMITATION_STAGES = ("explore", "observe-demo", "imitate", "curriculum", "imitation-eval")
-STAGES = GRASP_STAGES + IMITATION_STAGES
-# the stages' constants (orchestrator/stages/, services/common/schemas/affordance.py)
-GRASP_MODES = ("lookup", "retarget", "fit")
-IMITATION_MODES = ("imitation", "emulation", "auto")
-DETECTORS = ("shape", "paper")
-GUIDED_YAWS_N = 3  # len(orchestrator.stages.grasping.GUIDED_YAWS)
-EXPLORE_SHAPES = ("sphere", "cylinder", "lying_cylinder", "box")
-EXPLORE_AREAS = ("table", "spot")
-EXPLORE_ACTS = "push,grasp+grasp+release,push,grasp+release,push,grasp+grasp+release,grasp+push"
-EXPLORE_TRIALS = 32  # explore's own default (orchestrator/stages/explore.py)
-SELF_EXPLORE_TRIALS = 60
-HELD_OUT_SEEDS = "100-119"  # imitation-eval's default; development uses seeds below 100
 
-Adder = Callable[[argparse.ArgumentParser], None]
+class Parser(argparse.ArgumentParser):
+    """argparse, except that under ``--json`` a usage error is one JSON object on stderr."""
+
+    json_errors: ClassVar[bool] = False
+
+    def error(self, message: str) -> NoReturn:
+        if Parser.json_errors:
+            doc = {"error": {"kind": "usage", "message": f"{self.prog}: {message}",
+                             "exit_code": 2}}
+            self.exit(2, json.dumps(doc) + "\n")
+        super().error(message)
+
+
+def version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"scaffold {metadata.version('scaffold')}"
+    except metadata.PackageNotFoundError:  # run from a checkout that is not installed
+        return "scaffold (not installed)"
+
 
 
 def common(p: argparse.ArgumentParser, *, bus: bool, set_help: str | None = None
@@ -53,261 +70,6 @@ def common(p: argparse.ArgumentParser, *, bus: bool, set_help: str | None = None
     return p
 
 
-def _json(p: argparse.ArgumentParser, text: str = "print one JSON document on stdout "
-          "(progress goes to stderr)") -> None:
-    p.add_argument("--json", action="store_true", help=text)
-
-
-# --- option groups of the stages -----------------------------------------------------------------
-
-
-def _run_base(p: argparse.ArgumentParser) -> None:
-    """Every stage: the sweep gives these to each stage it runs."""
-    _json(p)
-    p.add_argument("--seed", type=int, default=0, help="the run's seed (scene, caregiver)")
-    p.add_argument("--runs-dir", default="runs", help="where runs/<timestamp>/ go")
-    p.add_argument("--no-report", action="store_true", help="write no runs/<timestamp>/")
-
-
-def _motion(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--motion-timeout", type=float, default=180.0,
-                   help="seconds per reach / replay before it is cancelled")
-
-
-def _learner(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--learner", help="learner name (default scaffold)")
-
-
-def _detector(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tau", type=finite_float,
-                   help="handle threshold (default: the learner's automatic tau)")
-    p.add_argument("--detector", choices=DETECTORS, default=None,
-                   help="handle detector to train: shape (local geometry, the default) "
-                        "or paper (distance histograms, paper 2.4)")
-
-
-def _reach(p: argparse.ArgumentParser) -> None:
-    """The object and how a reach is judged: every stage that grasps."""
-    p.add_argument("--object", default="mug", help="bundled name or URDF path")
-    p.add_argument("--xy", type=parse_xy, default=(0.0, 0.0), metavar="DX,DY",
-                   help="offset in metres from the default object spot")
-    p.add_argument("--lift-m", type=finite_float, help="how high a grasp lifts, metres")
-    p.add_argument("--rise-m", type=finite_float, default=0.03,
-                   help="perceived rise that counts as lifted off the table")
-    p.add_argument("--allow-tare", action="store_true",
-                   help="follow pushes on a tare instead of calibrating the wrench model first")
-    _motion(p)
-
-
-def _training_yaws(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--orientations", type=positive_int, default=GUIDED_YAWS_N,
-                   help="how many training orientations")
-    p.add_argument("--yaw-start", type=finite_float, default=None, metavar="DEG",
-                   help="spread --orientations over the full turn from here (default: over "
-                        "the yaws this arm can hook: 45,150,180 for 3)")
-    p.add_argument("--yaws", type=float_list, metavar="D1,D2,...",
-                   help="explicit training orientations (overrides --orientations)")
-
-
-def _evaluation(p: argparse.ArgumentParser, *, modes: tuple[str, ...] = GRASP_MODES,
-                mode_help: str = "how an autonomous grasp places the hand") -> None:
-    """An autonomous evaluation: autonomous-grasp, and the learning curves' points."""
-    p.add_argument("--eval-yaws", type=float_list, metavar="D1,D2,...",
-                   help="the fixed evaluation orientations (default 15,30,60,165,195: each "
-                        ">= 15 deg from every default training yaw)")
-    p.add_argument("--eval-objects", metavar="O1,O2,...",
-                   help="grasp each of these objects (names, URDF paths; 'novel', 'training' "
-                        "= a bundled set) at every --eval-yaws instead of --object")
-    p.add_argument("--mode", choices=modes, default="retarget", help=mode_help)
-    p.add_argument("--grasp-retries", type=int, default=2, choices=range(0, 6),
-                   metavar="N", help="after a failure the robot judged, look again and try "
-                                     "the next candidate, N times at most")
-    _detector(p)
-
-
-def _curve(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--eval-every", type=int, default=0,
-                   help="train and evaluate after every K trials (the learning curve)")
-    p.add_argument("--stop-at", type=finite_float, default=0.8, metavar="RATE",
-                   help="a learning curve stops once a point's ground-truth rate reaches "
-                        "RATE (default 0.8; above 1: never)")
-
-
-def _teach(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--teach", metavar="O1,O2,...",
-                   help="the caregiver teaches on these objects (names, URDF paths; "
-                        "'training' = the bundled training set), each at --per-object of the "
-                        "training yaws; autonomous stages still use --object")
-    p.add_argument("--per-object", type=positive_int, default=None,
-                   help="with --teach: guided grasps per object (default: every training yaw)")
-
-
-def _explore(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--trials", type=positive_int, default=EXPLORE_TRIALS,
-                   help=f"explore episodes (default {EXPLORE_TRIALS})")
-    p.add_argument("--explore-shapes", metavar="S1,S2,...",
-                   help=f"explore: objects, cycled (default {','.join(EXPLORE_SHAPES)})")
-    p.add_argument("--explore-area", choices=EXPLORE_AREAS, default="table",
-                   help="explore: where episodes put the object (default table: anywhere "
-                        "reachable and in view; spot: within 5 cm of the default spot)")
-    p.add_argument("--explore-acts", metavar="A,B+C,...",
-                   help=f"explore: what an episode does, cycled (default {EXPLORE_ACTS})")
-
-
-def _settle(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--settle-s", type=float, default=None, metavar="S",
-                   help="wall seconds to let objects come to rest after a spawn or a behaviour "
-                        "(default 0.6)")
-
-
-def _tutor(p: argparse.ArgumentParser, *, demo: bool = True, demo_required: bool = False,
-           reuse: bool = True) -> None:
-    """A demonstration and its presentation: observe-demo, imitate, curriculum."""
-    if demo:
-        p.add_argument("--demo", required=demo_required, metavar="NAME|PATH",
-                       help="a bundled demonstration (scaffold demos) or a demo JSON file")
-    if reuse:
-        p.add_argument("--reuse", action="store_true",
-                       help="imitate the cached observation of this demo instead of observing "
-                            "again")
-    _settle(p)
-    p.add_argument("--tutor-hand", action="store_true",
-                   help="the tutor's hand is visible (black, as in the paper) and hides part of "
-                        "the object while it demonstrates")
-
-
-def _imitation_mode(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", dest="imitate_mode", choices=IMITATION_MODES, default=None,
-                   help="imitation (through the sub-goals), emulation (the goal only), "
-                        "auto (imitation, else emulation)")
-    p.add_argument("--retries", type=int, default=2,
-                   help="re-plans of a missed sub-goal before going on")
-
-
-# --- scaffold run STAGE --------------------------------------------------------------------------
-
-
-def _stage_calibrate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--wrench-poses", type=int, help="orientations for the wrench fit")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--camera-only", action="store_true", help="the camera extrinsic only")
-    g.add_argument("--wrench-only", action="store_true", help="the wrench model only")
-
-
-def _stage_guided(p: argparse.ArgumentParser) -> None:
-    _reach(p)
-    _training_yaws(p)
-    _teach(p)
-    _evaluation(p)
-    _curve(p)
-
-
-def _stage_train(p: argparse.ArgumentParser) -> None:
-    _learner(p)
-    _detector(p)
-    _motion(p)
-    p.add_argument("--kinds", type=name_list, default=["guided"],
-                   help="experience kinds to train on (default guided)")
-    p.add_argument("--objects", type=name_list,
-                   help="objects to score (default: every handled object)")
-    p.add_argument("--detect-yaws", type=float_list, metavar="D1,D2,...",
-                   help="scoring yaws (default 30)")
-    p.add_argument("--no-score", action="store_true", help="train only")
-
-
-def _stage_autonomous(p: argparse.ArgumentParser) -> None:
-    _reach(p)
-    _learner(p)
-    _evaluation(p)
-
-
-def _stage_self_explore(p: argparse.ArgumentParser) -> None:
-    _reach(p)
-    _training_yaws(p)
-    _evaluation(p)
-    _curve(p)
-    p.add_argument("--trials", type=positive_int, default=SELF_EXPLORE_TRIALS,
-                   help=f"self-exploration reaches (default {SELF_EXPLORE_TRIALS})")
-
-
-def _stage_explore(p: argparse.ArgumentParser) -> None:
-    _explore(p)
-    _settle(p)
-    _motion(p)
-
-
-def _stage_observe(p: argparse.ArgumentParser) -> None:
-    _tutor(p, reuse=False)
-    _motion(p)
-
-
-def _stage_imitate(p: argparse.ArgumentParser) -> None:
-    _tutor(p)
-    _imitation_mode(p)
-    _motion(p)
-
-
-def _stage_curriculum(p: argparse.ArgumentParser) -> None:
-    """Everything the curriculum forwards to its stages."""
-    _reach(p)
-    _training_yaws(p)
-    _teach(p)
-    _learner(p)
-    _evaluation(p, modes=GRASP_MODES + IMITATION_MODES,
-                mode_help="the grasp stages': lookup|retarget|fit; imitate's: "
-                          "imitation|emulation|auto")
-    _curve(p)
-    _explore(p)
-    p.add_argument("--demo", metavar="NAME|PATH", default=None,
-                   help="the demonstration to observe and imitate (default fig8)")
-    _tutor(p, demo=False, reuse=False)
-    p.add_argument("--retries", type=int, default=2,
-                   help="re-plans of a missed sub-goal before going on")
-    p.add_argument("--camera-hz", type=float, default=5.0,
-                   help="camera rate between recordings (default 5 Hz)")
-
-
-def _stage_imitation_eval(p: argparse.ArgumentParser) -> None:
-    _imitation_mode(p)
-    _tutor(p, demo=False, reuse=False)
-    _motion(p)
-    p.add_argument("--seeds", metavar="SEEDS", default=None,
-                   help="one generated demonstration (random:SEED) per seed, each shown with "
-                        "and without pauses, with its own tutor seed; e.g. 100-109 or 100,105 "
-                        f"(default {HELD_OUT_SEEDS}, held out: development uses seeds below "
-                        "100). On Dask, one demonstration per trial: "
-                        "`scaffold sweep explore,imitation-eval --seeds 100-119`")
-    p.add_argument("--n", type=int, default=None,
-                   help="instead of --seeds, the N seeds from --seed")
-    p.add_argument("--observe-only", action="store_true",
-                   help="pause detection only (the demos with pauses)")
-
-
-RUN_STAGES: dict[str, tuple[str, str, Adder]] = {
-    "calibrate": ("wrench compensation and camera-to-robot transform, as a tree",
-                  "orchestrator.cli.grasp:calibrate", _stage_calibrate),
-    "guided-grasp": ("caregiver-guided grasps (paper 2.3); --eval-every: the learning curve",
-                     "orchestrator.cli.grasp:guided", _stage_guided),
-    "train-handles": ("train the handle detector, score it on training and novel objects",
-                      "orchestrator.cli.grasp:train", _stage_train),
-    "autonomous-grasp": ("grasps alone at the evaluation yaws (paper 2.5)",
-                         "orchestrator.cli.grasp:autonomous", _stage_autonomous),
-    "self-explore": ("the baseline: random reaches, no caregiver, learner self",
-                     "orchestrator.cli.grasp:self_explore", _stage_self_explore),
-    "explore": ("push and grasp shapes, learn the effect model",
-                "orchestrator.cli.imitation:explore", _stage_explore),
-    "observe-demo": ("watch a demonstration: pauses, sub-goals (cached for --reuse)",
-                     "orchestrator.cli.imitation:observe", _stage_observe),
-    "imitate": ("observe a demonstration (or --reuse it) and imitate it",
-                "orchestrator.cli.imitation:imitate_stage", _stage_imitate),
-    "curriculum": ("every stage in order, each skipped when its result is stored",
-                   "orchestrator.cli.curriculum:run", _stage_curriculum),
-    "imitation-eval": ("generated demonstrations with and without pauses: success, pause F1",
-                       "orchestrator.cli.imitation_eval:run", _stage_imitation_eval),
-}
-assert tuple(RUN_STAGES) == STAGES
-
-
 # --- the tree ------------------------------------------------------------------------------------
 
 
@@ -315,7 +77,12 @@ def _stack_commands(sub: Any) -> None:
     p = common(sub.add_parser("up", help="start the stack (attached unless --detach)"),
                bus=False)
     p.add_argument("--detach", "-d", action="store_true", help="start it in the background")
-    p.set_defaults(handler="orchestrator.cli.stack:compose_command", only=None)
+    _gui(p)
+    p.set_defaults(handler="orchestrator.cli.stack:up", only=None)
+    p = common(sub.add_parser("sim", help="the sim alone (and its router), attached: "
+                                          "`scaffold sim --gui` to watch the robot"), bus=False)
+    _gui(p)
+    p.set_defaults(handler="orchestrator.cli.stack:sim_only")
     p = common(sub.add_parser("down", help="stop the stack of this namespace"), bus=False)
     p.add_argument("--grace-timeout", dest="timeout", type=float, default=60.0,
                    help="seconds before a process that will not stop is killed")
@@ -343,8 +110,8 @@ def _stack_commands(sub: Any) -> None:
 
 
 def _scene_commands(sub: Any) -> None:
-    p = common(sub.add_parser("objects", help="the bundled objects (sim/scene/catalog)"),
-               bus=True)
+    p = common(sub.add_parser("objects", help="the bundled objects (read locally, no stack)"),
+               bus=False)
     _json(p, "the catalog as JSON")
     p.set_defaults(handler="orchestrator.cli.scene:objects")
 
@@ -399,6 +166,7 @@ def _run_command(sub: Any) -> dict[str, argparse.ArgumentParser]:
     for name, (helptext, handler, add) in RUN_STAGES.items():
         p = common(rsub.add_parser(name, help=helptext, description=helptext), bus=True)
         _run_base(p)
+        _record(p)
         add(p)
         p.set_defaults(handler=handler)
         parsers[name] = p
@@ -475,16 +243,81 @@ def _sweep_command(sub: Any) -> None:
     p.set_defaults(handler="orchestrator.cli.sweep:sweep")
 
 
+def _gui(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gui", action="store_true",
+                   help="open pybullet's GUI (needs a display: DISPLAY or WAYLAND_DISPLAY)")
+
+
+def _record(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", action="store_true",
+                   help="record every bus message to runs/<timestamp>/recording.mcap "
+                        "(open it in Foxglove; replay it with `scaffold replay`)")
+
+
+def _view_commands(sub: Any) -> None:
+    p = common(sub.add_parser("view", help="a live Foxglove WebSocket view of the running "
+                                           "stack on 127.0.0.1"), bus=True)
+    p.add_argument("--host", default="127.0.0.1", help="a loopback address to bind to")
+    p.add_argument("--port", type=int, default=8765, help="the WebSocket port (0: any free)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="stop after this long (default: until interrupted)")
+    p.set_defaults(handler="orchestrator.cli.tools:view")
+    p = common(sub.add_parser(
+        "replay", help="publish a recording's sensor streams onto the bus again, no sim"),
+        bus=True)
+    p.add_argument("file", help="a recording (.mcap) written by the recorder")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="x recorded sim time (2: twice as fast; 0: as fast as it goes)")
+    p.add_argument("--keys", default="sim/camera/range,sim/robot/state",
+                   help="the recorded keys to publish (comma-separated)")
+    p.add_argument("--serve", default="perception",
+                   help="with no stack running: the services to start around the replay, "
+                        "comma-separated (never the sim)")
+    _json(p, "the replay's summary as JSON")
+    p.set_defaults(handler="orchestrator.cli.tools:replay")
+
+
+def _bus_tools(sub: Any) -> None:
+    p = common(sub.add_parser("keys", help="every declared key: kind, owner, payloads"),
+               bus=False)
+    p.add_argument("--service", help="only this service's keys")
+    _json(p, "the keys as JSON")
+    p.set_defaults(handler="orchestrator.cli.tools:keys")
+    p = common(sub.add_parser("echo", help="print a key's samples as JSON lines"), bus=True)
+    p.add_argument("key", help="SERVICE/PATH, e.g. perception/objects (zenoh wildcards allowed)")
+    p.add_argument("--n", type=positive_int, default=None, help="stop after N samples")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    p.add_argument("--full", action="store_true", help="print large arrays in full")
+    p.set_defaults(handler="orchestrator.cli.tools:echo")
+    p = common(sub.add_parser("hz", help="a key's sample rate"), bus=True)
+    p.add_argument("key", help="SERVICE/PATH, e.g. sim/robot/state")
+    p.add_argument("--seconds", type=float, default=5.0, help="how long to count")
+    _json(p, "the rate as JSON")
+    p.set_defaults(handler="orchestrator.cli.tools:hz")
+    p = common(sub.add_parser("call", help="send one request and print the reply"), bus=True)
+    p.add_argument("key", help="SERVICE/PATH of a query, e.g. sim/scene/catalog")
+    p.add_argument("payload", nargs="?", default="{}", help="the request as JSON (default {})")
+    _json(p, "the reply as JSON (always JSON; arrays as lists)")
+    p.set_defaults(handler="orchestrator.cli.tools:call")
+    p = common(sub.add_parser("graph", help="the processes and their keys, as Graphviz DOT"),
+               bus=False)
+    p.add_argument("--png", metavar="FILE", help="also render FILE.png (needs Graphviz `dot`)")
+    p.set_defaults(handler="orchestrator.cli.tools:graph")
+
+
 def build() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     """The scaffold parser, and the parser of each ``scaffold run`` stage."""
-    parser = argparse.ArgumentParser(
-        prog="scaffold", description="Parental scaffolding in simulation: stack and key space.")
+    parser = Parser(prog="scaffold", epilog=EXIT_CODES,
+                    description="Parental scaffolding in simulation: stack and key space.")
+    parser.add_argument("--version", action="version", version=version())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _stack_commands(sub)
     _scene_commands(sub)
     stages = _run_command(sub)
     _contract_commands(sub)
     _sweep_command(sub)
+    _view_commands(sub)
+    _bus_tools(sub)
     return parser, stages
 
 

@@ -11,13 +11,15 @@ from typing import Any, TextIO
 import numpy as np
 
 from orchestrator.calibration import CameraCalibrationConfig, calibrate_camera, calibrate_wrench
-from orchestrator.cli.common import CliError, dumps, fmt_vec
+from orchestrator.cli.common import TaskFailed, display, dumps, fmt_vec
 from orchestrator.cli.connect import Connector
 
 
-def objects(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
-    with connect(args, ["sim"]) as bus:
-        cat = bus.request("sim", "scene/catalog", {}, timeout=args.timeout)
+def objects(args: argparse.Namespace, out: TextIO, _connect: Connector) -> int:
+    """The bundled objects, read from the package (the same list sim/scene/catalog serves)."""
+    from services.sim.objects import catalog
+
+    cat = {"objects": catalog()}
     if args.json:
         out.write(dumps(cat) + "\n")
         return 0
@@ -126,37 +128,44 @@ def calibrate(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
 
 
 def demo(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
-    """Calibrated perception of a spawned object, scored against the sim's ground truth."""
+    """Calibrated perception of a spawned object, scored against the sim's ground truth.
+    Under --json the progress goes to stderr and stdout holds one document: the snapshot
+    (without points) and the evaluation."""
+    log = display(args, out)
     with connect(args, ["sim", "perception", "force_control"]) as bus:
         status = bus.request("perception", "calibration", {}, timeout=args.timeout)
         if not status.get("calibrated") or args.recalibrate:
-            out.write("demo: the camera is not calibrated; calibrating it first\n")
+            log.write("demo: the camera is not calibrated; calibrating it first\n")
             args.camera_only = True  # perception needs the extrinsic, not the wrench model
-            run_calibration(bus, args, out)
+            run_calibration(bus, args, log)
         else:
-            out.write(f"demo: camera calibrated (rms {float(status.get('rms_m', 0)) * 1000:.2f}"
+            log.write(f"demo: camera calibrated (rms {float(status.get('rms_m', 0)) * 1000:.2f}"
                       " mm)\n")
         reset = bus.request("sim", "scene/reset", {"seed": args.seed}, timeout=args.timeout)
         spawned = bus.request("sim", "scene/spawn",
                               {"object": args.object, "xy": np.array(args.xy, dtype=np.float64),
                                "yaw_deg": float(args.yaw)}, timeout=args.timeout)
-        out.write(f"demo: scene reset (seed {reset.get('seed')}), spawned {spawned['name']}\n")
+        log.write(f"demo: scene reset (seed {reset.get('seed')}), spawned {spawned['name']}\n")
         snap = snapshot(bus, args.timeout)
-        out.write(format_objects(snap) + "\n")
+        log.write(format_objects(snap) + "\n")
         # ground truth for evaluation only: how far the perceived centre is from the object
         truth = bus.request("sim", "gt/objects", {}, timeout=args.timeout)
     gt = [o for o in truth.get("objects", []) if o.get("id") == spawned["id"]]
     objs = snap.get("objects", [])
     if not objs:
-        raise CliError("perception reported no object after spawning one")
+        raise TaskFailed("perception reported no object after spawning one")
+    evaluation = None
     if gt:
         true_xy = np.asarray(gt[0]["position"], dtype=np.float64)[:2]
         centres = np.array([np.asarray(o["center"], dtype=np.float64)[:2] for o in objs])
         err = np.linalg.norm(centres - true_xy, axis=1)
         k = int(np.argmin(err))
-        out.write(f"evaluation (sim ground truth): object {objs[k]['id']} centre is "
+        evaluation = {"object": int(objs[k]["id"]), "centre_error_m": float(err[k]),
+                      "true_xy": true_xy}
+        log.write(f"evaluation (sim ground truth): object {objs[k]['id']} centre is "
                   f"{err[k] * 100:.1f} cm from the {spawned['name']}'s true horizontal "
                   f"position {fmt_vec(true_xy)}\n")
     if args.json:
-        out.write(dumps(strip_points(snap)) + "\n")
+        out.write(dumps({**strip_points(snap), "spawned": spawned["name"],
+                         "evaluation": evaluation}) + "\n")
     return 0

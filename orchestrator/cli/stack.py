@@ -8,13 +8,25 @@ import json
 from typing import TextIO
 
 from deploy import compose
-from orchestrator.cli.common import dumps
+from orchestrator.cli.common import dumps, want_gui
 from orchestrator.cli.connect import Connector
 
 
 def compose_command(args: argparse.Namespace, out: TextIO, _connect: Connector) -> int:
     """up, down, status, logs: compose runs them (they manage the stack, not use it)."""
     return compose.run_command(args, out)
+
+
+def up(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    want_gui(args)
+    return compose_command(args, out, connect)
+
+
+def sim_only(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    """The router and the sim, attached (``scaffold up --only sim``)."""
+    want_gui(args)
+    args.command, args.detach, args.only = "up", False, ["sim"]
+    return compose_command(args, out, connect)
 
 
 def state(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:

@@ -114,13 +114,15 @@ def read_streams(path: str | Path, keys: Iterable[str] = SENSOR_KEYS,
 
 
 def replay(bus: Any, path: str | Path, *, rate: float = 1.0,
-           keys: Iterable[str] = SENSOR_KEYS, stop: threading.Event | None = None) -> dict:
+           keys: Iterable[str] = SENSOR_KEYS, stop: threading.Event | None = None,
+           status: dict | None = None) -> dict:
     """Publish the streams; ``rate`` 2 plays twice as fast, 0 as fast as the bus takes."""
     pubs: dict[str, Any] = {}
     counts: dict[str, int] = {}
     t_wall0 = time.monotonic()
     t_log0: int | None = None
-    for log_time, key, payload in read_streams(path, keys):
+    log_time = 0
+    for log_time, key, payload in read_streams(path, keys, status):
         if stop is not None and stop.is_set():
             break
         if t_log0 is None:

@@ -16,6 +16,7 @@ object it demonstrates with (bounded force, services/sim/tutor.py).
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 import pybullet as pb
 
 from services.common import robot_model as rm
-from services.common.errors import BadRequest, Impossible
+from services.common.errors import BadRequest, ConfigError, Impossible
 from services.common.physics import Physics
 from services.sim import config as C
 from services.sim.camera import RangeCamera, VisibilityProbe
@@ -76,6 +77,9 @@ class World:
             prefix="scaffold_sim_")
         self.data_dir = Path(data_dir) if data_dir is not None else Path(self._tmp.name)
         self.tutor = Tutor()
+        if self.cfg.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("gui", "pybullet's GUI needs a display (DISPLAY and "
+                                     "WAYLAND_DISPLAY are unset); set sim.gui=false")
         self.physics = Physics(pb.GUI if self.cfg.gui else pb.DIRECT)
         self.seed = self.cfg.seed
         self.scene = -1  # scene resets so far: a frame's ``scene`` tells a new episode

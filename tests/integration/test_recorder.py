@@ -184,3 +184,17 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path, recorded: dict
     status: dict = {}
     n = sum(1 for _ in read_streams(cut, ["sim/robot/state"], status))
     assert status["truncated"] and n > 0
+
+
+def test_scaffold_replay_starts_perception_alone_and_publishes(recorded: dict) -> None:
+    import io
+
+    from orchestrator.cli.app import main
+
+    out = io.StringIO()
+    rc = main(["replay", str(recorded["path"]), "--rate", "0", "--json",
+               "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--ns", f"cr{uuid.uuid4().hex[:6]}",
+               "--data-dir", str(recorded["data_dir"])], out=out)
+    doc = json.loads(out.getvalue())
+    assert rc == 0 and doc["published"]["sim/camera/range"] > 0
+    assert doc["published"]["sim/robot/state"] > 0 and doc["truncated"] is False

@@ -90,7 +90,7 @@ def test_no_launch_without_a_stack_is_a_clear_error(capsys: pytest.CaptureFixtur
         port = s.getsockname()[1]  # bound, not listening: nothing accepts
         rc, _ = run(["perceive", "--no-launch", "--endpoint", f"tcp/127.0.0.1:{port}"])
     err = capsys.readouterr().err
-    assert rc == 1 and "no scaffold stack at" in err and "scaffold up" in err
+    assert rc == 3 and "no scaffold stack at" in err and "scaffold up" in err
     assert "Traceback" not in err
 
 
@@ -105,18 +105,30 @@ def test_state_json_has_arrays_as_lists(fake) -> None:
     assert doc["img"] == "<float64 array 100x100>" and doc["q"][-1] == 22
 
 
-def test_remote_error_prints_code_and_field_and_exits_2(fake, capsys) -> None:
+def test_remote_error_prints_code_and_field_and_exits_3(fake, capsys) -> None:
     def spawn(_p):
-        raise RemoteError("impossible", "unknown object 'zz'", "object", "scaffold/x/sim/spawn")
+        raise RemoteError("impossible", "(0.65, 0.0) is off the table", "xy",
+                          "scaffold/x/sim/spawn")
 
     bus = fake({("sim", "scene/spawn"): spawn})
-    rc, _ = fake.run(["scene", "spawn", "--object", "zz", "--xy", "0.05,0", "--yaw", "30"])
+    rc, _ = fake.run(["scene", "spawn", "--object", "mug", "--xy", "0.05,0", "--yaw", "30"])
     err = capsys.readouterr().err
-    assert rc == 2
-    assert err.strip() == "error: impossible: unknown object 'zz' (field object)"
+    assert rc == 3
+    assert err.strip() == "error: impossible: (0.65, 0.0) is off the table (field xy)"
     payload = bus.calls[0][2]
-    assert payload["object"] == "zz" and payload["yaw_deg"] == 30.0
+    assert payload["object"] == "mug" and payload["yaw_deg"] == 30.0
     assert payload["xy"].dtype == np.float64 and payload["xy"].tolist() == [0.05, 0.0]
+    rc, _ = fake.run(["scene", "spawn", "--object", "mug", "--json"])
+    doc = json.loads(capsys.readouterr().err)
+    assert rc == 3 and doc["error"]["kind"] == "service" and doc["error"]["field"] == "xy"
+
+
+def test_an_unknown_object_is_a_usage_error_before_any_stack(fake, capsys) -> None:
+    bus = fake({})
+    rc, _ = fake.run(["scene", "spawn", "--object", "zz"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--object" in err and "'zz'" in err and "mug" in err
+    assert bus.calls == []
 
 
 def test_spawn_passes_local_paths_absolute(fake, tmp_path, monkeypatch) -> None:
@@ -140,13 +152,13 @@ def test_perceive_text_and_json(fake) -> None:
     assert len(obj["points"]) == 812 and obj["points"][0] == [0.0, 0.0, 0.0]
 
 
-def test_objects_table(fake) -> None:
-    fake({("sim", "scene/catalog"): lambda _p: {"objects": [
-        {"name": "mug", "path": "/a/mug.urdf", "handled": True},
-        {"name": "box", "path": "/a/box.urdf", "handled": False}]}})
+def test_objects_table_is_read_locally(fake) -> None:
+    bus = fake({})
     rc, out = fake.run(["objects"])
     lines = out.splitlines()
-    assert rc == 0 and lines[0].startswith("NAME") and "mug   yes" in lines[1]
+    assert rc == 0 and lines[0].startswith("NAME") and bus.calls == []
+    mug = next(line for line in lines if line.split()[0] == "mug")
+    assert mug.split()[1] == "yes"
 
 
 def test_demo_uses_existing_calibration_and_reports_error_vs_truth(fake) -> None:

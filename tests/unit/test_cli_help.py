@@ -10,7 +10,6 @@ import sys
 
 import pytest
 
-from orchestrator.cli import parser as cli_parser
 from orchestrator.cli.app import main, resolve
 from orchestrator.cli.parser import build_parser, stage_parsers
 from tests.unit.conftest import FakeConnector
@@ -104,16 +103,17 @@ def test_per_stage_defaults_without_reparsing() -> None:
 
 
 def test_the_parsers_constants_are_the_stages() -> None:
+    from orchestrator.cli import options as cli_options
     from orchestrator.stages import explore, grasping, imitation
     from services.common.schemas.affordance import DETECTORS
 
-    assert cli_parser.GRASP_MODES == grasping.MODES
-    assert cli_parser.IMITATION_MODES == imitation.MODES
-    assert cli_parser.GUIDED_YAWS_N == len(grasping.GUIDED_YAWS)
-    assert cli_parser.DETECTORS == DETECTORS
-    assert cli_parser.EXPLORE_SHAPES == explore.SHAPE_NAMES
-    assert cli_parser.EXPLORE_AREAS == explore.AREAS
-    assert cli_parser.EXPLORE_ACTS == ",".join("+".join(k) for k in explore.KINDS)
+    assert cli_options.GRASP_MODES == grasping.MODES
+    assert cli_options.IMITATION_MODES == imitation.MODES
+    assert cli_options.GUIDED_YAWS_N == len(grasping.GUIDED_YAWS)
+    assert cli_options.DETECTORS == DETECTORS
+    assert cli_options.EXPLORE_SHAPES == explore.SHAPE_NAMES
+    assert cli_options.EXPLORE_AREAS == explore.AREAS
+    assert cli_options.EXPLORE_ACTS == ",".join("+".join(k) for k in explore.KINDS)
 
 
 def test_the_injected_connector_is_used_with_each_commands_needs() -> None:

@@ -102,7 +102,7 @@ def test_grasp_json_contract(fake: FakeStack) -> None:
 def test_grasp_reports_a_failed_lift_by_the_robots_own_judgement(fake: FakeStack) -> None:
     fake.lift_ok = lambda _p: False
     rc, out = run(["grasp", "--object", "mug", "--json"], fake)
-    assert rc == 0 and json.loads(out) == {"success": False, "lifted": False,
+    assert rc == 1 and json.loads(out) == {"success": False, "lifted": False,
                                            "lift_height_m": 0.0, "mode": "retarget"}
 
 

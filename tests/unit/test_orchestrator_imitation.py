@@ -310,9 +310,9 @@ def test_run_imitate_writes_the_report(fake_services, tmp_path: Path) -> None:
 
 
 def test_bad_demo_and_missing_demo_are_clear_errors(fake_services, capsys) -> None:
-    assert main(["imitate", "--demo", "nosuch"], io.StringIO(), fake_services) == 1
+    assert main(["imitate", "--demo", "nosuch"], io.StringIO(), fake_services) == 2
     assert "neither a bundled demo" in capsys.readouterr().err
-    assert main(["run", "imitate"], io.StringIO(), fake_services) == 1
+    assert main(["run", "imitate"], io.StringIO(), fake_services) == 2
     assert "needs --demo" in capsys.readouterr().err
 
 
