@@ -168,3 +168,22 @@ def test_record_reserves_the_run_dir_and_the_report_lands_beside_it(tmp_path) ->
     assert path.parent == args.run_dir.resolve() and args.run_dir.parent == tmp_path
     assert run_dir_for(args, "guided-grasp") == args.run_dir
     assert recording_path(argparse.Namespace(record=False)) is None
+
+
+def test_gui_without_a_display_is_a_clear_usage_error(monkeypatch, capsys) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    for argv in (["up", "--gui"], ["sim", "--gui"]):
+        assert main([*argv, "--data-dir", "/tmp/scaffold-no-such"]) == 2
+        assert "no display" in capsys.readouterr().err
+
+
+def test_the_sim_refuses_a_gui_without_a_display(monkeypatch) -> None:
+    from services.common.errors import ConfigError
+    from services.sim.config import SimConfig
+    from services.sim.world import World
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ConfigError, match="display"):
+        World(SimConfig(gui=True))
