@@ -35,6 +35,17 @@ def _plt() -> Any:
     return plt
 
 
+def camera_view(frame: dict | None, cal: dict | None) -> dict | None:
+    """What a report needs to draw the camera view: the range image, the intrinsics, and
+    the robot's own camera calibration (None where it has none)."""
+    if not frame or "range" not in frame:
+        return None
+    return {"range": np.asarray(frame["range"], dtype=np.float32),
+            **{k: float(frame[k]) for k in ("fx", "fy", "cx", "cy")},
+            "transform": (np.asarray(cal["transform"], dtype=np.float64)
+                          if cal and cal.get("calibrated") else None)}
+
+
 def project(points: np.ndarray, cam_to_robot: np.ndarray | None, intr: Mapping[str, float]
             ) -> tuple[np.ndarray, np.ndarray]:
     """Pixel (u, v) of robot-frame points and a mask of those in front of the camera.

@@ -18,6 +18,7 @@ import numpy as np
 import py_trees
 
 from orchestrator.nodes import Compute, StepFailed, View, request
+from orchestrator.pictures import camera_view
 from orchestrator.stages import handle_pose as hp
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.judge import (
@@ -312,6 +313,19 @@ def store(ns: str, cfg: GraspConfig, kind: str) -> Node:
                    result_key="stored", timeout_s=cfg.timeouts.query_s)
 
 
+def look(ns: str, t: Timeouts) -> Node:
+    """For the report's picture only: the frame the robot just perceived (the held sim
+    renders the same tick again) and the robot's camera calibration. Never in the robot's
+    decisions; a failure here is no failure of the attempt."""
+    return py_trees.decorators.FailureIsSuccess("look (for the report)",
+                                                py_trees.composites.Sequence(
+        "look", memory=True, children=[
+            request("capture the view", "sim", "camera/capture", {}, namespace=ns,
+                    result_key="view_frame", timeout_s=t.query_s),
+            request("camera calibration", "perception", "calibration", {}, namespace=ns,
+                    result_key="view_cal", timeout_s=t.query_s)]))
+
+
 def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
     """Append this attempt's outcome (what the report and the JSON need) to a list."""
 
@@ -331,17 +345,24 @@ def record(ns: str, into: str, extra: Sequence[str] = ()) -> Compute:
                "region_offset": (v.get("stored") or {}).get("region_offset"),
                "reason": v.get("reason"),
                # a handle this arm cannot hook is counted apart, never dropped
-               "unreachable": str(v.get("reason") or "").startswith("unreachable")}
+               "unreachable": str(v.get("reason") or "").startswith("unreachable"),
+               "extent": np.asarray(target.get("extent", np.full(3, np.nan))),
+               "view": camera_view(v.get("view_frame"), v.get("view_cal")),
+               "handle": (np.asarray(v["classified"]["handle"])
+                          if v.get("classified") else None)}
         for key in extra:
             rec[key] = v.get(key)
         v[into].append(rec)
         v["verdict"], v["gt"], v["stored"], v["reason"] = None, None, None, None
+        v["view_frame"], v["classified"] = None, None
         n_ok = sum(r["success"] for r in v[into])
         return f"{n_ok} of {len(v[into])} succeeded so far"
 
     return Compute(f"record ({into})", step, namespace=ns,
-                   reads=[into, "yaw", "object", *extra],
-                   writes=[into, "verdict", "gt", "stored", "reason", "target", "act"])
+                   reads=[into, "yaw", "object", "view_frame", "view_cal", "classified",
+                          *extra],
+                   writes=[into, "verdict", "gt", "stored", "reason", "target", "act",
+                           "view_frame", "classified"])
 
 
 def caregiver_off(ns: str, cfg: GraspConfig) -> Node:
@@ -665,7 +686,7 @@ def autonomous_attempt(ns: str, cfg: GraspConfig, *, counter: str, into: str,
     return [episode_object(ns, cfg.object, plan="eval_objects", counter=counter),
             *spawn_scene(ns, t, caregiver=False, seed=cfg.seed + 1000, counter=counter),
             Compute("start tries", start, namespace=ns, writes=["plan", "tries", "tried"]),
-            perceive(ns, t, "before"), attend(ns),
+            perceive(ns, t, "before"), attend(ns), look(ns, t),
             *[one_try(k) for k in range(retries + 1)],
             record(ns, into, extra=[learner_key, "plan", "tries"])]
 
@@ -775,7 +796,7 @@ def build_guided(ns: str, cfg: GraspConfig) -> Node:
     t = cfg.timeouts
     body = [episode_object(ns, cfg.object),
             *spawn_scene(ns, t, caregiver=True, seed=cfg.seed, caregiver_cfg=cfg.caregiver),
-            perceive(ns, t, "before"), attend(ns), reach(ns, cfg),
+            perceive(ns, t, "before"), attend(ns), look(ns, t), reach(ns, cfg),
             perceive(ns, t, "after", "perceive after"), first_touch_fk(ns, cfg),
             judge(ns, cfg), ground_truth(ns, cfg)]
     if cfg.store:

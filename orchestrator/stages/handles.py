@@ -14,6 +14,7 @@ import numpy as np
 import py_trees
 
 from orchestrator.nodes import Compute, StepFailed, View, request
+from orchestrator.pictures import camera_view
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.stages.grasping import (
     GraspConfig,
@@ -94,7 +95,10 @@ def detection_steps(ns: str, t: Timeouts, *, learner: str, tau: float | None,
             "voxels": np.asarray(target["voxels"], dtype=np.float64),
             "center": np.asarray(target["center"], dtype=np.float64),
             "handle": pred, "gt_handle": gt, "score": np.asarray(cls.get("score", [])),
-            "tau": float(cls["tau"]), **m}
+            "tau": float(cls["tau"]), **m,
+            # for the report's picture: the frame the robot saw, and where it thinks the
+            # camera is
+            "view": camera_view(frame, cal), "extent": np.asarray(target["extent"])}
         if reason is not None:
             rec["gt_reason"] = reason
         other = v.get("classified_cmp")
