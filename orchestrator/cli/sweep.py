@@ -1,7 +1,7 @@
-"""``scaffold sweep``: the command line of orchestrator/sweep.py.
+"""``scaffold sweep``: the command line of the orchestrator/sweep/ package.
 
 It validates the command line into a plan, giving the sweep the parsers of ``scaffold run``'s
-stages (a stage option must satisfy them), and runs it on Dask; orchestrator/sweep.py knows no
+stages (a stage option must satisfy them), and runs it on Dask; orchestrator/sweep/ knows no
 CLI. Usage errors exit 2, a sweep with a failed trial exits 1.
 """
 

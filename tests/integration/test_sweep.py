@@ -22,6 +22,7 @@ from deploy import compose
 from orchestrator import sweep
 from orchestrator.cli.app import main
 from orchestrator.cli.parser import stage_parsers
+from orchestrator.sweep import trial as sweep_trial
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -176,7 +177,8 @@ def test_a_taken_port_is_retried_on_another(tmp_path: Path,
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         ports = iter([taken.getsockname()[1], sweep.free_port()])
-        monkeypatch.setattr(sweep, "free_port", lambda: next(ports))
+        # start_stack looks free_port up in orchestrator/sweep/trial.py
+        monkeypatch.setattr(sweep_trial, "free_port", lambda: next(ports))
         logs, data = tmp_path / "logs", tmp_path / "data"
         logs.mkdir()
         stack = sweep.start_stack(t, data, logs, sweep.trial_env(t))

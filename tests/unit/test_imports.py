@@ -143,7 +143,7 @@ def _one_cycle(graph: dict[str, set[str]], comp: set[str]) -> list[str]:
 def test_the_graph_sees_function_level_imports() -> None:
     graph = import_graph()
     assert "orchestrator.cli.parser" in graph["orchestrator.cli.app"]
-    assert "deploy.compose" in graph["orchestrator.sweep"]  # imported inside functions
+    assert "deploy.compose" in graph["orchestrator.sweep.trial"]  # imported inside functions
 
 
 def test_no_import_cycle() -> None:
