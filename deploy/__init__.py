@@ -1,1 +1,1 @@
-"""Deployment: the stack topology (stack.toml) and its supervisor (compose.py)."""
+"""Deployment: the stack topology (stack.toml) and its supervisor (the compose/ package)."""

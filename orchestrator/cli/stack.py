@@ -1,4 +1,4 @@
-"""The stack's own commands: ``up``, ``down``, ``status``, ``logs`` (deploy/compose.py),
+"""The stack's own commands: ``up``, ``down``, ``status``, ``logs`` (deploy/compose/),
 ``state`` (a service's state) and ``config show``."""
 
 from __future__ import annotations

@@ -1,0 +1,133 @@
+"""Processes: the errors, placeholders, exits, liveness and process groups of a stack.
+
+Processes are only ever signalled by the pids and process groups compose started itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import socket
+import string
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+from services.common.errors import ConfigError, ScaffoldError
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
+
+class ComposeError(ScaffoldError):
+    """A stack could not be started, reached or stopped."""
+
+
+class StartupError(ComposeError):
+    """A process did not become ready (timeout, crash, or gave up restarting)."""
+
+
+class StackRunning(ComposeError):
+    """Another supervisor already owns this state directory."""
+
+
+
+def endpoint_address(endpoint: str) -> tuple[str, int]:
+    """``tcp/127.0.0.1:7448`` -> ("127.0.0.1", 7448)."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto != "tcp" or not host or not port.isdigit():
+        raise ConfigError("endpoint", f"{endpoint!r} is not tcp/HOST:PORT")
+    return host.strip("[]"), int(port)
+
+
+def port_accepts(endpoint: str, timeout: float = 0.3) -> bool:
+    """Whether something listens at the endpoint (a TCP connect succeeds)."""
+    host, port = endpoint_address(endpoint)
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def render(template: str, subs: Mapping[str, str], where: str) -> str:
+    """Fill ``{placeholder}``s; an unknown one is a ConfigError naming where it was."""
+    for _lit, fname, spec, conv in string.Formatter().parse(template):
+        if fname is not None and (fname not in subs or spec or conv):
+            raise ConfigError(where, f"unknown placeholder {{{fname}}} (known: {sorted(subs)})")
+    return template.format_map(subs)
+
+
+def describe_exit(returncode: int) -> str:
+    if returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"exited with code {returncode}"
+
+
+def tail_lines(path: Path, n: int = 15) -> list[str]:
+    try:
+        with path.open("rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 16384))
+            data = fh.read()
+    except OSError:
+        return []
+    return data.decode(errors="replace").splitlines()[-n:]
+
+
+def pid_alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie has exited; it only waits to be reaped
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True
+
+
+def group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _signal_group(pgid: int, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)
+
+
+def _make_preexec() -> Callable[[], None] | None:
+    """Children get SIGTERM if the supervisor dies, so a killed supervisor leaves no orphans.
+
+    PR_SET_PDEATHSIG fires when the *thread* that forked the child exits, which is why every
+    child is started from the one supervisor thread. The libc function is bound here, before
+    any fork, so the child runs nothing but the syscall.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    sigterm = int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(1, sigterm, 0, 0, 0)  # PR_SET_PDEATHSIG
+
+    return preexec

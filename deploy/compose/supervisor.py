@@ -1,0 +1,384 @@
+"""The supervisor thread: one supervisor owns the processes.
+
+It starts the router, then each service in dependency order, waiting for each to be
+ready; restarts a crashed one with exponential backoff up to a maximum; and stops them
+all (SIGTERM to each process group, SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from deploy.compose.process import (
+    PROJECT_ROOT,
+    StartupError,
+    _signal_group,
+    describe_exit,
+    group_alive,
+    port_accepts,
+    tail_lines,
+)
+from deploy.compose.topology import ProcessSpec
+from services.common.errors import ScaffoldError
+
+
+@dataclass
+class _Proc:
+    """Runtime record of one supervised process (touched only by the supervisor thread)."""
+
+    spec: ProcessSpec
+    argv: list[str]
+    env: dict[str, str]
+    log_path: Path
+    popen: subprocess.Popen[bytes] | None = None
+    pid: int | None = None
+    status: str = "pending"  # pending running backoff failed exited stopped
+    up: bool = False
+    ready: bool = False
+    restarts: int = 0
+    streak: int = 0
+    exit_code: int | None = None
+    spawned_at: float = 0.0
+    started_wall: float | None = None
+    ready_at: float | None = None
+    next_start: float = 0.0
+    next_probe: float = 0.0
+    log_offset: int = 0
+    pids: list[int] = field(default_factory=list)
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "name": self.spec.name,
+            "pid": self.pid if self.up else None,
+            "last_pid": self.pid,
+            "up": self.up,
+            "ready": self.ready,
+            "restarts": self.restarts,
+            "status": self.status,
+            "exit_code": self.exit_code,
+            "started_at": self.started_wall,
+            "log": str(self.log_path),
+        }
+
+
+class _Aborted(Exception):
+    """Startup interrupted by a stop request."""
+
+
+
+class _Supervisor:
+    """The supervisor thread's half of :class:`Stack`: start in dependency order, probe
+    readiness, restart with backoff, stop, publish the state. It works on the attributes
+    ``Stack.__init__`` sets."""
+
+    def _main(self) -> None:
+        try:
+            self._prepare()
+            for proc in self._procs.values():
+                self._spawn(proc, time.monotonic())
+                self._await_ready(proc)
+            self._phase = "running"
+            self._event(f"stack ready: {', '.join(self.topology.names)} (ns {self.ns})")
+            self._publish()
+            self._started.set()
+            while not self._stop_evt.is_set():
+                self._tick()
+                self._stop_evt.wait(self.poll_s)
+        except _Aborted:
+            self._event("startup interrupted by a stop request")
+        except BaseException as exc:  # noqa: BLE001 - reported to start() and state.json
+            self._error = exc if isinstance(exc, ScaffoldError) else StartupError(
+                f"supervisor failed: {type(exc).__name__}: {exc}"
+            )
+            self._phase = "failed"
+            self._event(f"error: {self._error}")
+        finally:
+            try:
+                self._shutdown()
+            finally:
+                self._close_bus()
+                if self._phase != "failed":
+                    self._phase = "stopped"
+                self._publish()
+                self._lock.release()
+                self._started.set()
+                self._done.set()
+
+    def _rotate_logs(self) -> None:
+        """Keep one previous run's logs as ``<name>.log.1``."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        for path in [p.log_path for p in self._procs.values()] + [self.log_dir / "compose.log"]:
+            if path.exists():
+                path.replace(path.with_suffix(".log.1"))
+
+    def _prepare(self) -> None:
+        self._event(f"supervisor pid {os.getpid()} ({self.mode}) ns {self.ns} "
+                    f"endpoint {self.endpoint} topology {self.topology.source}")
+        self._publish()
+        if any(p.ready.kind == "tcp" for p in self.topology.processes) and port_accepts(
+            self.endpoint
+        ):
+            raise StartupError(
+                f"something already listens on {self.endpoint}: another stack? "
+                "pick a free port with --endpoint tcp/127.0.0.1:PORT"
+            )
+
+    def _await_ready(self, proc: _Proc) -> None:
+        while True:
+            if self._stop_evt.is_set():
+                raise _Aborted()
+            self._tick()
+            if proc.ready:
+                return
+            if proc.status in ("failed", "exited"):
+                last = "\n    ".join(tail_lines(proc.log_path, 12))
+                raise StartupError(
+                    f"{proc.spec.name} {describe_exit(proc.exit_code or 0)} before it was ready "
+                    f"(after {proc.restarts} restarts); last lines of {proc.log_path}:\n    {last}"
+                )
+            if proc.up and time.monotonic() - proc.spawned_at > proc.spec.ready.timeout_s:
+                last = "\n    ".join(tail_lines(proc.log_path, 12))
+                raise StartupError(
+                    f"{proc.spec.name} (pid {proc.pid}) not ready after "
+                    f"{proc.spec.ready.timeout_s:g} s ({self._ready_text(proc)}); "
+                    f"last lines of {proc.log_path}:\n    {last}"
+                )
+            self._stop_evt.wait(self.poll_s)
+
+    def _ready_text(self, proc: _Proc) -> str:
+        r = proc.spec.ready
+        return {
+            "tcp": f"waiting for {self.endpoint} to accept",
+            "alive": "waiting for liveliness token "
+                     f"scaffold/{self.ns}/alive/{proc.spec.ready_service}",
+            "health": f"waiting for {proc.spec.ready_service}/health to answer",
+            "log": f"waiting for a log line matching {r.pattern!r}",
+            "none": "ready when started",
+        }[r.kind]
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        changed = False
+        for proc in self._procs.values():
+            if proc.popen is not None:
+                rc = proc.popen.poll()
+                if rc is not None:
+                    self._on_exit(proc, rc, now)
+                    changed = True
+            elif proc.status == "backoff" and now >= proc.next_start:
+                self._spawn(proc, now)
+                changed = True
+        changed |= self._probe(now)
+        if changed:
+            self._publish()
+
+    def _spawn(self, proc: _Proc, now: float) -> None:
+        proc.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with proc.log_path.open("ab") as log:
+            what = f"restart {proc.restarts}" if proc.restarts else "start"
+            log.write(f"--- compose: {what} {time.strftime('%H:%M:%S')}: "
+                      f"{' '.join(proc.argv)}\n".encode())
+            log.flush()
+            proc.log_offset = log.tell()
+            try:
+                proc.popen = subprocess.Popen(
+                    proc.argv,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    env=proc.env,
+                    cwd=proc.spec.cwd or PROJECT_ROOT,
+                    start_new_session=True,
+                    preexec_fn=self._preexec,
+                    close_fds=True,
+                )
+            except OSError as exc:
+                proc.popen = None
+                proc.status, proc.up, proc.exit_code = "failed", False, 127
+                self._event(f"{proc.spec.name}: cannot start {proc.argv[0]}: {exc}")
+                return
+        with self._mutex:
+            proc.pids.append(proc.popen.pid)
+        proc.pid = proc.popen.pid
+        proc.status, proc.up, proc.ready, proc.exit_code = "running", True, False, None
+        proc.spawned_at, proc.started_wall, proc.ready_at = now, time.time(), None
+        proc.next_probe = now
+        self._event(f"{proc.spec.name}: started pid {proc.pid}")
+        if proc.spec.ready.kind == "none":
+            self._mark_ready(proc, now)
+
+    def _on_exit(self, proc: _Proc, rc: int, now: float) -> None:
+        pgid = proc.pid
+        proc.popen, proc.up, proc.ready, proc.exit_code = None, False, False, rc
+        if pgid and group_alive(pgid):  # the leader died; its group must not linger
+            _signal_group(pgid, signal.SIGKILL)
+        if self._stop_evt.is_set():
+            proc.status = "stopped"
+            return
+        policy = proc.spec.restart
+        if proc.ready_at is not None and now - proc.ready_at >= policy.reset_after_s:
+            proc.streak = 0
+        if policy.wants_restart(rc) and proc.streak < policy.max_restarts:
+            proc.streak += 1
+            proc.restarts += 1
+            delay = policy.delay(proc.streak)
+            proc.status, proc.next_start = "backoff", now + delay
+            self._event(f"{proc.spec.name}: pid {proc.pid} {describe_exit(rc)}; "
+                        f"restart {proc.restarts} in {delay:g} s")
+        else:
+            proc.status = "exited" if rc == 0 else "failed"
+            why = "" if not policy.wants_restart(rc) else \
+                f" (gave up after {policy.max_restarts} restarts)"
+            self._event(f"{proc.spec.name}: pid {proc.pid} {describe_exit(rc)}{why}")
+
+    def _mark_ready(self, proc: _Proc, now: float) -> None:
+        proc.ready, proc.ready_at = True, now
+        self._event(f"{proc.spec.name}: ready after {now - proc.spawned_at:.2f} s")
+
+    def _probe(self, now: float) -> bool:
+        changed = False
+        for proc in self._procs.values():
+            if not proc.up or proc.spec.ready.kind == "none" or now < proc.next_probe:
+                continue
+            ok = self._check(proc, now)
+            proc.next_probe = now + (self.probe_interval_s if proc.ready else 0.1)
+            if ok and not proc.ready:
+                self._mark_ready(proc, now)
+                changed = True
+            elif not ok and proc.ready:
+                proc.ready = False
+                self._event(f"{proc.spec.name}: no longer ready ({self._ready_text(proc)})")
+                changed = True
+        return changed
+
+    def _check(self, proc: _Proc, now: float) -> bool:
+        kind = proc.spec.ready.kind
+        if kind == "tcp":
+            return port_accepts(self.endpoint, timeout=0.2)
+        if kind == "log":
+            try:
+                with proc.log_path.open("rb") as fh:
+                    fh.seek(proc.log_offset)
+                    text = fh.read().decode(errors="replace")
+            except OSError:
+                return False
+            return re.search(proc.spec.ready.pattern or "", text, re.MULTILINE) is not None
+        bus = self._get_bus(now)
+        if bus is None:
+            return False
+        if kind == "alive":
+            stamp, names = self._alive_cache
+            if now - stamp > 0.05:
+                try:
+                    names = bus.alive(timeout=1.0)
+                except Exception:  # noqa: BLE001 - a probe failure only means "not ready yet"
+                    names = set()
+                self._alive_cache = (now, names)
+            return proc.spec.ready_service in names
+        try:  # health
+            reply = bus.request(proc.spec.ready_service, "health", timeout=1.0)
+        except ScaffoldError:
+            return False
+        return isinstance(reply, dict) and bool(reply.get("ok"))
+
+    def _get_bus(self, now: float) -> Any:
+        """The supervisor's own client session, opened once a router accepts."""
+        if self._bus is not None:
+            return self._bus
+        if now < self._bus_retry or not port_accepts(self.endpoint, timeout=0.2):
+            return None
+        from services.common.bus import Bus  # zenoh only where a probe needs it
+
+        try:
+            self._bus = Bus(self.bus_cfg, connect_timeout=2.0)
+        except ScaffoldError as exc:
+            self._bus_retry = now + 1.0
+            self._event(f"cannot open a probe session yet: {exc}")
+            return None
+        return self._bus
+
+    def _close_bus(self) -> None:
+        if self._bus is not None:
+            with contextlib.suppress(Exception):
+                self._bus.close()
+            self._bus = None
+
+    def _shutdown(self) -> None:
+        """Stop deepest dependents first, each level in parallel: SIGTERM, grace, SIGKILL."""
+        self._phase = "stopping" if self._phase != "failed" else "failed"
+        for proc in self._procs.values():
+            if proc.status in ("backoff", "pending"):
+                proc.status = "stopped"
+        by_level: dict[int, list[_Proc]] = {}
+        for proc in self._procs.values():
+            by_level.setdefault(self._levels[proc.spec.name], []).append(proc)
+        for level in sorted(by_level, reverse=True):
+            group = [p for p in by_level[level] if p.popen is not None]
+            if not group:
+                continue
+            if level == 0:  # the router goes last: close the probe session first
+                self._close_bus()
+            for p in group:
+                _signal_group(p.pid or 0, signal.SIGTERM)
+            deadline = time.monotonic() + max(p.spec.grace_s for p in group)
+            while time.monotonic() < deadline and any(
+                p.popen.poll() is None or group_alive(p.pid or 0) for p in group if p.popen
+            ):
+                time.sleep(0.02)
+            for p in group:
+                assert p.popen is not None
+                if p.popen.poll() is None or group_alive(p.pid or 0):
+                    self._event(f"{p.spec.name}: still running after {p.spec.grace_s:g} s, "
+                                "SIGKILL")
+                    _signal_group(p.pid or 0, signal.SIGKILL)
+                rc = p.popen.wait()
+                p.popen, p.up, p.ready, p.exit_code, p.status = None, False, False, rc, "stopped"
+                self._event(f"{p.spec.name}: stopped ({describe_exit(rc)})")
+            self._publish()
+
+    # ---- state --------------------------------------------------------------------------
+    def _event(self, msg: str) -> None:
+        line = f"{time.strftime('%H:%M:%S')} {msg}"
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            with (self.log_dir / "compose.log").open("a") as fh:
+                fh.write(line + "\n")
+        except OSError:
+            pass
+        if self._on_event is not None:
+            self._on_event(msg)
+
+    def _refresh_snapshot(self) -> None:
+        snap = {
+            "ns": self.ns,
+            "endpoint": self.endpoint,
+            "data_dir": str(self.data_dir),
+            "state_dir": str(self.state_dir),
+            "topology": self.topology.source,
+            "phase": self._phase,
+            "error": str(self._error) if self._error else None,
+            "supervisor": {"pid": os.getpid(), "mode": self.mode},
+            "updated_at": time.time(),
+            "processes": [p.snapshot() for p in self._procs.values()],
+        }
+        with self._mutex:
+            self._snap = snap
+
+    def _publish(self) -> None:
+        self._refresh_snapshot()
+        try:
+            self.state_dir.mkdir(parents=True, exist_ok=True)
+            tmp = self.state_dir / f"state.json.{os.getpid()}.tmp"
+            tmp.write_text(json.dumps(self._snap, indent=1))
+            tmp.replace(self.state_dir / "state.json")
+        except OSError as exc:
+            self._event(f"cannot write state: {exc}")
