@@ -128,6 +128,7 @@ def build_parser(prog: str = "compose") -> argparse.ArgumentParser:
     p.add_argument("--detach", "-d", action="store_true", help="run a supervisor daemon")
     p.add_argument("--only", action="append", metavar="NAME",
                    help="start only these processes and their dependencies (repeatable)")
+    _with(p)
     add_stack_args(p)
     p = sub.add_parser("down", help="stop a detached (or attached) stack")
     p.add_argument("--timeout", type=float, default=60.0)
@@ -140,8 +141,14 @@ def build_parser(prog: str = "compose") -> argparse.ArgumentParser:
     p.add_argument("--follow", "-f", action="store_true")
     add_stack_args(p)
     p = sub.add_parser("supervise", help=argparse.SUPPRESS)
+    _with(p)
     add_stack_args(p)
     return parser
+
+
+def _with(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--with", dest="extra", action="append", default=[], metavar="NAME",
+                   help="also start this optional process, e.g. recorder (repeatable)")
 
 
 def main(argv: list[str] | None = None, prog: str = "compose") -> int:
@@ -161,12 +168,14 @@ def run_command(args: argparse.Namespace, out: TextIO | None = None) -> int:
         if cmd == "up" and args.detach:
             if getattr(args, "only", None):
                 raise ConfigError("--only", "not supported with --detach")
-            state = start_detached(cfg.ns, cfg.endpoint, data_dir, topology)
+            state = start_detached(cfg.ns, cfg.endpoint, data_dir, topology,
+                                   extra=getattr(args, "extra", None) or [])
             out.write(format_status(state) + "\n")
             return 0
         if cmd in ("up", "supervise"):
             stack = Stack(cfg.ns, cfg.endpoint, data_dir, topology=topology,
                           services=getattr(args, "only", None),
+                          extra=getattr(args, "extra", None) or [],
                           mode="attached" if cmd == "up" else "detached")
             return run_attached(stack, out) if cmd == "up" else run_supervisor(stack)
         if cmd == "down":

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -210,9 +211,11 @@ def start_detached(
     topology: str | os.PathLike[str] = DEFAULT_TOPOLOGY,
     *,
     timeout: float | None = None,
+    extra: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Start a supervisor daemon in its own session; return its state once all are ready."""
-    topo = load_topology(topology)
+    """Start a supervisor daemon in its own session; return its state once all are ready.
+    ``extra``: optional processes to start too (the daemon inherits this environment)."""
+    topo = load_topology(topology).default(extra)
     sdir = state_dir_for(data_dir, ns)
     if _Lock.held(sdir / "lock"):
         raise StackRunning(f"a stack for ns {ns!r} is already running (scaffold status)")
@@ -220,6 +223,8 @@ def start_detached(
     cmd = [sys.executable, "-m", "deploy.compose", "supervise", "--ns", ns,
            "--endpoint", endpoint, "--data-dir", str(Path(data_dir).resolve()),
            "--topology", str(Path(topology).resolve())]
+    for name in extra:
+        cmd += ["--with", name]
     with (sdir / "supervisor.log").open("ab") as out:
         daemon = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
                                   stderr=subprocess.STDOUT, start_new_session=True,

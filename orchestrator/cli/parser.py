@@ -78,7 +78,11 @@ def _stack_commands(sub: Any) -> None:
                bus=False)
     p.add_argument("--detach", "-d", action="store_true", help="start it in the background")
     _gui(p)
-    p.set_defaults(handler="orchestrator.cli.stack:up", only=None)
+    p.add_argument("--record", action="store_true",
+                   help="start the recorder too: every bus message to "
+                        "RUNS/<timestamp>/recording.mcap until the stack stops")
+    p.add_argument("--runs-dir", default="runs", help="where --record's directory goes")
+    p.set_defaults(handler="orchestrator.cli.stack:up", only=None, extra=[])
     p = common(sub.add_parser("sim", help="the sim alone (and its router), attached: "
                                           "`scaffold sim --gui` to watch the robot"), bus=False)
     _gui(p)

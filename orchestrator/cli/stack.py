@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from typing import TextIO
 
 from deploy import compose
@@ -18,7 +20,17 @@ def compose_command(args: argparse.Namespace, out: TextIO, _connect: Connector) 
 
 
 def up(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    """``--gui`` and ``--record`` (the recorder process, writing where the stack's children
+    are told by SCAFFOLD_RECORDER_PATH), then compose's up."""
     want_gui(args)
+    if args.record:
+        from orchestrator import report
+
+        run_dir = report.new_run_dir(args.runs_dir, "up")
+        path = run_dir.resolve() / "recording.mcap"
+        os.environ["SCAFFOLD_RECORDER_PATH"] = str(path)
+        args.extra = ["recorder"]
+        print(f"scaffold: recording to {path}", file=sys.stderr, flush=True)
     return compose_command(args, out, connect)
 
 

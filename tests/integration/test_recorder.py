@@ -198,3 +198,29 @@ def test_scaffold_replay_starts_perception_alone_and_publishes(recorded: dict) -
     doc = json.loads(out.getvalue())
     assert rc == 0 and doc["published"]["sim/camera/range"] > 0
     assert doc["published"]["sim/robot/state"] > 0 and doc["truncated"] is False
+
+
+def test_up_detach_record_runs_the_recorder_until_down(tmp_path: Path) -> None:
+    import io
+
+    from mcap.reader import make_reader
+
+    from orchestrator.cli.app import main
+
+    common = ["--endpoint", f"tcp/127.0.0.1:{free_port()}", "--ns", f"up{uuid.uuid4().hex[:6]}",
+              "--data-dir", str(tmp_path / "data")]
+    assert main(["up", "--detach", "--record", "--runs-dir", str(tmp_path / "runs"), *common],
+                out=io.StringIO()) == 0
+    try:
+        out = io.StringIO()
+        assert main(["status", "--json", *common], out=out) == 0
+        names = {p["name"] for p in json.loads(out.getvalue())["processes"]}
+        assert {"recorder", "sim", "perception"} <= names
+        time.sleep(2.0)
+    finally:
+        assert main(["down", *common], out=io.StringIO()) == 0
+    (rec,) = list((tmp_path / "runs").glob("*/recording.mcap"))
+    with open(rec, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and any(c.topic == "/bus/sim/robot/state"
+                                       for c in summary.channels.values())
