@@ -110,6 +110,49 @@ def fig_first_contacts(episodes: Sequence[dict], path: Path) -> Path:
     return path
 
 
+def fig_views(records: Sequence[dict], run_dir: Path, stem: str, *, most: int = 3,
+              handles: bool = True) -> list[Path]:
+    """The camera view of the first ``most`` records that kept one (orchestrator/pictures.py):
+    the perceived box, the voxels as the robot labelled them (handle where it classified
+    them, touched where its fingers first touched), drawn through its own calibration."""
+    from orchestrator import pictures as pic
+
+    out: list[Path] = []
+    for k, rec in enumerate(r for r in records if r.get("view")):
+        if k >= most:
+            break
+        view = rec["view"]
+        vox = np.asarray(rec.get("voxels", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+        labels = np.zeros(len(vox), dtype=int)
+        handle = rec.get("handle")
+        if handles and handle is not None and len(handle) == len(vox):
+            labels[np.asarray(handle, dtype=bool)] = pic.HANDLE
+        pts = rec.get("touch_points")
+        if pts is not None and len(pts):
+            labels[contacted(vox, np.asarray(pts), TOUCH_RADIUS_M)] = pic.TOUCHED
+        obj = [{"id": rec.get("object", ""), "center": rec["center"],
+                "extent": rec.get("extent", np.ptp(vox, axis=0) if len(vox) else np.zeros(3))}]
+        outcome = "" if "success" not in rec else (
+            ": lifted" if rec.get("success") else ": not lifted") + " (robot's judgement)"
+        out.append(pic.fig_camera_view(
+            run_dir / f"{stem}_{k}.png", view, view.get("transform"), obj, vox, labels,
+            title=f"{rec.get('object')} at yaw {float(rec.get('yaw_deg', 0.0)):g}{outcome}"))
+    return out
+
+
+def fig_wrench(trace: Any, path: Path) -> Path | None:
+    """The guided grasp the caregiver pushed hardest in: wrench and pushes over sim time."""
+    from orchestrator import pictures as pic
+
+    ep = trace.most_guided() if trace is not None else None
+    if ep is None:
+        return None
+    return pic.fig_wrench_pushes(path, np.asarray(ep.t), np.asarray(ep.wrench),
+                                 np.asarray(ep.push_t), np.asarray(ep.push_force),
+                                 title="a guided grasp: the wrist's wrench and the "
+                                       "caregiver's pushes")
+
+
 def fig_detector(trained: Mapping[str, Any], path: Path) -> Path:
     """What the detector learned: p_H against p_B (paper, Fig. 3 right), or the shape
     detector's weight per feature (positive = more handle-like)."""

@@ -90,6 +90,10 @@ def _execute(args: argparse.Namespace, out: TextIO, connect: Connector, tree: st
             build, initial = prepare(bus)
         board(ns, initial)
         root = build(ns)
+        if tree == "guided-grasp" and writes_report(args):  # the report's wrench picture
+            from orchestrator.trace import WrenchTrace
+
+            args.trace = WrenchTrace(bus)
         result = run_tree(root, bus, out=display(args, out))
         args.provenance = provenance(args, bus, time.monotonic() - t0)
     values = read_board(ns, keys)
@@ -234,7 +238,11 @@ def guided(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     results = {"object": cfg.object, **_outcome(recs), "curve": v.get("curve", [])}
 
     def figs(d: Path) -> list[Path]:
-        out_figs = [report.fig_first_contacts(recs, d / "first_contacts.png")]
+        out_figs = [report.fig_first_contacts(recs, d / "first_contacts.png"),
+                    *report.fig_views(recs, d, "view", handles=False)]
+        wrench = report.fig_wrench(getattr(args, "trace", None), d / "wrench_pushes.png")
+        if wrench is not None:
+            out_figs.append(wrench)
         if results["curve"]:
             out_figs += _curve_figures(args, "scaffolded", results["curve"], d)
         return out_figs
@@ -293,6 +301,7 @@ def train(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         out_figs = [report.fig_detector(trained, d / "detector.png")]
         if dets:
             out_figs.append(report.fig_classification(dets, d / "classification.png"))
+            out_figs += report.fig_views(dets, d, "detection_view", most=4)
             out_figs.append(report.save_views(dets, d / "views.npz"))
         return out_figs
 
@@ -346,7 +355,8 @@ def autonomous(args: argparse.Namespace, out: TextIO, connect: Connector) -> int
         text += (f"\n  {o}: lifted {r['lifted']}/{r['n']} (first try {r['first_try_lifted']}), "
                  f"judged {r['successes']}, unreachable {r['unreachable']}")
     return _finish(args, out, "autonomous-grasp", res, results,
-                   lambda d: [report.fig_first_contacts(recs, d / "autonomous_contacts.png")],
+                   lambda d: [report.fig_first_contacts(recs, d / "autonomous_contacts.png"),
+                              *report.fig_views(recs, d, "view")],
                    text)
 
 
@@ -402,6 +412,13 @@ def detect(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
                                                                       "f1")}}
     if d.get("gt_reason"):
         doc["gt_reason"] = str(d["gt_reason"])
+    if args.picture:
+        pic = Path(args.picture)
+        pic.parent.mkdir(parents=True, exist_ok=True)
+        made = report.fig_views([{**d, "object": spawned["name"]}], pic.parent,
+                                pic.stem, most=1)
+        if made and made[0] != pic:
+            made[0].replace(pic)
     if args.json:
         out.write(dumps(doc) + "\n")
     else:

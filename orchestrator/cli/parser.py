@@ -196,6 +196,9 @@ def _contract_commands(sub: Any) -> None:
         if name == "grasp":
             p.add_argument("--mode", choices=GRASP_MODES, default="retarget",
                            help="how the grasp places the hand")
+        else:
+            p.add_argument("--picture", metavar="PNG",
+                           help="also draw the camera view with the classified voxels here")
         p.set_defaults(handler=handler)
 
     p = common(sub.add_parser("imitate", help="observe a demonstration and imitate it "

@@ -41,3 +41,6 @@ def test_one_guided_grasp_episode(stack: Stack, bus: Bus, tmp_path: Path) -> Non
     run_dir = Path(doc["run_dir"])
     assert (run_dir / "first_contacts.png").stat().st_size > 1000
     assert "guided grasps lifted" in (run_dir / "report.md").read_text()
+    # the pictures: what the robot saw (through its calibration) and what the wrist felt
+    assert (run_dir / "view_0.png").stat().st_size > 5000
+    assert (run_dir / "wrench_pushes.png").stat().st_size > 5000
