@@ -20,8 +20,8 @@ from services.affordance.lookup import LookupEntry, LookupTable
 from services.affordance.store import Experience, ExperienceStore
 from services.common.effects import FEATURES, EffectModel
 from services.common.errors import BadRequest, Impossible, NotReady
-from services.common.schemas import affordance as S
 from services.common.service import Request, Service
+from services.contracts.keys import affordance as S
 
 
 @dataclass

@@ -20,7 +20,7 @@ import zenoh
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
 from services.common.errors import BusTimeout, CodecError, RemoteError, RequestError
-from services.common.schemas import Schema
+from services.contracts.keys import Schema
 
 ROOT = "scaffold"
 log = logging.getLogger("scaffold.bus")

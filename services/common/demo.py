@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BadRequest
-from services.common.schemas import Field, Schema
+from services.contracts.keys import Field, Schema
 
 DEMOS_DIR = Path(__file__).with_name("demos")
 DEFAULT_SPOT = (0.60, 0.0)

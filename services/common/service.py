@@ -36,7 +36,7 @@ from services.common.config import (
     load_config,
 )
 from services.common.errors import BadRequest, CodecError, Internal, RequestError, ScaffoldError
-from services.common.schemas import Schema
+from services.contracts.keys import Schema
 
 log = logging.getLogger("scaffold.service")
 
@@ -53,7 +53,7 @@ def validate_replies() -> bool:
 
 
 def reply_schema(service: str, path: str) -> Schema | None:
-    from services.common.schemas import all_keys
+    from services.contracts.keys import all_keys
 
     for k in all_keys():
         if k.service == service and k.path == path and k.kind == "query":

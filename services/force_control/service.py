@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BadRequest, ConfigError, NotReady, RequestError
-from services.common.schemas import EMPTY
-from services.common.schemas import force_control as S
 from services.common.service import Request, Service, main_for
 from services.common.store import KVStore
+from services.contracts.keys import EMPTY
+from services.contracts.keys import force_control as S
 from services.force_control.activity import ActivityKind
 from services.force_control.admittance import AdmittanceParams
 from services.force_control.compensation import CompensationModel

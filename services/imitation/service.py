@@ -28,9 +28,9 @@ from services.common.errors import (
     RemoteError,
     RequestError,
 )
-from services.common.schemas import imitation as S
 from services.common.service import Request, Service
 from services.common.store import KVStore
+from services.contracts.keys import imitation as S
 from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
 from services.imitation.planner import PlannerParams, plan

@@ -18,15 +18,15 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BadRequest, NotReady, ScaffoldError
-from services.common.schemas import EMPTY
-from services.common.schemas.perception import (
+from services.common.service import Request, Service
+from services.common.store import KVStore
+from services.contracts.keys import EMPTY
+from services.contracts.keys.perception import (
     CALIBRATE_IN,
     CAMERA_FRAME,
     MARKER_IN,
     SNAPSHOT_IN,
 )
-from services.common.service import Request, Service
-from services.common.store import KVStore
 from services.perception.calibration import CalibrationError
 from services.perception.config import PerceptionConfig
 from services.perception.core import PerceptionCore

@@ -33,8 +33,8 @@ from services.common.errors import (
     Impossible,
     RequestError,
 )
-from services.common.schemas import sim as S
 from services.common.service import Request, Service
+from services.contracts.keys import sim as S
 from services.sim.config import SimConfig
 from services.sim.objects import catalog
 from services.sim.tutor import Style

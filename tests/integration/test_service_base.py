@@ -13,9 +13,9 @@ import pytest
 from services.common.bus import Bus
 from services.common.config import BusConfig
 from services.common.errors import BusTimeout, Impossible, RemoteError
-from services.common.schemas import Field, Schema
 from services.common.service import Request, Service
 from services.common.store import KVStore
+from services.contracts.keys import Field, Schema
 
 PTS = Schema("pts", [Field("x", "array", dtype="float64", shape=(None, 3))])
 

@@ -387,7 +387,7 @@ class FakeImitationStack(FakeStack):
              "visible": np.ones(50, bool)}]}
 
     def _imitation_world_reset(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
         from services.imitation.world_model import ASSOCIATE_M, World
 
         def reset(q: dict) -> dict:
@@ -401,14 +401,14 @@ class FakeImitationStack(FakeStack):
         return self._serve(S.WORLD_RESET, p, reset)
 
     def _imitation_world_update(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
 
         return self._serve(S.WORLD_UPDATE, p, lambda q: self._need_world().update(
             q["objects"], q["act"], q["acted"], q["goal"], q["tol_m"], q["hand"],
             q["viewpoint"]))
 
     def _imitation_world_goals(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
 
         return self._serve(S.WORLD_GOALS, p,
                            lambda q: self._need_world().goals(int(q["retries"])))

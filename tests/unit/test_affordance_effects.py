@@ -12,7 +12,7 @@ import pytest
 from services.affordance.effects_store import FILE_NAME, EffectStore
 from services.common.effects import D, EffectModel
 from services.common.errors import BadRequest, NotReady
-from services.common.schemas import affordance as S
+from services.contracts.keys import affordance as S
 from services.imitation import synthetic as sy
 from tests.unit.affordance_helpers import call, make_service
 

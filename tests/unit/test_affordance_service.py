@@ -10,7 +10,7 @@ import pytest
 from services.affordance import detector as det
 from services.affordance import synthetic as sy
 from services.common.errors import BadRequest, Impossible, NotReady
-from services.common.schemas import affordance as S
+from services.contracts.keys import affordance as S
 from tests.unit.affordance_helpers import call, make_service
 
 _service, _call = make_service, call

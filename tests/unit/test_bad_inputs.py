@@ -20,8 +20,8 @@ from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_t
 from services.affordance import synthetic as sy
 from services.common.config import BusConfig
 from services.common.errors import Impossible, NotReady
-from services.common.schemas import affordance as A
-from services.common.schemas import sim as S
+from services.contracts.keys import affordance as A
+from services.contracts.keys import sim as S
 from services.sim import world as world_mod
 from services.sim.config import SimConfig
 from services.sim.service import SimService

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from services.common.config import BusConfig
-from services.common.schemas import all_keys
+from services.contracts.keys import all_keys
 from tests.unit.fakes import FakeBus, FakePub
 
 

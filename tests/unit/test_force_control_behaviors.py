@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from services.common.errors import BadRequest, Impossible
-from services.common.schemas import force_control as S
+from services.contracts.keys import force_control as S
 from services.force_control.activity import ActivityKind
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))

@@ -11,7 +11,7 @@ import pytest
 from services.common.config import BusConfig
 from services.common.effects import POS, EffectModel, goal_state
 from services.common.errors import BusTimeout, NotReady, RemoteError
-from services.common.schemas import imitation as S
+from services.contracts.keys import imitation as S
 from services.imitation import synthetic as sy
 from services.imitation.config import ImitationConfig
 from services.imitation.service import ImitationService

@@ -15,7 +15,7 @@ from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_t
 from services.common import effects as E
 from services.common.demo import load_demo
 from services.common.errors import BadRequest, Impossible
-from services.common.schemas import imitation as S
+from services.contracts.keys import imitation as S
 from services.imitation import world_model as W
 from tests.unit.fake_stack import FakeImitationStack
 

@@ -12,7 +12,7 @@ import pytest
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
 from services.common.errors import RequestError
-from services.common.schemas.perception import (
+from services.contracts.keys.perception import (
     CALIBRATE_OUT,
     CAMERA_FRAME,
     MARKER_OUT,

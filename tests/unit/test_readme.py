@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from services.common.schemas.__main__ import REGENERATE, key_table, keys_doc, main
+from services.contracts.keys.__main__ import REGENERATE, key_table, keys_doc, main
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.common.errors import BadRequest
-from services.common.schemas import Field, Schema, all_keys
+from services.contracts.keys import Field, Schema, all_keys
 
 S = Schema(
     "t",

@@ -12,7 +12,7 @@ import pytest
 from services.common import robot_model as rm
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
-from services.common.schemas import sim as S
+from services.contracts.keys import sim as S
 from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.world import World

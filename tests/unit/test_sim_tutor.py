@@ -17,7 +17,7 @@ from services.common.demo import (
     validate_demo,
 )
 from services.common.errors import BadRequest, Busy, Impossible, RequestError
-from services.common.schemas import sim as S
+from services.contracts.keys import sim as S
 from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.tutor import min_jerk, visible_mask

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from services.common.config import BusConfig
-from services.common.schemas import sim as S
+from services.contracts.keys import sim as S
 from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.world import World

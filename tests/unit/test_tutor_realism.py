@@ -18,7 +18,7 @@ from services.common.config import BusConfig
 from services.common.demo import WATCH_ARM_Q, load_demo, spawn_requests, validate_demo
 from services.common.errors import ConfigError
 from services.common.geometry import look_at
-from services.common.schemas import sim as S
+from services.contracts.keys import sim as S
 from services.perception.config import PerceptionConfig
 from services.perception.pipeline import process_frame
 from services.sim.config import SimConfig

@@ -1,6 +1,6 @@
 """force_control keys: joint and Cartesian motion, hand, admittance, compensation, primitives."""
 
-from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
 
 _F = dict(finite=True)
 V3 = dict(dtype="float64", shape=(3,), finite=True)

@@ -1,8 +1,8 @@
 """The key space as markdown, generated from the schemas the services validate with.
 
-``python -m services.common.schemas`` prints the key table;
-``python -m services.common.schemas --write docs/keys.md`` regenerates docs/keys.md;
-``python -m services.common.schemas --check docs/keys.md`` exits 1 when that file is stale.
+``python -m services.contracts.keys`` prints the key table;
+``python -m services.contracts.keys --write docs/keys.md`` regenerates docs/keys.md;
+``python -m services.contracts.keys --check docs/keys.md`` exits 1 when that file is stale.
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from services.common.schemas import all_keys
+from services.contracts.keys import all_keys
 
-REGENERATE = "python -m services.common.schemas --write docs/keys.md"
+REGENERATE = "python -m services.contracts.keys --write docs/keys.md"
 
 
 def key_table() -> str:
@@ -43,7 +43,7 @@ def keys_doc() -> str:
     head = [
         "# Key space",
         "",
-        f"Generated from the schemas (`services/common/schemas/`) by `{REGENERATE}`; do not",
+        f"Generated from the schemas (`services/contracts/keys/`) by `{REGENERATE}`; do not",
         "edit by hand. `tests/unit/test_readme.py` fails when this file is stale.",
         "",
         "Every key is `scaffold/<ns>/<service>/<path>`; every service answers `health` and",
@@ -57,7 +57,7 @@ def keys_doc() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.common.schemas",
+    parser = argparse.ArgumentParser(prog="python -m services.contracts.keys",
                                      description="print or write the key-space table")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--write", metavar="PATH", help="write the key-space doc (docs/keys.md)")

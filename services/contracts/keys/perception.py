@@ -1,6 +1,6 @@
 """perception keys: objects on the table, snapshots with point clouds, marker, calibration."""
 
-from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
 

@@ -1,7 +1,7 @@
 """sim keys: robot state and command (the control loop), camera, scene, ground truth, humans."""
 
 from services.common.robot_model import N_JOINTS, TOUCH_LINKS
-from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
 N_TOUCH = len(TOUCH_LINKS)

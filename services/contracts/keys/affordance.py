@@ -2,7 +2,7 @@
 the effect experiences and the effect model."""
 
 from services.common.effects import BEHAVIORS, FEATURES
-from services.common.schemas import Field, KeyDoc, Schema, register
+from services.contracts.keys import Field, KeyDoc, Schema, register
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
 KINDS = ("guided", "self", "autonomous")

@@ -1,6 +1,6 @@
 """Keys every service answers: health and state."""
 
-from services.common.schemas import EMPTY, Field, KeyDoc, Schema, register
+from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
 
 HEALTH_OUT = Schema(
     "health",

@@ -1,6 +1,7 @@
-"""Message schemas: one place, versioned, checked where payloads enter a service.
+"""Key declarations and their message schemas: one place, versioned, checked where payloads
+enter a service.
 
-Each service's keys live in its own module here (``schemas.sim``, ``schemas.perception``...)
+Each service's keys live in its own module here (``keys.sim``, ``keys.perception``...)
 and register themselves in ``KEYS`` so the README key table and the malformed-payload
 tests are generated from the same source the services validate with.
 """
@@ -209,8 +210,8 @@ def all_keys() -> list[KeyDoc]:
 
     for mod in ("common", "sim", "perception", "force_control", "affordance", "imitation"):
         try:
-            importlib.import_module(f"services.common.schemas.{mod}")
+            importlib.import_module(f"services.contracts.keys.{mod}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"services.common.schemas.{mod}":
+            if exc.name != f"services.contracts.keys.{mod}":
                 raise
     return list(KEYS)

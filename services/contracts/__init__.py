@@ -1,0 +1,1 @@
+"""The contracts services and the orchestrator agree on: keys, state, demos, scene."""
