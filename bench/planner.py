@@ -17,9 +17,10 @@ import time
 
 import numpy as np
 
-from services.common.effects import POS, EffectModel, goal_state
+from services.contracts.state import POS, goal_state
 from services.imitation import synthetic as sy
 from services.imitation.planner import PlannerParams, plan
+from services.models.effects import EffectModel
 
 GOAL_S = 0.5
 FIG8 = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05)]

@@ -29,9 +29,9 @@ from orchestrator.stages.imitation import (
     visible_objects,
 )
 from orchestrator.trees import Timeouts, loop, perceive, settle
-from services.common.effects import object_features
 from services.common.errors import ConfigError
 from services.imitation.world_model import Rows, held_by, next_rows
+from services.models.features import object_features
 
 Node = py_trees.behaviour.Behaviour
 

@@ -44,6 +44,7 @@ from orchestrator.behaviours import (
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
+from services.contracts.state import FEATURES
 from services.imitation.world_model import Rows
 
 Node = py_trees.behaviour.Behaviour
@@ -135,12 +136,6 @@ def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
                    namespace=ns, timeout_s=t.query_s)
 
 
-def _effects() -> Any:
-    from services.common import effects  # features and goals
-
-    return effects
-
-
 # --- pure helpers (tested without a bus) --------------------------------------------------------
 
 
@@ -182,22 +177,22 @@ def target_of(rows: Rows, row: int) -> dict[str, np.ndarray]:
     f = rows.state[row]
     if f[visible_index()] < 0.5:
         raise StepFailed(f"object {row} is neither in view nor in the hand: nothing to act on")
-    names = list(_effects().FEATURES)
+    names = list(FEATURES)
     e = names.index("ex")
     return {"center": np.array(f[position_slice()], np.float64),
             "extent": np.array(f[e:e + 3], np.float64)}
 
 
 def position_slice() -> slice:
-    names = list(_effects().FEATURES)
+    names = list(FEATURES)
     i = names.index("x")
     if names[i:i + 3] != ["x", "y", "z"]:
-        raise StepFailed("effects.FEATURES has no x, y, z run")
+        raise StepFailed("state.FEATURES has no x, y, z run")
     return slice(i, i + 3)
 
 
 def names_index(name: str) -> int:
-    return list(_effects().FEATURES).index(name)
+    return list(FEATURES).index(name)
 
 
 def visible_index() -> int:

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from services.common.codec import decode, encode
-from services.common.effects import FEATURES
 from services.common.store import open_sqlite
+from services.contracts.state import FEATURES
 
 FILE_NAME = "effects.sqlite"
 

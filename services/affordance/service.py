@@ -18,10 +18,11 @@ from services.affordance.effects_store import FILE_NAME as EFFECTS_FILE
 from services.affordance.effects_store import EffectStore
 from services.affordance.lookup import LookupEntry, LookupTable
 from services.affordance.store import Experience, ExperienceStore
-from services.common.effects import FEATURES, EffectModel
 from services.common.errors import BadRequest, Impossible, NotReady
 from services.common.service import Request, Service
 from services.contracts.keys import affordance as S
+from services.contracts.state import FEATURES
+from services.models.effects import EffectModel
 
 
 @dataclass

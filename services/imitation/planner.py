@@ -25,8 +25,8 @@ from typing import Protocol
 
 import numpy as np
 
-from services.common.effects import POS, TOL_M, VIS, check_state, state_distance
 from services.common.errors import BadRequest
+from services.contracts.state import POS, TOL_M, VIS, check_state, state_distance
 
 MODES = ("imitation", "emulation")
 

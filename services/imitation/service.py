@@ -19,7 +19,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from services.common.effects import EffectModel, check_state
 from services.common.errors import (
     BadRequest,
     BusTimeout,
@@ -31,10 +30,12 @@ from services.common.errors import (
 from services.common.service import Request, Service
 from services.common.store import KVStore
 from services.contracts.keys import imitation as S
+from services.contracts.state import check_state
 from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
 from services.imitation.planner import PlannerParams, plan
 from services.imitation.world_model import ASSOCIATE_M, World, observed_scene
+from services.models.effects import EffectModel
 
 EXPLORE = "scaffold run explore"
 

@@ -5,7 +5,7 @@ the object centre + rho_f (never below its resting height), a release drops it t
 under the hand (a rollable one rolls on a little), a push moves an object on the table by
 part of the hand's travel, and a push far enough on a rollable object rolls it off the table
 (out of view). The shape cues are the values measured on real perceived voxels
-(services/common/effects.py). Nothing here is used by the services at run time.
+(services/models/features.py). Nothing here is used by the services at run time.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from services.common.demo import DEFAULT_SPOT, rest_height
-from services.common.effects import CUES, EXT, POS, VIS, D
+from services.contracts.state import CUES, EXT, POS, VIS, D
 
 # perceived (extent, resting centre height, slant) per kind, measured from one view
 KINDS: dict[str, tuple[tuple[float, float, float], float, float]] = {

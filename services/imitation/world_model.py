@@ -39,8 +39,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from services.common import effects as E
 from services.common.errors import BadRequest, Impossible
+from services.contracts import state as E
+from services.models.features import object_features
 
 ASSOCIATE_M = 0.15  # first look against the observation: perception's noise plus a nudge
 # a perceived object this near a row's last position can be that row's object: generous,
@@ -209,7 +210,7 @@ def associate(objects: Sequence[Mapping[str, Any]], moved_start: np.ndarray,
                 "moved_start" if r == 0 else f"others_start[{r - 1}]")
         o = objs[k]
         ids.append(int(o["id"]))
-        state.append(E.object_features(o))
+        state.append(object_features(o))
         report.append({"row": r, "object_id": int(o["id"]), "distance_m": float(d[r, k]),
                        "anchor": anchors[r].copy(),
                        "source": "demonstrated object's start" if r == 0
@@ -253,7 +254,7 @@ def track(objects: Sequence[Mapping[str, Any]], prev: Rows,
         last = np.asarray(prev.state[r, E.POS], np.float64)
         if r in held:
             # shape cues and extent from this look if seen, else from the last sighting
-            f = np.array(prev.state[r] if o is None else E.object_features(o), np.float64)
+            f = np.array(prev.state[r] if o is None else object_features(o), np.float64)
             f[E.VIS], f[E.POS], f[E.HELD] = 1.0, held[r], 1.0
             ids.append(prev.ids[r] if o is None else int(o["id"]))
         elif o is None:
@@ -273,7 +274,7 @@ def track(objects: Sequence[Mapping[str, Any]], prev: Rows,
                                              f"{np.round(last, 3).tolist()})"})
         else:
             ids.append(int(o["id"]))
-            f = E.object_features(o)
+            f = object_features(o)
             if (acted is not None and r != acted and was_seen
                     and partly_hidden(prev.state[r, E.EXT], f[E.EXT])):
                 f = np.array(prev.state[r], np.float64)

@@ -432,11 +432,11 @@ class FakeImitationStack(FakeStack):
             raise RemoteError(exc.code, exc.message, exc.field) from exc
 
     def _imitation_plan(self, p: dict) -> dict:
-        from services.common import effects
+        from services.contracts import state
 
         if p["mode"] in self.infeasible:
             return {"plan": [], "plan_time_s": 0.001, "feasible": False}
-        names = list(effects.FEATURES)
+        names = list(state.FEATURES)
         vi, xi = names.index("visible"), names.index("x")
         state = np.asarray(p["state"], dtype=np.float64)
         cur = state[0].copy()

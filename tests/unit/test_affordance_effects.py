@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from services.affordance.effects_store import FILE_NAME, EffectStore
-from services.common.effects import D, EffectModel
 from services.common.errors import BadRequest, NotReady
 from services.contracts.keys import affordance as S
+from services.contracts.state import D
 from services.imitation import synthetic as sy
+from services.models.effects import EffectModel
 from tests.unit.affordance_helpers import call, make_service
 
 _service, _call = make_service, call

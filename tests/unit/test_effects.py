@@ -7,11 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.common import effects as E
 from services.common.codec import decode, encode
 from services.common.errors import BadRequest
 from services.common.geometry import look_at
+from services.contracts import state as E
 from services.imitation import synthetic as sy
+from services.models import features as F
+from services.models.effects import EffectModel
 from services.perception.config import PerceptionConfig
 from services.perception.core import PerceptionCore
 from services.sim.assets import objects
@@ -37,10 +39,10 @@ def _box() -> np.ndarray:
 
 def test_shape_cue_separates_round_from_flat() -> None:
     rng = np.random.default_rng(0)
-    ball = E.shape_cues(_ball(rng))
-    box = E.shape_cues(_box())
+    ball = F.shape_cues(_ball(rng))
+    box = F.shape_cues(_box())
     assert ball[0] > 0.5 > box[0]
-    assert E.shape_cues(np.zeros((3, 3))).tolist() == [0.0]  # too few voxels
+    assert F.shape_cues(np.zeros((3, 3))).tolist() == [0.0]  # too few voxels
 
 
 def _lying_cylinder(tmp_path: Path) -> str:
@@ -71,7 +73,7 @@ def test_shape_cue_on_real_perceived_voxels(tmp_path: Path) -> None:
             core.process(w.render())
             objs = core.message(clouds=True)["objects"]
             assert len(objs) == 1, name
-            slant[name] = E.object_features(objs[0])[E.CUES.start]
+            slant[name] = F.object_features(objs[0])[E.CUES.start]
     assert min(slant["sphere"], slant["lying"]) > 0.5 > max(slant["cylinder"], slant["box"]), \
         slant
 
@@ -79,16 +81,16 @@ def test_shape_cue_on_real_perceived_voxels(tmp_path: Path) -> None:
 def test_object_features_and_invisible() -> None:
     obj = {"center": [0.6, 0.0, 0.05], "extent": [0.07, 0.07, 0.1], "voxels": _box(),
            "visible": True}
-    f = E.object_features(obj)
+    f = F.object_features(obj)
     assert f.shape == (E.D,) and f[E.VIS] == 1.0 and f[E.POS].tolist() == [0.6, 0.0, 0.05]
     hidden = E.invisible_features(f)
     assert hidden[E.VIS] == 0.0 and np.array_equal(hidden[1:], f[1:])
     assert E.invisible_features(None).tolist() == [0.0] * E.D
     with pytest.raises(BadRequest) as info:
-        E.object_features({"center": [0.6, 0.0], "extent": [0.1, 0.1, 0.1]})
+        F.object_features({"center": [0.6, 0.0], "extent": [0.1, 0.1, 0.1]})
     assert info.value.field == "center"
     with pytest.raises(BadRequest) as info:
-        E.object_features({"center": [0, 0, 0], "extent": [0, 0, 0], "voxels": np.zeros((4, 2))})
+        F.object_features({"center": [0, 0, 0], "extent": [0, 0, 0], "voxels": np.zeros((4, 2))})
     assert info.value.field == "voxels"
 
 
@@ -111,7 +113,7 @@ def test_state_distance_and_goal_state() -> None:
 def test_learner_recovers_known_effects_from_few_samples() -> None:
     train = sy.samples(40, seed=1)
     test = sy.samples(40, seed=2)
-    m = E.EffectModel().fit(*train)
+    m = EffectModel().fit(*train)
     assert m.behaviors == ["grasp", "push", "release"]
     ev = m.evaluate(*test)
     for b in ("grasp", "release", "push"):
@@ -132,14 +134,14 @@ def test_learner_recovers_known_effects_from_few_samples() -> None:
 
 
 def test_predict_is_vectorised_and_round_trips() -> None:
-    m = E.EffectModel().fit(*sy.samples(30, seed=3))
+    m = EffectModel().fit(*sy.samples(30, seed=3))
     rho = np.random.default_rng(0).uniform(-0.1, 0.1, (64, 3))
     f0 = sy.features("cylinder")
     d = m.predict(f0, "grasp", rho)
     assert d.shape == (64, E.D)
     one = np.array([m.predict(f0, "grasp", r[None])[0] for r in rho[:5]])
     np.testing.assert_allclose(d[:5], one, atol=1e-9)
-    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    back = EffectModel.from_dict(decode(encode(m.to_dict())))
     np.testing.assert_allclose(back.predict(f0, "grasp", rho), d, atol=1e-12)
     lo, hi = back.rho_bounds("push")
     assert (lo < hi).all()
@@ -157,19 +159,19 @@ def test_bad_input_names_the_field(change: dict, field: str) -> None:
             "f1": np.zeros((5, E.D))}
     args.update(change)
     with pytest.raises(BadRequest) as info:
-        E.EffectModel().fit(args["f0"], args["behavior"], args["rho_f"], args["f1"])
+        EffectModel().fit(args["f0"], args["behavior"], args["rho_f"], args["f1"])
     assert info.value.field == field
 
 
 def test_unknown_behaviour_and_damaged_model() -> None:
     f0, b, r, f1 = sy.samples(10, seed=4)
     keep = b != "push"
-    m = E.EffectModel().fit(f0[keep], b[keep], r[keep], f1[keep])
+    m = EffectModel().fit(f0[keep], b[keep], r[keep], f1[keep])
     with pytest.raises(BadRequest) as info:
         m.predict(f0[0], "push", np.zeros((1, 3)))
     assert info.value.field == "behavior"
     with pytest.raises(BadRequest) as info:
-        E.EffectModel.from_dict({"behaviors": {"grasp": {"mu": [1]}}})
+        EffectModel.from_dict({"behaviors": {"grasp": {"mu": [1]}}})
     assert info.value.field == "model"
 
 
@@ -196,8 +198,8 @@ def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
     tf0, tb, trho, tf1 = _grasp_world(40, seed=1)
     unlabelled = f1.copy()
     unlabelled[:, E.HELD] = 0.0
-    plain = E.EffectModel().fit(f0, b, rho, unlabelled)
-    split = E.EffectModel().fit(f0, b, rho, f1)
+    plain = EffectModel().fit(f0, b, rho, unlabelled)
+    split = EffectModel().fit(f0, b, rho, f1)
     ev_plain = plain.evaluate(tf0, tb, trho, tf1)["grasp"]
     ev_split = split.evaluate(tf0, tb, trho, tf1)["grasp"]
     assert ev_split["hold_accuracy"] >= 0.95, ev_split
@@ -209,7 +211,7 @@ def test_the_hold_split_predicts_each_outcome_not_their_mean() -> None:
     assert hold[0] > 0.5 and np.linalg.norm(d[0, E.POS] - r[0]) < 0.02
     d, _, hold = split.predict_outcome(sy.features("cylinder"), "grasp", r)
     assert hold[0] < 0.5 and np.linalg.norm(d[0, E.POS]) < 0.02
-    back = E.EffectModel.from_dict(decode(encode(split.to_dict())))
+    back = EffectModel.from_dict(decode(encode(split.to_dict())))
     np.testing.assert_allclose(back.predict(tf0, "grasp", trho), split.predict(tf0, "grasp",
                                                                               trho), atol=1e-12)
 
@@ -228,7 +230,7 @@ def test_a_rare_drop_is_its_own_outcome_not_averaged_into_the_carries() -> None:
     f1[:, 1:4] += rho
     f1[5, 1:4] = f0[5, 1:4] + [0.04, -0.17, -0.28]
     f1[5, E.HELD] = 0.0
-    m = E.EffectModel().fit(f0, ["grasp"] * 6, rho, f1)
+    m = EffectModel().fit(f0, ["grasp"] * 6, rho, f1)
     probe = sy.features("box", lift=0.35)
     probe[E.HELD] = 1.0
     want = np.array([[-0.006, 0.032, 0.005], [0.0, -0.1, 0.1], [0.03, 0.0, -0.05]])
@@ -265,7 +267,7 @@ def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> 
         rows.append(("release", f0, rho, f1))
     b = np.array([r[0] for r in rows], dtype=object)
     f0, rho, f1 = (np.array([r[i] for r in rows]) for i in (1, 2, 3))
-    m = E.EffectModel().fit(f0, b, rho, f1)
+    m = EffectModel().fit(f0, b, rho, f1)
     assert m.behaviors == ["push", "release"]
     table, hand = sy.features("box"), sy.features("box", lift=0.2)
     hand[E.HELD] = 1.0
@@ -278,7 +280,7 @@ def test_a_behaviour_is_modelled_per_context_and_unknown_where_never_tried() -> 
     with pytest.raises(BadRequest) as info:
         m.predict(table, "release", r)
     assert info.value.field == "behavior" and "from the table" in str(info.value)
-    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    back = EffectModel.from_dict(decode(encode(m.to_dict())))
     np.testing.assert_allclose(back.predict(hand, "push", r), m.predict(hand, "push", r))
 
 
@@ -293,10 +295,10 @@ def test_a_vanishing_is_believed_only_near_the_pushes_that_made_one() -> None:
     rho = np.c_[rng.uniform(-0.03, 0.03, n), rng.uniform(-0.45, -0.25, n),
                 rng.uniform(0.01, 0.04, n)]
     f1 = np.array([E.invisible_features(f) for f in f0])
-    m = E.EffectModel().fit(f0, ["push"] * n, rho, f1)
+    m = EffectModel().fit(f0, ["push"] * n, rho, f1)
     _, vis, _ = m.predict_outcome(sy.features("sphere"), "push",
                                   np.array([[0.0, -0.35, 0.02], [0.06, 0.0, 0.04]]))
     assert vis[0] < 0.5 < vis[1], vis
-    back = E.EffectModel.from_dict(decode(encode(m.to_dict())))
+    back = EffectModel.from_dict(decode(encode(m.to_dict())))
     np.testing.assert_allclose(back.predict_outcome(sy.features("sphere"), "push",
                                                     np.array([[0.06, 0.0, 0.04]]))[1], vis[1:])

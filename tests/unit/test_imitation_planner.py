@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.common.effects import POS, VIS, EffectModel, goal_state, reached
 from services.common.errors import BadRequest
+from services.contracts.state import POS, VIS, goal_state, reached
 from services.imitation import synthetic as sy
 from services.imitation.planner import PlannerParams, plan
+from services.models.effects import EffectModel
 
 TABLE_Z = {"sphere": 0.058, "box": 0.06}
 

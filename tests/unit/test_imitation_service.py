@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from services.common.config import BusConfig
-from services.common.effects import POS, EffectModel, goal_state
 from services.common.errors import BusTimeout, NotReady, RemoteError
 from services.contracts.keys import imitation as S
+from services.contracts.state import POS, goal_state
 from services.imitation import synthetic as sy
 from services.imitation.config import ImitationConfig
 from services.imitation.service import ImitationService
+from services.models.effects import EffectModel
 from tests.unit.conftest import Req
 from tests.unit.fakes import FakeBus
 

@@ -15,7 +15,7 @@ import pytest
 
 from orchestrator.imitation_eval import evaluate
 from services.common.demo import load_demo, random_demo
-from services.common.effects import POS, VIS, goal_state
+from services.contracts.state import POS, VIS, goal_state
 from services.imitation import synthetic as sy
 from services.imitation.pauses import match_pauses, segment
 from services.imitation.planner import plan

@@ -117,7 +117,7 @@ def test_an_object_the_palm_hides_is_where_the_hand_is() -> None:
 
 
 def test_a_released_object_with_a_new_track_id_is_still_the_same_row() -> None:
-    from services.common.effects import D
+    from services.contracts.state import D
     from services.imitation.world_model import Rows, next_rows
 
     fake = FakeImitationStack()
@@ -134,7 +134,7 @@ def test_a_released_object_with_a_new_track_id_is_still_the_same_row() -> None:
 def test_an_object_the_arm_partly_hides_keeps_its_state() -> None:
     """The arm lifting one object hides the top of another: it looks shorter and lower but
     did not move; a toppled one (longer in a new direction) did, and so does the acted one."""
-    from services.common import effects as E
+    from services.contracts import state as E
     from services.imitation.world_model import Rows, next_rows
 
     def obj(i: int, c: list[float], e: list[float]) -> dict:

@@ -1,8 +1,8 @@
 """affordance keys: the experience store, handle-detector training, classification, lookup;
 the effect experiences and the effect model."""
 
-from services.common.effects import BEHAVIORS, FEATURES
 from services.contracts.keys import Field, KeyDoc, Schema, register
+from services.contracts.state import BEHAVIORS, FEATURES
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
 KINDS = ("guided", "self", "autonomous")
@@ -123,7 +123,7 @@ FVEC = dict(dtype="float64", shape=(len(FEATURES),), finite=True)
 EFFECT_ADD = Schema("affordance.effect_add", [
     Field("behavior", "str", choices=BEHAVIORS),
     Field("object", "str"),
-    Field("f0", "array", **FVEC, doc="features before (services.common.effects.FEATURES)"),
+    Field("f0", "array", **FVEC, doc="features before (services.contracts.state.FEATURES)"),
     Field("rho_f", "array", **V3, doc="final hand offset from the object centre (m)"),
     Field("f1", "array", **FVEC, doc="features after (visible 0 = out of view)"),
     Field("meta", "map", required=False, default=None),

@@ -1,7 +1,7 @@
 """imitation keys: demonstration recording, pause segmentation, goal emulation / imitation plans."""
 
-from services.common.effects import FEATURES
 from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
+from services.contracts.state import FEATURES
 
 _STATE_DOC = f"f64[m, {len(FEATURES)}] object feature rows ({', '.join(FEATURES)})"
 _PAUSE_FIELDS = [

@@ -1,18 +1,4 @@
-"""Object features, states and the learned effect predictor (paper section 3.1-3.2, Eq. 4-5).
-
-A feature vector f (``FEATURES``) is what perception gives of one object: visibility, the
-bounding-box centre and extent, and a shape cue from the one oblique range view (see
-``shape_cues``). Rolling is what a round resting surface does; a round body shows round
-flanks to the camera, whose normals point 20-70 deg up, while a box or an upright cylinder
-shows only horizontal and vertical faces. Measured on real perceived voxels (the sim's
-camera at (0.60, -0.95, 0.80) through the perception pipeline, 6 poses per kind, yaw 0-150
-deg): slant 0.78-0.97 for a 4 cm ball, 0.59-0.94 for a lying cylinder, 0.17-0.24 for an
-upright one, 0.21-0.33 for a box. The exception: a lying cylinder whose axis points at the camera
-(within about 20 deg) shows its flat end disk and a curved top seen edge-on that the
-range filter flattens into one voxel layer: 0.21-0.31, i.e. it looks like a box, and its
-rollability is not predictable from this view. (The direction of the slanted normals was
-tried as a roll-direction cue and dropped: from one view it mostly points at the camera, for
-a ball as much as for a lying cylinder, and a few dozen samples cannot use a noisy input.)
+"""The learned effect predictor (paper section 3.2, Eq. 4-5).
 
 ``EffectModel`` maps (f0, behaviour, rho_f) to the change delta f (Eq. 4). Per behaviour it
 is a kernel ridge regression on normalised inputs [f0 without visibility, rho_f, |rho_f xy|,
@@ -33,6 +19,9 @@ the stack it asked for a 29 cm lift to get 22 cm). A behaviour whose samples sho
 outcomes (f1's ``held``) gets a hold classifier (kernel ridge on 0/1, like visibility) and one
 effect regression per outcome; the prediction is the regression of the likelier outcome,
 and the planner is told how sure that is.
+
+Shared by affordance (which fits it) and imitation (which predicts with it locally); the
+state rows it reads are services/contracts/state.py's.
 """
 
 from __future__ import annotations
@@ -40,133 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from services.common.errors import BadRequest
-
-CUE_NAMES: tuple[str, ...] = ("slant",)
-FEATURES: tuple[str, ...] = ("visible", "x", "y", "z", "ex", "ey", "ez") + CUE_NAMES + ("held",)
-D = len(FEATURES)
-VIS, POS, EXT, CUES = 0, slice(1, 4), slice(4, 7), slice(7, 7 + len(CUE_NAMES))
-HELD = D - 1  # the robot's hand holds this object (its finger sensors), not perception
-BEHAVIORS: tuple[str, ...] = ("grasp", "release", "push")
-TOL_M = 0.03
-INVISIBLE_PENALTY = 1.0  # error (m-equivalent) of a visibility mismatch
-NORMAL_K = 20  # neighbours per normal: about a 2.5 cm patch of 1 cm voxels (12 saw staircases)
-MIN_VOXELS = 8
-
-
-# ---- features -------------------------------------------------------------------------------
-
-def shape_cues(voxels: np.ndarray, k: int = NORMAL_K) -> np.ndarray:
-    """(slant,) of the perceived surface; 0 when too few voxels.
-
-    Normals by PCA over each voxel's k nearest neighbours (KD-tree, batched eigh). slant =
-    mean of sin^2(2 elevation): 0 where the surface is horizontal or vertical (faces of a
-    box, an upright cylinder's top and side), 1 at 45 deg (a ball's or a lying cylinder's
-    round flank).
-    """
-    v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
-    out = np.zeros(len(CUE_NAMES))
-    if len(v) < MIN_VOXELS:
-        return out
-    _, idx = cKDTree(v).query(v, k=min(k, len(v)))
-    nb = v[idx]
-    nb -= nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", nb, nb)
-    _, vec = np.linalg.eigh(cov)
-    nz2 = np.clip(vec[:, 2, 0] ** 2, 0.0, 1.0)  # smallest eigenvalue's vector: the normal
-    out[0] = float(np.mean(4.0 * nz2 * (1.0 - nz2)))
-    return out
-
-
-def _vec(obj: dict, name: str) -> np.ndarray:
-    try:
-        v = np.asarray(obj[name], dtype=np.float64).reshape(3)
-    except KeyError as exc:
-        raise BadRequest("missing", name) from exc
-    except (TypeError, ValueError) as exc:
-        raise BadRequest(f"expected 3 numbers: {exc}", name) from exc
-    if not np.isfinite(v).all():
-        raise BadRequest("must be finite", name)
-    return v
-
-
-def object_features(obj: dict) -> np.ndarray:
-    """f64[D] from a perception/snapshot object (center, extent, voxels, visible, held).
-
-    An object perception reports as not visible (occluded, its last values kept) has
-    visible 0 and keeps the reported geometry. ``held`` is not perception's: the caller
-    sets it from the robot's finger sensors (0 when absent).
-    """
-    if not isinstance(obj, dict):
-        raise BadRequest(f"expected a map, got {type(obj).__name__}", "object")
-    f = np.zeros(D)
-    f[VIS] = 1.0 if bool(obj.get("visible", True)) else 0.0
-    f[HELD] = 1.0 if bool(obj.get("held", False)) else 0.0
-    f[POS] = _vec(obj, "center")
-    f[EXT] = _vec(obj, "extent")
-    vox = obj.get("voxels")
-    if vox is not None:
-        vox = np.asarray(vox, dtype=np.float64)
-        if vox.ndim != 2 or vox.shape[1] != 3:
-            raise BadRequest(f"expected [N,3], got {vox.shape}", "voxels")
-        f[CUES] = shape_cues(vox)
-    return f
-
-
-def invisible_features(last: np.ndarray | None = None) -> np.ndarray:
-    """An unseen object: visible 0, not in the hand, the rest kept from its last sighting."""
-    f = np.zeros(D) if last is None else np.array(last, dtype=np.float64).reshape(D)
-    f[VIS] = 0.0
-    f[HELD] = 0.0
-    return f
-
-
-def check_state(s: np.ndarray, field: str = "state") -> np.ndarray:
-    """f64[m, D] or BadRequest naming the field."""
-    a = np.asarray(s, dtype=np.float64)
-    if a.ndim == 1 and a.size == D:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != D:
-        raise BadRequest(f"expected [m, {D}] ({', '.join(FEATURES)}), got {a.shape}", field)
-    if not np.isfinite(a).all():
-        raise BadRequest("contains NaN or infinity", field)
-    return a
-
-
-def goal_state(s0: np.ndarray, obj_index: int, position: np.ndarray, visible: bool
-               ) -> np.ndarray:
-    """S0 with one object moved to ``position`` (and shown or hidden): a sub-goal state."""
-    s = check_state(s0, "s0").copy()
-    if not 0 <= obj_index < len(s):
-        raise BadRequest(f"object {obj_index} not in 0..{len(s) - 1}", "obj_index")
-    s[obj_index, POS] = np.asarray(position, dtype=np.float64).reshape(3)
-    s[obj_index, VIS] = 1.0 if visible else 0.0
-    return s
-
-
-def state_distance(s: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Per-object error (m) of states s [..., m, D] against goal [m, D].
-
-    A hidden goal needs only visible = 0; a visible goal needs visible = 1 (else
-    INVISIBLE_PENALTY) and is then the centre distance.
-    """
-    s = np.asarray(s, dtype=np.float64)
-    g = np.asarray(goal, dtype=np.float64)
-    s_vis = s[..., VIS] >= 0.5
-    g_vis = g[..., VIS] >= 0.5
-    dist = np.linalg.norm(s[..., POS] - g[..., POS], axis=-1)
-    return np.where(g_vis, np.where(s_vis, dist, INVISIBLE_PENALTY),
-                    np.where(s_vis, INVISIBLE_PENALTY, 0.0))
-
-
-def reached(s: np.ndarray, goal: np.ndarray, tol_m: float = TOL_M) -> np.ndarray:
-    """Every object within tol_m of its goal (and visible as the goal says)."""
-    return np.all(state_distance(s, goal) <= tol_m, axis=-1)
-
-
-# ---- the effect model -----------------------------------------------------------------------
+from services.contracts.state import BEHAVIORS, FEATURES, HELD, POS, VIS, D
 
 # input floors for normalisation: a feature that hardly varied in training must not turn a
 # small difference at prediction time into a huge normalised one

@@ -1,0 +1,1 @@
+"""Learned models shared by the services that fit them and the ones that predict locally."""
