@@ -3,7 +3,7 @@
 The sim world (services/sim/world.py, pybullet DIRECT) and the force_control Controller in
 one process, no bus: the controller is ticked against the world as the unit tests do. Per
 object kind (ball, cube, upright and lying cylinder; size, mass and friction drawn from
-services/common/demo_gen.py's ranges, seeded per trial) one trial is: grasp from the table
+services/evaluation/random_demos.py's ranges, seeded per trial) one trial is: grasp from the table
 and lift, carry while held, release onto the table (the demonstrations' put-down). The
 behaviours get the object's true box (plus seeded noise) as its perceived one; every figure
 is judged on ground truth.
@@ -22,13 +22,13 @@ off the table whatever holds it (``raised_after_lift``), so a drop and a wrist p
 differently.
 
 Placement: ``--place reach`` (default) draws the object's centre uniformly from
-demo_gen.REACH_POLYGON, as demo_gen draws a demonstration's start (the table area the arm
-was measured to reach with the behaviours' hand pose); ``--place spot`` is the earlier
-draw, spot + U(-4, 8) cm x U(-10, 10) cm, more than half of whose centres lie outside that
-polygon (near and to the left, where the elbow limit bites). ``--shapes explore`` runs the
-exploration stage's objects (orchestrator/stages/explore.py SHAPES: a 3.5 cm ball, 3 x 10 cm
-cylinders, a 5 cm cube) placed as that stage does (spot +- 5 cm, yaw U(0, 180) deg)
-instead of demo_gen's draws.
+services/contracts/scene.REACH_POLYGON, as the random demos draw a demonstration's start
+(the table area the arm was measured to reach with the behaviours' hand pose); ``--place
+spot`` is the earlier draw, spot + U(-4, 8) cm x U(-10, 10) cm, more than half of whose
+centres lie outside that polygon (near and to the left, where the elbow limit bites).
+``--shapes explore`` runs the exploration stage's objects (orchestrator/stages/explore.py
+SHAPES: a 3.5 cm ball, 3 x 10 cm cylinders, a 5 cm cube) placed as that stage does (spot
++- 5 cm, yaw U(0, 180) deg) instead of the random demos' draws.
 
     python -m bench.manipulation [--trials 10] [--seed0 0] [--kinds ball,cube] [--json]
         [--place reach|spot] [--shapes demo|explore]
@@ -47,11 +47,11 @@ from typing import Any
 import numpy as np
 import pybullet as pb
 
-from services.common import demo_gen
+from services.contracts import scene
+from services.evaluation import random_demos
 from services.force_control.activity import ActivityKind
 from services.force_control.controller import Controller
 from services.force_control.kinematics import Kinematics, RobotSpec
-from services.sim import config as C
 from services.sim.config import SimConfig
 from services.sim.world import World
 
@@ -74,9 +74,9 @@ def place(rng: np.random.Generator, how: str) -> tuple[float, float]:
     """An object's xy offset from the sim's spot (see the module docstring)."""
     if how == "spot":
         return float(rng.uniform(-0.04, 0.08)), float(rng.uniform(-0.10, 0.10))
-    poly = demo_gen.REACH_POLYGON
-    cand = rng.uniform(poly.min(axis=0), poly.max(axis=0), size=(demo_gen.TRIES, 2))
-    xy = cand[int(np.argmax(demo_gen.reachable(cand)))] - np.asarray(C.DEFAULT_OBJECT_SPOT)
+    poly = scene.REACH_POLYGON
+    cand = rng.uniform(poly.min(axis=0), poly.max(axis=0), size=(random_demos.TRIES, 2))
+    xy = cand[int(np.argmax(scene.reachable(cand)))] - np.asarray(scene.OBJECT_SPOT)
     return float(xy[0]), float(xy[1])
 
 
@@ -162,11 +162,11 @@ def trial(b: Bench, kind: str, seed: int, place_how: str = "reach",
           shapes: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Grasp-lift, carry, release one seeded object; the figures of this trial."""
     if shapes is None:
-        rng = np.random.default_rng([seed, demo_gen.KINDS.index(kind)])
-        spec = demo_gen.random_object(rng, kind)
+        rng = np.random.default_rng([seed, random_demos.KINDS.index(kind)])
+        spec = random_demos.random_object(rng, kind)
         b.reset(seed)
         xy = place(rng, place_how)
-        yaw = 0.0  # unrotated, as demo_gen places its objects
+        yaw = 0.0  # unrotated, as the random demos place their objects
     else:
         rng = np.random.default_rng([seed, list(shapes).index(kind), 0xE4])
         spec = shapes[kind]
@@ -206,7 +206,7 @@ def trial(b: Bench, kind: str, seed: int, place_how: str = "reach",
     set_at = b.marks.get("open", (b.centre(), None))[0]
     b.settle(AFTER_S)
     end = b.centre()
-    on_table = bool(end[2] > C.TABLE_TOP_Z and "table" in b.touching())
+    on_table = bool(end[2] > scene.TABLE_TOP_Z and "table" in b.touching())
     drift = float(np.linalg.norm(end - set_at))
     out.update({"in_hand_after_release": bool(r["in_hand_after"]),
                 "hand_left": "hand" not in b.touching(), "drift_m": drift,
@@ -255,12 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", default=None, help="comma-separated (default: all of --shapes)")
     ap.add_argument("--place", choices=("reach", "spot"), default="reach")
     ap.add_argument("--shapes", choices=("demo", "explore"), default="demo",
-                    help="demo_gen's seeded draws, or the exploration stage's objects")
+                    help="the random demos' seeded draws, or the exploration stage's objects")
     ap.add_argument("--rows", action="store_true", help="include every trial's figures")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     shapes = explore_shapes() if args.shapes == "explore" else None
-    names = list(shapes) if shapes is not None else list(demo_gen.KINDS)
+    names = list(shapes) if shapes is not None else list(random_demos.KINDS)
     kinds = [k for k in (args.kinds or ",".join(names)).split(",") if k]
     bad = [k for k in kinds if k not in names]
     if bad:

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from orchestrator.sweep import parse_seeds
-from services.common.demo import load_demo, random_demo
+from services.contracts.demo import load_demo
+from services.evaluation.random_demos import random_demo
 from services.imitation import synthetic as sy
 from services.imitation.pauses import PauseParams, match_pauses, segment
 

@@ -4,7 +4,7 @@ In-process (no bus): a World plays a demonstration with its tutor; every 1/30 s 
 a range frame goes through the perception pipeline (calibrated with the sim camera's true
 pose: this measures segmentation, not calibration); the moved object's perceived track is
 segmented by services/imitation/pauses.py and compared with the tutor's true pauses. The
-arm first moves to demo.WATCH_ARM_Q: at its home pose it hides objects lifted on the far
+arm first moves to scene.WATCH_ARM_Q: at its home pose it hides objects lifted on the far
 side of the table from the camera.
 Run: ``python scripts/measure_pauses.py [--seeds N] [--json]``.
 """
@@ -17,8 +17,10 @@ import json
 import numpy as np
 
 from services.common import robot_model as rm
-from services.common.demo import WATCH_ARM_Q, load_demo, random_demo, spawn_requests
 from services.common.geometry import look_at
+from services.contracts.demo import load_demo, spawn_requests
+from services.contracts.scene import WATCH_ARM_Q
+from services.evaluation.random_demos import random_demo
 from services.imitation.pauses import match_pauses, segment
 from services.perception.config import PerceptionConfig
 from services.perception.core import PerceptionCore

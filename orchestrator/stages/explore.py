@@ -30,6 +30,7 @@ from orchestrator.stages.imitation import (
 )
 from orchestrator.trees import Timeouts, loop, perceive, settle
 from services.common.errors import ConfigError
+from services.contracts.scene import OBJECT_SPOT, REACH_POLYGON, reachable
 from services.imitation.world_model import Rows, held_by, next_rows
 from services.models.features import object_features
 
@@ -94,15 +95,13 @@ AREAS = ("table", "spot")
 
 def table_point(rng: np.random.Generator) -> np.ndarray:
     """An object position (relative to the default spot) drawn uniformly over the area the
-    arm reaches and the camera sees whole (services/common/demo_gen.REACH_POLYGON)."""
-    from services.common.demo_gen import REACH_POLYGON, SPOT, reachable
-
+    arm reaches and the camera sees whole (services/contracts/scene.REACH_POLYGON)."""
     lo, hi = REACH_POLYGON.min(axis=0), REACH_POLYGON.max(axis=0)
     while True:
         p = rng.uniform(lo, hi, (16, 2))
         ok = np.flatnonzero(reachable(p))
         if len(ok):
-            return np.round(p[ok[0]] - np.asarray(SPOT), 3)
+            return np.round(p[ok[0]] - np.asarray(OBJECT_SPOT), 3)
 
 
 @dataclass(frozen=True)

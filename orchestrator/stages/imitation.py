@@ -44,6 +44,7 @@ from orchestrator.behaviours import (
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
+from services.contracts.scene import WATCH_POSITION
 from services.contracts.state import FEATURES
 from services.imitation.world_model import Rows
 
@@ -51,10 +52,6 @@ Node = py_trees.behaviour.Behaviour
 MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
-# Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
-# right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
-# the left it blocks neither the tutor nor the camera (which looks from the robot's right).
-WATCH_POSITION = np.array([0.30, 0.30, 0.45])
 OBSERVE_HZ = 30.0  # the demonstration is recorded at the camera's full rate (>= 30 Hz)
 ACT_HZ = 5.0  # while the robot acts it perceives only before and after: frames cost physics
 
@@ -149,7 +146,7 @@ def params_cm(rho_f: Any) -> list[float]:
 def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
     """The experimenter's spawn requests (the demonstrated object first, then the scene
     objects): for the sim only, never for the robot's rows."""
-    from services.common.demo import spawn_requests  # one spawn rule
+    from services.contracts.demo import spawn_requests  # one spawn rule
 
     return spawn_requests(dict(demo))
 
@@ -505,7 +502,7 @@ def gt_center(obj: Mapping[str, Any], spec: Mapping[str, Any] | None) -> np.ndar
         return np.asarray(obj["center"], dtype=np.float64)
     from scipy.spatial.transform import Rotation
 
-    from services.common.demo import rest_height
+    from services.contracts.demo import rest_height
 
     pos = np.asarray(obj["position"], dtype=np.float64)
     h = rest_height(dict(spec)) if spec is not None else None

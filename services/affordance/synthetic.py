@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.contracts.scene import OBJECT_SPOT
+
 
 @dataclass(frozen=True)
 class SyntheticObject:
@@ -92,7 +94,7 @@ def mug(
     rng: np.random.Generator, *, yaw_deg: float = 0.0, radius: float = 0.055,
     height: float = 0.13, gap: float = 0.03, bar: float = 0.02,
     view: tuple[float, float, float] | None = (-1.0, 0.0, 0.6), noise_m: float = 0.002,
-    voxel_m: float = 0.01, origin: tuple[float, float, float] = (0.6, 0.0, 0.05),
+    voxel_m: float = 0.01, origin: tuple[float, float, float] = (*OBJECT_SPOT, 0.05),
 ) -> SyntheticObject:
     """Cylinder shell + bottom + a C-shaped handle bar (thickness ``bar``) ``gap`` off the wall."""
     body = np.vstack([_cylinder_shell(rng, radius, height, 40_000),
@@ -113,7 +115,7 @@ def pan(
     rng: np.random.Generator, *, yaw_deg: float = 0.0, radius: float = 0.10,
     depth: float = 0.04, length: float = 0.15, bar: float = 0.02,
     view: tuple[float, float, float] | None = (-1.0, 0.0, 0.6), noise_m: float = 0.002,
-    voxel_m: float = 0.01, origin: tuple[float, float, float] = (0.6, 0.0, 0.05),
+    voxel_m: float = 0.01, origin: tuple[float, float, float] = (*OBJECT_SPOT, 0.05),
 ) -> SyntheticObject:
     """A shallow pan (disk + low wall) with a long straight bar handle."""
     body = np.vstack([_disk(rng, radius, 0.0, 30_000),
@@ -129,7 +131,7 @@ def bucket(
     rng: np.random.Generator, *, yaw_deg: float = 0.0, radius: float = 0.08,
     height: float = 0.14, bar: float = 0.015,
     view: tuple[float, float, float] | None = (-1.0, 0.0, 0.6), noise_m: float = 0.002,
-    voxel_m: float = 0.01, origin: tuple[float, float, float] = (0.6, 0.0, 0.05),
+    voxel_m: float = 0.01, origin: tuple[float, float, float] = (*OBJECT_SPOT, 0.05),
 ) -> SyntheticObject:
     """A cylinder shell with an arched bail handle over its top."""
     body = np.vstack([_cylinder_shell(rng, radius, height, 50_000),

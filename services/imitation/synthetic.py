@@ -15,7 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from services.common.demo import DEFAULT_SPOT, rest_height
+from services.contracts.demo import rest_height
+from services.contracts.scene import OBJECT_SPOT
 from services.contracts.state import CUES, EXT, POS, VIS, D
 
 # perceived (extent, resting centre height, slant) per kind, measured from one view
@@ -30,7 +31,7 @@ PUSH_GAIN = 0.7
 ROLL_OFF_M = 0.07  # a push whose hand travels further than this rolls a rollable object off
 
 
-def features(kind: str, xy: tuple[float, float] = (0.6, 0.0), lift: float = 0.0,
+def features(kind: str, xy: tuple[float, float] = OBJECT_SPOT, lift: float = 0.0,
              rng: np.random.Generator | None = None) -> np.ndarray:
     ext, z, slant = KINDS[kind]
     f = np.zeros(D)
@@ -92,7 +93,7 @@ def samples(n_per_behavior: int, seed: int = 0, noise_m: float = 0.005
     for b in ("grasp", "release", "push"):
         for i in range(n_per_behavior):
             kind = kinds[i % len(kinds)]
-            xy = (0.6 + rng.uniform(-0.06, 0.06), rng.uniform(-0.08, 0.08))
+            xy = (OBJECT_SPOT[0] + rng.uniform(-0.06, 0.06), rng.uniform(-0.08, 0.08))
             lifted = b == "release" or (b == "grasp" and i % 2 == 1)
             f0 = features(kind, xy, rng.uniform(0.1, 0.3) if lifted else 0.0, rng)
             if b == "push":
@@ -119,7 +120,7 @@ def min_jerk(p0: np.ndarray, p1: np.ndarray, n: int) -> np.ndarray:
 def track(moves: list[tuple[float, float, float]], pauses: list[float], *, rate_hz: float = 30.0,
           initial: float = 2.0, final: float = 2.0, seg_s: float | list[float] = 1.5,
           noise_m: float = 0.01,
-          start: tuple[float, float, float] = (0.6, 0.0, 0.058), out_of_view_end: bool = False,
+          start: tuple[float, float, float] = (*OBJECT_SPOT, 0.058), out_of_view_end: bool = False,
           seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float,
                                                                                    str]]]:
     """(t, position, visible, true pauses [(t0, t1, kind)]) of a tutor's demonstration.
@@ -281,7 +282,7 @@ def _timeline(moves: np.ndarray, pauses: list[float], durations: np.ndarray, sta
 
 def tutor_track(moves: list[tuple[float, float, float]] | np.ndarray, pauses: list[float], *,
                 durations: list[float] | float = 1.5, initial: float = 2.0, final: float = 2.0,
-                start: tuple[float, float, float] = (0.6, 0.0, 0.058),
+                start: tuple[float, float, float] = (*OBJECT_SPOT, 0.058),
                 out_of_view_end: bool = False, model: TutorModel = TutorModel(),
                 seed: int = 0) -> Track:
     """A demonstration as the robot perceives it, from the realistic tutor ``model``.
@@ -336,13 +337,13 @@ def tutor_track(moves: list[tuple[float, float, float]] | np.ndarray, pauses: li
 
 
 def demo_track(demo: dict, model: TutorModel = TutorModel(), seed: int = 0) -> Track:
-    """tutor_track of a demo map (services.common.demo.load_demo / random_demo), from the
+    """tutor_track of a demo map (services.contracts.demo.load_demo / random_demo), from the
     demo's start on the table."""
     wps = demo["waypoints"]
     start = np.asarray(demo.get("start", (0.0, 0.0)), dtype=np.float64)
     obj = demo.get("object", {})
     z = rest_height(obj) if obj.get("shape") in ("sphere", "cylinder", "box") else None
-    p0 = (DEFAULT_SPOT[0] + start[0], DEFAULT_SPOT[1] + start[1], 0.058 if z is None else z)
+    p0 = (OBJECT_SPOT[0] + start[0], OBJECT_SPOT[1] + start[1], 0.058 if z is None else z)
     return tutor_track([w["move"] for w in wps], [w["pause"] for w in wps],
                        durations=[w["duration"] for w in wps], initial=demo["initial_pause"],
                        final=demo["final_pause"] + wps[-1]["pause"], start=p0,

@@ -1,7 +1,7 @@
 """Perception settings: every threshold of the paper's section 2.2 pipeline in one place.
 
 The workspace box (table height and extent) is a fixed fact of the scene, not something the
-robot reads from the simulator; the defaults match services/sim/config.py's table.
+robot reads from the simulator; the defaults are services/contracts/scene.py's table.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from services.common.errors import ConfigError
+from services.contracts.scene import TABLE_TOP_Z, TABLE_X, TABLE_Y
 
 
 @dataclass(frozen=True)
@@ -40,11 +41,11 @@ class PerceptionConfig:
     gaussian_ksize: int = 5
     gaussian_sigma_px: float = 1.0
     # the workspace box over the table, robot frame (metres)
-    table_z_m: float = 0.0
-    table_x_min_m: float = 0.25
-    table_x_max_m: float = 1.05
-    table_y_min_m: float = -0.5
-    table_y_max_m: float = 0.5
+    table_z_m: float = TABLE_TOP_Z
+    table_x_min_m: float = TABLE_X[0]
+    table_x_max_m: float = TABLE_X[1]
+    table_y_min_m: float = TABLE_Y[0]
+    table_y_max_m: float = TABLE_Y[1]
     roi_min_height_m: float = 0.005
     roi_max_height_m: float = 0.5
     # per-object features

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.common.geometry import look_at
+from services.contracts.scene import CAMERA_EYE, TABLE_THICKNESS, TABLE_TOP_Z, TABLE_X, TABLE_Y
 from services.perception.pipeline import unit_rays
 
 AMP_BLACK = 400
@@ -51,7 +52,7 @@ class Camera:
     width: int = 176
     height: int = 144
     hfov_deg: float = 43.6
-    eye: tuple[float, float, float] = (0.60, -0.95, 0.80)  # as services/sim/config.py
+    eye: tuple[float, float, float] = CAMERA_EYE  # the sim's default pose
     target: tuple[float, float, float] = (0.55, 0.0, 0.05)
     pose: np.ndarray = field(init=False)  # camera -> world 4x4 (OpenCV axes)
 
@@ -150,7 +151,7 @@ def render(
 
 
 def table_box(
-    z: float = 0.0, x: tuple[float, float] = (0.25, 1.05), y: tuple[float, float] = (-0.5, 0.5)
+    z: float = TABLE_TOP_Z, x: tuple[float, float] = TABLE_X, y: tuple[float, float] = TABLE_Y
 ) -> Box:
-    """A 4 cm thick black table slab whose top is at z."""
-    return Box((x[0], y[0], z - 0.04), (x[1], y[1], z), AMP_BLACK)
+    """The scene's black table slab (4 cm thick) with its top at z."""
+    return Box((x[0], y[0], z - TABLE_THICKNESS), (x[1], y[1], z), AMP_BLACK)

@@ -1,6 +1,7 @@
 """Configuration of the simulated world: scene geometry, physics, sensors, clock.
 
-Scene geometry (world frame = robot base frame: x forward, y left, z up, metres):
+Scene geometry (world frame = robot base frame: x forward, y left, z up, metres; the
+shared values live in services/contracts/scene.py):
 - The robot base sits on a vertical black column (0.75 m, floor at z = -0.75) at the
   origin; its base frame is at the table-top height.
 - Table: a black box whose top is the plane z = 0, x in [0.25, 1.05], y in [-0.5, 0.5]
@@ -25,12 +26,8 @@ import math
 from dataclasses import dataclass
 
 from services.common.errors import ConfigError
+from services.contracts.scene import CAMERA_EYE, CAMERA_TARGET, OBJECT_SPOT
 
-DEFAULT_OBJECT_SPOT = (0.60, 0.0)
-TABLE_TOP_Z = 0.0
-TABLE_X = (0.25, 1.05)
-TABLE_Y = (-0.5, 0.5)
-TABLE_THICKNESS = 0.04
 FLOOR_Z = -0.75
 MODES = ("lockstep", "realtime")
 
@@ -80,8 +77,8 @@ class SimConfig:
     camera_height: int = 144
     camera_hfov_deg: float = 43.6
     camera_vfov_deg: float = 34.6  # SR-4000: 0.23 deg pixels, not quite square
-    camera_eye: tuple[float, ...] = (0.60, -0.95, 0.80)
-    camera_target: tuple[float, ...] = (0.60, 0.0, 0.05)
+    camera_eye: tuple[float, ...] = CAMERA_EYE
+    camera_target: tuple[float, ...] = CAMERA_TARGET
     camera_near: float = 0.1
     camera_far: float = 5.0
     range_noise_m: float = 0.01
@@ -100,7 +97,7 @@ class SimConfig:
     push_max_torque: float = 3.0
     push_max_duration_s: float = 30.0
     # objects
-    object_spot: tuple[float, ...] = DEFAULT_OBJECT_SPOT
+    object_spot: tuple[float, ...] = OBJECT_SPOT
     # the simulated tutor's defaults for sim/tutor/play (services/sim/tutor.py, Style):
     # a human hand trembles, varies its pace and pause lengths and hesitates now and then
     tutor_tremor_m: float = 0.003  # per-axis amplitude of the 4-9 Hz tremor (2.1 mm RMS 3-D)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.demo import check_shape
 from services.common.errors import BadRequest, Impossible
 from services.common.physics import Physics
+from services.contracts.demo import check_shape
 from services.sim.assets.make_objects import SETS, SHAPE_FRICTION, primitive
 
 OBJECTS_DIR = Path(__file__).with_name("assets") / "objects"

@@ -25,7 +25,6 @@ import zenoh
 from services.common import robot_model as rm
 from services.common.bus import alive_key
 from services.common.codec import decode
-from services.common.demo import validate_demo
 from services.common.errors import (
     BadRequest,
     CodecError,
@@ -34,6 +33,7 @@ from services.common.errors import (
     RequestError,
 )
 from services.common.service import Request, Service
+from services.contracts.demo import validate_demo
 from services.contracts.keys import sim as S
 from services.sim.config import SimConfig
 from services.sim.objects import catalog
@@ -496,7 +496,7 @@ class SimService(Service):
         res, self.world.tutor.result = self.world.tutor.result, None
         if res["robot_contact"]:
             self.log.warning("the demonstrated object touched the robot (tracking error %.3f m):"
-                             " move the arm out of the way first (demo.WATCH_ARM_Q)",
+                             " move the arm out of the way first (scene.WATCH_ARM_Q)",
                              res["tracking_error_m"])
         req.reply(res)
 

@@ -45,6 +45,7 @@ import numpy as np
 import pybullet as pb
 
 from services.common.errors import Busy, ConfigError, Impossible
+from services.contracts import scene
 from services.sim import config as C
 from services.sim.config import SimConfig
 from services.sim.objects import body_aabb
@@ -54,9 +55,9 @@ if TYPE_CHECKING:
     from services.sim.world import SpawnedObject, World
 
 #: perception's workspace box over the table (services/perception/config.py), robot frame
-WORKSPACE_X = C.TABLE_X
-WORKSPACE_Y = C.TABLE_Y
-WORKSPACE_Z = (C.TABLE_TOP_Z + 0.005, C.TABLE_TOP_Z + 0.5)
+WORKSPACE_X = scene.TABLE_X
+WORKSPACE_Y = scene.TABLE_Y
+WORKSPACE_Z = (scene.TABLE_TOP_Z + 0.005, scene.TABLE_TOP_Z + 0.5)
 MAX_FORCE_N = 20.0  # the tutor's grip: enough to carry and swing, not to lift the robot
 CONSTRAINT_ERP = 0.8  # stiff tracking (pybullet's default 0.2 lags by centimetres)
 OUT_STEP_M = 0.01  # how far an out-of-view target is pushed outwards per trial
@@ -94,8 +95,8 @@ def min_jerk(s: float) -> float:
 
 
 def over_table(p: np.ndarray, margin: float = 0.0) -> bool:
-    return (C.TABLE_X[0] - margin <= p[0] <= C.TABLE_X[1] + margin
-            and C.TABLE_Y[0] - margin <= p[1] <= C.TABLE_Y[1] + margin)
+    return (scene.TABLE_X[0] - margin <= p[0] <= scene.TABLE_X[1] + margin
+            and scene.TABLE_Y[0] - margin <= p[1] <= scene.TABLE_Y[1] + margin)
 
 
 @dataclass(frozen=True)
@@ -305,7 +306,7 @@ class Tutor:
         self.t_start = t
         # the centre's height when resting (the AABB carries Bullet's collision margin, so
         # an object that starts on the table knows it better from where it is)
-        self.z_rest = min(float(p[2]), C.TABLE_TOP_Z + float(self.half[2]))
+        self.z_rest = min(float(p[2]), scene.TABLE_TOP_Z + float(self.half[2]))
         wps = demo["waypoints"]
         n = len(wps)
         j = st.pace_jitter

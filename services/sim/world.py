@@ -26,6 +26,7 @@ import pybullet as pb
 from services.common import robot_model as rm
 from services.common.errors import BadRequest, Impossible
 from services.common.physics import Physics
+from services.contracts import scene
 from services.sim import config as C
 from services.sim.camera import RangeCamera, VisibilityProbe
 from services.sim.caregiver import Bar, Caregiver, CaregiverConfig, find_bar
@@ -139,11 +140,12 @@ class World:
 
     def _build_static(self) -> None:
         phys = self.physics
-        hx = (C.TABLE_X[1] - C.TABLE_X[0]) / 2
-        hy = (C.TABLE_Y[1] - C.TABLE_Y[0]) / 2
-        half = [hx, hy, C.TABLE_THICKNESS / 2]
-        centre = [(C.TABLE_X[0] + C.TABLE_X[1]) / 2, (C.TABLE_Y[0] + C.TABLE_Y[1]) / 2,
-                  C.TABLE_TOP_Z - C.TABLE_THICKNESS / 2]
+        hx = (scene.TABLE_X[1] - scene.TABLE_X[0]) / 2
+        hy = (scene.TABLE_Y[1] - scene.TABLE_Y[0]) / 2
+        half = [hx, hy, scene.TABLE_THICKNESS / 2]
+        centre = [(scene.TABLE_X[0] + scene.TABLE_X[1]) / 2,
+                  (scene.TABLE_Y[0] + scene.TABLE_Y[1]) / 2,
+                  scene.TABLE_TOP_Z - scene.TABLE_THICKNESS / 2]
         self.table = phys.createMultiBody(
             0, phys.createCollisionShape(pb.GEOM_BOX, halfExtents=half),
             phys.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_RGBA),
@@ -322,8 +324,8 @@ class World:
             raise BadRequest("must be finite", "xy")
         x, y = np.asarray(self.cfg.object_spot) + xy
         m = 0.03
-        on_x = C.TABLE_X[0] + m <= x <= C.TABLE_X[1] - m
-        if not (on_x and C.TABLE_Y[0] + m <= y <= C.TABLE_Y[1] - m):
+        on_x = scene.TABLE_X[0] + m <= x <= scene.TABLE_X[1] - m
+        if not (on_x and scene.TABLE_Y[0] + m <= y <= scene.TABLE_Y[1] - m):
             raise Impossible(f"({x:.3f}, {y:.3f}) is off the table", "xy")
         orn = pb.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
         try:
@@ -360,7 +362,7 @@ class World:
         """Rest a loaded body on the table top; find its handle links and bar."""
         phys = self.physics
         n_links = phys.getNumJoints(uid)
-        shift = body_aabb(phys, uid)[0][2] - (C.TABLE_TOP_Z + 0.0005)
+        shift = body_aabb(phys, uid)[0][2] - (scene.TABLE_TOP_Z + 0.0005)
         com, corn = phys.getBasePositionAndOrientation(uid)
         phys.resetBasePositionAndOrientation(uid, [com[0], com[1], com[2] - shift], corn)
         handles = tuple(

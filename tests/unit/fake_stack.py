@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BusTimeout, RemoteError
+from services.contracts.scene import OBJECT_SPOT
 
 SERVICES = {"sim", "perception", "force_control", "affordance", "imitation"}
 
@@ -232,7 +233,7 @@ class FakeStack:
 # --- the imitation half: shapes that move, a tutor, an observer, a planner -------------------
 
 
-SPOT = np.array([0.60, 0.0])
+SPOT = np.array(OBJECT_SPOT)
 
 
 def cube_voxels(center: np.ndarray, half: np.ndarray, step: float = 0.01) -> np.ndarray:
@@ -307,7 +308,7 @@ class FakeImitationStack(FakeStack):
                              "visible": o["visible"]} for i, o in self.objs.items()]}
 
     def _sim_tutor_play(self, p: dict) -> dict:
-        from services.common.demo import true_subgoals
+        from services.contracts.demo import true_subgoals
 
         demo = p["demo"]
         o = self.objs[int(p["object_id"])]

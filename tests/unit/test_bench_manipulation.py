@@ -5,16 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from bench import manipulation as M
-from services.common import demo_gen
-from services.sim import config as C
+from services.contracts.scene import OBJECT_SPOT, reachable
 
 
 def test_reach_placement_lies_in_the_reach_polygon() -> None:
-    """The default draw puts every centre where demo_gen measured the arm to reach."""
-    spot = np.asarray(C.DEFAULT_OBJECT_SPOT)
+    """The default draw puts every centre where the scene's reach polygon says the arm reaches."""
+    spot = np.asarray(OBJECT_SPOT)
     for seed in range(50):
         xy = np.asarray(M.place(np.random.default_rng(seed), "reach")) + spot
-        assert demo_gen.reachable(xy)[0], xy
+        assert reachable(xy)[0], xy
 
 
 def test_spot_placement_is_the_earlier_draw() -> None:

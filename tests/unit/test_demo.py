@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.common.demo import (
+from services.common.errors import BadRequest
+from services.contracts.demo import (
     bundled_demos,
     load_demo,
-    random_demo,
     rest_height,
     spawn_requests,
     to_jsonable,
     true_subgoals,
 )
-from services.common.errors import BadRequest
+from services.evaluation.random_demos import random_demo
 
 
 def test_bundled_demos_load_and_are_listed():
@@ -128,7 +128,7 @@ def test_bad_files_and_names(tmp_path):
 
 
 def test_random_demo_is_seeded_and_same_path_without_pauses():
-    """The generator's own tests are tests/unit/test_demo_gen.py; here: the demo API."""
+    """The generator's own tests are tests/unit/test_random_demos.py; here: the demo API."""
     for seed in range(10):
         a, b = random_demo(seed, pauses=True), random_demo(seed, pauses=False)
         assert to_jsonable(a)["waypoints"] == to_jsonable(random_demo(seed, True))["waypoints"]

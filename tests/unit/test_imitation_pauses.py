@@ -135,8 +135,9 @@ def _from_demo(demo: dict, seed: int) -> tuple:
 
 
 def test_the_projects_demonstrations() -> None:
-    """The bundled fig8 file and services.common.demo's seeded random demos, as tracks."""
-    from services.common.demo import load_demo, random_demo
+    """The bundled fig8 file and the seeded random demos, as tracks."""
+    from services.contracts.demo import load_demo
+    from services.evaluation.random_demos import random_demo
 
     t, p, v, truth = _from_demo(load_demo("fig8"), 0)
     out = segment(t, p, v)

@@ -12,9 +12,9 @@ from py_trees.common import Status
 from orchestrator import imitation_commands as ic
 from orchestrator.stages.imitation import ImitationConfig
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
-from services.common.demo import load_demo
 from services.common.errors import BadRequest, Impossible
 from services.contracts import state as E
+from services.contracts.demo import load_demo
 from services.contracts.keys import imitation as S
 from services.imitation import world_model as W
 from tests.unit.fake_stack import FakeImitationStack

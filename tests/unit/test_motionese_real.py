@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from orchestrator.imitation_eval import evaluate
-from services.common.demo import load_demo, random_demo
+from services.contracts.demo import load_demo
 from services.contracts.state import POS, VIS, goal_state
+from services.evaluation.random_demos import random_demo
 from services.imitation import synthetic as sy
 from services.imitation.pauses import match_pauses, segment
 from services.imitation.planner import plan

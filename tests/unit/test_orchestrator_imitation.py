@@ -25,7 +25,7 @@ from orchestrator.stages.imitation import (
     still,
 )
 from orchestrator.trees import Timeouts, board, new_namespace, read_board, run_tree
-from services.common.demo import load_demo
+from services.contracts.demo import load_demo
 from tests.unit.conftest import serve
 from tests.unit.fake_stack import FakeImitationStack
 

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from services.common import robot_model as rm
 from services.common.assets import make_robot
 from services.common.physics import Physics
-from services.sim.config import DEFAULT_OBJECT_SPOT
+from services.contracts.scene import OBJECT_SPOT
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def _hook_pose(yaw_deg: float, facing: int) -> tuple[np.ndarray, np.ndarray]:
     d = np.array([np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg)), 0.0])
     x, y = facing * d, np.array([0.0, 0.0, 1.0])
     z = np.cross(x, y)
-    bar = np.array([*DEFAULT_OBJECT_SPOT, 0.06]) + d * 0.095
+    bar = np.array([*OBJECT_SPOT, 0.06]) + d * 0.095
     pos = bar - z * 0.06 + x * 0.01
     return pos, Rotation.from_matrix(np.stack([x, y, z], 1)).as_quat()
 
@@ -160,7 +160,7 @@ def test_reach_handle_hook_pose_at_default_spot(robot, yaw_deg):
 
 def test_reach_above_default_spot_pointing_down(robot):
     phys, body, _ = robot
-    pos = [*DEFAULT_OBJECT_SPOT, 0.20]
+    pos = [*OBJECT_SPOT, 0.20]
     # fingers down, palm facing the robot
     m = np.stack([[-1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]], 1)
     err, ang = _ik(phys, body, pos, Rotation.from_matrix(m).as_quat())

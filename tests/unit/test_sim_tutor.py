@@ -7,8 +7,8 @@ import pytest
 
 from services.common import robot_model as rm
 from services.common.config import BusConfig
-from services.common.demo import (
-    WATCH_ARM_Q,
+from services.common.errors import BadRequest, Busy, Impossible, RequestError
+from services.contracts.demo import (
     bundled_demos,
     load_demo,
     rest_height,
@@ -16,8 +16,8 @@ from services.common.demo import (
     true_subgoals,
     validate_demo,
 )
-from services.common.errors import BadRequest, Busy, Impossible, RequestError
 from services.contracts.keys import sim as S
+from services.contracts.scene import WATCH_ARM_Q
 from services.sim.config import SimConfig
 from services.sim.service import SimService
 from services.sim.tutor import min_jerk, visible_mask

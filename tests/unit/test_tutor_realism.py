@@ -15,10 +15,11 @@ import pytest
 
 from services.common import robot_model as rm
 from services.common.config import BusConfig
-from services.common.demo import WATCH_ARM_Q, load_demo, spawn_requests, validate_demo
 from services.common.errors import ConfigError
 from services.common.geometry import look_at
+from services.contracts.demo import load_demo, spawn_requests, validate_demo
 from services.contracts.keys import sim as S
+from services.contracts.scene import WATCH_ARM_Q
 from services.perception.config import PerceptionConfig
 from services.perception.pipeline import process_frame
 from services.sim.config import SimConfig

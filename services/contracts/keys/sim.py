@@ -193,7 +193,7 @@ CLOCK_OUT = Schema("sim.clock", [
     Field("t", "float"), Field("held", "bool", doc="the sim holds still: nothing acts"),
 ])
 TUTOR_PLAY_IN = Schema("sim.tutor_play_in", [
-    Field("demo", "map", doc="a demo file's map (services/common/demo.py validates it)"),
+    Field("demo", "map", doc="a demo file's map (services/contracts/demo.py validates it)"),
     Field("object_id", "int", min=0, doc="the object the tutor moves (where it is now)"),
     Field("seed", "int", required=False, default=0, min=0, max=2**32 - 1,
           doc="seeds the tremor, pace, pause lengths and hesitations"),

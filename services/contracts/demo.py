@@ -7,7 +7,8 @@ last waypoint's own pause merges into ``final_pause`` (the goal state's pause).
 
 Pure data (no pybullet, no bus): the sim's tutor, the orchestrator and the CLI share it, so
 a bad file is refused the same way everywhere, with the field named
-(``waypoints[2].duration``).
+(``waypoints[2].duration``). The bundled demos are the JSON files in demos/ beside this
+module; ``random:SEED`` names are drawn by services/evaluation/random_demos.py.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ import numpy as np
 
 from services.common.errors import BadRequest
 from services.contracts.keys import Field, Schema
+from services.contracts.scene import OBJECT_SPOT
 
 DEMOS_DIR = Path(__file__).with_name("demos")
-DEFAULT_SPOT = (0.60, 0.0)
 SHAPES = ("sphere", "cylinder", "box")
 #: sizes per shape: what each number means, and its bounds (m)
 SIZE_NAMES = {"sphere": ("radius",), "cylinder": ("radius", "length"), "box": ("x", "y", "z")}
@@ -31,11 +32,6 @@ SIZE_RANGE = {"radius": (0.01, 0.15), "length": (0.01, 0.40), "x": (0.01, 0.40),
 MASS_RANGE = (0.01, 3.0)
 START_RANGE = ((-0.30, 0.40), (-0.45, 0.45))  # keeps spot + start on the table
 MAX_WAYPOINTS = 20
-#: where the robot's arm waits while the tutor demonstrates: HOME with the base joint turned
-#: +90 deg (palm at (0, 0.6, 0.3), every link off the table, outside the camera's view).
-#: At HOME the palm hangs at (0.60, 0, 0.30), right where fig8/detour carry the object
-#: (measured: 17 of 20 random demos hit it). Send it with force_control/move_joints.
-WATCH_ARM_Q = (1.997, 0.604, -0.583, -1.70, 0.511, 0.709, 1.186)
 
 OBJECT = Schema("demo.object", [
     Field("shape", "str", choices=(*SHAPES, "urdf"), doc="a primitive, or a URDF file"),
@@ -157,7 +153,7 @@ def load_demo(name_or_path: str | Path | dict) -> dict:
     if not text:
         raise BadRequest("empty demo name", "demo")
     if text.startswith("random:"):
-        from services.common.demo_gen import parse_name
+        from services.evaluation.random_demos import parse_name, random_demo
 
         try:
             seed, pauses = parse_name(text) or (0, True)
@@ -183,7 +179,7 @@ def load_demo(name_or_path: str | Path | dict) -> dict:
 
 
 def bundled_demos() -> list[dict]:
-    """[{name, path, description}] of the demos shipped in services/common/demos/."""
+    """[{name, path, description}] of the demos shipped in services/contracts/demos/."""
     out = []
     for p in sorted(DEMOS_DIR.glob("*.json")):
         try:
@@ -207,7 +203,7 @@ def to_jsonable(demo: dict) -> dict:
     return conv(demo)
 
 
-def true_subgoals(demo: dict, spot: tuple[float, float] = DEFAULT_SPOT) -> list[dict]:
+def true_subgoals(demo: dict, spot: tuple[float, float] = OBJECT_SPOT) -> list[dict]:
     """Nominal object centres the demo asks for: [{position, out_of_view, pause}].
 
     The start (index 0) then one entry per waypoint. Nominal: the tutor's ground truth
@@ -242,21 +238,3 @@ def spawn_requests(demo: dict) -> list[dict]:
     out += [one(it["object"], it["start"], f"{base}_scene{i}")
             for i, it in enumerate(demo.get("scene") or [])]
     return out
-
-
-# ---- seeded random demonstrations ------------------------------------------------------
-
-
-def random_demo(seed: int, pauses: bool = True, **options: Any) -> dict:
-    """The seeded random demonstration of services/common/demo_gen.py, validated.
-
-    Also loadable by name: ``random:SEED`` (with pauses), ``random:SEED:continuous``.
-    ``options`` (kinds, n_subgoals, out_of_view_p) narrow the draw, e.g. for a test.
-    """
-    from services.common import demo_gen
-
-    try:
-        raw = demo_gen.random_demo_raw(int(seed), bool(pauses), **options)
-    except ValueError as exc:
-        raise BadRequest(str(exc), "demo") from exc
-    return validate_demo(raw)

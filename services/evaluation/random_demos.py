@@ -9,9 +9,11 @@ the last one's pause is the goal's) and, in some, a last segment that carries th
 out of the camera's view (as fig8's). The same seed gives the same demo, with or without
 the sub-goal pauses: the continuous presentation follows the very same path.
 
-Pure data, like services/common/demo.py (no pybullet, no bus): the reach and view limits
-below were measured once with the robot's kinematic model and the sim's camera and are
-checked again by tests/unit/test_demo_gen.py.
+Pure data, like services/contracts/demo.py (no pybullet, no bus). Product code reaches it
+by name (``random:SEED`` through the demo loader: the CLI's imitation-eval, the benchmarks),
+so it lives here rather than beside the tests. Objects start anywhere in
+services/contracts/scene.REACH_POLYGON, whose limits tests/unit/test_random_demos.py checks
+again with the robot's kinematic model and the sim's camera.
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from services.common.errors import BadRequest
+from services.contracts.demo import validate_demo
+from services.contracts.scene import OBJECT_SPOT, REACH_POLYGON, reachable
 
 KINDS = ("ball", "cube", "upright_cylinder", "lying_cylinder")
 #: per kind: the size draws (m). The explored objects sit inside or at the edge of these.
@@ -30,16 +36,6 @@ SIZE_DRAWS: dict[str, dict[str, tuple[float, float]]] = {
 }
 MASS_KG = (0.03, 0.30)  # explored: 0.05-0.1 kg
 FRICTION = (0.6, 1.0)  # a ball is always rubber-like (1.0): a wooden one rolls away
-#: where an object's centre can be for the arm to act on it and the camera to see it whole,
-#: robot base frame (x forward, y left). Measured: IK of the behaviours' sideways palm
-#: pose (force_control.behaviors.R_SIDE, palm at the object's right side, and the
-#: approach point 8 cm further right) from HOME over a 5 cm grid at centre heights 3, 15
-#: and 30 cm, and the sim's camera frustum (services/sim/tutor.visible_mask). Nearer than
-#: x = 0.45 or to the left while near (x < 0.65) the elbow limit or the IK bites; right of
-#: y = -0.36 a resting object leaves the view; far right corner unreachable low down.
-REACH_POLYGON = np.array([(0.45, -0.36), (0.80, -0.36), (0.85, -0.31), (0.85, 0.25),
-                          (0.65, 0.25), (0.60, -0.10), (0.45, -0.25)])
-SPOT = (0.60, 0.0)  # services/common/demo.py DEFAULT_SPOT: ``start`` is relative to it
 N_SUBGOALS = (2, 4)
 OUT_OF_VIEW_P = 0.3  # share of demos whose last segment leaves the view
 LIFT_M = (0.10, 0.20)  # object bottom above the table when lifted (centre <= 0.30 m)
@@ -51,17 +47,6 @@ END_PAUSE_S = (2.0, 2.6)  # initial and final pauses: longer than the sub-goal o
 OUT_MOVE_Y = -0.40  # out of view: towards the near (right) table edge, as fig8 removes it
 SLIDE_P = 0.25  # share of first moves that slide the object over the table (a push)
 TRIES = 200
-
-
-def reachable(xy: np.ndarray) -> np.ndarray:
-    """Which object centres (N, 2) lie in REACH_POLYGON (ray casting, vectorised)."""
-    p = np.atleast_2d(np.asarray(xy, dtype=float))
-    a, b = REACH_POLYGON, np.roll(REACH_POLYGON, -1, axis=0)
-    x, y = p[:, :1], p[:, 1:2]  # (N, 1) against (E,) edges
-    crosses = (a[:, 1] > y) != (b[:, 1] > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-    return (np.count_nonzero(crosses & (x < xi), axis=1) % 2) == 1
 
 
 def random_object(rng: np.random.Generator, kind: str) -> dict[str, Any]:
@@ -78,7 +63,7 @@ def random_object(rng: np.random.Generator, kind: str) -> dict[str, Any]:
 
 
 def _height(obj: dict[str, Any]) -> float:
-    """Resting height of the object's centre (as services/common/demo.rest_height)."""
+    """Resting height of the object's centre (as services/contracts/demo.rest_height)."""
     s = obj["size"]
     if obj["shape"] == "sphere":
         return float(s[0])
@@ -131,7 +116,7 @@ def _path(rng: np.random.Generator, start: np.ndarray, h: float, n: int, out: bo
 def random_demo_raw(seed: int, pauses: bool = True, *, kinds: tuple[str, ...] = KINDS,
                     n_subgoals: tuple[int, int] = N_SUBGOALS,
                     out_of_view_p: float = OUT_OF_VIEW_P) -> dict[str, Any]:
-    """The demo map of ``seed`` (not yet validated: services/common/demo.random_demo does).
+    """The demo map of ``seed`` (not yet validated: ``random_demo`` does).
 
     Every random number is drawn in the same order with or without ``pauses``, so the
     continuous presentation is the same path with only the sub-goal pauses taken out
@@ -168,7 +153,7 @@ def random_demo_raw(seed: int, pauses: bool = True, *, kinds: tuple[str, ...] = 
     label = "" if pauses else ":continuous"
     ov = ", the last out of view" if out else ""
     return {"name": f"random:{int(seed)}{label}", "object": obj,
-            "start": np.round(xy - np.asarray(SPOT), 3).tolist(),
+            "start": np.round(xy - np.asarray(OBJECT_SPOT), 3).tolist(),
             "initial_pause": float(ends[0]), "waypoints": wps, "final_pause": float(ends[1]),
             "description": f"seeded random demonstration {int(seed)} "
                            f"({'pauses' if pauses else 'continuous'}): {kind.replace('_', ' ')}"
@@ -192,3 +177,16 @@ def parse_name(text: str) -> tuple[int, bool] | None:
     if not 0 <= seed < 2**32:
         raise ValueError(f"{text!r}: the seed must be in [0, 2**32)")
     return seed, len(parts) == 1 or parts[1] == "pauses"
+
+
+def random_demo(seed: int, pauses: bool = True, **options: Any) -> dict:
+    """The seeded random demonstration, validated as a demo file would be.
+
+    Also loadable by name: ``random:SEED`` (with pauses), ``random:SEED:continuous``.
+    ``options`` (kinds, n_subgoals, out_of_view_p) narrow the draw, e.g. for a test.
+    """
+    try:
+        raw = random_demo_raw(int(seed), bool(pauses), **options)
+    except ValueError as exc:
+        raise BadRequest(str(exc), "demo") from exc
+    return validate_demo(raw)

@@ -8,17 +8,18 @@ import json
 import numpy as np
 import pytest
 
-from services.common import demo_gen as dg
-from services.common.demo import (
+from services.common.errors import BadRequest
+from services.common.geometry import look_at
+from services.contracts.demo import (
     load_demo,
-    random_demo,
     rest_height,
     to_jsonable,
     true_subgoals,
     validate_demo,
 )
-from services.common.errors import BadRequest
-from services.common.geometry import look_at
+from services.contracts.scene import REACH_POLYGON, reachable
+from services.evaluation import random_demos as rd
+from services.evaluation.random_demos import random_demo
 from services.sim.config import SimConfig
 from services.sim.tutor import visible_mask
 
@@ -56,7 +57,7 @@ def test_every_demo_validates_as_a_file_would(demos: list[dict]) -> None:
 
 def test_objects_subgoals_and_out_of_view_ends_are_all_covered(demos: list[dict]) -> None:
     kinds = [kind_of(d["object"]) for d in demos]
-    assert set(kinds) == set(dg.KINDS) and min(kinds.count(k) for k in dg.KINDS) >= 30
+    assert set(kinds) == set(rd.KINDS) and min(kinds.count(k) for k in rd.KINDS) >= 30
     n = [len(d["waypoints"]) for d in demos]
     assert set(n) == {2, 3, 4}
     ov = [[w["out_of_view"] for w in d["waypoints"]] for d in demos]
@@ -76,8 +77,8 @@ def test_starts_spread_over_the_reachable_area_and_every_subgoal_stays_in_it(
     cfg = SimConfig()
     cam = look_at(cfg.camera_eye, cfg.camera_target)
     starts = np.array([true_subgoals(d)[0]["position"][:2] for d in demos])
-    assert dg.reachable(starts).all()
-    lo, hi = dg.REACH_POLYGON.min(axis=0), dg.REACH_POLYGON.max(axis=0)
+    assert reachable(starts).all()
+    lo, hi = REACH_POLYGON.min(axis=0), REACH_POLYGON.max(axis=0)
     assert (starts.min(axis=0) < lo + 0.05).all() and (starts.max(axis=0) > hi - 0.05).all()
     # every cell of a 3 x 3 split of the area's box that the area covers holds a start
     cells = {tuple(c) for c in np.floor((starts - lo) / (hi - lo) * 3).astype(int)}
@@ -86,13 +87,13 @@ def test_starts_spread_over_the_reachable_area_and_every_subgoal_stays_in_it(
         h = rest_height(d["object"])
         sg = true_subgoals(d)
         vis = np.array([s["position"] for s in sg if not s["out_of_view"]])
-        assert dg.reachable(vis[:, :2]).all(), d["name"]
+        assert reachable(vis[:, :2]).all(), d["name"]
         assert (vis[:, 0] >= 0.45).all()  # well clear of the robot's column and shoulder
         assert (vis[:, 2] >= h - 1e-9).all() and (vis[:, 2] - h).max() <= 0.20 + 1e-9
         # the camera sees each visible sub-goal's object whole (centre and top)
         assert visible_mask(np.vstack([vis, vis + [0, 0, h]]), cfg, cam).all(), d["name"]
         moves = np.linalg.norm(np.diff(np.array([s["position"] for s in sg]), axis=0), axis=1)
-        assert moves.min() >= dg.MOVE_M[0] - 0.002, d["name"]  # millimetre rounding
+        assert moves.min() >= rd.MOVE_M[0] - 0.002, d["name"]  # millimetre rounding
         if sg[-1]["out_of_view"]:
             assert d["waypoints"][-1]["move"][1] <= -0.3  # towards the near (right) edge
 

@@ -1,0 +1,1 @@
+"""Evaluation material product code reaches by name: the seeded random demonstrations."""
