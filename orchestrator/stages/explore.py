@@ -50,6 +50,8 @@ KINDS: tuple[tuple[str, ...], ...] = (
     ("push",), ("grasp", "grasp", "release"), ("push",), ("grasp", "release"), ("push",),
     ("grasp", "grasp", "release"), ("grasp", "push"))
 MAX_ACTS = 3
+#: episodes per run: what the CLI's ``explore`` runs unless --trials says otherwise
+EXPLORE_TRIALS = 32
 
 # rho_f ranges (metres, robot frame x, y, z offsets from the perceived centre) per situation
 RANGES: dict[str, tuple[tuple[float, float], ...]] = {
@@ -106,7 +108,7 @@ def table_point(rng: np.random.Generator) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ExploreConfig:
-    trials: int = 16
+    trials: int = EXPLORE_TRIALS
     seed: int = 0
     #: where episodes put the object: "table", anywhere an imitation may find it (the
     #: reachable, visible area the random demonstrations start in); "spot", within
