@@ -1,0 +1,1 @@
+"""The shared runtime: bus, codec, service base, store, config, errors, router, robot model."""
