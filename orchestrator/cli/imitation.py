@@ -87,7 +87,7 @@ def reporting(args: argparse.Namespace, connect: Connector, tree: str, needs: li
 
 
 def load_demo(spec: str) -> dict:
-    from services.common.demo import load_demo as _load
+    from services.evaluation.random_demos import load_demo as _load
 
     return _load(spec)
 
@@ -419,7 +419,7 @@ def imitate(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
 
 
 def demos(args: argparse.Namespace, out: TextIO, _connect: Connector) -> int:
-    from services.common.demo import bundled_demos
+    from services.contracts.demo import bundled_demos
 
     found = bundled_demos()
     if args.json:

@@ -52,11 +52,11 @@ def eval_seeds(args: argparse.Namespace) -> list[int]:
 
 
 def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
-    """Seeded random demonstrations (services/common/demo_gen.py), one per seed, each shown
+    """Seeded random demonstrations (services/evaluation/random_demos.py), one per seed, each shown
     with and without sub-goal pauses: imitation success and pause-detection F1 (against
     the tutor's true pauses). Each demonstration runs with its own seed (tutor, scene), so
     a row is the same whether it runs here among others or alone in a sweep trial."""
-    from services.common.demo import random_demo
+    from services.evaluation.random_demos import random_demo
 
     rows: list[dict[str, Any]] = []
     pause_runs: list[dict[str, Any]] = []

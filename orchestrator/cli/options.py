@@ -16,7 +16,7 @@ SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
 GRASP_STAGES = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "self-explore")
 IMITATION_STAGES = ("explore", "observe-demo", "imitate", "curriculum", "imitation-eval")
 STAGES = GRASP_STAGES + IMITATION_STAGES
-# the stages' constants (orchestrator/stages/, services/common/schemas/affordance.py)
+# the stages' constants (orchestrator/stages/, services/contracts/keys/affordance.py)
 GRASP_MODES = ("lookup", "retarget", "fit")
 IMITATION_MODES = ("imitation", "emulation", "auto")
 DETECTORS = ("shape", "paper")

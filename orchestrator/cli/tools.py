@@ -27,7 +27,7 @@ KINDS = {"pub": "publishes", "sub": "subscribes", "query": "answers"}
 
 
 def _declared(service: str | None = None) -> list[Any]:
-    from services.common.schemas import all_keys
+    from services.contracts.keys import all_keys
 
     keys = [k for k in all_keys() if service is None or k.service == service
             or k.extra.get("owner") == service]

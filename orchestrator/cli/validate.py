@@ -25,7 +25,7 @@ def _object(name: str, flag: str) -> None:
 
 
 def _demo(spec: str) -> None:
-    from services.common.demo import load_demo
+    from services.evaluation.random_demos import load_demo
 
     try:
         load_demo(spec)

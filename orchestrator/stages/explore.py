@@ -29,9 +29,10 @@ from orchestrator.stages.imitation import (
     visible_objects,
 )
 from orchestrator.trees import Timeouts, loop, perceive, settle
-from services.common.effects import object_features
 from services.common.errors import ConfigError
+from services.contracts.scene import OBJECT_SPOT, REACH_POLYGON, reachable
 from services.imitation.world_model import Rows, held_by, next_rows
+from services.models.features import object_features
 
 Node = py_trees.behaviour.Behaviour
 
@@ -49,6 +50,8 @@ KINDS: tuple[tuple[str, ...], ...] = (
     ("push",), ("grasp", "grasp", "release"), ("push",), ("grasp", "release"), ("push",),
     ("grasp", "grasp", "release"), ("grasp", "push"))
 MAX_ACTS = 3
+#: episodes per run: what the CLI's ``explore`` runs unless --trials says otherwise
+EXPLORE_TRIALS = 32
 
 # rho_f ranges (metres, robot frame x, y, z offsets from the perceived centre) per situation
 RANGES: dict[str, tuple[tuple[float, float], ...]] = {
@@ -94,20 +97,18 @@ AREAS = ("table", "spot")
 
 def table_point(rng: np.random.Generator) -> np.ndarray:
     """An object position (relative to the default spot) drawn uniformly over the area the
-    arm reaches and the camera sees whole (services/common/demo_gen.REACH_POLYGON)."""
-    from services.common.demo_gen import REACH_POLYGON, SPOT, reachable
-
+    arm reaches and the camera sees whole (services/contracts/scene.REACH_POLYGON)."""
     lo, hi = REACH_POLYGON.min(axis=0), REACH_POLYGON.max(axis=0)
     while True:
         p = rng.uniform(lo, hi, (16, 2))
         ok = np.flatnonzero(reachable(p))
         if len(ok):
-            return np.round(p[ok[0]] - np.asarray(SPOT), 3)
+            return np.round(p[ok[0]] - np.asarray(OBJECT_SPOT), 3)
 
 
 @dataclass(frozen=True)
 class ExploreConfig:
-    trials: int = 16
+    trials: int = EXPLORE_TRIALS
     seed: int = 0
     #: where episodes put the object: "table", anywhere an imitation may find it (the
     #: reachable, visible area the random demonstrations start in); "spot", within

@@ -44,16 +44,14 @@ from orchestrator.nodes import (
 from orchestrator.stages.calibrate import ensure_calibrated
 from orchestrator.trees import Timeouts, perceive, settle, settle_time
 from services.common.errors import ConfigError
+from services.contracts.scene import WATCH_POSITION
+from services.contracts.state import FEATURES
 from services.imitation.world_model import Rows
 
 Node = py_trees.behaviour.Behaviour
 MODES = ("imitation", "emulation", "auto")
 BEHAVIOR_IDS = {"grasp": 0, "push": 1, "release": 2}  # the paper's Table I ids
 TOL_M = 0.03  # a visible sub-goal is reached within 3 cm
-# Where the robot holds its hand while it watches: the home pose (palm at 0.60, 0, 0.30) is
-# right in the tutor's way (fig8 lifts through 0.57-0.61, -0.19..0.02, 0.25-0.38); back and to
-# the left it blocks neither the tutor nor the camera (which looks from the robot's right).
-WATCH_POSITION = np.array([0.30, 0.30, 0.45])
 OBSERVE_HZ = 30.0  # the demonstration is recorded at the camera's full rate (>= 30 Hz)
 ACT_HZ = 5.0  # while the robot acts it perceives only before and after: frames cost physics
 
@@ -135,12 +133,6 @@ def camera_rate(ns: str, t: Timeouts, hz: float) -> Node:
                    namespace=ns, timeout_s=t.query_s)
 
 
-def _effects() -> Any:
-    from services.common import effects  # features and goals
-
-    return effects
-
-
 # --- pure helpers (tested without a bus) --------------------------------------------------------
 
 
@@ -154,7 +146,7 @@ def params_cm(rho_f: Any) -> list[float]:
 def demo_spawns(demo: Mapping[str, Any]) -> list[dict]:
     """The experimenter's spawn requests (the demonstrated object first, then the scene
     objects): for the sim only, never for the robot's rows."""
-    from services.common.demo import spawn_requests  # one spawn rule
+    from services.contracts.demo import spawn_requests  # one spawn rule
 
     return spawn_requests(dict(demo))
 
@@ -182,22 +174,22 @@ def target_of(rows: Rows, row: int) -> dict[str, np.ndarray]:
     f = rows.state[row]
     if f[visible_index()] < 0.5:
         raise StepFailed(f"object {row} is neither in view nor in the hand: nothing to act on")
-    names = list(_effects().FEATURES)
+    names = list(FEATURES)
     e = names.index("ex")
     return {"center": np.array(f[position_slice()], np.float64),
             "extent": np.array(f[e:e + 3], np.float64)}
 
 
 def position_slice() -> slice:
-    names = list(_effects().FEATURES)
+    names = list(FEATURES)
     i = names.index("x")
     if names[i:i + 3] != ["x", "y", "z"]:
-        raise StepFailed("effects.FEATURES has no x, y, z run")
+        raise StepFailed("state.FEATURES has no x, y, z run")
     return slice(i, i + 3)
 
 
 def names_index(name: str) -> int:
-    return list(_effects().FEATURES).index(name)
+    return list(FEATURES).index(name)
 
 
 def visible_index() -> int:
@@ -510,7 +502,7 @@ def gt_center(obj: Mapping[str, Any], spec: Mapping[str, Any] | None) -> np.ndar
         return np.asarray(obj["center"], dtype=np.float64)
     from scipy.spatial.transform import Rotation
 
-    from services.common.demo import rest_height
+    from services.contracts.demo import rest_height
 
     pos = np.asarray(obj["position"], dtype=np.float64)
     h = rest_height(dict(spec)) if spec is not None else None

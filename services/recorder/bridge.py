@@ -28,7 +28,7 @@ from foxglove import messages as fm
 from scipy.spatial.transform import Rotation
 
 from services.common.bus import ROOT
-from services.common.schemas import KeyDoc, all_keys
+from services.contracts.keys import KeyDoc, all_keys
 from services.recorder.records import json_schema, to_record
 from services.recorder.robot import RobotShape
 

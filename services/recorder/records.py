@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from services.common.schemas import Field, Schema
+from services.contracts.keys import Field, Schema
 
 SMALL = 64
 ARRAY_TAG = "$array"

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BadRequest
-from services.common.schemas import all_keys
+from services.contracts.keys import all_keys
 from services.recorder.bridge import IMAGE_TAG
 
 SENSOR_KEYS = ("sim/camera/range", "sim/robot/state")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from services.common.errors import BusTimeout, RemoteError
+from services.contracts.scene import OBJECT_SPOT
 
 SERVICES = {"sim", "perception", "force_control", "affordance", "imitation"}
 
@@ -232,7 +233,7 @@ class FakeStack:
 # --- the imitation half: shapes that move, a tutor, an observer, a planner -------------------
 
 
-SPOT = np.array([0.60, 0.0])
+SPOT = np.array(OBJECT_SPOT)
 
 
 def cube_voxels(center: np.ndarray, half: np.ndarray, step: float = 0.01) -> np.ndarray:
@@ -307,7 +308,7 @@ class FakeImitationStack(FakeStack):
                              "visible": o["visible"]} for i, o in self.objs.items()]}
 
     def _sim_tutor_play(self, p: dict) -> dict:
-        from services.common.demo import true_subgoals
+        from services.contracts.demo import true_subgoals
 
         demo = p["demo"]
         o = self.objs[int(p["object_id"])]
@@ -387,7 +388,7 @@ class FakeImitationStack(FakeStack):
              "visible": np.ones(50, bool)}]}
 
     def _imitation_world_reset(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
         from services.imitation.world_model import ASSOCIATE_M, World
 
         def reset(q: dict) -> dict:
@@ -401,14 +402,14 @@ class FakeImitationStack(FakeStack):
         return self._serve(S.WORLD_RESET, p, reset)
 
     def _imitation_world_update(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
 
         return self._serve(S.WORLD_UPDATE, p, lambda q: self._need_world().update(
             q["objects"], q["act"], q["acted"], q["goal"], q["tol_m"], q["hand"],
             q["viewpoint"]))
 
     def _imitation_world_goals(self, p: dict) -> dict:
-        from services.common.schemas import imitation as S
+        from services.contracts.keys import imitation as S
 
         return self._serve(S.WORLD_GOALS, p,
                            lambda q: self._need_world().goals(int(q["retries"])))
@@ -432,11 +433,11 @@ class FakeImitationStack(FakeStack):
             raise RemoteError(exc.code, exc.message, exc.field) from exc
 
     def _imitation_plan(self, p: dict) -> dict:
-        from services.common import effects
+        from services.contracts import state
 
         if p["mode"] in self.infeasible:
             return {"plan": [], "plan_time_s": 0.001, "feasible": False}
-        names = list(effects.FEATURES)
+        names = list(state.FEATURES)
         vi, xi = names.index("visible"), names.index("x")
         state = np.asarray(p["state"], dtype=np.float64)
         cur = state[0].copy()

@@ -105,7 +105,7 @@ def test_per_stage_defaults_without_reparsing() -> None:
 def test_the_parsers_constants_are_the_stages() -> None:
     from orchestrator.cli import options as cli_options
     from orchestrator.stages import explore, grasping, imitation
-    from services.common.schemas.affordance import DETECTORS
+    from services.contracts.keys.affordance import DETECTORS
 
     assert cli_options.GRASP_MODES == grasping.MODES
     assert cli_options.IMITATION_MODES == imitation.MODES
@@ -114,6 +114,7 @@ def test_the_parsers_constants_are_the_stages() -> None:
     assert cli_options.EXPLORE_SHAPES == explore.SHAPE_NAMES
     assert cli_options.EXPLORE_AREAS == explore.AREAS
     assert cli_options.EXPLORE_ACTS == ",".join("+".join(k) for k in explore.KINDS)
+    assert cli_options.EXPLORE_TRIALS == explore.EXPLORE_TRIALS == explore.ExploreConfig().trials
 
 
 def test_the_injected_connector_is_used_with_each_commands_needs() -> None:

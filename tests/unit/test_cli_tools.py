@@ -187,3 +187,15 @@ def test_the_sim_refuses_a_gui_without_a_display(monkeypatch) -> None:
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(ConfigError, match="display"):
         World(SimConfig(gui=True))
+
+
+def test_a_bad_demo_file_names_the_file_and_the_field(tmp_path, capsys) -> None:
+    from services.contracts.demo import load_demo, to_jsonable
+
+    doc = to_jsonable(load_demo("fig8"))
+    doc["waypoints"][1]["pause"] = "long"
+    bad = tmp_path / "mine.json"
+    bad.write_text(json.dumps(doc))
+    rc, _ = run(["imitate", "--demo", str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(bad) in err and "waypoints[1].pause" in err

@@ -9,7 +9,7 @@ import pytest
 
 from deploy.compose import load_topology
 from services.common.errors import ConfigError
-from services.common.schemas import sim as S
+from services.contracts.keys import sim as S
 from services.recorder.bridge import SampleQueue, SimClock
 from services.recorder.records import from_record, json_schema, to_record
 from services.recorder.replay import raw_image
