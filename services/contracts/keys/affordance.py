@@ -89,6 +89,9 @@ CLASSIFY_OUT = Schema("affordance.classify_out", [
     Field("region", "array", dtype="int32", shape=(None,),
           doc="region index per voxel, -1 = body"),
 ])
+CLASSIFIED = Schema("affordance.classified", [
+    Field("learner", "str"), VOXELS, Field("center", "array", **V3),
+    *CLASSIFY_OUT.fields])
 LOOKUP = Schema("affordance.lookup", [
     Field("offset", "array", **V3, doc="largest handle region centroid - object centre"),
     LEARNER,
@@ -112,6 +115,8 @@ register(
            "one experience with its arrays"),
     KeyDoc("affordance", "train", "query", TRAIN, TRAIN_OUT,
            "fit p_H, p_B, tau and the lookup table of a learner; persisted"),
+    KeyDoc("affordance", "classified", "pub", None, CLASSIFIED,
+           "each classification as it is answered (for viewers and recordings)"),
     KeyDoc("affordance", "classify", "query", CLASSIFY, CLASSIFY_OUT,
            "handle voxels (sim_H - sim_B < tau) and their connected regions"),
     KeyDoc("affordance", "lookup", "query", LOOKUP, LOOKUP_OUT,

@@ -1,4 +1,5 @@
-"""Keys every service answers: health and state."""
+"""Keys every service has: health and state (answered), log (published); and the tree's
+status changes the orchestrator publishes."""
 
 from services.contracts.keys import EMPTY, Field, KeyDoc, Schema, register
 
@@ -14,10 +15,28 @@ HEALTH_OUT = Schema(
     ],
 )
 
-SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
+LOG = Schema("log", [
+    Field("level", "str", choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")),
+    Field("logger", "str"),
+    Field("message", "str"),
+    Field("wall_t", "float", doc="seconds since the epoch"),
+])
+TREE_STATUS = Schema("orchestrator.status", [
+    Field("tree", "str", doc="the stage tree's root"),
+    Field("node", "str"),
+    Field("status", "str", choices=("RUNNING", "SUCCESS", "FAILURE")),
+    Field("message", "str", doc="the node's feedback"),
+    Field("wall_s", "float", doc="since the tree started"),
+])
 
-for _svc in SERVICES:
+SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
+PROCESSES = SERVICES + ("recorder",)  # every process built on the service base
+
+for _svc in PROCESSES:
     register(
         KeyDoc(_svc, "health", "query", EMPTY, HEALTH_OUT, "liveness, loop age"),
         KeyDoc(_svc, "state", "query", EMPTY, None, "state map + bus counters"),
+        KeyDoc(_svc, "log", "pub", None, LOG, "its log records, INFO and up, at most 50/s"),
     )
+register(KeyDoc("orchestrator", "status", "pub", None, TREE_STATUS,
+                "each status change of a stage tree's leaves and root, while one runs"))

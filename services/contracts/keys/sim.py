@@ -244,8 +244,16 @@ TUTOR_STATE_OUT = Schema("sim.tutor_state", [
 TUTOR_STOP_OUT = Schema("sim.tutor_stop", [
     Field("stopped", "bool", doc="a demo was playing (the tutor let go where it was)")])
 
+CAREGIVER_PUSH = Schema("sim.gt_caregiver", [
+    Field("tick", "int"), Field("t", "float"),
+    Field("force", "array", dtype="float64", shape=(3,), doc="N, on the palm, world frame"),
+    Field("torque", "array", dtype="float64", shape=(3,)),
+])
+
 register(
     KeyDoc("sim", "robot/state", "pub", None, ROBOT_STATE, "every tick"),
+    KeyDoc("sim", "gt/caregiver", "pub", None, CAREGIVER_PUSH,
+           "ground truth: the caregiver's push while it lasts (every 4th tick), then a zero"),
     KeyDoc("sim", "robot/command", "sub", ROBOT_COMMAND, None,
            "lockstep: the sim steps once the command for its tick arrives; idle lets it hold",
            extra={"owner": "force_control"}),
