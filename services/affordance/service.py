@@ -74,18 +74,18 @@ class AffordanceService(Service):
                 self.log.error("learner %s could not be loaded: %s", lname, exc)
         self.log.info("store %s: %d experiences, learners %s", self.store.path,
                       self.store.counts()["total"], sorted(self.learners))
-        self.add_query("experience/add", self._add, S.EXPERIENCE_ADD)
-        self.add_query("experiences", self._list, S.EXPERIENCES)
-        self.add_query("experience/get", self._get, S.EXPERIENCE_GET)
-        self.add_query("train", self._train, S.TRAIN)
-        self.add_query("classify", self._classify, S.CLASSIFY)
-        self.add_query("lookup", self._lookup, S.LOOKUP)
+        self.add_query("experience/add", self._q_experience_add)
+        self.add_query("experiences", self._q_experiences)
+        self.add_query("experience/get", self._q_experience_get)
+        self.add_query("train", self._q_train)
+        self.add_query("classify", self._q_classify)
+        self.add_query("lookup", self._q_lookup)
         # each classification also goes out as a sample, for viewers and recordings
         self.classified_pub = self.publisher("classified", express=False)
         self._setup_effects()
 
     # ---- experiences ----------------------------------------------------------------------
-    def _add(self, req: Request) -> dict:
+    def _q_experience_add(self, req: Request) -> dict:
         p = req.payload
         voxels = p["voxels"]
         if len(voxels) == 0:
@@ -111,20 +111,20 @@ class AffordanceService(Service):
                 "region_offset": np.asarray(exp.region_offset, dtype=np.float64),
                 "region_n": exp.region_n}
 
-    def _list(self, req: Request) -> dict:
+    def _q_experiences(self, req: Request) -> dict:
         p = req.payload
         rows = self.store.list([p["kind"]] if p["kind"] else None,
                                [p["object"]] if p["object"] else None)
         return {"experiences": rows}
 
-    def _get(self, req: Request) -> dict:
+    def _q_experience_get(self, req: Request) -> dict:
         exp = self.store.get(req.payload["id"])
         if exp is None:
             raise Impossible(f"no experience {req.payload['id']}", "id")
         return exp.to_dict()
 
     # ---- learning -------------------------------------------------------------------------
-    def _train(self, req: Request) -> dict:
+    def _q_train(self, req: Request) -> dict:
         p = req.payload
         cfg = self.config
         lname = p["learner"]
@@ -193,7 +193,7 @@ class AffordanceService(Service):
                            " train-handles", "learner")
         return learner
 
-    def _classify(self, req: Request) -> dict:
+    def _q_classify(self, req: Request) -> dict:
         p = req.payload
         learner = self._learner(p["learner"])
         voxels = p["voxels"]
@@ -209,7 +209,7 @@ class AffordanceService(Service):
                                  "center": p["center"], **reply})
         return reply
 
-    def _lookup(self, req: Request) -> dict:
+    def _q_lookup(self, req: Request) -> dict:
         p = req.payload
         learner = self._learner(p["learner"])
         if not len(learner.lookup):
@@ -240,12 +240,12 @@ class AffordanceService(Service):
                 self.effect_info = dict(latest[1].get("info", {}))
             except (BadRequest, KeyError, TypeError) as exc:  # a damaged row: keep serving
                 self.log.error("effect model v%d could not be loaded: %s", latest[0], exc)
-        self.add_query("effect/add", self._effect_add, S.EFFECT_ADD)
-        self.add_query("effect/train", self._effect_train, S.EFFECT_TRAIN)
-        self.add_query("effect/model", self._effect_model_reply, S.EFFECT_MODEL)
-        self.add_query("effect/predict", self._effect_predict, S.EFFECT_PREDICT)
+        self.add_query("effect/add", self._q_effect_add)
+        self.add_query("effect/train", self._q_effect_train)
+        self.add_query("effect/model", self._q_effect_model)
+        self.add_query("effect/predict", self._q_effect_predict)
 
-    def _effect_add(self, req: Request) -> dict:
+    def _q_effect_add(self, req: Request) -> dict:
         p = req.payload
         if not p["object"]:
             raise BadRequest("empty object name", "object")
@@ -255,7 +255,7 @@ class AffordanceService(Service):
         return {"id": self.effects.add(p["behavior"], p["object"], p["f0"], p["rho_f"],
                                        p["f1"], p["meta"])}
 
-    def _effect_train(self, req: Request) -> dict:
+    def _q_effect_train(self, req: Request) -> dict:
         p = req.payload
         data = self.effects.load()
         beh = data["behavior"]
@@ -291,7 +291,7 @@ class AffordanceService(Service):
                            "version")
         return self.effect_model
 
-    def _effect_model_reply(self, req: Request) -> dict:
+    def _q_effect_model(self, req: Request) -> dict:
         model = self._trained()
         out: dict = {"version": self.effect_version, "features": list(FEATURES),
                      "behaviors": model.behaviors}
@@ -301,7 +301,7 @@ class AffordanceService(Service):
             out["model"] = model.to_dict()
         return out
 
-    def _effect_predict(self, req: Request) -> dict:
+    def _q_effect_predict(self, req: Request) -> dict:
         p = req.payload
         model = self._trained()
         delta, vis, _ = model.predict_outcome(p["f0"], p["behavior"], p["rho_f"])

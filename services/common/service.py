@@ -35,8 +35,15 @@ from services.common.config import (
     data_dir_from_args,
     load_config,
 )
-from services.common.errors import BadRequest, CodecError, Internal, RequestError, ScaffoldError
-from services.contracts.keys import Schema
+from services.common.errors import (
+    BadRequest,
+    CodecError,
+    ConfigError,
+    Internal,
+    RequestError,
+    ScaffoldError,
+)
+from services.contracts.keys import KeyDoc, Schema
 
 log = logging.getLogger("scaffold.service")
 
@@ -80,13 +87,23 @@ def validate_replies() -> bool:
     return os.environ.get(VALIDATE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def reply_schema(service: str, path: str) -> Schema | None:
+def declaration(service: str, path: str, kind: str = "query") -> KeyDoc:
+    """The declared key (services/contracts/keys/<service>.py) a handler is registered
+    against: its input and output schemas come from there and nowhere else."""
     from services.contracts.keys import all_keys
 
     for k in all_keys():
-        if k.service == service and k.path == path and k.kind == "query":
-            return k.schema_out
-    return None
+        if k.service == service and k.path == path and k.kind == kind:
+            return k
+    raise ConfigError(f"{service}/{path}", f"no {kind} key {service}/{path} is declared: "
+                      f"register a KeyDoc for it (services/contracts/keys/{service}.py)")
+
+
+def reply_schema(service: str, path: str) -> Schema | None:
+    try:
+        return declaration(service, path).schema_out
+    except ConfigError:
+        return None
 
 
 class Request:
@@ -174,12 +191,14 @@ class Service:
         self._loop_seen = time.monotonic()
 
     # ---- declarations -------------------------------------------------------------------
-    def add_query(
-        self, path: str, handler: Handler, schema_in: Schema | None = None, *, inline: bool = False
-    ) -> None:
-        """Declare ``<service>/<path>``; the handler returns a reply map, or None to defer."""
+    def add_query(self, path: str, handler: Handler, *, inline: bool = False) -> None:
+        """Serve the declared key ``<service>/<path>`` with ``handler`` (it returns a reply
+        map, or None to defer). Its payload is validated against the declaration's input
+        schema, and with SCAFFOLD_VALIDATE_REPLIES=1 each reply against its output schema."""
+        doc = declaration(self.name, path)
+        schema_in = doc.schema_in
         key = self.bus.key(self.name, path)
-        schema_out = reply_schema(self.name, path) if validate_replies() else None
+        schema_out = doc.schema_out if validate_replies() else None
 
         def on_query(query: zenoh.Query) -> None:
             self.counters["queries"] += 1

@@ -103,12 +103,12 @@ class ForceControlService(Service):
         self.cmd_pub = self.publisher("robot/command", service="sim", express=True)
         # every state is answered, in order: with pipelined lockstep two can be in flight
         self.add_subscription("sim", "robot/state", self._on_state)
-        for path, (kind, schema) in MOTIONS.items():
-            self.add_query(path, self._motion_handler(kind), schema)
-        self.add_query("admittance", self._on_admittance, S.ADMITTANCE)
-        self.add_query("fk", self._on_fk, S.FK)
-        self.add_query("retarget", self._on_retarget, S.RETARGET)
-        self.add_query("cancel", self._on_cancel, EMPTY)
+        for path, (kind, _schema) in MOTIONS.items():
+            self.add_query(path, self._motion_handler(kind))
+        self.add_query("admittance", self._q_admittance)
+        self.add_query("fk", self._q_fk)
+        self.add_query("retarget", self._q_retarget)
+        self.add_query("cancel", self._q_cancel)
 
     def teardown(self) -> None:
         kin = getattr(self, "kin", None)
@@ -194,7 +194,7 @@ class ForceControlService(Service):
             cmd["idle"] = False
             self.cmd_pub.put(cmd)
 
-    def _on_admittance(self, req: Request) -> dict:
+    def _q_admittance(self, req: Request) -> dict:
         p = req.payload
         adm = self.ctl.admittance
         cur = adm.params
@@ -219,7 +219,7 @@ class ForceControlService(Service):
                 "smoothing": params.smoothing,
                 "compensation": "model" if self.ctl.compensation is not None else "tare"}
 
-    def _on_fk(self, req: Request) -> dict:
+    def _q_fk(self, req: Request) -> dict:
         q = req.payload.get("q")
         if q is None:
             if self.ctl.tick_no < 0:
@@ -229,7 +229,7 @@ class ForceControlService(Service):
         out.pop("palm_rotation")
         return out
 
-    def _on_retarget(self, req: Request) -> dict:
+    def _q_retarget(self, req: Request) -> dict:
         p = req.payload
         try:
             given = np.asarray(p["trajectory"], dtype=np.float64)
@@ -245,7 +245,7 @@ class ForceControlService(Service):
         return {"trajectory": traj, "max_error_m": err_m, "max_error_rad": err_rad,
                 "dropped": len(given) - len(traj)}
 
-    def _on_cancel(self, _req: Request) -> dict:
+    def _q_cancel(self, _req: Request) -> dict:
         return {"cancelled": self.ctl.cancel()}
 
     def state(self) -> dict:

@@ -29,7 +29,6 @@ from services.common.errors import (
 )
 from services.common.service import Request, Service
 from services.common.store import KVStore
-from services.contracts.keys import imitation as S
 from services.contracts.state import check_state
 from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
@@ -131,17 +130,17 @@ class ImitationService(Service):
         self.last_plan: dict | None = None
         # every frame, not only the latest: a demonstration is recorded at the camera rate
         self.add_subscription("perception", "objects", self._on_objects)
-        self.add_query("observe/start", self._start, S.OBSERVE_START)
-        self.add_query("observe/stop", self._stop, S.OBSERVE_STOP)
+        self.add_query("observe/start", self._q_observe_start)
+        self.add_query("observe/stop", self._q_observe_stop)
         self._stop_wait: tuple[Request, float] | None = None  # (request, wall deadline)
-        self.add_query("segment", self._segment, S.SEGMENT)
-        self.add_query("demos", self._demos, S.EMPTY)
-        self.add_query("demo/get", self._demo_get, S.DEMO_GET)
-        self.add_query("plan", self._plan, S.PLAN)
+        self.add_query("segment", self._q_segment)
+        self.add_query("demos", self._q_demos)
+        self.add_query("demo/get", self._q_demo_get)
+        self.add_query("plan", self._q_plan)
         self.world: World | None = None
-        self.add_query("world/reset", self._world_reset, S.WORLD_RESET)
-        self.add_query("world/update", self._world_update, S.WORLD_UPDATE)
-        self.add_query("world/goals", self._world_goals, S.WORLD_GOALS)
+        self.add_query("world/reset", self._q_world_reset)
+        self.add_query("world/update", self._q_world_update)
+        self.add_query("world/goals", self._q_world_goals)
 
     # ---- recording ------------------------------------------------------------------------
     def _params(self, p: dict | None = None) -> P.PauseParams:
@@ -193,13 +192,13 @@ class ImitationService(Service):
         except RequestError as exc:
             req.fail(exc)
 
-    def _start(self, req: Request) -> dict:
+    def _q_observe_start(self, req: Request) -> dict:
         name = req.payload["name"] or time.strftime("demo-%Y%m%d-%H%M%S")
         self.recording = {"name": name, "frames": [], "started": time.time(),
                           "truncated": False}
         return {"recording": True, "name": name}
 
-    def _stop(self, req: Request) -> dict | None:
+    def _q_observe_stop(self, req: Request) -> dict | None:
         """Stop now, or (t_end given) once a frame that late arrived: perception may still be
         working through the frames of the demonstration's last moments."""
         rec = self.recording
@@ -245,11 +244,11 @@ class ImitationService(Service):
         self.store.put("meta/next_demo_id", demo_id + 1)
         return {k: v for k, v in record.items() if k not in ("t", "tracks", "created")}
 
-    def _segment(self, req: Request) -> dict:
+    def _q_segment(self, req: Request) -> dict:
         p = req.payload
         return P.segment(p["t"], p["position"], p["visible"], self._params(p))
 
-    def _demos(self, _req: Request) -> dict:
+    def _q_demos(self, _req: Request) -> dict:
         have = set(self.store.keys("summary/"))
         out = []
         for key in self.store.keys("demo/"):  # a demo killed before its summary: read it
@@ -260,7 +259,7 @@ class ImitationService(Service):
                         "duration_s": d["duration_s"]})
         return {"demos": out}
 
-    def _demo_get(self, req: Request) -> dict:
+    def _q_demo_get(self, req: Request) -> dict:
         d = self.store.get(f"demo/{req.payload['demo_id']:06d}")
         if d is None:
             raise Impossible(f"no demonstration {req.payload['demo_id']}", "demo_id")
@@ -289,7 +288,7 @@ class ImitationService(Service):
             self.model_version = int(rep["version"])
         return self.model
 
-    def _plan(self, req: Request) -> dict:
+    def _q_plan(self, req: Request) -> dict:
         p = req.payload
         state = check_state(p["state"], "state")
         goals = [check_state(g, f"goals[{i}]") for i, g in enumerate(p["goals"])]
@@ -311,7 +310,7 @@ class ImitationService(Service):
         return out
 
     # ---- the world model ------------------------------------------------------------------
-    def _world_reset(self, req: Request) -> dict:
+    def _q_world_reset(self, req: Request) -> dict:
         p = req.payload
         world = World.reset(p["objects"], p["moved_start"], p["subgoals"], p["others_start"],
                             p["candidates"], p["max_m"] or ASSOCIATE_M)
@@ -324,12 +323,12 @@ class ImitationService(Service):
             raise NotReady("no world model: call imitation/world/reset first", "world")
         return self.world
 
-    def _world_update(self, req: Request) -> dict:
+    def _q_world_update(self, req: Request) -> dict:
         p = req.payload
         return self._need_world().update(p["objects"], p["act"], p["acted"], p["goal"],
                                          p["tol_m"], p["hand"], p["viewpoint"])
 
-    def _world_goals(self, req: Request) -> dict:
+    def _q_world_goals(self, req: Request) -> dict:
         return self._need_world().goals(int(req.payload["retries"]))
 
     def state(self) -> dict:

@@ -20,12 +20,8 @@ import numpy as np
 from services.common.errors import BadRequest, NotReady, ScaffoldError
 from services.common.service import Request, Service
 from services.common.store import KVStore
-from services.contracts.keys import EMPTY
 from services.contracts.keys.perception import (
-    CALIBRATE_IN,
     CAMERA_FRAME,
-    MARKER_IN,
-    SNAPSHOT_IN,
 )
 from services.perception.calibration import CalibrationError
 from services.perception.config import PerceptionConfig
@@ -70,10 +66,10 @@ class PerceptionService(Service):
             except (CalibrationError, KeyError, TypeError, ValueError) as exc:
                 self.log.error("ignoring stored calibration: %s", exc)
         self.pub = self.publisher("objects", block=True)  # a demonstration records every one
-        self.add_query("snapshot", self._q_snapshot, SNAPSHOT_IN)
-        self.add_query("marker", self._q_marker, MARKER_IN)
-        self.add_query("calibrate", self._q_calibrate, CALIBRATE_IN)
-        self.add_query("calibration", self._q_calibration, EMPTY)
+        self.add_query("snapshot", self._q_snapshot)
+        self.add_query("marker", self._q_marker)
+        self.add_query("calibrate", self._q_calibrate)
+        self.add_query("calibration", self._q_calibration)
         # newest frame only: a slow frame never builds a queue (replaced frames are counted)
         self.add_subscription("sim", "camera/range", self.handle_frame, CAMERA_FRAME,
                               latest=not self.config.every_frame)

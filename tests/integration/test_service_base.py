@@ -15,9 +15,14 @@ from services.common.config import BusConfig
 from services.common.errors import BusTimeout, Impossible, RemoteError
 from services.common.service import Request, Service
 from services.common.store import KVStore
-from services.contracts.keys import Field, Schema
+from services.contracts.keys import EMPTY, KEYS, Field, KeyDoc, Schema, register
 
 PTS = Schema("pts", [Field("x", "array", dtype="float64", shape=(None, 3))])
+# a test service declares its keys like any other (its handlers are registered against
+# them); only while it runs, so the project's key table never lists them
+ECHO_KEYS = [*(KeyDoc("echo", path, "query", schema, None) for path, schema in (
+    ("double", PTS), ("later", None), ("boom", None), ("impossible", None))),
+    KeyDoc("echo", "health", "query", EMPTY, None), KeyDoc("echo", "state", "query", EMPTY)]
 
 
 class Echo(Service):
@@ -26,7 +31,7 @@ class Echo(Service):
     def setup(self) -> None:
         self.pending: list[Request] = []
         self.samples: list[dict] = []
-        self.add_query("double", lambda r: {"x": r.payload["x"] * 2}, PTS)
+        self.add_query("double", lambda r: {"x": r.payload["x"] * 2})
         self.add_query("later", self.pending.append)
         self.add_query("boom", lambda r: 1 / 0)
         self.add_query("impossible", self._impossible)
@@ -47,6 +52,16 @@ class Echo(Service):
 
 @pytest.fixture
 def echo(router: BusConfig, tmp_path: Path) -> Iterator[Bus]:
+    register(*ECHO_KEYS)
+    try:
+        yield from _run_echo(router, tmp_path)
+    finally:
+        for k in ECHO_KEYS:
+            if k in KEYS:
+                KEYS.remove(k)
+
+
+def _run_echo(router: BusConfig, tmp_path: Path) -> Iterator[Bus]:
     svc = Echo(router, tmp_path)
     th = threading.Thread(target=svc.run, daemon=True)
     th.start()

@@ -23,27 +23,27 @@ _service, _call = make_service, call
 def test_add_train_model_predict_and_restart(tmp_path: Path) -> None:
     svc = _service(tmp_path)
     with pytest.raises(NotReady) as info:
-        _call(svc._effect_model_reply, S.EFFECT_MODEL, {})
+        _call(svc._q_effect_model, S.EFFECT_MODEL, {})
     assert "scaffold run explore" in info.value.message
     with pytest.raises(NotReady):
-        _call(svc._effect_train, S.EFFECT_TRAIN, {})
+        _call(svc._q_effect_train, S.EFFECT_TRAIN, {})
     f0, b, rho, f1 = sy.samples(24, seed=5)
     for i in range(len(b)):
-        out = _call(svc._effect_add, S.EFFECT_ADD, {
+        out = _call(svc._q_effect_add, S.EFFECT_ADD, {
             "behavior": b[i], "object": "sphere", "f0": f0[i], "rho_f": rho[i], "f1": f1[i]})
         assert out["id"] == i + 1
-    tr = _call(svc._effect_train, S.EFFECT_TRAIN, {"holdout": 0.25, "seed": 1})
+    tr = _call(svc._q_effect_train, S.EFFECT_TRAIN, {"holdout": 0.25, "seed": 1})
     assert tr["n"] == 72 and tr["n_by_behavior"] == {"grasp": 24, "push": 24, "release": 24}
     assert tr["version"] == 1 and set(tr["metrics"]) == {"grasp", "push", "release"}
     assert tr["metrics"]["grasp"]["n_test"] == 6
     assert tr["metrics"]["grasp"]["position_rmse_m"] < 0.03
-    mo = _call(svc._effect_model_reply, S.EFFECT_MODEL, {})
+    mo = _call(svc._q_effect_model, S.EFFECT_MODEL, {})
     assert mo["version"] == 1 and len(mo["features"]) == D
     model = EffectModel.from_dict(mo["model"])
-    same = _call(svc._effect_model_reply, S.EFFECT_MODEL, {"version": 1})
+    same = _call(svc._q_effect_model, S.EFFECT_MODEL, {"version": 1})
     assert same["unchanged"] and "model" not in same
     rho_k = np.array([[0.0, 0.0, 0.2], [0.0, 0.1, 0.1]])
-    pr = _call(svc._effect_predict, S.EFFECT_PREDICT,
+    pr = _call(svc._q_effect_predict, S.EFFECT_PREDICT,
                {"behavior": "grasp", "f0": f0[0], "rho_f": rho_k})
     assert pr["delta"].shape == (2, D)
     np.testing.assert_allclose(pr["delta"], model.predict(f0[0], "grasp", rho_k))
@@ -54,10 +54,10 @@ def test_add_train_model_predict_and_restart(tmp_path: Path) -> None:
 
     again = _service(tmp_path)  # a restarted service serves the same model
     assert again.state()["effects"]["version"] == 1
-    pr2 = _call(again._effect_predict, S.EFFECT_PREDICT,
+    pr2 = _call(again._q_effect_predict, S.EFFECT_PREDICT,
                 {"behavior": "grasp", "f0": f0[0], "rho_f": rho_k})
     np.testing.assert_allclose(pr2["delta"], pr["delta"])
-    assert _call(again._effect_train, S.EFFECT_TRAIN, {})["version"] == 2
+    assert _call(again._q_effect_train, S.EFFECT_TRAIN, {})["version"] == 2
     again.teardown()
 
 
@@ -73,7 +73,7 @@ def test_add_rejects_bad_fields(tmp_path: Path, msg: dict, field: str) -> None:
     good = {"behavior": "push", "object": "box", "f0": np.r_[1.0, np.zeros(D - 1)],
             "rho_f": np.zeros(3), "f1": np.r_[1.0, np.zeros(D - 1)]}
     with pytest.raises(BadRequest) as info:
-        _call(svc._effect_add, S.EFFECT_ADD, {**good, **msg})
+        _call(svc._q_effect_add, S.EFFECT_ADD, {**good, **msg})
     assert info.value.field == field
     assert svc.state()["effects"]["n"] == 0
     svc.teardown()

@@ -20,29 +20,29 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     svc = _service(tmp_path)
     with pytest.raises(NotReady) as info:
-        _call(svc._classify, S.CLASSIFY, {"voxels": np.zeros((3, 3), np.float32),
+        _call(svc._q_classify, S.CLASSIFY, {"voxels": np.zeros((3, 3), np.float32),
                                           "center": np.zeros(3)})
     assert "train-handles" in info.value.message and info.value.field == "learner"
     with pytest.raises(NotReady):
-        _call(svc._train, S.TRAIN, {})
+        _call(svc._q_train, S.TRAIN, {})
     for k, yaw in enumerate((90, 150, 210, 240)):
         o = sy.mug(rng, yaw_deg=yaw, view=None)
-        out = _call(svc._add, S.EXPERIENCE_ADD, {
+        out = _call(svc._q_experience_add, S.EXPERIENCE_ADD, {
             "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
             "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
             "trajectory": np.full((10, 23), float(k)), "success": k != 3})
         assert out["contacted"] > 0 and out["region_n"] > 0
         assert out["region_offset"][:2] @ o.handle_dir[:2] > 0.03  # the touch is on the handle
-    tr = _call(svc._train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035, "detector": "paper"})
+    tr = _call(svc._q_train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035, "detector": "paper"})
     assert tr["n_experiences"] == 3 and tr["n_lookup"] == 3 and len(tr["p_h"]) == 20
     assert tr["detector"] == "paper"
-    sh = _call(svc._train, S.TRAIN, {"learner": "shape"})  # the default detector
+    sh = _call(svc._q_train, S.TRAIN, {"learner": "shape"})  # the default detector
     assert sh["detector"] == "shape" and "linearity@2cm" in sh["weights"] and "p_h" not in sh
     test = sy.mug(rng, yaw_deg=170, view=None)
-    cl = _call(svc._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center})
+    cl = _call(svc._q_classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center})
     assert cl["handle"].dtype == np.uint8 and len(cl["score"]) == len(test.voxels)
     assert cl["regions"] and det.prf(cl["handle"].astype(bool), test.handle)[2] > 0.6
-    lk = _call(svc._lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
+    lk = _call(svc._q_lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
     assert lk["orientation_deg"] == 150.0 and lk["trajectory"].shape == (10, 23)
     st = svc.state()
     assert st["experiences"]["total"] == 4 and st["experiences"]["failure"] == 1
@@ -54,14 +54,15 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
 
     again = _service(tmp_path)  # a restarted service resumes
     assert again.state()["experiences"]["total"] == 4
-    lk2 = _call(again._lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
+    lk2 = _call(again._q_lookup, S.LOOKUP, {"offset": cl["regions"][0]["offset"]})
     assert lk2["experience_id"] == lk["experience_id"]
-    both = [_call(again._classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center,
+    both = [_call(again._q_classify, S.CLASSIFY, {"voxels": test.voxels, "center": test.center,
                                                 "learner": name})["score"]
             for name in ("scaffold", "shape")]
     assert np.array_equal(both[0], cl["score"]) and not np.array_equal(both[0], both[1])
-    assert _call(again._get, S.EXPERIENCE_GET, {"id": lk["experience_id"]})["object"] == "mug"
-    assert len(_call(again._list, S.EXPERIENCES, {"kind": "guided"})["experiences"]) == 4
+    got = _call(again._q_experience_get, S.EXPERIENCE_GET, {"id": lk["experience_id"]})
+    assert got["object"] == "mug"
+    assert len(_call(again._q_experiences, S.EXPERIENCES, {"kind": "guided"})["experiences"]) == 4
     again.teardown()
 
 
@@ -84,7 +85,7 @@ def test_add_rejects_bad_fields(msg: dict, field: str) -> None:
 def test_train_rejects_bad_kind_list(tmp_path: Path) -> None:
     svc = _service(tmp_path)
     with pytest.raises(BadRequest) as info:
-        _call(svc._train, S.TRAIN, {"kinds": ["guided", "bogus"]})
+        _call(svc._q_train, S.TRAIN, {"kinds": ["guided", "bogus"]})
     assert info.value.field == "kinds[1]"
     svc.teardown()
 
@@ -94,19 +95,19 @@ def test_lookup_skips_the_tried_entries(tmp_path: Path) -> None:
     svc = _service(tmp_path)
     for k, yaw in enumerate((90, 150, 210)):
         o = sy.mug(rng, yaw_deg=yaw, view=None)
-        _call(svc._add, S.EXPERIENCE_ADD, {
+        _call(svc._q_experience_add, S.EXPERIENCE_ADD, {
             "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
             "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
             "trajectory": np.full((10, 23), float(k)), "success": True})
-    _call(svc._train, S.TRAIN, {})
-    key = _call(svc._lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0])})
+    _call(svc._q_train, S.TRAIN, {})
+    key = _call(svc._q_lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0])})
     tried = [key["experience_id"]]
-    nxt = _call(svc._lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0]),
+    nxt = _call(svc._q_lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0]),
                                         "exclude": tried})
     assert nxt["experience_id"] not in tried and nxt["distance_m"] >= key["distance_m"]
     with pytest.raises(Impossible, match="tried already"):
-        _call(svc._lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": [1, 2, 3]})
+        _call(svc._q_lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": [1, 2, 3]})
     with pytest.raises(BadRequest) as info:
-        _call(svc._lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": ["x"]})
+        _call(svc._q_lookup, S.LOOKUP, {"offset": np.zeros(3), "exclude": ["x"]})
     assert info.value.field == "exclude[0]"
     svc.teardown()

@@ -249,7 +249,7 @@ def test_a_detection_that_sees_nothing_fails_clearly_and_changes_nothing() -> No
 def _add_mugs(svc: object, rng: np.random.Generator) -> None:
     for yaw in (90, 150, 210):
         o = sy.mug(rng, yaw_deg=yaw, view=None)
-        call(svc._add, A.EXPERIENCE_ADD, {  # type: ignore[attr-defined]
+        call(svc._q_experience_add, A.EXPERIENCE_ADD, {  # type: ignore[attr-defined]
             "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
             "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
             "trajectory": np.zeros((10, 23)), "success": True})
@@ -259,16 +259,16 @@ def test_untrained_classify_and_lookup_say_what_to_run(tmp_path: Path) -> None:
     svc = make_service(tmp_path)
     try:
         for handler, schema, msg in (
-                (svc._classify, A.CLASSIFY, {"voxels": np.zeros((3, 3), np.float32),
+                (svc._q_classify, A.CLASSIFY, {"voxels": np.zeros((3, 3), np.float32),
                                              "center": np.zeros(3)}),
-                (svc._lookup, A.LOOKUP, {"offset": np.zeros(3)})):
+                (svc._q_lookup, A.LOOKUP, {"offset": np.zeros(3)})):
             with pytest.raises(NotReady) as info:
                 call(handler, schema, msg)
             assert info.value.field == "learner"
             assert "no trained detector 'scaffold'" in info.value.message
             assert "run scaffold run train-handles" in info.value.message
         with pytest.raises(NotReady) as info:
-            call(svc._train, A.TRAIN, {})
+            call(svc._q_train, A.TRAIN, {})
         assert "run scaffold run guided-grasp" in info.value.message
         assert svc.state()["learners"] == {}
     finally:
@@ -279,16 +279,16 @@ def test_a_failed_train_leaves_the_learners_and_store_intact(tmp_path: Path) -> 
     rng = np.random.default_rng(3)
     svc = make_service(tmp_path)
     _add_mugs(svc, rng)
-    call(svc._train, A.TRAIN, {"detector": "paper"})
+    call(svc._q_train, A.TRAIN, {"detector": "paper"})
     test = sy.mug(rng, yaw_deg=170, view=None)
     ask = {"voxels": test.voxels, "center": test.center}
-    before = call(svc._classify, A.CLASSIFY, ask)
+    before = call(svc._q_classify, A.CLASSIFY, ask)
     learner = svc.state()["learners"]["scaffold"]
     for msg, says in (({"kinds": ["self"]}, "run an exploration stage"),
                       ({"objects": ["kettle"]}, "for kettle: run scaffold run guided-grasp"),
                       ({"learner": "other", "kinds": ["self"]}, "run an exploration stage")):
         with pytest.raises(NotReady) as info:
-            call(svc._train, A.TRAIN, msg)
+            call(svc._q_train, A.TRAIN, msg)
         assert says in info.value.message and "no successful" in info.value.message
 
     def same(svc_: object) -> None:
@@ -298,7 +298,7 @@ def test_a_failed_train_leaves_the_learners_and_store_intact(tmp_path: Path) -> 
         assert now["trained_at"] == learner["trained_at"] and now["tau"] == learner["tau"]
         assert np.array_equal(now["p_h"], learner["p_h"])
         assert now["lookup"][0]["experience_id"] == learner["lookup"][0]["experience_id"]
-        after = call(svc_._classify, A.CLASSIFY, ask)  # type: ignore[attr-defined]
+        after = call(svc_._q_classify, A.CLASSIFY, ask)  # type: ignore[attr-defined]
         assert np.array_equal(after["score"], before["score"])
 
     same(svc)

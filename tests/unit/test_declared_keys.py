@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from services.common.config import BusConfig
+from services.common.errors import ConfigError
 from services.contracts.keys import all_keys
 from tests.unit.fakes import FakeBus, FakePub
 
@@ -51,18 +52,11 @@ def _service(name: str, tmp_path: Path) -> Any:
 
 @pytest.mark.parametrize("name", ["sim", "perception", "force_control", "affordance",
                                   "imitation"])
-def test_a_service_answers_exactly_its_declared_keys(name: str, tmp_path: Path,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_service_answers_exactly_its_declared_keys(name: str, tmp_path: Path) -> None:
+    """Handlers are registered against declarations (their schemas come from there): what
+    a service serves and what is declared for it are the same set."""
     svc = _service(name, tmp_path)
     svc.bus = RecordingBus()
-    schemas: dict[str, Any] = {}
-    add = type(svc).add_query
-
-    def recording(self: Any, path: str, handler: Any, schema_in: Any = None, **kw: Any) -> None:
-        schemas[path] = schema_in
-        add(self, path, handler, schema_in, **kw)
-
-    monkeypatch.setattr(type(svc), "add_query", recording)
     try:
         svc.setup()
         # what run() adds to every service
@@ -73,14 +67,8 @@ def test_a_service_answers_exactly_its_declared_keys(name: str, tmp_path: Path,
             f"served, not declared: {sorted(set(svc.query_paths) - set(declared))}; "
             f"declared, not served: {sorted(set(declared) - set(svc.query_paths))}")
         assert len(svc.query_paths) == len(set(svc.query_paths)), "a key served twice"
-        for path, k in declared.items():
-            if path in ("health", "state"):
-                continue
-            got = schemas[path]
-            assert got is k.schema_in or (got is not None and k.schema_in is not None
-                                          and got.name == k.schema_in.name), (
-                f"{name}/{path}: served with input schema {getattr(got, 'name', got)}, "
-                f"declared {getattr(k.schema_in, 'name', k.schema_in)}")
+        with pytest.raises(ConfigError, match=f"{name}/no/such/key"):
+            svc.add_query("no/such/key", lambda _r: {})
     finally:
         teardown = getattr(svc, "teardown", None)
         if teardown is not None:

@@ -266,8 +266,8 @@ def test_the_service_builds_its_world_from_what_it_observed(tmp_path) -> None:  
     svc.bus = FakeBus()  # type: ignore[assignment]
     svc.setup()
     with pytest.raises(NotReady):
-        call(svc._world_update, S.WORLD_UPDATE, {"objects": []})
-    call(svc._start, S.OBSERVE_START, {"name": "lift"})
+        call(svc._q_world_update, S.WORLD_UPDATE, {"objects": []})
+    call(svc._q_observe_start, S.OBSERVE_START, {"name": "lift"})
     t = np.arange(0.0, 6.0, 1 / 30)
     lift = np.clip((t - 2.0) / 1.5, 0.0, 1.0)  # rests 2 s, lifts 20 cm, rests
     ball = np.c_[np.full_like(t, 0.9), np.full_like(t, 0.3), 0.03 + 0.2 * lift]
@@ -276,23 +276,23 @@ def test_the_service_builds_its_world_from_what_it_observed(tmp_path) -> None:  
         svc._on_objects({"t": float(ti), "objects": [
             {"id": 4, "center": box, "extent": np.full(3, 0.1), "visible": True},
             {"id": 8, "center": ball[i], "extent": np.full(3, 0.05), "visible": True}]})
-    obs = call(svc._stop, S.OBSERVE_STOP, {})
+    obs = call(svc._q_observe_stop, S.OBSERVE_STOP, {})
     scene = {s["object_id"]: s for s in obs["scene"]}
     assert scene[8]["moved"] and not scene[4]["moved"]
     # the first look: both moved a few cm since, listed in another order, new track ids
     first = [obj(21, [0.44, -0.18, 0.05], 0.1), obj(22, [0.91, 0.32, 0.03])]
-    rep = call(svc._world_reset, S.WORLD_RESET, {
+    rep = call(svc._q_world_reset, S.WORLD_RESET, {
         "objects": first, "moved_start": obs["initial"]["position"],
         "others_start": np.array([scene[4]["position"]]), "subgoals": obs["subgoals"]})
     assert rep["ids"] == [22, 21]
-    goals = call(svc._world_goals, S.WORLD_GOALS, {"retries": 1})
+    goals = call(svc._q_world_goals, S.WORLD_GOALS, {"retries": 1})
     assert len(goals["goals"]) == len(obs["subgoals"])
     assert goals["budget"]["imitation"]["max_steps"] == len(obs["subgoals"]) * 3
     before = svc.world.rows.state.copy()
     with pytest.raises(BadRequest):
-        call(svc._world_update, S.WORLD_UPDATE, {"objects": first, "acted": 5})
+        call(svc._q_world_update, S.WORLD_UPDATE, {"objects": first, "acted": 5})
     assert np.array_equal(svc.world.rows.state, before)
-    out = call(svc._world_update, S.WORLD_UPDATE, {"objects": first[:1]})
+    out = call(svc._q_world_update, S.WORLD_UPDATE, {"objects": first[:1]})
     assert out["state"][0, E.VIS] == 0.0 and out["why"][0]["kind"] == "lost"
     assert svc.state()["world"]["rows"] == 2
     svc.teardown()
