@@ -8,13 +8,12 @@ building the published message). Run: ``python -m bench.perception [--frames N] 
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
 import time
 
 import numpy as np
 
+from bench.cli import bench_main
 from services.common.codec import encode
 from services.perception import synthetic as S
 from services.perception.config import PerceptionConfig
@@ -84,22 +83,21 @@ def run(n: int = 300, warmup: int = 20) -> dict:
     }
 
 
+def describe(out: dict) -> list[str]:
+    lines = [f"perception: {out['frames']} frames 176x144, {out['objects_per_frame']:.1f} "
+             f"objects, {out['object_pixels']} object pixels",
+             f"{'step':<15}{'mean ms':>10}{'p50 ms':>10}{'p99 ms':>10}"]
+    for k, v in out["steps"].items():
+        lines.append(f"{k:<15}{v['mean_ms']:>10.3f}{v['p50_ms']:>10.3f}{v['p99_ms']:>10.3f}")
+    lines.append(f"goal <= {GOAL_MS} ms per frame (p99 total): "
+                 f"{'met' if out['meets_goal'] else 'NOT met'}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench.perception", description=__doc__)
-    ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--json", action="store_true", help="print only the JSON")
-    args = ap.parse_args(argv)
-    out = run(args.frames)
-    if not args.json:
-        print(f"perception: {out['frames']} frames 176x144, {out['objects_per_frame']:.1f} "
-              f"objects, {out['object_pixels']} object pixels")
-        print(f"{'step':<15}{'mean ms':>10}{'p50 ms':>10}{'p99 ms':>10}")
-        for k, v in out["steps"].items():
-            print(f"{k:<15}{v['mean_ms']:>10.3f}{v['p50_ms']:>10.3f}{v['p99_ms']:>10.3f}")
-        print(f"goal <= {GOAL_MS} ms per frame (p99 total): "
-              f"{'met' if out['meets_goal'] else 'NOT met'}")
-    print(json.dumps(out))
-    return 0
+    return bench_main("bench.perception", __doc__, argv,
+                      lambda ap: ap.add_argument("--frames", type=int, default=300),
+                      lambda a: run(a.frames), describe)
 
 
 if __name__ == "__main__":

@@ -10,13 +10,12 @@ Run: ``python -m bench.planner [--repeats R] [--json]``.
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
 import time
 
 import numpy as np
 
+from bench.cli import bench_main
 from services.contracts.state import POS, goal_state
 from services.imitation import synthetic as sy
 from services.imitation.planner import PlannerParams, plan
@@ -75,25 +74,24 @@ def run(repeats: int = 10) -> dict:
     }
 
 
+def describe(out: dict) -> list[str]:
+    lines = [f"planner: effect model fit on {out['n_train_per_behavior']} samples per"
+             f" behaviour in {out['model_fit_s']:.2f} s",
+             f"{'case':<34}{'mean s':>9}{'max s':>9}  plan"]
+    for k, v in out["cases"].items():
+        steps = ", ".join(f"{b} {tuple(p)}" for b, p in zip(v["behaviors"], v["params_cm"],
+                                                            strict=True))
+        lines.append(f"{k:<34}{v['mean_s']:>9.3f}{v['max_s']:>9.3f}  "
+                     f"{'' if v['feasible'] else '(infeasible) '}{steps}")
+    lines.append(f"goal <= {GOAL_S} s for the 5-sub-goal imitation: "
+                 f"{'met' if out['meets_goal'] else 'NOT met'}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench.planner", description=__doc__)
-    ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--json", action="store_true", help="print only the JSON")
-    args = ap.parse_args(argv)
-    out = run(args.repeats)
-    if not args.json:
-        print(f"planner: effect model fit on {out['n_train_per_behavior']} samples per"
-              f" behaviour in {out['model_fit_s']:.2f} s")
-        print(f"{'case':<34}{'mean s':>9}{'max s':>9}  plan")
-        for k, v in out["cases"].items():
-            steps = ", ".join(f"{b} {tuple(p)}" for b, p in zip(v["behaviors"], v["params_cm"],
-                                                                strict=True))
-            print(f"{k:<34}{v['mean_s']:>9.3f}{v['max_s']:>9.3f}  "
-                  f"{'' if v['feasible'] else '(infeasible) '}{steps}")
-        print(f"goal <= {GOAL_S} s for the 5-sub-goal imitation: "
-              f"{'met' if out['meets_goal'] else 'NOT met'}")
-    print(json.dumps(out))
-    return 0
+    return bench_main("bench.planner", __doc__, argv,
+                      lambda ap: ap.add_argument("--repeats", type=int, default=10),
+                      lambda a: run(a.repeats), describe)
 
 
 if __name__ == "__main__":

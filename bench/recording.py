@@ -20,12 +20,10 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from deploy.compose import Stack, load_topology
 from services.common.bus import Bus
 from services.common.config import BusConfig
-from services.recorder.replay import read_streams, replay
+from services.recorder.replay import centre_differences, match_frames, read_streams, replay
 
 STAGE = ["run", "guided-grasp", "--orientations", "1"]
 
@@ -84,22 +82,8 @@ def compare_replay(path: Path, data_dir: Path) -> dict[str, Any]:
                 time.sleep(0.2)
     finally:
         st.stop()
-    pairs, j = [], 0
-    for a in live:  # frames in order by (tick, t): the sim's clock restarts with each reset
-        while j < len(got) and (got[j]["tick"], got[j]["t"]) != (a["tick"], a["t"]):
-            j += 1
-        if j < len(got):
-            pairs.append((a, got[j]))
-            j += 1
-    worst, mismatched = 0.0, 0
-    for a, b in pairs:
-        ca = sorted(tuple(np.asarray(o["center"]).tolist()) for o in a["objects"])
-        cb = sorted(tuple(np.asarray(o["center"]).tolist()) for o in b["objects"])
-        if len(ca) != len(cb):
-            mismatched += 1
-            continue
-        for x, y in zip(ca, cb, strict=True):
-            worst = max(worst, float(np.max(np.abs(np.subtract(x, y)))))
+    pairs = match_frames(live, got)
+    worst, mismatched = centre_differences(pairs)
     return {"live_frames": len(live), "replayed_frames": len(got), "matched": len(pairs),
             "count_mismatch": mismatched, "max_centre_diff_m": worst,
             "published": out["published"], "replay_wall_s": out["wall_s"]}

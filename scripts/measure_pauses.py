@@ -11,11 +11,9 @@ Run: ``python scripts/measure_pauses.py [--seeds N] [--json]``.
 
 from __future__ import annotations
 
-import argparse
-import json
-
 import numpy as np
 
+from bench.cli import bench_main
 from services.common import robot_model as rm
 from services.common.geometry import look_at
 from services.contracts.demo import load_demo, spawn_requests
@@ -94,22 +92,19 @@ def run(n_seeds: int = 6) -> dict:
                 and not r["fallback"]))}
 
 
+def describe(res: dict) -> list[str]:
+    lines = [f"{r['demo']:<24} F1 {r['f1']:.2f}  detected {r['n_detected']} of"
+             f" {r['n_true']} true pauses, {r['n_subgoals']} sub-goals"
+             f"{' (fallback)' if r['fallback'] else ''},"
+             f" goal {'visible' if r['goal_visible'] else 'hidden'}" for r in res["cases"]]
+    return lines + [f"mean F1 with pauses {res['mean_f1_with_pauses']:.3f}; false sub-goals "
+                    f"in continuous demos {res['false_subgoals_continuous']}"]
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, default=6)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-    res = run(args.seeds)
-    if not args.json:
-        for r in res["cases"]:
-            print(f"{r['demo']:<24} F1 {r['f1']:.2f}  detected {r['n_detected']} of"
-                  f" {r['n_true']} true pauses, {r['n_subgoals']} sub-goals"
-                  f"{' (fallback)' if r['fallback'] else ''},"
-                  f" goal {'visible' if r['goal_visible'] else 'hidden'}")
-        print(f"mean F1 with pauses {res['mean_f1_with_pauses']:.3f}; false sub-goals in"
-              f" continuous demos {res['false_subgoals_continuous']}")
-    print(json.dumps(res))
-    return 0
+    return bench_main("scripts.measure_pauses", __doc__, argv,
+                      lambda ap: ap.add_argument("--seeds", type=int, default=6),
+                      lambda a: run(a.seeds), describe)
 
 
 if __name__ == "__main__":

@@ -83,6 +83,28 @@ class SimClock:
         return int(round((self.offset + (self.last if t is None else t)) * 1e9))
 
 
+def perception_calibration(bus: Any) -> np.ndarray | None:
+    """The camera -> robot transform perception holds (None before a calibration, or with
+    no perception up): where the viewers draw the camera."""
+    from services.common.errors import BusTimeout, RemoteError
+
+    try:
+        reply = bus.request("perception", "calibration", {}, timeout=0.5)
+    except (BusTimeout, RemoteError):
+        return None
+    tf = reply.get("transform") if reply.get("calibrated") else None
+    return None if tf is None else np.asarray(tf, dtype=np.float64)
+
+
+def image_message(img: np.ndarray, encoding: str, stamp: fm.Timestamp) -> fm.RawImage:
+    """32FC1 (range, m) or 16UC1 (amplitude), little-endian rows."""
+    h, w = img.shape
+    dtype, size = ("<f4", 4) if encoding == "32FC1" else ("<u2", 2)
+    return fm.RawImage(timestamp=stamp, frame_id=CAMERA_FRAME, width=w, height=h,
+                       encoding=encoding, step=size * w,
+                       data=np.ascontiguousarray(img, dtype).tobytes())
+
+
 class SampleQueue:
     """Samples from zenoh's threads to one consumer, bounded: when full, the newest are
     dropped and counted (memory stays bounded however far the consumer falls behind)."""
@@ -247,10 +269,7 @@ class Bridge:
         stamp = _stamp(ns)
         if isinstance(rng, np.ndarray) and rng.ndim == 2:
             h, w = rng.shape
-            self.range_ch.log(fm.RawImage(timestamp=stamp, frame_id=CAMERA_FRAME, width=w,
-                                          height=h, encoding="32FC1", step=4 * w,
-                                          data=np.ascontiguousarray(rng, "<f4").tobytes()),
-                              log_time=ns)
+            self.range_ch.log(image_message(rng, "32FC1", stamp), log_time=ns)
             fx, fy = float(msg.get("fx", 1.0)), float(msg.get("fy", 1.0))
             cx, cy = float(msg.get("cx", 0.0)), float(msg.get("cy", 0.0))
             self.cal_ch.log(fm.CameraCalibration(
@@ -260,11 +279,7 @@ class Bridge:
                 R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                 P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]), log_time=ns)
         if isinstance(amp, np.ndarray) and amp.ndim == 2:
-            h, w = amp.shape
-            self.amp_ch.log(fm.RawImage(timestamp=stamp, frame_id=CAMERA_FRAME, width=w,
-                                        height=h, encoding="16UC1", step=2 * w,
-                                        data=np.ascontiguousarray(amp, "<u2").tobytes()),
-                            log_time=ns)
+            self.amp_ch.log(image_message(amp, "16UC1", stamp), log_time=ns)
 
     def _objects(self, msg: dict, ns: int) -> None:
         frame = BASE_FRAME if msg.get("frame") == "robot" else CAMERA_FRAME

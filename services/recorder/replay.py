@@ -140,3 +140,31 @@ def replay(bus: Any, path: str | Path, *, rate: float = 1.0,
         counts[key] = counts.get(key, 0) + 1
     return {"published": counts, "wall_s": time.monotonic() - t_wall0,
             "sim_s": 0.0 if t_log0 is None else (log_time - t_log0) / 1e9}
+
+
+def match_frames(live: list[dict], again: list[dict]) -> list[tuple[dict, dict]]:
+    """Pairs of perception/objects messages of the same frame, in order: matched by
+    (tick, t), since the sim's clock restarts with each scene reset."""
+    pairs, j = [], 0
+    for a in live:
+        while j < len(again) and (again[j]["tick"], again[j]["t"]) != (a["tick"], a["t"]):
+            j += 1
+        if j < len(again):
+            pairs.append((a, again[j]))
+            j += 1
+    return pairs
+
+
+def centre_differences(pairs: list[tuple[dict, dict]]) -> tuple[float, int]:
+    """The largest difference (m, any axis) between matched objects' centres, and how many
+    pairs saw another number of objects."""
+    worst, mismatched = 0.0, 0
+    for a, b in pairs:
+        ca = sorted(tuple(np.asarray(o["center"]).tolist()) for o in a["objects"])
+        cb = sorted(tuple(np.asarray(o["center"]).tolist()) for o in b["objects"])
+        if len(ca) != len(cb):
+            mismatched += 1
+            continue
+        for x, y in zip(ca, cb, strict=True):
+            worst = max(worst, float(np.max(np.abs(np.subtract(x, y)))))
+    return worst, mismatched

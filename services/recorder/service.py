@@ -17,9 +17,8 @@ import foxglove
 import numpy as np
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from services.common.errors import BusTimeout, RemoteError
 from services.common.service import Service
-from services.recorder.bridge import Bridge, SampleQueue
+from services.recorder.bridge import Bridge, SampleQueue, perception_calibration
 from services.recorder.config import RecorderConfig
 
 _COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
@@ -57,13 +56,7 @@ class RecorderService(Service):
         self.log.info("recording ns %s to %s", self.bus_cfg.ns, self.path)
 
     def _calibration(self) -> np.ndarray | None:
-        """The camera -> robot transform perception holds (None before a calibration)."""
-        try:
-            reply = self.bus.request("perception", "calibration", {}, timeout=0.5)
-        except (BusTimeout, RemoteError):
-            return None
-        tf = reply.get("transform") if reply.get("calibrated") else None
-        return None if tf is None else np.asarray(tf, dtype=np.float64)
+        return perception_calibration(self.bus)
 
     def _write(self, key: str, obj: Any) -> None:
         try:

@@ -14,8 +14,8 @@ from typing import Any
 import foxglove
 import numpy as np
 
-from services.common.errors import BusTimeout, ConfigError, RemoteError
-from services.recorder.bridge import Bridge, SampleQueue
+from services.common.errors import ConfigError
+from services.recorder.bridge import Bridge, SampleQueue, perception_calibration
 
 
 def check_loopback(host: str) -> str:
@@ -59,12 +59,7 @@ class LiveView:
         return int(self.server.port)
 
     def _calibration(self) -> np.ndarray | None:
-        try:
-            reply = self.bus.request("perception", "calibration", {}, timeout=0.5)
-        except (BusTimeout, RemoteError):
-            return None
-        tf = reply.get("transform") if reply.get("calibrated") else None
-        return None if tf is None else np.asarray(tf, dtype=np.float64)
+        return perception_calibration(self.bus)
 
     def close(self) -> None:
         try:

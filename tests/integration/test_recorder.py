@@ -17,7 +17,7 @@ import pytest
 from deploy.compose import Stack, load_topology
 from services.common.bus import Bus
 from services.common.config import BusConfig
-from services.recorder.replay import read_streams, replay
+from services.recorder.replay import centre_differences, match_frames, read_streams, replay
 from services.recorder.view import LiveView
 from tests.conftest import free_port
 
@@ -156,23 +156,10 @@ def test_replay_gives_perception_the_same_objects(recorded: dict) -> None:
                 time.sleep(0.1)
     finally:
         st.stop()
-    # frames are matched in order by (tick, t): the sim's clock restarts with each reset
-    pairs, j = [], 0
-    for a in live:
-        while j < len(got) and (got[j]["tick"], got[j]["t"]) != (a["tick"], a["t"]):
-            j += 1
-        if j < len(got):
-            pairs.append((a, got[j]))
-            j += 1
+    pairs = match_frames(live, got)
     assert len(pairs) >= 0.9 * len(live), (len(pairs), len(live), len(got))
-    worst = 0.0
-    for a, b in pairs:
-        oa_ = sorted(a["objects"], key=lambda o: tuple(o["center"]))
-        ob_ = sorted(b["objects"], key=lambda o: tuple(o["center"]))
-        assert len(oa_) == len(ob_), (a["tick"], a["t"])
-        for oa, ob in zip(oa_, ob_, strict=True):
-            worst = max(worst, float(np.max(np.abs(np.asarray(oa["center"])
-                                                   - np.asarray(ob["center"])))))
+    worst, mismatched = centre_differences(pairs)
+    assert mismatched == 0
     assert worst <= 1e-3, worst
 
 
