@@ -84,15 +84,20 @@ def _box(ax: Any, pts: np.ndarray) -> None:
     ax.set_zticks([])
 
 
+def _grid3d(n: int, most_cols: int, w: float, h: float) -> tuple[Any, Any, list[Any]]:
+    """A figure with n 3D axes, at most ``most_cols`` to a row (w x h inches each)."""
+    plt = _plt()
+    n = max(n, 1)
+    cols = min(n, most_cols)
+    rows = (n + cols - 1) // cols
+    fig = plt.figure(figsize=(w * cols, h * rows))
+    return plt, fig, [fig.add_subplot(rows, cols, i + 1, projection="3d") for i in range(n)]
+
+
 def fig_first_contacts(episodes: Sequence[dict], path: Path) -> Path:
     """Fig. 3 (left): the object's voxels and where the fingers first touched, per grasp."""
-    plt = _plt()
-    n = max(len(episodes), 1)
-    cols = min(n, 3)
-    rows = (n + cols - 1) // cols
-    fig = plt.figure(figsize=(4 * cols, 3.6 * rows))
-    for i, ep in enumerate(episodes):
-        ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+    plt, fig, axes = _grid3d(len(episodes), 3, 4.0, 3.6)
+    for ep, ax in zip(episodes, axes, strict=False):
         vox = np.asarray(ep["voxels"], dtype=np.float64).reshape(-1, 3)
         pts = np.asarray(ep["touch_points"], dtype=np.float64).reshape(-1, 3)
         hit = contacted(vox, pts, TOUCH_RADIUS_M)
@@ -204,13 +209,8 @@ def save_views(detections: Sequence[dict], path: Path) -> Path:
 
 def fig_classification(detections: Sequence[dict], path: Path) -> Path:
     """Fig. 4: every voxel classified handle (red) or not, with its F1 against the labels."""
-    plt = _plt()
-    n = max(len(detections), 1)
-    cols = min(n, 4)
-    rows = (n + cols - 1) // cols
-    fig = plt.figure(figsize=(3.6 * cols, 3.4 * rows))
-    for i, d in enumerate(detections):
-        ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+    plt, fig, axes = _grid3d(len(detections), 4, 3.6, 3.4)
+    for d, ax in zip(detections, axes, strict=False):
         vox = np.asarray(d["voxels"], dtype=np.float64).reshape(-1, 3)
         h = np.asarray(d["handle"], dtype=bool)
         g = np.asarray(d["gt_handle"], dtype=bool)

@@ -17,6 +17,13 @@ import numpy as np
 from services.common.errors import ConfigError
 
 
+def _capped(x: np.ndarray, gain: float, cap: float) -> np.ndarray:
+    """``gain * x``, shortened to length ``cap`` if longer (a speed limit)."""
+    x = x * gain
+    s = math.sqrt(float(x @ x))
+    return x * (cap / s) if s > cap else x
+
+
 @dataclass
 class AdmittanceParams:
     """Gains and shaping; validated so a bad request cannot make the arm unstable."""
@@ -85,19 +92,11 @@ class Admittance:
         w = deadband(self.m_filt, P.deadband_nm)
         changed = False
         if v is not _ZERO3 and P.k_f > 0.0:
-            v = v * P.k_f
-            s = math.sqrt(float(v @ v))
-            if s > P.max_speed:
-                v = v * (P.max_speed / s)
-            self.offset_p += v * dt
+            self.offset_p += _capped(v, P.k_f, P.max_speed) * dt
             changed = True
         if w is not _ZERO3 and P.k_m > 0.0:
-            w = w * P.k_m
-            s = math.sqrt(float(w @ w))
-            if s > P.max_rot_speed:
-                w = w * (P.max_rot_speed / s)
             # rotations compose; for the small per-tick increments a sum is accurate enough
-            self.offset_rv += w * dt
+            self.offset_rv += _capped(w, P.k_m, P.max_rot_speed) * dt
             changed = True
         self.moving = changed
         return changed

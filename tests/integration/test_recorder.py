@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.compose import Stack, load_topology
+from deploy.compose import Stack
 from services.common.bus import Bus
 from services.common.config import BusConfig
-from services.recorder.replay import centre_differences, match_frames, read_streams, replay
+from services.recorder.replay import read_streams
 from services.recorder.view import LiveView
 from tests.conftest import free_port
 
@@ -137,30 +137,14 @@ def test_recording_opens_and_every_channel_has_a_schema(recorded: dict) -> None:
 
 def test_replay_gives_perception_the_same_objects(recorded: dict) -> None:
     """Perception alone (no sim) on the replayed frames finds what it found live."""
-    path = recorded["path"]
-    live = [m for _t, _k, m in read_streams(path, ["perception/objects"])]
-    assert any(m["objects"] for m in live), "no objects were perceived while recording"
-    ns = f"rep{uuid.uuid4().hex[:8]}"
-    topo = load_topology().without(["sim"])
-    st = Stack(ns, f"tcp/127.0.0.1:{free_port()}", recorded["data_dir"], topology=topo,
-               services=["perception"])
-    st.start(wait=True, timeout=120)
-    got: list[dict] = []
-    try:
-        with Bus(BusConfig(endpoint=st.endpoint, ns=ns)) as bus:
-            bus.subscribe("perception", "objects", lambda m, _k: got.append(m))
-            out = replay(bus, path, rate=1.0)
-            assert out["published"].get("sim/camera/range", 0) > 0
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and len(got) < len(live):
-                time.sleep(0.1)
-    finally:
-        st.stop()
-    pairs = match_frames(live, got)
-    assert len(pairs) >= 0.9 * len(live), (len(pairs), len(live), len(got))
-    worst, mismatched = centre_differences(pairs)
-    assert mismatched == 0
-    assert worst <= 1e-3, worst
+    from bench.recording import compare_replay
+
+    out = compare_replay(recorded["path"], recorded["data_dir"])
+    assert out["published"].get("sim/camera/range", 0) > 0
+    assert out["live_frames"] and any(m["objects"] for _t, _k, m in read_streams(
+        recorded["path"], ["perception/objects"])), "no objects were perceived live"
+    assert out["matched"] >= 0.9 * out["live_frames"], out
+    assert out["count_mismatch"] == 0 and out["max_centre_diff_m"] <= 1e-3, out
 
 
 def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path, recorded: dict) -> None:
