@@ -166,4 +166,3 @@ def teaching_plan(objects: Sequence[str], yaws: Sequence[float], per_object: int
             objs.append(name)
             ys.append(float(yaws[(o * k + m) % len(yaws)]))
     return tuple(objs), tuple(ys)
-

@@ -82,4 +82,3 @@ def train(ns: str, cfg: GraspConfig, *, learner: str, kinds: Sequence[str],
         body["detector"] = detector or cfg.detector
     return request(f"train {learner}", "affordance", "train", body, namespace=ns,
                    result_key=result_key, timeout_s=cfg.timeouts.train_s)
-
