@@ -42,8 +42,10 @@ def test_imitate_the_short_demo(stack: Stack, tmp_path: Path) -> None:
     assert explored["by_behavior"].get("grasp", 0) >= 4, explored
     proc = scaffold(stack, "imitate", "--demo", "short", "--json", "--settle-s", "0.3",
                     "--retries", "0", "--runs-dir", str(tmp_path / "runs"), timeout=200)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert proc.returncode in (0, 1), proc.stdout[-2000:] + proc.stderr[-3000:]
     doc = json.loads(proc.stdout)
+    # exit 1 is the robot's own verdict that the imitation failed (its document still printed)
+    assert proc.returncode == (0 if doc["success"] else 1)
     assert set(doc) == {"subgoals", "plan", "achieved", "errors_cm", "success", "mode"}
     # the tutor paused once with the cube 15 cm up, then put it down: two visible sub-goals
     assert len(doc["subgoals"]) == 2 and all(s["visible"] for s in doc["subgoals"])
