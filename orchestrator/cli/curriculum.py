@@ -26,7 +26,7 @@ from orchestrator.cli.common import (
     timeouts,
 )
 from orchestrator.cli.connect import Connector
-from orchestrator.cli.grasp import grasp_config
+from orchestrator.cli.grasp import grasp_config, grasp_counts
 from orchestrator.cli.imitation import (
     ALL,
     IMITATE_KEYS,
@@ -68,8 +68,8 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     obs_path = observation_path(data_dir, str(demo.get("name") or "demo"))
     gcfg = grasp_config(args)
     acfg = grasp_config(args, store=False)
-    dcfg = DetectConfig(objects=(), learner="scaffold", kinds=("guided",), seed=args.seed,
-                        timeouts=t)
+    dcfg = DetectConfig(objects=scoring_objects(gcfg), learner="scaffold", kinds=("guided",),
+                        seed=args.seed, timeouts=t)
     ecfg = explore_config(args)
     icfg = imitation_config(args, demo, observe=True)
     ncfg = imitation_config(args, demo, observe=False, mode=args.imitate_mode or "imitation")
@@ -136,7 +136,7 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         StagePlan("guided-grasp", stage_ns["guided-grasp"], lambda ns: build_guided(ns, gcfg),
                   has_guided, gcfg.initial(), ["episodes"]),
         StagePlan("train-handles", stage_ns["train-handles"], lambda ns: build_train(ns, dcfg),
-                  has_detector, detect_initial(dcfg), ["trained"]),
+                  has_detector, detect_initial(dcfg), ["trained", "detections"]),
         StagePlan("autonomous-grasp", stage_ns["autonomous-grasp"],
                   lambda ns: build_autonomous(ns, acfg), None, acfg.initial(), ["evaluation"]),
         StagePlan("explore", stage_ns["explore"], lambda ns: build_explore(ns, ecfg),
@@ -168,6 +168,7 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         failed = failure_report(args, "curriculum", reason, box["provenance"])
         raise StageFailed(reason + (f" (report: {failed / 'report.md'})" if failed else ""))
     results = curriculum_results(top, stage_values, wall)
+    results["grasp_mode"] = args.mode
     run_dir = None
     if not args.no_report:
         iv = stage_values.get("imitate") or {}
@@ -190,6 +191,51 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     return 0
 
 
+def scoring_objects(gcfg: Any, yaw: float = 30.0) -> tuple[dict, ...]:
+    """What train-handles scores in the curriculum: the taught objects (training) and the
+    bundled novel objects with a handle, each once at ``yaw`` (the catalogue, read locally)."""
+    from services.sim.objects import catalog
+
+    taught = list(dict.fromkeys(gcfg.objects or (gcfg.object,)))
+    novel = [o["name"] for o in catalog() if o.get("handled") and o.get("set") == "novel"
+             and o["name"] not in taught]
+    return tuple({"object": n, "set": "training", "yaw": yaw} for n in taught) + tuple(
+        {"object": n, "set": "novel", "yaw": yaw} for n in novel)
+
+
+def both_halves(results: dict[str, Any], mode: str) -> list[str]:
+    """The grasp half's figures beside the paper's (report.summary_rows on this run's
+    results), then the imitation half's."""
+    from orchestrator import report
+
+    latest: dict[str, Any] = {}
+    if "guided" in results:
+        latest["guided-grasp"] = {"results": results["guided"], "dir": "this run"}
+    if "handles" in results:
+        latest["train-handles"] = {"results": {"sets": results["handles"]}, "dir": "this run"}
+    if "autonomous" in results:
+        latest[f"autonomous-grasp:{mode}"] = {"results": results["autonomous"],
+                                              "dir": "this run"}
+    rows = [r for r in report.summary_rows(latest) if r[3] == "this run" or "curve" in r[0]
+            or "scaffolding" in r[0]]
+    lines = ["", "## Both halves, beside the paper", "",
+             "| figure | paper / goal | this run |", "| --- | --- | --- |"]
+    lines += [f"| {f} | {p} | {m} |" for f, p, m, _d in rows]
+    if "autonomous" in results and "guided" in results:
+        a = results["autonomous"]
+        lines.append(f"| learning curve: autonomous lifted after {results['guided']['n']} "
+                     f"guided grasps | (paper: Fig. 5) | {a['lifted']}/{a['n']} (one point; "
+                     "the whole curve: `scaffold run guided-grasp --eval-every 1`, "
+                     "docs/results.md) |")
+    if "imitate" in results:
+        r = results["imitate"]
+        lines.append(f"| imitation of the demonstration ({r['mode']}) | Table I: 5 steps, "
+                     f"errors 0.5-4 cm | {'success' if r['success'] else 'failure'}; errors "
+                     f"(cm) {', '.join('-' if e is None else f'{e:.1f}' for e in r['errors_cm'])}"
+                     " |")
+    return lines
+
+
 def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall: float
                        ) -> dict[str, Any]:
     ran, skipped = top.get("ran") or {}, top.get("skipped") or []
@@ -199,10 +245,15 @@ def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall:
                                        "skipped": s in skipped} for s in ORDER]}
     g = stage_values.get("guided-grasp", {}).get("episodes")
     if g:
-        out["guided"] = {"n": len(g), "successes": sum(bool(e["success"]) for e in g)}
+        out["guided"] = grasp_counts(g)
+    dets = stage_values.get("train-handles", {}).get("detections")
+    if dets:
+        from orchestrator.stages.handles import summarise
+
+        out["handles"] = summarise(dets)
     a = stage_values.get("autonomous-grasp", {}).get("evaluation")
     if a:
-        out["autonomous"] = {"n": len(a), "successes": sum(bool(e["success"]) for e in a)}
+        out["autonomous"] = {"object": a[0].get("object", "mug"), **grasp_counts(a)}
     e = stage_values.get("explore", {})
     if e.get("trained"):
         out["explore"] = {"n_samples": len(e.get("samples") or []),
@@ -224,4 +275,4 @@ def curriculum_lines(results: dict[str, Any]) -> list[str]:
         lines += ["", f"- imitation of the demonstration: success {r['success']}; plan "
                   + ", ".join(f"{p['behavior']} {tuple(p['params_cm'])}" for p in r["plan"])
                   + f"; errors (cm) {r['errors_cm']}"]
-    return lines
+    return lines + both_halves(results, results.get("grasp_mode", "retarget"))

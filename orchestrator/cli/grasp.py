@@ -184,11 +184,11 @@ def _episodes(recs: list[dict]) -> list[dict]:
 
 
 def _outcome(recs: list[dict]) -> dict[str, Any]:
-    """The counts of _counts and the episodes themselves."""
-    return {**_counts(recs), "episodes": _episodes(recs)}
+    """The counts of grasp_counts and the episodes themselves."""
+    return {**grasp_counts(recs), "episodes": _episodes(recs)}
 
 
-def _counts(recs: list[dict]) -> dict[str, Any]:
+def grasp_counts(recs: list[dict]) -> dict[str, Any]:
     """Counts: ``lifted`` by ground truth (the figure), ``successes`` by the robot's own
     judgement, and their agreement over the episodes where ground truth is known."""
     rates = curve_rates(recs)
@@ -345,7 +345,7 @@ def autonomous(args: argparse.Namespace, out: TextIO, connect: Connector) -> int
                **_outcome(recs)}
     if cfg.eval_objects:
         results["eval_objects"] = list(cfg.eval_objects)
-        results["by_object"] = {o: _counts([r for r in recs if r.get("object") == o])
+        results["by_object"] = {o: grasp_counts([r for r in recs if r.get("object") == o])
                                 for o in objects}
     text = (f"autonomous grasps of {results['object']} ({cfg.mode}): lifted {results['lifted']}/"
             f"{results['n']} (ground truth; first try {results['first_try_lifted']}), judged "

@@ -198,7 +198,32 @@ def explore(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     with reporting(args, connect, "explore", NEEDS["explore"], int(args.seed)) as (bus, box):
         res, v = run_one(bus, display(args, out), "explore", lambda ns: build_explore(ns, cfg),
                          cfg.initial(), ["trained", "samples", "outcomes"])
+        if not args.no_report:  # the model as fitted, for the predicted-vs-actual picture
+            v["model_doc"] = bus.request("affordance", "effect/model", {},
+                                         timeout=args.timeout)
     return finish_explore(args, out, res, v, time.monotonic() - t0, box["provenance"])
+
+
+def effect_rows(samples: list[dict], model_doc: dict | None) -> list[dict]:
+    """Per sample: its behaviour, the object's displacement the model predicts (the model
+    fitted to these samples, so in-sample) and the displacement that happened, in metres."""
+    if not samples or not model_doc or not model_doc.get("model"):
+        return []
+    from services.contracts.state import POS
+    from services.models.effects import EffectModel
+
+    model = EffectModel.from_dict(model_doc["model"])
+    rows = []
+    for s in samples:
+        f0 = np.asarray(s["f0"], dtype=np.float64)
+        f1 = np.asarray(s["f1"], dtype=np.float64)
+        if not model.knows(str(s["behavior"]), f0):
+            continue
+        pred = model.predict(f0, str(s["behavior"]),
+                             np.asarray(s["rho_f"], dtype=np.float64).reshape(1, 3))[0]
+        rows.append({"behavior": str(s["behavior"]), "predicted": pred[POS],
+                     "actual": f1[POS] - f0[POS]})
+    return rows
 
 
 def explore_results(v: dict[str, Any], wall_s: float) -> dict[str, Any]:
@@ -232,7 +257,15 @@ def finish_explore(args: argparse.Namespace, out: TextIO, res: RunResult, v: dic
     run_dir = None
     if not args.no_report:
         run_dir = run_dir_for(args, "explore")
-        rep.write(run_dir, "explore", res.status.value, results, [], lines, command(args))
+        figs = []
+        rows = effect_rows(v.get("samples") or [], v.get("model_doc"))
+        if rows:
+            from orchestrator.pictures import fig_effects
+
+            figs.append(fig_effects(run_dir / "effects.png", rows,
+                                    "exploration: the effect model's prediction against what "
+                                    "happened (in-sample)"))
+        rep.write(run_dir, "explore", res.status.value, results, figs, lines, command(args))
         report.stamp(run_dir, provenance=prov)
     text = (f"explore: {results['n_samples']} effect samples {results['by_behavior']}; "
             f"model v{results['version']}: " + "; ".join(

@@ -21,17 +21,26 @@ def compose_command(args: argparse.Namespace, out: TextIO, _connect: Connector) 
 
 def up(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     """``--gui`` and ``--record`` (the recorder process, writing where the stack's children
-    are told by SCAFFOLD_RECORDER_PATH), then compose's up."""
+    are told by SCAFFOLD_RECORDER_PATH), then compose's up. The variable is set only while
+    compose starts the processes, so nothing else this process runs later inherits it."""
     want_gui(args)
-    if args.record:
-        from orchestrator import report
+    if not args.record:
+        return compose_command(args, out, connect)
+    from orchestrator import report
 
-        run_dir = report.new_run_dir(args.runs_dir, "up")
-        path = run_dir.resolve() / "recording.mcap"
-        os.environ["SCAFFOLD_RECORDER_PATH"] = str(path)
-        args.extra = ["recorder"]
-        print(f"scaffold: recording to {path}", file=sys.stderr, flush=True)
-    return compose_command(args, out, connect)
+    run_dir = report.new_run_dir(args.runs_dir, "up")
+    path = run_dir.resolve() / "recording.mcap"
+    saved = os.environ.get("SCAFFOLD_RECORDER_PATH")
+    os.environ["SCAFFOLD_RECORDER_PATH"] = str(path)
+    args.extra = ["recorder"]
+    print(f"scaffold: recording to {path}", file=sys.stderr, flush=True)
+    try:
+        return compose_command(args, out, connect)
+    finally:
+        if saved is None:
+            os.environ.pop("SCAFFOLD_RECORDER_PATH", None)
+        else:
+            os.environ["SCAFFOLD_RECORDER_PATH"] = saved
 
 
 def sim_only(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:

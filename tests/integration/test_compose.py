@@ -89,7 +89,7 @@ def test_cli_detached_stack_status_state_down(bus_cfg: BusConfig, tmp_path: Path
             assert r.returncode == 0, f"{name}: {r.stderr}"
             assert "bus" in json.loads(r.stdout)
         r = scaffold(["state", "nobody", "--no-launch", "--wait", "1"], bus_cfg, tmp_path, 60)
-        assert r.returncode == 1 and "nobody" in r.stderr and "Traceback" not in r.stderr
+        assert r.returncode == 3 and "nobody" in r.stderr and "Traceback" not in r.stderr
         logs = scaffold(["logs", "sim"], bus_cfg, tmp_path, 30)
         assert logs.stdout.startswith("sim | ")
     finally:
@@ -104,19 +104,18 @@ def test_cli_detached_stack_status_state_down(bus_cfg: BusConfig, tmp_path: Path
 @pytest.mark.timeout(300)
 def test_cli_embedded_default_starts_and_stops_a_stack(bus_cfg: BusConfig,
                                                        tmp_path: Path) -> None:
-    r = scaffold(["objects", "--json"], bus_cfg, tmp_path)
+    r = scaffold(["scene", "reset", "--seed", "4", "--json"], bus_cfg, tmp_path)
     assert r.returncode == 0, r.stderr
     assert "starting one" in r.stderr
-    objects = json.loads(r.stdout)["objects"]
-    assert any(o["name"] == "mug" for o in objects)
+    assert json.loads(r.stdout)["seed"] == 4
     state = compose.read_state(tmp_path, bus_cfg.ns)
     assert state is not None and state["supervisor"]["mode"] == "embedded"
     assert not state["running"]
     pids = [p["last_pid"] for p in state["processes"]]
     assert all(pids) and len(pids) == 6
     assert_all_gone(pids, bus_cfg)
-    r = scaffold(["objects", "--no-launch"], bus_cfg, tmp_path, 30)
-    assert r.returncode == 1 and "scaffold up" in r.stderr
+    r = scaffold(["scene", "reset", "--no-launch"], bus_cfg, tmp_path, 30)
+    assert r.returncode == 3 and "scaffold up" in r.stderr
 
 
 def test_cli_set_reaches_the_services_of_the_stack_it_starts(bus_cfg: BusConfig,
