@@ -31,8 +31,9 @@ SCENARIOS: dict[str, list[list[str]]] = {
     # autonomous grasp at a yaw the training did not use
     "grasp": [["run", "guided-grasp", "--orientations", "1"],
               ["run", "autonomous-grasp", "--eval-yaws", "170"]],
-    # the same, shorter (the suite's): a wrench model from 12 poses instead of 30, one try
-    "grasp-short": [["run", "calibrate", "--wrench-poses", "12"],
+    # the same, shorter (the suite's): a wrench model from 12 poses instead of 30, the
+    # coarse camera grid (9 poses), one try
+    "grasp-short": [["run", "calibrate", "--wrench-poses", "12", "--camera-grid", "coarse"],
                     ["run", "guided-grasp", "--orientations", "1"],
                     ["run", "autonomous-grasp", "--eval-yaws", "170", "--grasp-retries", "0"]],
     # a short exploration, the fig8 demonstration observed, imitated once

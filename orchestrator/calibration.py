@@ -55,6 +55,16 @@ class CameraCalibrationConfig:
     query_timeout_s: float = 10.0
     return_home: bool = True
 
+    @classmethod
+    def grid(cls, name: str) -> CameraCalibrationConfig:
+        """``fine`` (the default: 19 poses) or ``coarse`` (the grid's 8 corners and its
+        centre: 9 poses, about half the time, for quick set-ups and tests)."""
+        if name == "fine":
+            return cls()
+        if name == "coarse":
+            return cls(x=(0.45, 0.62), y=(-0.12, 0.12))
+        raise ConfigError("camera_grid", f"{name!r} is neither fine nor coarse")
+
     def __post_init__(self) -> None:
         for name in ("x", "y", "z"):
             v = getattr(self, name)

@@ -224,7 +224,7 @@ def calibrate(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     t = Timeouts(query_s=max(args.timeout, 1.0))
     res, v = _execute(args, out, connect, "calibrate", lambda ns: cal_stage.build_calibrate(
         ns, t, camera=not args.wrench_only, wrench=not args.camera_only,
-        wrench_poses=args.wrench_poses), {}, ["calibration"])
+        wrench_poses=args.wrench_poses, camera_grid=args.camera_grid), {}, ["calibration"])
     cal = v.get("calibration", {})
     return _finish(args, out, "calibrate", res, {"calibration": cal}, lambda _d: [],
                    cal_stage.summary(cal))

@@ -164,8 +164,18 @@ def _imitation_mode(p: argparse.ArgumentParser) -> None:
 # --- scaffold run STAGE --------------------------------------------------------------------------
 
 
+CAMERA_GRIDS = ("fine", "coarse")
+
+
+def camera_grid(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera-grid", choices=CAMERA_GRIDS, default="fine",
+                   help="marker poses for the camera fit: fine (19, the default) or coarse "
+                        "(9: the grid's corners and centre, about half the time)")
+
+
 def _stage_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wrench-poses", type=int, help="orientations for the wrench fit")
+    camera_grid(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--camera-only", action="store_true", help="the camera extrinsic only")
     g.add_argument("--wrench-only", action="store_true", help="the wrench model only")

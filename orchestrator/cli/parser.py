@@ -28,6 +28,7 @@ from orchestrator.cli.options import (
     _motion,
     _run_base,
     _tutor,
+    camera_grid,
 )
 from services.common.config import add_common_args
 
@@ -144,6 +145,7 @@ def _scene_commands(sub: Any) -> None:
         p.add_argument("--wrench-poses", type=int, help="orientations for the wrench fit")
         _json(p)
         if name == "calibrate":
+            camera_grid(p)
             g = p.add_mutually_exclusive_group()
             g.add_argument("--camera-only", action="store_true", help="the camera extrinsic only")
             g.add_argument("--wrench-only", action="store_true", help="the wrench model only")

@@ -105,7 +105,8 @@ def run_calibration(bus: Any, args: argparse.Namespace, out: TextIO) -> dict:
     if not args.wrench_only:
         out.write("camera: showing the hand's LED marker at poses over the table ...\n")
         out.flush()
-        cal = calibrate_camera(bus, CameraCalibrationConfig(),
+        cal = calibrate_camera(bus, CameraCalibrationConfig.grid(
+                                   getattr(args, "camera_grid", None) or "fine"),
                                progress=lambda m: (out.write(f"  {m}\n"), out.flush()))
         result["camera"] = {"transform": cal.transform, "rms_m": cal.rms_m, "max_m": cal.max_m,
                             "residuals_m": cal.residuals_m, "n": len(cal.residuals_m),

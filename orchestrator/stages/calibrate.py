@@ -50,10 +50,12 @@ def is_calibrated(ns: str, t: Timeouts) -> py_trees.behaviour.Behaviour:
 
 
 def calibrate_node(ns: str, t: Timeouts, *, camera: bool = True, wrench: bool = True,
-                   wrench_poses: int | None = None) -> py_trees.behaviour.Behaviour:
+                   wrench_poses: int | None = None, camera_grid: str = "fine"
+                   ) -> py_trees.behaviour.Behaviour:
     what = " + ".join(n for n, on in (("wrench", wrench), ("camera", camera)) if on)
     proc = Procedure(f"calibrate ({what})",
                      calibration_procedure(camera, wrench, wrench_poses,
+                                           CameraCalibrationConfig.grid(camera_grid),
                                            wrench_timeout_s=t.calibrate_s),
                      namespace=ns, result_key="calibration", cancel=("force_control", "cancel"))
     return py_trees.decorators.Timeout(f"calibrate (<= {t.calibrate_s:g} s)", proc,
@@ -83,9 +85,11 @@ def ensure_calibrated(ns: str, t: Timeouts, *, wrench: bool = False
 
 
 def build_calibrate(ns: str, t: Timeouts, *, camera: bool = True, wrench: bool = True,
-                    wrench_poses: int | None = None) -> py_trees.behaviour.Behaviour:
+                    wrench_poses: int | None = None, camera_grid: str = "fine"
+                    ) -> py_trees.behaviour.Behaviour:
     return py_trees.composites.Sequence("calibrate", memory=True, children=[
-        calibrate_node(ns, t, camera=camera, wrench=wrench, wrench_poses=wrench_poses)])
+        calibrate_node(ns, t, camera=camera, wrench=wrench, wrench_poses=wrench_poses,
+                       camera_grid=camera_grid)])
 
 
 def summary(cal: dict) -> str:

@@ -67,7 +67,7 @@ def test_malformed_payloads_get_error_replies(bus: Bus) -> None:
 
 @pytest.fixture(scope="module")
 def calibrated(stack: Stack) -> subprocess.CompletedProcess:
-    proc = _scaffold(stack, "calibrate")
+    proc = _scaffold(stack, "calibrate", "--wrench-poses", "12", "--camera-grid", "coarse")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc
 

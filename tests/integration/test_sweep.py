@@ -26,7 +26,7 @@ from orchestrator.sweep import trial as sweep_trial
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
-STAGE = ["calibrate", "--set", "camera_only=true"]
+STAGE = ["calibrate", "--set", "camera_only=true", "--set", "camera_grid=coarse"]
 
 
 def run_cli(argv: list[str]) -> tuple[int, dict[str, Any] | None]:

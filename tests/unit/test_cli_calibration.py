@@ -133,3 +133,17 @@ def test_a_bad_sighting_is_dropped_and_the_fit_redone() -> None:
     cal = calibrate_camera(robot)
     assert robot.fits == 2 and len(cal.dropped) == 1 and len(cal.residuals_m) == 18
     assert cal.max_m < 0.005 and np.allclose(cal.transform, hidden_pose(), atol=0.01)
+
+
+def test_the_coarse_camera_grid_is_the_fine_grids_corners_and_centre() -> None:
+    import pytest
+
+    from orchestrator.calibration import CameraCalibrationConfig
+    from services.common.errors import ConfigError
+
+    fine, coarse = (CameraCalibrationConfig.grid(n).poses() for n in ("fine", "coarse"))
+    assert len(fine) == 19 and len(coarse) == 9
+    assert np.allclose(coarse.min(axis=0), fine.min(axis=0))
+    assert np.allclose(coarse.max(axis=0), fine.max(axis=0))
+    with pytest.raises(ConfigError):
+        CameraCalibrationConfig.grid("medium")
