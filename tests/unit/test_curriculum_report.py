@@ -51,3 +51,24 @@ def test_the_curriculum_scores_the_taught_objects_and_the_novel_handled_ones() -
     sets = {o["object"]: o["set"] for o in objs}
     assert sets["mug"] == "training" and sets["pan"] == "novel" and "box" not in sets
     assert all(o["yaw"] == 30.0 for o in objs)
+
+
+def test_the_explore_report_compares_predicted_with_actual_displacements(tmp_path) -> None:
+    from orchestrator.cli.imitation import effect_rows
+    from orchestrator.pictures import fig_effects
+    from services.contracts.state import POS
+    from services.imitation import synthetic as sy
+    from services.models.effects import EffectModel
+
+    f0, behavior, rho, f1 = sy.samples(30, seed=3)
+    model = EffectModel().fit(f0, behavior, rho, f1)
+    samples = [{"behavior": str(b), "f0": a, "rho_f": r, "f1": c}
+               for a, b, r, c in zip(f0, behavior, rho, f1, strict=True)]
+    rows = effect_rows(samples, {"model": model.to_dict()})
+    assert len(rows) == len(samples)
+    actual = np.array([r["actual"] for r in rows])
+    assert np.allclose(actual, f1[:, POS] - f0[:, POS])
+    err = np.linalg.norm(np.array([r["predicted"] for r in rows]) - actual, axis=1)
+    assert np.median(err) < 0.05  # in-sample: the fit follows its own samples
+    assert effect_rows(samples, None) == []
+    assert fig_effects(tmp_path / "e.png", rows).stat().st_size > 5000
