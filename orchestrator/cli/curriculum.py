@@ -134,7 +134,7 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         StagePlan("calibrate", stage_ns["calibrate"],
                   lambda ns: cal_stage.build_calibrate(ns, t), calibrated),
         StagePlan("guided-grasp", stage_ns["guided-grasp"], lambda ns: build_guided(ns, gcfg),
-                  has_guided, gcfg.initial(), ["episodes"]),
+                  has_guided, gcfg.initial(), ["episodes", "curve"]),
         StagePlan("train-handles", stage_ns["train-handles"], lambda ns: build_train(ns, dcfg),
                   has_detector, detect_initial(dcfg), ["trained", "detections"]),
         StagePlan("autonomous-grasp", stage_ns["autonomous-grasp"],
@@ -211,6 +211,9 @@ def both_halves(results: dict[str, Any], mode: str) -> list[str]:
     latest: dict[str, Any] = {}
     if "guided" in results:
         latest["guided-grasp"] = {"results": results["guided"], "dir": "this run"}
+    if results.get("curve"):
+        latest["guided-grasp:curve"] = {"results": {"curve": results["curve"]},
+                                        "dir": "this run"}
     if "handles" in results:
         latest["train-handles"] = {"results": {"sets": results["handles"]}, "dir": "this run"}
     if "autonomous" in results:
@@ -221,12 +224,16 @@ def both_halves(results: dict[str, Any], mode: str) -> list[str]:
     lines = ["", "## Both halves, beside the paper", "",
              "| figure | paper / goal | this run |", "| --- | --- | --- |"]
     lines += [f"| {f} | {p} | {m} |" for f, p, m, _d in rows]
-    if "autonomous" in results and "guided" in results:
+    if results.get("curve"):
+        lines.append("| learning curve: autonomous lifted after K guided grasps | (paper: "
+                     "Fig. 5) | " + ", ".join(f"{p['trials']}: {p.get('k', '?')}/"
+                                               f"{p.get('n', '?')}" for p in results["curve"])
+                     + " |")
+    elif "autonomous" in results and "guided" in results:
         a = results["autonomous"]
         lines.append(f"| learning curve: autonomous lifted after {results['guided']['n']} "
                      f"guided grasps | (paper: Fig. 5) | {a['lifted']}/{a['n']} (one point; "
-                     "the whole curve: `scaffold run guided-grasp --eval-every 1`, "
-                     "docs/results.md) |")
+                     "the whole curve: `--eval-every 1`, docs/results.md) |")
     if "imitate" in results:
         r = results["imitate"]
         lines.append(f"| imitation of the demonstration ({r['mode']}) | Table I: 5 steps, "
@@ -246,6 +253,9 @@ def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall:
     g = stage_values.get("guided-grasp", {}).get("episodes")
     if g:
         out["guided"] = grasp_counts(g)
+    curve = stage_values.get("guided-grasp", {}).get("curve")
+    if curve:
+        out["curve"] = curve
     dets = stage_values.get("train-handles", {}).get("detections")
     if dets:
         from orchestrator.stages.handles import summarise

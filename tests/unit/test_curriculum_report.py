@@ -72,3 +72,13 @@ def test_the_explore_report_compares_predicted_with_actual_displacements(tmp_pat
     assert np.median(err) < 0.05  # in-sample: the fit follows its own samples
     assert effect_rows(samples, None) == []
     assert fig_effects(tmp_path / "e.png", rows).stat().st_size > 5000
+
+
+def test_a_curve_measured_in_the_curriculum_is_in_its_report() -> None:
+    values = {"guided-grasp": {"episodes": [_ep(True, True)] * 2,
+                               "curve": [{"trials": 1, "rate": 0.2, "k": 1, "n": 5},
+                                         {"trials": 2, "rate": 0.8, "k": 4, "n": 5}]}}
+    results = curriculum_results({"ran": {}, "skipped": []}, values, 10.0)
+    text = "\n".join(curriculum_lines(results))
+    assert "1: 1/5, 2: 4/5" in text
+    assert "trials to 80 % autonomous success, scaffolded | (not measured) | 2" in text
