@@ -149,6 +149,10 @@ def _scene_commands(sub: Any) -> None:
             g = p.add_mutually_exclusive_group()
             g.add_argument("--camera-only", action="store_true", help="the camera extrinsic only")
             g.add_argument("--wrench-only", action="store_true", help="the wrench model only")
+            g.add_argument("--list", action="store_true",
+                           help="list the kept camera calibrations (newest first) instead")
+            g.add_argument("--restore", type=int, metavar="N",
+                           help="install kept camera calibration N again instead")
             p.set_defaults(handler="orchestrator.cli.scene:calibrate")
         else:
             p.add_argument("--object", default="mug", help="bundled name or URDF path")

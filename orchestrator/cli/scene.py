@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -121,6 +122,23 @@ def run_calibration(bus: Any, args: argparse.Namespace, out: TextIO) -> dict:
 
 
 def calibrate(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
+    """A new calibration; or ``--list`` the kept fits, or ``--restore N`` one of them."""
+    if args.list or args.restore is not None:
+        with connect(args, ["perception"]) as bus:
+            if args.restore is not None:
+                reply = bus.request("perception", "calibration/restore",
+                                    {"index": int(args.restore)}, timeout=args.timeout)
+                text = (f"restored kept calibration {args.restore}: rms "
+                        f"{float(reply['rms_m']) * 1000:.2f} mm over {reply['n']} poses")
+            else:
+                reply = bus.request("perception", "calibration/history", {},
+                                    timeout=args.timeout)
+                text = "\n".join(["INDEX  RMS (mm)  MAX (mm)  POSES  FITTED (UTC)"] + [
+                    f"{f['index']:>5}  {f['rms_m'] * 1000:>8.2f}  {f['max_m'] * 1000:>8.2f}  "
+                    f"{f['n']:>5}  " + (time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(
+                        f["at"])) if f["at"] else "-") for f in reply["fits"]])
+        out.write((dumps(reply) if args.json else text) + "\n")
+        return 0
     with connect(args, ["sim", "perception", "force_control"]) as bus:
         result = run_calibration(bus, args, sys.stderr if args.json else out)
     if args.json:

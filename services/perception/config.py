@@ -61,6 +61,10 @@ class PerceptionConfig:
     marker_max_px: int = 120
     marker_min_fill: float = 0.3
     calib_min_poses: int = 8
+    # a fit worse than this is refused (the usual fit: about 2.5 mm rms); the last
+    # calib_history fits are kept, and any can be restored
+    calib_max_rms_m: float = 0.02
+    calib_history: int = 20
     # deferred replies (snapshot, marker) give up after this long without a frame
     wait_timeout_s: float = 5.0
     # every frame in order (a lockstep sim: the tracker's history, and so a run, is then a
@@ -110,5 +114,7 @@ class PerceptionConfig:
              "need 1 <= marker_min_px <= marker_max_px")
         need(0 < self.marker_min_fill <= 1, "marker_min_fill", "must be in (0, 1]")
         need(self.calib_min_poses >= 3, "calib_min_poses", "must be >= 3")
+        need(0.0 < self.calib_max_rms_m <= 0.5, "calib_max_rms_m", "must be in (0, 0.5] m")
+        need(1 <= self.calib_history <= 1000, "calib_history", "must be in [1, 1000]")
         need(self.wait_timeout_s > 0, "wait_timeout_s", "must be > 0")
         need(1 <= self.held_wait_frames <= 1000, "held_wait_frames", "must be in [1, 1000]")

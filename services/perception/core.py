@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.perception.calibration import (
+    CalibrationError,
     Marker,
     RigidFit,
     check_transform,
@@ -72,7 +73,15 @@ class PerceptionCore:
         self.objects = []
 
     def calibrate(self, camera: np.ndarray, robot: np.ndarray) -> RigidFit:
+        """Fit and install camera -> robot; a fit beyond ``calib_max_rms_m`` is refused and
+        the calibration in use is kept."""
         fit = fit_rigid(camera, robot, min_points=self.cfg.calib_min_poses)
+        if not fit.rms_m <= self.cfg.calib_max_rms_m:
+            raise CalibrationError(
+                f"the fit's rms residual is {fit.rms_m * 1000:.1f} mm, over the limit of "
+                f"{self.cfg.calib_max_rms_m * 1000:.0f} mm (was the marker mistaken for "
+                "something else, or did the camera move during the poses?); the calibration "
+                "in use is kept", "camera")
         self.set_calibration(
             {"transform": fit.transform, "rms_m": fit.rms_m, "max_m": fit.max_m, "n": fit.n}
         )

@@ -28,6 +28,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.core import PerceptionCore
 
 CALIBRATION_KEY = "calibration"
+HISTORY_KEY = "calibration/history"
 
 
 @dataclass
@@ -70,6 +71,8 @@ class PerceptionService(Service):
         self.add_query("marker", self._q_marker)
         self.add_query("calibrate", self._q_calibrate)
         self.add_query("calibration", self._q_calibration)
+        self.add_query("calibration/history", self._q_calibration_history)
+        self.add_query("calibration/restore", self._q_calibration_restore)
         # newest frame only: a slow frame never builds a queue (replaced frames are counted)
         self.add_subscription("sim", "camera/range", self.handle_frame, CAMERA_FRAME,
                               latest=not self.config.every_frame)
@@ -186,16 +189,42 @@ class PerceptionService(Service):
         except CalibrationError as exc:
             raise BadRequest(exc.message, exc.field) from exc
         record = {"transform": fit.transform, "rms_m": fit.rms_m, "max_m": fit.max_m,
-                  "n": fit.n}
+                  "n": fit.n, "at": time.time()}
         persisted = True
         try:
             self.store.put(CALIBRATION_KEY, record)
+            history = [record, *(self.store.get(HISTORY_KEY) or [])]
+            self.store.put(HISTORY_KEY, history[: self.config.calib_history])
         except (ScaffoldError, OSError, sqlite3.Error) as exc:
             persisted = False
             self.log.error("calibration not persisted: %s", exc)
         self.log.info("calibrated from %d poses: rms %.4f m, max %.4f m",
                       fit.n, fit.rms_m, fit.max_m)
-        return dict(record, residuals_m=fit.residuals_m, persisted=persisted)
+        return dict({k: v for k, v in record.items() if k != "at"},
+                    residuals_m=fit.residuals_m, persisted=persisted)
+
+    def _q_calibration_history(self, _req: Request) -> dict:
+        """Every kept fit, newest first (index 0 is the one in use unless one was restored)."""
+        rows = (self.store.get(HISTORY_KEY) if self.store is not None else None) or []
+        return {"fits": [{"index": i, "rms_m": float(r["rms_m"]), "max_m": float(r["max_m"]),
+                          "n": int(r["n"]), "at": float(r.get("at", 0.0)),
+                          "transform": np.asarray(r["transform"], dtype=np.float64)}
+                         for i, r in enumerate(rows)]}
+
+    def _q_calibration_restore(self, req: Request) -> dict:
+        rows = (self.store.get(HISTORY_KEY) if self.store is not None else None) or []
+        k = int(req.payload["index"])
+        if not 0 <= k < len(rows):
+            raise BadRequest(f"no kept calibration {k} ({len(rows)} kept: 0..{len(rows) - 1})",
+                             "index")
+        try:
+            self.core.set_calibration(rows[k])
+        except CalibrationError as exc:
+            raise BadRequest(f"kept calibration {k} is unusable: {exc.message}",
+                             "index") from exc
+        self.store.put(CALIBRATION_KEY, rows[k])
+        self.log.info("restored kept calibration %d (rms %.4f m)", k, rows[k]["rms_m"])
+        return dict(self.core.fit, calibrated=True)
 
     def _q_calibration(self, _req: Request) -> dict:
         if self.core.fit is None:

@@ -276,3 +276,21 @@ def test_a_new_scene_forgets_the_old_tracks(tmp_path):
     send(svc, dict(frame_msg(3, []), scene=1, held=True))
     assert svc.core.objects == []
     svc.teardown()
+
+
+def test_a_bad_fit_is_refused_and_kept_fits_can_be_listed_and_restored(tmp_path):
+    svc = make(tmp_path)
+    assert calibrate(svc).err is None  # a good fit (rms ~0)
+    rng = np.random.default_rng(0)
+    cam = rng.uniform(-0.3, 0.3, (9, 3)) + [0, 0, 1.0]
+    q = query(svc, "calibrate", {"camera": cam, "robot": rng.uniform(-1, 1, (9, 3))})
+    assert q.err is not None and q.err["field"] == "camera" and "over the limit" in q.err["message"]
+    kept = query(svc, "calibration").ok
+    assert kept["calibrated"] and kept["rms_m"] < 1e-6  # the one in use stays
+    assert calibrate(svc).err is None
+    fits = query(svc, "calibration/history").ok["fits"]
+    assert [f["index"] for f in fits] == [0, 1] and all(f["rms_m"] < 1e-6 for f in fits)
+    assert query(svc, "calibration/restore", {"index": 1}).ok["calibrated"]
+    q = query(svc, "calibration/restore", {"index": 5})
+    assert q.err["field"] == "index" and "2 kept" in q.err["message"]
+    svc.teardown()

@@ -82,6 +82,15 @@ CALIBRATE_IN = Schema(
               doc="the same LED positions in the robot frame (forward kinematics)"),
     ],
 )
+CALIBRATION_FIT = Schema("perception.calibration_fit", [
+    Field("index", "int"), Field("rms_m", "float"), Field("max_m", "float"), Field("n", "int"),
+    Field("at", "float", doc="when it was fitted (seconds since the epoch; 0 unknown)"),
+    Field("transform", "array", dtype="float64", shape=(4, 4)),
+])
+CALIBRATION_HISTORY_OUT = Schema("perception.calibration_history", [
+    Field("fits", "list", item=CALIBRATION_FIT)])
+CALIBRATION_RESTORE = Schema("perception.calibration_restore", [
+    Field("index", "int", min=0, doc="a kept fit (calibration/history)")])
 CALIBRATE_OUT = Schema(
     "perception.calibrate",
     [
@@ -114,4 +123,8 @@ register(
            "fit camera -> robot from >= 8 LED poses; persisted"),
     KeyDoc("perception", "calibration", "query", EMPTY, CALIBRATION_OUT,
            "the current camera -> robot transform"),
+    KeyDoc("perception", "calibration/history", "query", EMPTY, CALIBRATION_HISTORY_OUT,
+           "the kept fits, newest first"),
+    KeyDoc("perception", "calibration/restore", "query", CALIBRATION_RESTORE, CALIBRATION_OUT,
+           "install a kept fit again (and persist it)"),
 )
