@@ -154,12 +154,16 @@ class Bridge:
 
     def __init__(self, ns: str, context: foxglove.Context, *, tf_hz: float = 30.0,
                  calibration: Callable[[], np.ndarray | None] | None = None,
-                 calibration_every_s: float = 5.0) -> None:
+                 calibration_every_s: float = 5.0, camera_hz: float = 0.0) -> None:
         self.ns = ns
         self.prefix = f"{ROOT}/{ns}/"
         self.ctx = context
         self.clock = SimClock()
         self.tf_period = 1.0 / tf_hz if tf_hz > 0 else float("inf")
+        # the range images are most of a recording's bytes: a rate cap thins them
+        self.camera_period = 1.0 / camera_hz if camera_hz > 0 else 0.0
+        self._next_camera = -1.0
+        self.skipped_frames = 0
         self._next_tf = -1.0
         self._calibration = calibration
         self._cal_every = calibration_every_s
@@ -199,6 +203,12 @@ class Bridge:
             ns = self.clock.advance(float(t))
         else:
             ns = self.clock.ns(float(t) if isinstance(t, (int, float)) else None)
+        if rel == "sim/camera/range" and self.camera_period > 0:
+            sim_t = ns / 1e9
+            if sim_t < self._next_camera:
+                self.skipped_frames += 1
+                return
+            self._next_camera = sim_t + self.camera_period
         handler = self._handlers.get(rel)
         if handler is not None and isinstance(obj, dict):
             handler(obj, ns)  # before the record: replay finds a frame's images first

@@ -19,12 +19,15 @@ class RecorderConfig:
 
     path: str = ""
     tf_hz: float = 30.0
+    camera_hz: float = 0.0  # at most this many camera frames per sim second (0: every one)
     chunk_kb: int = 1024
     flush_s: float = 2.0
     max_queue: int = 20000
     compression: str = "zstd"
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.camera_hz <= 1000.0:
+            raise ConfigError("camera_hz", "must be in 0..1000 (0: every frame)")
         if not 0.0 <= self.tf_hz <= 1000.0:
             raise ConfigError("tf_hz", "must be in 0..1000 (0: no transforms)")
         if not 16 <= self.chunk_kb <= 65536:

@@ -48,7 +48,7 @@ class RecorderService(Service):
                                                 "started_utc": time.strftime(
                                                     "%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
         self.bridge = Bridge(self.bus_cfg.ns, self.context, tf_hz=cfg.tf_hz,
-                             calibration=self._calibration)
+                             calibration=self._calibration, camera_hz=cfg.camera_hz)
         self.pending = SampleQueue(cfg.max_queue)
         self._last_flush = time.monotonic()
         self.written = 0
@@ -83,6 +83,7 @@ class RecorderService(Service):
     def state(self) -> dict:
         return {"path": str(self.path), "written": self.written, "pending": len(self.pending),
                 "dropped": self.pending.dropped, "channels": len(self.bridge.counts),
+                "camera_frames_thinned": self.bridge.skipped_frames,
                 "bytes": self.path.stat().st_size if self.path.exists() else 0}
 
     def teardown(self) -> None:

@@ -87,3 +87,17 @@ def test_the_shipped_foxglove_layout_is_current() -> None:
     text = json.dumps(doc)
     for topic in ("/camera/range", "/perception/objects", "/affordance/voxels", "/log"):
         assert topic in text
+
+
+def test_camera_hz_thins_the_recorded_frames(tmp_path) -> None:
+    import foxglove
+
+    from services.recorder.bridge import Bridge
+
+    b = Bridge("t", foxglove.Context(), camera_hz=10.0)
+    frame = {"range": np.ones((4, 4), np.float32), "amplitude": np.ones((4, 4), np.uint16),
+             "fx": 1.0, "fy": 1.0, "cx": 2.0, "cy": 2.0}
+    for k in range(30):  # 30 frames over one sim second
+        b.handle("scaffold/t/sim/robot/state", {"t": k / 30})
+        b.handle("scaffold/t/sim/camera/range", {**frame, "tick": k, "t": k / 30})
+    assert b.counts["sim/camera/range"] == 10 and b.skipped_frames == 20
