@@ -26,6 +26,9 @@ ROOT = "scaffold"
 log = logging.getLogger("scaffold.bus")
 
 
+MAX_PAYLOAD_BYTES = 32 * 1024 * 1024  # a payload larger than this is refused unread
+
+
 def keyexpr(ns: str, service: str, *path: str) -> str:
     """``scaffold/<ns>/<service>/<path...>``."""
     parts = [ROOT, ns, service, *[p.strip("/") for p in path if p]]
@@ -127,7 +130,11 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
             try:
-                obj = decode(sample.payload.to_bytes())
+                raw = sample.payload.to_bytes()
+                if len(raw) > MAX_PAYLOAD_BYTES:
+                    raise CodecError(f"{len(raw) / 1e6:.1f} MB, more than the limit of "
+                                     f"{MAX_PAYLOAD_BYTES / 1e6:.0f} MB", "payload")
+                obj = decode(raw)
                 if schema is not None:
                     obj = schema.validate(obj)
             except (CodecError, RequestError) as exc:

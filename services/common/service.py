@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import zenoh
 
-from services.common.bus import Bus, Pub, alive_key
+from services.common.bus import MAX_PAYLOAD_BYTES, Bus, Pub, alive_key
 from services.common.codec import decode, encode
 from services.common.config import (
     BusConfig,
@@ -204,6 +204,9 @@ class Service:
             self.counters["queries"] += 1
             try:
                 raw = query.payload.to_bytes() if query.payload is not None else b""
+                if len(raw) > MAX_PAYLOAD_BYTES:
+                    raise BadRequest(f"{len(raw) / 1e6:.1f} MB, more than the limit of "
+                                     f"{MAX_PAYLOAD_BYTES / 1e6:.0f} MB", "payload")
                 payload = decode(raw) if raw else {}
                 if schema_in is not None:
                     payload = schema_in.validate(payload)

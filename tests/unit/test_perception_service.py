@@ -294,3 +294,13 @@ def test_a_bad_fit_is_refused_and_kept_fits_can_be_listed_and_restored(tmp_path)
     q = query(svc, "calibration/restore", {"index": 5})
     assert q.err["field"] == "index" and "2 kept" in q.err["message"]
     svc.teardown()
+
+
+def test_an_oversized_request_is_refused_unread(tmp_path):
+    from services.common.bus import MAX_PAYLOAD_BYTES
+
+    svc = make(tmp_path)
+    q = query(svc, "calibrate", b"\x00" * (MAX_PAYLOAD_BYTES + 1))
+    assert q.err is not None and q.err["field"] == "payload" and "limit" in q.err["message"]
+    assert query(svc, "calibration").ok["calibrated"] is False  # nothing stored changed
+    svc.teardown()

@@ -63,3 +63,17 @@ def test_registry_has_health_and_state_for_every_service() -> None:
     keys = {(k.service, k.path) for k in all_keys()}
     for svc in ("sim", "perception", "force_control", "affordance", "imitation"):
         assert (svc, "health") in keys and (svc, "state") in keys
+
+
+def test_an_array_over_its_row_limit_is_refused_naming_the_field() -> None:
+    import numpy as np
+    import pytest
+
+    from services.common.errors import BadRequest
+    from services.contracts.keys.affordance import CLASSIFY, MAX_VOXELS
+
+    ok = {"voxels": np.zeros((10, 3), np.float32), "center": np.zeros(3)}
+    CLASSIFY.validate(ok)
+    with pytest.raises(BadRequest) as info:
+        CLASSIFY.validate({**ok, "voxels": np.zeros((MAX_VOXELS + 1, 3), np.float32)})
+    assert info.value.field == "voxels" and "limit of 50000" in info.value.message

@@ -36,6 +36,7 @@ class Field:
     choices: tuple[Any, ...] | None = None
     item: Schema | None = None
     doc: str = ""
+    max_rows: int | None = None  # an array's first dimension at most this (a size limit)
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
@@ -49,8 +50,10 @@ class Field:
 
     def describe(self) -> str:
         if self.kind == "array":
-            shape = "" if self.shape is None else "[" + ",".join(
-                "N" if s is None else str(s) for s in self.shape) + "]"
+            dims = ["N" if s is None else str(s) for s in self.shape or ()]
+            if dims and self.max_rows is not None:
+                dims[0] = f"N<={self.max_rows}"
+            shape = "" if self.shape is None else "[" + ",".join(dims) + "]"
             text = f"{self.name}:{'|'.join(self.dtypes) or 'array'}{shape}"
         else:
             text = f"{self.name}:{self.kind}"
@@ -114,6 +117,9 @@ class Field:
                 value = value.astype(dtypes[0])
             else:
                 raise BadRequest(f"dtype {value.dtype.name} not in {list(dtypes)}", path)
+        if self.max_rows is not None and value.ndim and value.shape[0] > self.max_rows:
+            raise BadRequest(f"{value.shape[0]} rows, more than the limit of {self.max_rows}",
+                             path)
         if self.shape is not None:
             pairs = zip(value.shape, self.shape, strict=False)
             if value.ndim != len(self.shape) or any(w is not None and g != w for g, w in pairs):

@@ -6,7 +6,9 @@ from services.contracts.state import BEHAVIORS, FEATURES
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
 KINDS = ("guided", "self", "autonomous")
+MAX_VOXELS, MAX_TRAJECTORY_ROWS = 50_000, 100_000
 VOXELS = Field("voxels", "array", dtype="float32", shape=(None, 3), finite=True,
+               max_rows=MAX_VOXELS,
                doc="perceived object voxel centres, robot frame (m)")
 LEARNER = Field("learner", "str", required=False, default="scaffold",
                 doc="learner name (scaffold, self, ...)")
@@ -20,7 +22,7 @@ EXPERIENCE_ADD = Schema("affordance.experience_add", [
     Field("touch_points", "array", dtype="float64", shape=(None, 3), finite=True,
           doc="touching finger points at the first touch (forward kinematics)"),
     Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
-          doc="hand-arm joint trajectory"),
+          max_rows=MAX_TRAJECTORY_ROWS, doc="hand-arm joint trajectory"),
     Field("viewpoint", "array", dtype="float64", shape=(3,), finite=True, required=False,
           doc="the camera's position (perception's viewpoint): occlusion-aware contacts"),
     Field("success", "bool"),

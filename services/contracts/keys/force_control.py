@@ -81,7 +81,8 @@ REACH_GRASP_LIFT_OUT = Schema("force_control.reach_grasp_lift_out", [
     Field("load_n", "float", required=False, doc="extra downward wrist force while holding"),
 ])
 REPLAY = Schema("force_control.replay", [
-    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
+          max_rows=100_000),
     Field("dt", "float", required=False, min=1e-4, max=1.0, **_F, doc="s per row"),
     Field("close_on_touch", "bool", required=False,
           doc="stop at the first touch, close the fingers, lift, hold"),
@@ -95,7 +96,8 @@ REPLAY_OUT = Schema("force_control.replay_out", [
     Field("grasped", "bool", required=False), Field("lifted_by_force", "bool", required=False),
 ], allow_extra=True)
 RETARGET = Schema("force_control.retarget", [
-    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True),
+    Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
+          max_rows=100_000),
     Field("yaw_rad", "float", **_F, min=-6.3, max=6.3, required=False, default=0.0,
           doc="rotation about the vertical axis"),
     Field("pivot", "array", **V3, doc="a point on the vertical axis (robot frame)"),
