@@ -36,17 +36,20 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def run_stage(seed: int, data_dir: Path, record: Path | None) -> dict[str, Any]:
+def run_stage(seed: int, data_dir: Path, record: Path | None, camera_hz: float = 0.0
+              ) -> dict[str, Any]:
     """One stack (with the recorder if ``record``), the stage once; its wall time."""
     ns = f"brec{uuid.uuid4().hex[:6]}"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     saved = os.environ.get("SCAFFOLD_RECORDER_PATH")
     if record is not None:
         os.environ["SCAFFOLD_RECORDER_PATH"] = str(record)
+        os.environ["SCAFFOLD_RECORDER_CAMERA_HZ"] = str(camera_hz)
     st = Stack(ns, endpoint, data_dir, extra=["recorder"] if record is not None else [])
     try:
         st.start(wait=True, timeout=180)
     finally:
+        os.environ.pop("SCAFFOLD_RECORDER_CAMERA_HZ", None)
         if saved is None:
             os.environ.pop("SCAFFOLD_RECORDER_PATH", None)
         else:
@@ -89,14 +92,15 @@ def compare_replay(path: Path, data_dir: Path) -> dict[str, Any]:
             "published": out["published"], "replay_wall_s": out["wall_s"]}
 
 
-def measure(seed: int, root: Path) -> dict[str, Any]:
+def measure(seed: int, root: Path, camera_hz: float = 0.0) -> dict[str, Any]:
     plain = run_stage(seed, root / f"plain-{seed}", None)
     rec_path = root / f"rec-{seed}" / "recording.mcap"
-    recorded = run_stage(seed, root / f"rec-{seed}", rec_path)
+    recorded = run_stage(seed, root / f"rec-{seed}", rec_path, camera_hz)
     size_mb = rec_path.stat().st_size / 1e6
     same = {k: plain["doc"].get(k) for k in ("n", "successes", "lifted")} == \
         {k: recorded["doc"].get(k) for k in ("n", "successes", "lifted")}
-    return {"seed": seed, "plain_s": plain["wall_s"], "recorded_s": recorded["wall_s"],
+    return {"seed": seed, "camera_hz": camera_hz, "plain_s": plain["wall_s"],
+            "recorded_s": recorded["wall_s"],
             "overhead": recorded["wall_s"] / plain["wall_s"] - 1.0, "size_mb": size_mb,
             "mb_per_min": size_mb / (recorded["wall_s"] / 60.0), "same_outcome": same,
             "replay": compare_replay(rec_path, root / f"rec-{seed}")}
@@ -138,9 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.recording", description=__doc__)
     ap.add_argument("--seeds", default="101,102")
     ap.add_argument("--root", type=Path, default=Path("/tmp/bench-recording"))
+    ap.add_argument("--camera-hz", type=float, default=0.0,
+                    help="the recorder's camera_hz (0: every frame, the default)")
     ap.add_argument("--write", action="store_true", help="store docs/results/recording.json")
     args = ap.parse_args(argv)
-    rows = [measure(int(s), args.root / uuid.uuid4().hex[:6]) for s in args.seeds.split(",")]
+    rows = [measure(int(s), args.root / uuid.uuid4().hex[:6], args.camera_hz)
+            for s in args.seeds.split(",")]
     print(json.dumps(rows, indent=2, default=str))
     if args.write:
         from bench.record import write

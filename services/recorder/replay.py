@@ -142,17 +142,25 @@ def replay(bus: Any, path: str | Path, *, rate: float = 1.0,
             "sim_s": 0.0 if t_log0 is None else (log_time - t_log0) / 1e9}
 
 
+def _episodes(frames: list[dict]) -> list[tuple[int, int, float]]:
+    """(episode, tick, t) per message: the sim's clock restarts with each scene reset, so a
+    drop of ``t`` starts the next episode."""
+    out, ep, last = [], 0, -1.0
+    for f in frames:
+        t = float(f["t"])
+        if t < last:
+            ep += 1
+        last = t
+        out.append((ep, int(f["tick"]), t))
+    return out
+
+
 def match_frames(live: list[dict], again: list[dict]) -> list[tuple[dict, dict]]:
-    """Pairs of perception/objects messages of the same frame, in order: matched by
-    (tick, t), since the sim's clock restarts with each scene reset."""
-    pairs, j = [], 0
-    for a in live:
-        while j < len(again) and (again[j]["tick"], again[j]["t"]) != (a["tick"], a["t"]):
-            j += 1
-        if j < len(again):
-            pairs.append((a, again[j]))
-            j += 1
-    return pairs
+    """Pairs of perception/objects messages of the same frame, matched by (episode, tick,
+    t). A live frame with no replayed twin (a thinned recording) is passed over."""
+    where = {k: i for i, k in enumerate(_episodes(again))}
+    return [(a, again[where[k]]) for a, k in zip(live, _episodes(live), strict=True)
+            if k in where]
 
 
 def centre_differences(pairs: list[tuple[dict, dict]]) -> tuple[float, int]:

@@ -101,3 +101,12 @@ def test_camera_hz_thins_the_recorded_frames(tmp_path) -> None:
         b.handle("scaffold/t/sim/robot/state", {"t": k / 30})
         b.handle("scaffold/t/sim/camera/range", {**frame, "tick": k, "t": k / 30})
     assert b.counts["sim/camera/range"] == 10 and b.skipped_frames == 20
+
+
+def test_frames_match_in_order_and_missing_ones_are_passed_over() -> None:
+    from services.recorder.replay import match_frames
+
+    live = [{"tick": k % 4, "t": (k % 4) / 30, "objects": []} for k in range(8)]  # a reset
+    again = [live[1], live[3], live[6]]
+    pairs = match_frames(live, again)
+    assert [p[1] is q for p, q in zip(pairs, again, strict=True)] == [True] * 3
