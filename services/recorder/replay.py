@@ -157,10 +157,19 @@ def _episodes(frames: list[dict]) -> list[tuple[int, int, float]]:
 
 def match_frames(live: list[dict], again: list[dict]) -> list[tuple[dict, dict]]:
     """Pairs of perception/objects messages of the same frame, matched by (episode, tick,
-    t). A live frame with no replayed twin (a thinned recording) is passed over."""
-    where = {k: i for i, k in enumerate(_episodes(again))}
-    return [(a, again[where[k]]) for a, k in zip(live, _episodes(live), strict=True)
-            if k in where]
+    t), a frame published twice pairing in order. A live frame with no replayed twin (a
+    thinned recording) is passed over."""
+    where: dict[tuple[int, int, float], list[int]] = {}
+    for i, k in enumerate(_episodes(again)):
+        where.setdefault(k, []).append(i)
+    used: dict[tuple[int, int, float], int] = {}
+    pairs = []
+    for a, k in zip(live, _episodes(live), strict=True):
+        n = used.get(k, 0)
+        if n < len(where.get(k, ())):
+            pairs.append((a, again[where[k][n]]))
+            used[k] = n + 1
+    return pairs
 
 
 def centre_differences(pairs: list[tuple[dict, dict]]) -> tuple[float, int]:

@@ -110,3 +110,11 @@ def test_frames_match_in_order_and_missing_ones_are_passed_over() -> None:
     again = [live[1], live[3], live[6]]
     pairs = match_frames(live, again)
     assert [p[1] is q for p, q in zip(pairs, again, strict=True)] == [True] * 3
+
+
+def test_a_frame_published_twice_pairs_in_order() -> None:
+    from services.recorder.replay import match_frames
+
+    a1, a2 = {"tick": 5, "t": 0.1, "objects": [1]}, {"tick": 5, "t": 0.1, "objects": [1, 2]}
+    b1, b2 = dict(a1), dict(a2)
+    assert match_frames([a1, a2], [b1, b2]) == [(a1, b1), (a2, b2)]
