@@ -5,11 +5,13 @@ record a run the same way."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import shlex
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -225,15 +227,43 @@ def failure_report(args: argparse.Namespace, tree: str, reason: str,
 # --- the GUI -------------------------------------------------------------------------------------
 
 
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
 def want_gui(args: argparse.Namespace) -> None:
     """``--gui``: the sim opens pybullet's GUI (``sim.gui=true``), where a display exists."""
     if not getattr(args, "gui", False):
         return
+    from services.common.physics import has_display
+
     if not has_display():
         raise UsageError("--gui: no display here (DISPLAY and WAYLAND_DISPLAY are unset); run "
                          "on a desktop session, or over `ssh -X`, or leave --gui out")
     args.set = [*(getattr(args, "set", None) or []), "sim.gui=true"]
+
+
+@contextlib.contextmanager
+def env_set(name: str, value: str | None) -> Iterator[None]:
+    """``name=value`` in this process's environment for the block (children started in it
+    inherit it), as it was afterwards; ``value`` None changes nothing."""
+    if value is None:
+        yield
+        return
+    saved = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = saved
+
+
+def recording_path(args: argparse.Namespace, tree: str) -> Path | None:
+    """``--record``: runs/<timestamp>/recording.mcap, the run's directory reserved now so
+    that its report lands beside the recording."""
+    if not getattr(args, "record", False):
+        return None
+    if getattr(args, "run_dir", None) is None:
+        from orchestrator import report
+
+        args.run_dir = report.new_run_dir(args.runs_dir, tree)
+    return Path(args.run_dir).resolve() / "recording.mcap"

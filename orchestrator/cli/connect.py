@@ -21,7 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from deploy import compose
-from orchestrator.cli.common import StackUnreachable, UsageError, want_gui
+from orchestrator.cli.common import (
+    StackUnreachable,
+    UsageError,
+    env_set,
+    recording_path,
+    want_gui,
+)
 from services.common.config import bus_config_from_args, data_dir_from_args
 from services.common.errors import BusTimeout
 
@@ -51,23 +57,16 @@ def stack_connector(args: argparse.Namespace, needs: Sequence[str]) -> Iterator[
         data_dir = data_dir_from_args(args)
         print(f"scaffold: no stack at {cfg.endpoint}; starting one (ns {cfg.ns}, data "
               f"{data_dir}) for this command ...", file=sys.stderr, flush=True)
-        recording = recording_path(args)
-        saved = os.environ.get("SCAFFOLD_RECORDER_PATH")
-        if recording is not None:  # the children's environment is taken when it is built
-            os.environ["SCAFFOLD_RECORDER_PATH"] = str(recording)
-        try:
+        recording = recording_path(args, _tree(args))
+        # the children's environment is taken when the stack is built
+        with env_set("SCAFFOLD_RECORDER_PATH", None if recording is None else str(recording)):
             stack = compose.Stack(cfg.ns, cfg.endpoint, data_dir, topology=args.topology,
                                   mode="embedded", extra=["recorder"] if recording else [])
-        finally:
-            if saved is None:
-                os.environ.pop("SCAFFOLD_RECORDER_PATH", None)
-            else:
-                os.environ["SCAFFOLD_RECORDER_PATH"] = saved
     recorder: subprocess.Popen | None = None
     try:
         if stack is not None:
             stack.start(wait=True)
-        elif recording_path(args) is not None:
+        elif recording_path(args, _tree(args)) is not None:
             recorder = start_recorder(args, cfg.endpoint, cfg.ns)
         from services.common.bus import Bus  # zenoh only for the commands that use it
 
@@ -93,22 +92,13 @@ def stack_connector(args: argparse.Namespace, needs: Sequence[str]) -> Iterator[
                   file=sys.stderr, flush=True)
 
 
-def recording_path(args: argparse.Namespace) -> Path | None:
-    """``--record``: runs/<timestamp>/recording.mcap, the run's directory reserved now so
-    that its report lands beside the recording."""
-    if not getattr(args, "record", False):
-        return None
-    if getattr(args, "run_dir", None) is None:
-        from orchestrator import report
-
-        args.run_dir = report.new_run_dir(args.runs_dir, getattr(args, "tree", None)
-                                          or str(getattr(args, "command", "run")))
-    return Path(args.run_dir).resolve() / "recording.mcap"
+def _tree(args: argparse.Namespace) -> str:
+    return getattr(args, "tree", None) or str(getattr(args, "command", "run"))
 
 
 def start_recorder(args: argparse.Namespace, endpoint: str, ns: str) -> subprocess.Popen:
     """A recorder beside a running stack, for this command only (its own process group)."""
-    path = recording_path(args)
+    path = recording_path(args, _tree(args))
     cmd = [sys.executable, "-m", "services.recorder", "--endpoint", endpoint, "--ns", ns,
            "--data-dir", str(data_dir_from_args(args)), "--set", f"path={path}"]
     return subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from typing import TextIO
 
 from deploy import compose
-from orchestrator.cli.common import dumps, want_gui
+from orchestrator.cli.common import dumps, env_set, recording_path, want_gui
 from orchestrator.cli.connect import Connector
 
 
@@ -24,23 +23,12 @@ def up(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
     are told by SCAFFOLD_RECORDER_PATH), then compose's up. The variable is set only while
     compose starts the processes, so nothing else this process runs later inherits it."""
     want_gui(args)
-    if not args.record:
+    path = recording_path(args, "up")
+    if path is not None:
+        args.extra = ["recorder"]
+        print(f"scaffold: recording to {path}", file=sys.stderr, flush=True)
+    with env_set("SCAFFOLD_RECORDER_PATH", None if path is None else str(path)):
         return compose_command(args, out, connect)
-    from orchestrator import report
-
-    run_dir = report.new_run_dir(args.runs_dir, "up")
-    path = run_dir.resolve() / "recording.mcap"
-    saved = os.environ.get("SCAFFOLD_RECORDER_PATH")
-    os.environ["SCAFFOLD_RECORDER_PATH"] = str(path)
-    args.extra = ["recorder"]
-    print(f"scaffold: recording to {path}", file=sys.stderr, flush=True)
-    try:
-        return compose_command(args, out, connect)
-    finally:
-        if saved is None:
-            os.environ.pop("SCAFFOLD_RECORDER_PATH", None)
-        else:
-            os.environ["SCAFFOLD_RECORDER_PATH"] = saved
 
 
 def sim_only(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:

@@ -21,6 +21,7 @@ on the module as well.
 from __future__ import annotations
 
 import functools
+import os
 from typing import Any
 
 import pybullet as pb
@@ -69,3 +70,8 @@ class Physics:
 
     def __repr__(self) -> str:
         return f"Physics(id={self.id})"
+
+
+def has_display() -> bool:
+    """Whether pybullet's GUI can open here (an X or Wayland display)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

@@ -16,7 +16,6 @@ object it demonstrates with (bounded force, services/sim/tutor.py).
 from __future__ import annotations
 
 import math
-import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ import pybullet as pb
 
 from services.common import robot_model as rm
 from services.common.errors import BadRequest, ConfigError, Impossible
-from services.common.physics import Physics
+from services.common.physics import Physics, has_display
 from services.contracts import scene
 from services.sim import config as C
 from services.sim.camera import RangeCamera, VisibilityProbe
@@ -78,7 +77,7 @@ class World:
             prefix="scaffold_sim_")
         self.data_dir = Path(data_dir) if data_dir is not None else Path(self._tmp.name)
         self.tutor = Tutor()
-        if self.cfg.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        if self.cfg.gui and not has_display():
             raise ConfigError("gui", "pybullet's GUI needs a display (DISPLAY and "
                                      "WAYLAND_DISPLAY are unset); set sim.gui=false")
         self.physics = Physics(pb.GUI if self.cfg.gui else pb.DIRECT)

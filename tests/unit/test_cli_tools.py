@@ -159,15 +159,14 @@ def test_help_lists_the_exit_codes(capsys: pytest.CaptureFixture) -> None:
 def test_record_reserves_the_run_dir_and_the_report_lands_beside_it(tmp_path) -> None:
     import argparse
 
-    from orchestrator.cli.common import run_dir_for
-    from orchestrator.cli.connect import recording_path
+    from orchestrator.cli.common import recording_path, run_dir_for
 
     args = argparse.Namespace(record=True, runs_dir=str(tmp_path), tree="guided-grasp")
-    path = recording_path(args)
+    path = recording_path(args, args.tree)
     assert path is not None and path.name == "recording.mcap"
     assert path.parent == args.run_dir.resolve() and args.run_dir.parent == tmp_path
     assert run_dir_for(args, "guided-grasp") == args.run_dir
-    assert recording_path(argparse.Namespace(record=False)) is None
+    assert recording_path(argparse.Namespace(record=False), "x") is None
 
 
 def test_gui_without_a_display_is_a_clear_usage_error(monkeypatch, capsys) -> None:
