@@ -10,6 +10,8 @@ ScaffoldError
 │   ├── Busy                 another activity holds the resource       code "busy"
 │   └── Internal             a handler raised unexpectedly             code "internal"
 ├── RemoteError              client side: a service answered with an error reply
+│   ├── ServiceGone          the answering service's liveliness ended mid-request
+│   └── AnswerConflict       more than one answerer, or not the registered service
 └── BusTimeout               client side: nobody answered in time
 """
 
@@ -84,6 +86,23 @@ class RemoteError(ScaffoldError):
         self.message = message
         self.field = field
         self.key = key
+
+
+class ServiceGone(RemoteError):
+    """The service a request went to dropped its liveliness token before replying: the
+    request fails at once, and an idempotent one may be retried once the service is back."""
+
+    def __init__(self, service: str, key: str) -> None:
+        super().__init__("gone", f"{service} went away while answering {key}", None, key)
+        self.service = service
+
+
+class AnswerConflict(RemoteError):
+    """A reply came from more than one answerer, or from a session that is not the one
+    registered (by its liveliness token) for the key's service: a possible hijack."""
+
+    def __init__(self, message: str, key: str) -> None:
+        super().__init__("conflict", message, None, key)
 
 
 class BusTimeout(ScaffoldError):
