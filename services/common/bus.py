@@ -9,17 +9,27 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from services.common import auth
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
-from services.common.errors import BusTimeout, CodecError, RemoteError, RequestError
+from services.common.errors import (
+    AnswerConflict,
+    BusTimeout,
+    CodecError,
+    RemoteError,
+    RequestError,
+    ServiceGone,
+)
 from services.contracts.keys import Schema
 
 ROOT = "scaffold"
@@ -35,24 +45,47 @@ def keyexpr(ns: str, service: str, *path: str) -> str:
     return "/".join(parts)
 
 
-def alive_key(ns: str, service: str) -> str:
-    return f"{ROOT}/{ns}/alive/{service}"
+def alive_key(ns: str, service: str, zid: str = "*") -> str:
+    """A service's liveliness token, ``scaffold/<ns>/alive/<service>/<zenoh id>``: the id
+    says which session is the registered one, so a reply from any other is detected."""
+    return f"{ROOT}/{ns}/alive/{service}/{zid}"
 
 
 def zenoh_config(cfg: BusConfig, mode: str = "client") -> zenoh.Config:
-    """A zenoh config with scouting off; a router listens on, a client connects to, the endpoint."""
+    """A zenoh config with scouting off; a router listens on, a client connects to, the
+    endpoint. With the stack's credentials present the session logs in as ``cfg.role``; a
+    router then demands a login from every session and enforces the access-control list."""
     if mode not in ("client", "router"):
         raise ValueError(f"mode must be client or router, not {mode!r}")
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     if mode == "router":
         conf.insert_json5("listen/endpoints", json.dumps([cfg.endpoint]))
+        conf.insert_json5("connect/endpoints", json.dumps(list(cfg.peers)))
     else:
         conf.insert_json5("connect/endpoints", json.dumps([cfg.endpoint]))
         conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("adminspace/enabled", "false")
+    if cfg.authenticated:
+        assert cfg.credentials is not None
+        creds = Path(cfg.credentials)
+        role = auth.ROUTER if mode == "router" else cfg.role
+        usrpwd = {"user": role, "password": auth.password_for(creds, role)}
+        if mode == "router":
+            usrpwd["dictionary_file"] = str(auth.write_dictionary(
+                creds, creds.with_name(f".router-users-{cfg.port}.txt")))
+            conf.insert_json5("access_control", json.dumps(auth.acl_config()))
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    if cfg.tls_root_ca:
+        tls: dict[str, Any] = {"root_ca_certificate": cfg.tls_root_ca,
+                               "enable_mtls": cfg.tls_mtls}
+        if cfg.tls_cert and cfg.tls_key:
+            tls.update(connect_certificate=cfg.tls_cert, connect_private_key=cfg.tls_key)
+            if mode == "router":
+                tls.update(listen_certificate=cfg.tls_cert, listen_private_key=cfg.tls_key)
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
     return conf
 
 
@@ -64,7 +97,12 @@ def open_session(cfg: BusConfig, mode: str = "client", timeout: float = 10.0) ->
             return zenoh.open(zenoh_config(cfg, mode))
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
-                raise BusTimeout(f"cannot reach a zenoh router at {cfg.endpoint}: {exc}") from exc
+                login = (f"logging in as {cfg.role!r} with {cfg.credentials}"
+                         if cfg.authenticated else
+                         f"without credentials (none at {cfg.credentials}; a stack started "
+                         "by `scaffold up` needs its data dir's credentials.json)")
+                raise BusTimeout(f"cannot reach a zenoh router at {cfg.endpoint}, "
+                                 f"{login}: {exc}") from exc
             time.sleep(0.2)
 
 
@@ -85,8 +123,18 @@ class Pub:
         self._pub.undeclare()
 
 
+_DONE = object()  # a request's replies are all in
+_GONE = object()  # the service a request went to dropped its token
+
+
 class Bus:
-    """A client session bound to one namespace."""
+    """A client session bound to one namespace.
+
+    It watches the namespace's liveliness tokens, so a request knows which session is the
+    registered service for its key: a reply from another session, or from two, fails with
+    AnswerConflict, and a request whose service's token disappears fails at once with
+    ServiceGone instead of waiting out its timeout.
+    """
 
     def __init__(self, cfg: BusConfig, *, connect_timeout: float = 10.0) -> None:
         self.cfg = cfg
@@ -95,6 +143,38 @@ class Bus:
         self.dropped: Counter[str] = Counter()
         self._lock = threading.Lock()
         self._handles: list[Any] = []
+        self._tokens: dict[str, set[str]] = {}  # service -> zenoh ids holding its token
+        self._waiting: dict[str, set[queue.SimpleQueue]] = {}
+        self._alive_prefix = f"{ROOT}/{self.ns}/alive/"
+        self._handles.append(self.session.liveliness().declare_subscriber(
+            self._alive_prefix + "*/*", self._on_token, history=True))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        service, _, zid = str(sample.key_expr)[len(self._alive_prefix):].partition("/")
+        with self._lock:
+            zids = self._tokens.setdefault(service, set())
+            if sample.kind == zenoh.SampleKind.DELETE:
+                zids.discard(zid)
+                waiting = list(self._waiting.get(service, ()))
+            else:
+                zids.add(zid)
+                waiting = []
+        for q in waiting:
+            q.put((_GONE, zid))
+
+    def tokens(self, timeout: float = 1.0) -> dict[str, set[str]]:
+        """service -> the zenoh ids holding its liveliness token: asked of the router now,
+        joined with what the watch has seen (the watch is never fed from this answer, so a
+        token that has since gone cannot come back into it)."""
+        out: dict[str, set[str]] = {}
+        for reply in self.session.liveliness().get(self._alive_prefix + "*/*", timeout=timeout):
+            if reply.ok is not None:
+                service, _, zid = str(reply.ok.key_expr)[len(self._alive_prefix):].partition("/")
+                out.setdefault(service, set()).add(zid)
+        with self._lock:  # a new session's first ask can miss what its watch has seen
+            for service, zids in self._tokens.items():
+                out.setdefault(service, set()).update(zids)
+        return {s: z for s, z in out.items() if z}
 
     def __enter__(self) -> Bus:
         return self
@@ -159,39 +239,90 @@ class Bus:
         return self.request_raw(key, body, timeout=timeout)
 
     def request_raw(self, key: str, body: bytes, *, timeout: float = 5.0) -> Any:
-        replies = self.session.get(key, payload=body, timeout=timeout)
-        for reply in replies:
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes())
-            err_bytes = reply.err.payload.to_bytes()
-            try:
-                err = decode(err_bytes)
-            except CodecError:
-                err = {"code": "transport", "message": err_bytes.decode(errors="replace")}
-            if not isinstance(err, dict):
-                err = {"code": "transport", "message": str(err)}
-            raise RemoteError(
-                str(err.get("code", "error")), str(err.get("message", "")), err.get("field"), key
-            )
-        raise BusTimeout(f"no reply from {key} within {timeout:g} s (is the service up?)")
+        parts = key.split("/", 3)
+        service = parts[2] if len(parts) == 4 else ""
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        with self._lock:
+            expect = set(self._tokens.get(service, ()))
+            self._waiting.setdefault(service, set()).add(q)
+        replies: list[zenoh.Reply] = []
+        try:
+            self.session.get(key, zenoh.handlers.Callback(q.put, lambda: q.put(_DONE),
+                                                          indirect=False),
+                             payload=body, timeout=timeout, target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE)
+            deadline = time.monotonic() + timeout + 1.0
+            while True:
+                try:
+                    item = q.get(timeout=max(0.0, deadline - time.monotonic()))
+                except queue.Empty:
+                    break
+                if item is _DONE:
+                    break
+                if isinstance(item, tuple):  # (_GONE, zid)
+                    if not expect or item[1] in expect:
+                        raise ServiceGone(service, key)
+                    continue
+                replies.append(item)
+        finally:
+            with self._lock:
+                self._waiting[service].discard(q)
+        if not replies:
+            raise BusTimeout(f"no reply from {key} within {timeout:g} s (is the service up?)")
+        self._check_answerer(service, key, replies)
+        reply = replies[0]
+        if reply.ok is not None:
+            return decode(reply.ok.payload.to_bytes())
+        err_bytes = reply.err.payload.to_bytes()
+        try:
+            err = decode(err_bytes)
+        except CodecError:
+            err = {"code": "transport", "message": err_bytes.decode(errors="replace")}
+        if not isinstance(err, dict):
+            err = {"code": "transport", "message": str(err)}
+        raise RemoteError(
+            str(err.get("code", "error")), str(err.get("message", "")), err.get("field"), key
+        )
+
+    def _check_answerer(self, service: str, key: str, replies: list[zenoh.Reply]) -> None:
+        """One answerer, and it holds the service's liveliness token, or AnswerConflict."""
+        zids = sorted({str(r.replier_id.zid) for r in replies if r.replier_id is not None})
+        with self._lock:
+            registered = set(self._tokens.get(service, ()))
+        if len(zids) > 1:
+            raise AnswerConflict(f"{len(zids)} sessions answered {key} ({', '.join(zids)}); "
+                                 f"the registered {service} is "
+                                 f"{', '.join(sorted(registered)) or 'none'}", key)
+        if not zids or zids[0] in registered:
+            return
+        registered = self.tokens().get(service, set())  # the watch may lag a new token
+        if zids[0] not in registered:
+            raise AnswerConflict(
+                f"{key} was answered by session {zids[0]}, which is not the registered "
+                f"{service} ({', '.join(sorted(registered)) or 'no token held'})", key)
 
     def alive(self, timeout: float = 1.0) -> set[str]:
-        """Names of the services holding a liveliness token in this namespace."""
-        prefix = f"{ROOT}/{self.ns}/alive/"
-        names = set()
-        for reply in self.session.liveliness().get(prefix + "*", timeout=timeout):
-            if reply.ok is not None:
-                names.add(str(reply.ok.key_expr)[len(prefix):])
-        return names
+        """Names of the services holding exactly one liveliness token in this namespace (a
+        service with two is a conflict, not ready: see ``conflicts``)."""
+        return {s for s, zids in self.tokens(timeout).items() if len(zids) == 1}
+
+    def conflicts(self, timeout: float = 1.0) -> dict[str, set[str]]:
+        """Services whose token more than one session holds, with those sessions' ids."""
+        return {s: z for s, z in self.tokens(timeout).items() if len(z) > 1}
 
     def wait_for(self, services: Iterable[str], timeout: float = 30.0) -> None:
         want = set(services)
         deadline = time.monotonic() + timeout
         while True:
-            missing = want - self.alive()
+            tokens = self.tokens()
+            missing = {s for s in want if len(tokens.get(s, ())) != 1}
             if not missing:
                 return
             if time.monotonic() >= deadline:
+                doubled = {s: sorted(tokens[s]) for s in missing if len(tokens.get(s, ())) > 1}
+                if doubled:
+                    raise AnswerConflict(f"more than one session holds the liveliness token "
+                                         f"of {doubled}", self._alive_prefix)
                 raise BusTimeout(f"services not up after {timeout:g} s: {sorted(missing)}")
             time.sleep(0.1)
 

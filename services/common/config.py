@@ -25,32 +25,72 @@ DEFAULT_NS = "default"
 DEFAULT_DATA_DIR = ".scaffold"
 
 _NS_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-_EP_RE = re.compile(r"^tcp/(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|localhost|\[::1\]):(\d{1,5})$")
+_EP_RE = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+_LOOPBACK_RE = re.compile(r"^(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|localhost|\[::1\])$")
 
 T = TypeVar("T")
 
 
+def _check_endpoint(field_name: str, endpoint: str, remote_ok: bool) -> re.Match:
+    m = _EP_RE.match(endpoint)
+    if not m:
+        raise ConfigError(field_name, f"{endpoint!r} is not an endpoint tcp/HOST:PORT or "
+                                      "tls/HOST:PORT (e.g. tcp/127.0.0.1:7448)")
+    if not 0 < int(m.group(3)) < 65536:
+        raise ConfigError(field_name, f"port {m.group(3)} out of range")
+    if not _LOOPBACK_RE.match(m.group(2)) and not remote_ok:
+        raise ConfigError(field_name, f"{endpoint!r} is not a loopback address: a stack "
+                          "reaches other machines only with --allow-remote (bus.allow_remote)"
+                          " and authentication on (a credentials file in the data dir)")
+    return m
+
+
 @dataclasses.dataclass(frozen=True)
 class BusConfig:
-    """Where the router listens and which namespace a stack uses."""
+    """Where the router listens, which namespace a stack uses, and how a session logs in.
+
+    ``credentials`` is the stack's credentials file (``services.common.auth``): when it
+    exists as the session opens, the session logs in as ``role`` (and a router demands a
+    login from every session). TLS: ``tls/HOST:PORT`` endpoints with ``tls_root_ca`` (the
+    CA that signed the router's certificate); a router also needs ``tls_cert`` and
+    ``tls_key``, and with ``tls_mtls`` every client presents its own pair as well.
+    ``peers``: other hosts' routers this router connects to (two hosts).
+    """
 
     endpoint: str = DEFAULT_ENDPOINT
     ns: str = DEFAULT_NS
+    role: str = "orchestrator"
+    credentials: str | None = None
+    tls_root_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
+    tls_mtls: bool = False
+    allow_remote: bool = False
+    peers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        m = _EP_RE.match(self.endpoint)
-        if not m:
-            raise ConfigError(
-                "endpoint", f"{self.endpoint!r} is not a loopback endpoint tcp/127.0.0.1:PORT"
-            )
-        if not 0 < int(m.group(2)) < 65536:
-            raise ConfigError("endpoint", f"port {m.group(2)} out of range")
+        remote_ok = self.allow_remote and self.authenticated
+        for i, ep in enumerate((self.endpoint, *self.peers)):
+            m = _check_endpoint("endpoint" if i == 0 else "peers", ep, remote_ok)
+            if m.group(1) == "tls" and not self.tls_root_ca:
+                raise ConfigError("tls_root_ca", f"{ep} is a TLS endpoint: set bus.tls_root_ca"
+                                  " (the CA certificate that signed the router's)")
+        for name in ("tls_root_ca", "tls_cert", "tls_key"):
+            path = getattr(self, name)
+            if path is not None and not Path(path).is_file():
+                raise ConfigError(name, f"no such file {path}")
+        if self.tls_mtls and not (self.tls_cert and self.tls_key):
+            raise ConfigError("tls_mtls", "mutual TLS needs tls_cert and tls_key")
         if not _NS_RE.match(self.ns):
             raise ConfigError("ns", f"{self.ns!r}: use 1-64 letters, digits, '_' or '-'")
 
     @property
     def port(self) -> int:
         return int(self.endpoint.rsplit(":", 1)[1])
+
+    @property
+    def authenticated(self) -> bool:
+        return self.credentials is not None and Path(self.credentials).is_file()
 
 
 def add_common_args(parser: argparse.ArgumentParser, *, set_help: str | None = None
@@ -64,6 +104,15 @@ def add_common_args(parser: argparse.ArgumentParser, *, set_help: str | None = N
         "--data-dir", help="learner state directory (env SCAFFOLD_DATA_DIR, default ./.scaffold)"
     )
     parser.add_argument("--config", help="TOML config file (env SCAFFOLD_CONFIG)")
+    parser.add_argument("--role", help="the login a client uses from the stack's credentials: "
+                        "orchestrator (default) or observer, which may read but not actuate "
+                        "nor write (env SCAFFOLD_ROLE)")
+    parser.add_argument("--allow-remote", action="store_true", default=None,
+                        help="allow a non-loopback endpoint (needs the stack's credentials; "
+                        "env SCAFFOLD_ALLOW_REMOTE)")
+    parser.add_argument("--peer", action="append", metavar="ENDPOINT",
+                        help="a router: connect to another host's router (repeatable; env "
+                        "SCAFFOLD_PEERS, comma-separated)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help=set_help or (
                             "override one config field (repeatable); from the scaffold CLI "
@@ -87,22 +136,34 @@ def _config_file(args: argparse.Namespace | None) -> dict:
         raise ConfigError("config", f"{path}: {exc}") from exc
 
 
-def bus_config_from_args(args: argparse.Namespace | None = None) -> BusConfig:
-    """CLI > environment > config file [bus] > defaults."""
+def bus_config_from_args(args: argparse.Namespace | None = None, *,
+                         role: str | None = None) -> BusConfig:
+    """CLI > environment > config file [bus] > defaults; the credentials file is the data
+    dir's (``services.common.auth.credentials_path``), ``role`` the login it uses."""
+    from services.common.auth import credentials_path
+
     file_bus = _config_file(args).get("bus", {})
-    endpoint = (
-        (getattr(args, "endpoint", None) if args else None)
-        or os.environ.get("SCAFFOLD_ENDPOINT")
-        or file_bus.get("endpoint")
-        or DEFAULT_ENDPOINT
+
+    def pick(name: str, env: str, default: Any = None) -> Any:
+        return ((getattr(args, name, None) if args else None) or os.environ.get(env)
+                or file_bus.get(name) or default)
+
+    peers = pick("peer", "SCAFFOLD_PEERS", ())
+    if isinstance(peers, str):
+        peers = tuple(p for p in peers.split(",") if p)
+    allow_remote = pick("allow_remote", "SCAFFOLD_ALLOW_REMOTE", False)
+    return BusConfig(
+        endpoint=pick("endpoint", "SCAFFOLD_ENDPOINT", DEFAULT_ENDPOINT),
+        ns=pick("ns", "SCAFFOLD_NS", DEFAULT_NS),
+        role=role or pick("role", "SCAFFOLD_ROLE", "orchestrator"),
+        credentials=str(credentials_path(data_dir_from_args(args))),
+        tls_root_ca=pick("tls_root_ca", "SCAFFOLD_TLS_ROOT_CA"),
+        tls_cert=pick("tls_cert", "SCAFFOLD_TLS_CERT"),
+        tls_key=pick("tls_key", "SCAFFOLD_TLS_KEY"),
+        tls_mtls=_coerce("bus.tls_mtls", bool, pick("tls_mtls", "SCAFFOLD_TLS_MTLS", False)),
+        allow_remote=_coerce("bus.allow_remote", bool, allow_remote),
+        peers=tuple(peers),
     )
-    ns = (
-        (getattr(args, "ns", None) if args else None)
-        or os.environ.get("SCAFFOLD_NS")
-        or file_bus.get("ns")
-        or DEFAULT_NS
-    )
-    return BusConfig(endpoint=endpoint, ns=ns)
 
 
 def data_dir_from_args(args: argparse.Namespace | None = None) -> Path:

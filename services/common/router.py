@@ -26,7 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
-    print(f"router listening on {cfg.endpoint}", file=sys.stderr, flush=True)
+    login = (f"authentication on ({cfg.credentials})" if cfg.authenticated
+             else "authentication OFF (no credentials file)")
+    peers = f", joined to {', '.join(cfg.peers)}" if cfg.peers else ""
+    print(f"router listening on {cfg.endpoint}, {login}{peers}", file=sys.stderr, flush=True)
     try:
         done.wait()
     finally:

@@ -365,7 +365,7 @@ class Service:
             self.add_query("health", lambda _r: self.health(), inline=True)
             self.add_query("state", self._state_reply)
             self._token = self.bus.session.liveliness().declare_token(
-                alive_key(self.bus_cfg.ns, self.name)
+                alive_key(self.bus_cfg.ns, self.name, str(self.bus.session.zid()))
             )
             self.log.info("%s ready on %s ns=%s", self.name, self.bus_cfg.endpoint, self.bus_cfg.ns)
             self.loop()
@@ -426,7 +426,7 @@ def main_for(
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     try:
-        bus_cfg = bus_config_from_args(args)
+        bus_cfg = bus_config_from_args(args, role=service_cls.name)
         config = load_config(config_cls, args, service_cls.name) if config_cls else None
         if config is not None and extra_args is not None and hasattr(service_cls, "apply_args"):
             config = service_cls.apply_args(config, args)  # type: ignore[attr-defined]
