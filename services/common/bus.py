@@ -27,6 +27,9 @@ log = logging.getLogger("scaffold.bus")
 
 
 MAX_PAYLOAD_BYTES = 32 * 1024 * 1024  # a payload larger than this is refused unread
+#: zenoh's reassembly limit (transport/link/rx/max_message_size, default 1 GiB): a message
+#: larger than a payload and its headers is dropped by the receiving link before it is buffered
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 64 * 1024
 
 
 def keyexpr(ns: str, service: str, *path: str) -> str:
@@ -53,6 +56,7 @@ def zenoh_config(cfg: BusConfig, mode: str = "client") -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("adminspace/enabled", "false")
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     return conf
 
 
