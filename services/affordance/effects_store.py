@@ -23,7 +23,7 @@ FILE_NAME = "effects.sqlite"
 class EffectStore:
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self._db = open_sqlite(self.path)
+        self._db = open_sqlite(self.path, durable=True)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS effects (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " behavior TEXT NOT NULL, object TEXT NOT NULL, created REAL NOT NULL,"

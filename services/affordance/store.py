@@ -71,7 +71,7 @@ class ExperienceStore:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self._db = open_sqlite(self.path)
+        self._db = open_sqlite(self.path, durable=True)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS experiences (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " kind TEXT NOT NULL, object TEXT NOT NULL, success INTEGER NOT NULL,"

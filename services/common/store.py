@@ -1,6 +1,8 @@
 """A small SQLite key -> msgpack blob store: learner state that survives a killed service.
 
-Each put is its own transaction (WAL mode), so what a service acknowledged is on disk.
+Each put is its own transaction (WAL mode, synchronous=FULL), so what a service acknowledged
+is on disk: these stores hold what the robot learned (experiences, demonstrations, the
+calibration, the wrench model), written rarely and expensive to lose.
 """
 
 from __future__ import annotations
@@ -25,10 +27,18 @@ def open_sqlite(path: Path, *, durable: bool = True) -> sqlite3.Connection:
     db.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
     return db
 
+
+def synchronous(db: sqlite3.Connection) -> int:
+    """The connection's ``PRAGMA synchronous``: 0 OFF, 1 NORMAL, 2 FULL, 3 EXTRA."""
+    return int(db.execute("PRAGMA synchronous").fetchone()[0])
+
+
 class KVStore:
-    def __init__(self, path: Path | str) -> None:
+    """key -> msgpack blob; ``durable=False`` only for state that is cheap to lose."""
+
+    def __init__(self, path: Path | str, *, durable: bool = True) -> None:
         self.path = Path(path)
-        self._db = open_sqlite(self.path, durable=False)
+        self._db = open_sqlite(self.path, durable=durable)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value BLOB NOT NULL,"
             " updated REAL NOT NULL)"
