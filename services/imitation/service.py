@@ -29,6 +29,7 @@ from services.common.errors import (
 )
 from services.common.service import Request, Service
 from services.common.store import KVStore
+from services.contracts.scene import WORKSPACE_BOX
 from services.contracts.state import check_state
 from services.imitation import pauses as P
 from services.imitation.config import ImitationConfig
@@ -113,6 +114,18 @@ def _travel(track: dict) -> float:
     return float(np.percentile(np.linalg.norm(p - start, axis=1), 90))
 
 
+_BOX = np.asarray(WORKSPACE_BOX, dtype=np.float64)
+MAX_EXTENT_M = 2.0
+
+
+def frame_ok(t: float, centers: np.ndarray, extents: np.ndarray) -> bool:
+    """A frame a demonstration may keep: finite time, every object's centre in the workspace
+    box and its extent in [0, MAX_EXTENT_M] (what goes into the stored demo)."""
+    return bool(np.isfinite(t) and np.isfinite(centers).all() and np.isfinite(extents).all()
+                and ((centers >= _BOX[:, 0]) & (centers <= _BOX[:, 1])).all()
+                and ((extents >= 0.0) & (extents <= MAX_EXTENT_M)).all())
+
+
 STOP_WAIT_S = 30.0  # observe/stop with t_end: how long to wait for perception to catch up
 
 
@@ -121,7 +134,8 @@ class ImitationService(Service):
     config: ImitationConfig
 
     def setup(self) -> None:
-        self.store = KVStore(self.data_dir / "imitation.sqlite")
+        # the demonstrations: each observe/stop's record is synced before its reply
+        self.store = KVStore(self.data_dir / "imitation.sqlite", durable=True)
         self.frames_seen = 0
         self.frames_bad = 0
         self.recording: dict | None = None
@@ -166,6 +180,10 @@ class ImitationService(Service):
                     for o in msg["objects"]]
         except (KeyError, TypeError, ValueError):  # a malformed frame: drop, count
             self.frames_bad += 1
+            return
+        if not frame_ok(t, np.array([o[1] for o in objs]).reshape(-1, 3),
+                        np.array([o[2] for o in objs]).reshape(-1, 3)):
+            self.frames_bad += 1  # NaN or out of the workspace: never into a stored demo
             return
         if rec["frames"] and t <= rec["frames"][-1][0]:
             return  # a repeated or older frame
