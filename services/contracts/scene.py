@@ -54,3 +54,10 @@ def reachable(xy: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         xi = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
     return (np.count_nonzero(crosses & (x < xi), axis=1) % 2) == 1
+
+#: where any position a learner stores can be, robot base frame, ((lo, hi) per axis, m): a
+#: range check against garbage and unit mistakes, not a reach test. Generous on purpose: it
+#: holds the table (TABLE_X, TABLE_Y; perception keeps voxels up to 0.5 m above its top),
+#: the arm's whole reach (1.26 m of links and the hand: <= 1.5 m from the base) and the
+#: camera (CAMERA_EYE), with >= 0.5 m to spare on every side but below the table top.
+WORKSPACE_BOX = ((-2.0, 2.0), (-2.0, 2.0), (-1.0, 2.0))

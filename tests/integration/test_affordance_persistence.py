@@ -45,7 +45,7 @@ def test_affordance_survives_sigkill(bus_cfg: BusConfig, tmp_path: Path) -> None
                 "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
                 "voxels": o.voxels, "center": o.center,
                 "touch_points": sy.finger_points(o, rng),
-                "trajectory": np.full((8, 23), yaw / 100.0), "success": True}, timeout=10)
+                "trajectory": np.full((8, 23), yaw / 200.0), "success": True}, timeout=10)
             ids.append(out["id"])
         trained = bus.request("affordance", "train", {"delta_m": 0.1}, timeout=30)
         assert trained["n_experiences"] == 3

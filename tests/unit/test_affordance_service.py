@@ -30,7 +30,7 @@ def test_add_train_classify_lookup_and_restart(tmp_path: Path) -> None:
         out = _call(svc._q_experience_add, S.EXPERIENCE_ADD, {
             "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
             "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
-            "trajectory": np.full((10, 23), float(k)), "success": k != 3})
+            "trajectory": np.full((10, 23), 0.1 * k), "success": k != 3})
         assert out["contacted"] > 0 and out["region_n"] > 0
         assert out["region_offset"][:2] @ o.handle_dir[:2] > 0.03  # the touch is on the handle
     tr = _call(svc._q_train, S.TRAIN, {"delta_m": 0.10, "smooth_m": 0.035, "detector": "paper"})
@@ -98,7 +98,7 @@ def test_lookup_skips_the_tried_entries(tmp_path: Path) -> None:
         _call(svc._q_experience_add, S.EXPERIENCE_ADD, {
             "kind": "guided", "object": "mug", "orientation_deg": float(yaw),
             "voxels": o.voxels, "center": o.center, "touch_points": sy.finger_points(o, rng),
-            "trajectory": np.full((10, 23), float(k)), "success": True})
+            "trajectory": np.full((10, 23), 0.1 * k), "success": True})
     _call(svc._q_train, S.TRAIN, {})
     key = _call(svc._q_lookup, S.LOOKUP, {"offset": np.array([-0.08, 0.0, 0.0])})
     tried = [key["experience_id"]]

@@ -18,6 +18,11 @@ from services.common.errors import BadRequest
 
 _KINDS = ("float", "int", "bool", "str", "array", "map", "list", "any")
 _DTYPE_FOR = {"float": np.float64, "int": np.int64}
+Bounds = tuple[float, float] | tuple[tuple[float, float], ...]
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
 
 
 @dataclass(frozen=True)
@@ -37,10 +42,31 @@ class Field:
     item: Schema | None = None
     doc: str = ""
     max_rows: int | None = None  # an array's first dimension at most this (a size limit)
+    #: every value within (lo, hi), or for an array one (lo, hi) per last-axis column;
+    #: implies finite (a range check of what a sensor or the arm can physically produce)
+    bounds: Bounds | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
             raise ValueError(f"field {self.name}: kind {self.kind!r} not in {_KINDS}")
+        if self.bounds is not None:
+            lo, hi = self._limits()
+            per_column = lo.ndim == 1
+            if per_column and (self.kind != "array" or not self.shape
+                               or self.shape[-1] != len(lo)):
+                raise ValueError(f"field {self.name}: per-column bounds need an array whose "
+                                 f"last dimension is {len(lo)}")
+            if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+                raise ValueError(f"field {self.name}: bounds must be finite with lo <= hi")
+
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) as arrays: scalars for one range, (C,) for per-column bounds."""
+        b = np.asarray(self.bounds, dtype=np.float64)
+        if b.shape == (2,):
+            return b[0], b[1]
+        if b.ndim != 2 or b.shape[1] != 2:
+            raise ValueError(f"field {self.name}: bounds must be (lo, hi) or ((lo, hi), ...)")
+        return b[:, 0], b[:, 1]
 
     @property
     def dtypes(self) -> tuple[str, ...]:
@@ -59,6 +85,15 @@ class Field:
             text = f"{self.name}:{self.kind}"
         if not self.required:
             text += "?"
+        if self.bounds is not None:
+            lo, hi = self._limits()
+            if lo.ndim == 0:
+                text += f" in [{_fmt(lo)},{_fmt(hi)}]"
+            elif len(lo) <= 3:
+                text += " in " + "x".join(f"[{_fmt(a)},{_fmt(b)}]" for a, b in zip(lo, hi,
+                                                                                  strict=True))
+            else:
+                text += f" per-column bounds within [{_fmt(lo.min())},{_fmt(hi.max())}]"
         return text
 
     def check(self, value: Any, path: str) -> Any:
@@ -70,7 +105,7 @@ class Field:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise BadRequest(f"expected a number, got {type(value).__name__}", path)
             value = float(value)
-            if self.finite and not math.isfinite(value):
+            if (self.finite or self.bounds is not None) and not math.isfinite(value):
                 raise BadRequest("must be finite", path)
         elif kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
@@ -100,6 +135,10 @@ class Field:
                 raise BadRequest(f"must be >= {self.min}, got {value}", path)
             if self.max is not None and value > self.max:
                 raise BadRequest(f"must be <= {self.max}, got {value}", path)
+            if self.bounds is not None:
+                lo, hi = self._limits()
+                if not lo <= value <= hi:
+                    raise BadRequest(f"{value:g} outside [{_fmt(lo)}, {_fmt(hi)}]", path)
         return value
 
     def _check_array(self, value: Any, path: str) -> np.ndarray:
@@ -125,9 +164,26 @@ class Field:
             if value.ndim != len(self.shape) or any(w is not None and g != w for g, w in pairs):
                 want = tuple("N" if s is None else s for s in self.shape)
                 raise BadRequest(f"shape {value.shape} does not match {want}", path)
-        if self.finite and value.dtype.kind == "f" and not np.isfinite(value).all():
+        numeric = value.dtype.kind in "iuf"
+        if ((self.finite or self.bounds is not None) and value.dtype.kind == "f"
+                and not np.isfinite(value).all()):
             raise BadRequest("contains NaN or infinity", path)
+        if self.bounds is not None and numeric and value.size:
+            self._check_bounds(value, path)
         return value
+
+    def _check_bounds(self, value: np.ndarray, path: str) -> None:
+        """One vectorised comparison; the message names the first value out of range."""
+        lo, hi = self._limits()
+        bad = (value < lo) | (value > hi)
+        if not bad.any():
+            return
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        col = where[-1] if lo.ndim == 1 else None
+        a, b = (lo, hi) if col is None else (lo[col], hi[col])
+        raise BadRequest(f"{np.count_nonzero(bad)} value(s) out of range, first "
+                         f"[{', '.join(map(str, where))}] = {value[where]:g} outside "
+                         f"[{_fmt(a)}, {_fmt(b)}]", path)
 
 
 @dataclass(frozen=True)

@@ -1,14 +1,29 @@
 """affordance keys: the experience store, handle-detector training, classification, lookup;
 the effect experiences and the effect model."""
 
+from services.common.robot_model import LOWER, UPPER
 from services.contracts.keys import Field, KeyDoc, Schema, register
-from services.contracts.state import BEHAVIORS, FEATURES
+from services.contracts.scene import WORKSPACE_BOX
+from services.contracts.state import BEHAVIORS, CUE_NAMES, FEATURES
 
 V3 = dict(dtype="float64", shape=(3,), finite=True)
+#: a position in the robot frame: inside the workspace box (services.contracts.scene)
+P3 = dict(V3, bounds=WORKSPACE_BOX)
 KINDS = ("guided", "self", "autonomous")
 MAX_VOXELS, MAX_TRAJECTORY_ROWS = 50_000, 100_000
+#: measured joint angles may pass a limit a little under contact (pybullet's soft limits)
+JOINT_MARGIN_RAD = 0.2
+JOINT_BOUNDS = tuple((float(lo) - JOINT_MARGIN_RAD, float(hi) + JOINT_MARGIN_RAD)
+                     for lo, hi in zip(LOWER, UPPER, strict=True))
+MAX_EXTENT_M = 2.0  # an object's bounding box, per axis
+MAX_OFFSET_M = 1.0  # the hand's final offset from an object's centre, per axis
+#: one (lo, hi) per feature (services.contracts.state.FEATURES): visible and held are 0/1,
+#: the position is in the workspace, the extent non-negative, the shape cues in [0, 1]
+FEATURE_BOUNDS = ((0.0, 1.0), *WORKSPACE_BOX, *[(0.0, MAX_EXTENT_M)] * 3,
+                  *[(0.0, 1.0)] * len(CUE_NAMES), (0.0, 1.0))
+assert len(FEATURE_BOUNDS) == len(FEATURES)
 VOXELS = Field("voxels", "array", dtype="float32", shape=(None, 3), finite=True,
-               max_rows=MAX_VOXELS,
+               max_rows=MAX_VOXELS, bounds=WORKSPACE_BOX,
                doc="perceived object voxel centres, robot frame (m)")
 LEARNER = Field("learner", "str", required=False, default="scaffold",
                 doc="learner name (scaffold, self, ...)")
@@ -16,14 +31,18 @@ LEARNER = Field("learner", "str", required=False, default="scaffold",
 EXPERIENCE_ADD = Schema("affordance.experience_add", [
     Field("kind", "str", choices=KINDS),
     Field("object", "str"),
-    Field("orientation_deg", "float", required=False, finite=True),
+    Field("orientation_deg", "float", required=False, bounds=(-720.0, 720.0)),
     VOXELS,
-    Field("center", "array", **V3, doc="perceived object centre"),
+    Field("center", "array", **P3, doc="perceived object centre"),
     Field("touch_points", "array", dtype="float64", shape=(None, 3), finite=True,
+          bounds=WORKSPACE_BOX,
           doc="touching finger points at the first touch (forward kinematics)"),
     Field("trajectory", "array", dtype="float64", shape=(None, 23), finite=True,
-          max_rows=MAX_TRAJECTORY_ROWS, doc="hand-arm joint trajectory"),
+          max_rows=MAX_TRAJECTORY_ROWS, bounds=JOINT_BOUNDS,
+          doc="hand-arm joint trajectory (rad), within the joint limits +- "
+              f"{JOINT_MARGIN_RAD:g}"),
     Field("viewpoint", "array", dtype="float64", shape=(3,), finite=True, required=False,
+          bounds=WORKSPACE_BOX,
           doc="the camera's position (perception's viewpoint): occlusion-aware contacts"),
     Field("success", "bool"),
     Field("meta", "map", required=False, default=None),
@@ -79,7 +98,7 @@ TRAIN_OUT = Schema("affordance.train_out", [
 ], allow_extra=True)
 CLASSIFY = Schema("affordance.classify", [
     VOXELS,
-    Field("center", "array", **V3),
+    Field("center", "array", **P3),
     LEARNER,
     Field("tau", "float", required=False, finite=True, doc="override the learner's tau"),
 ])
@@ -127,12 +146,14 @@ register(
 
 # ---- effects (Eq. 4: the effect predictor) -----------------------------------------------------
 FVEC = dict(dtype="float64", shape=(len(FEATURES),), finite=True)
+FROW = dict(FVEC, bounds=FEATURE_BOUNDS)
 EFFECT_ADD = Schema("affordance.effect_add", [
     Field("behavior", "str", choices=BEHAVIORS),
     Field("object", "str"),
-    Field("f0", "array", **FVEC, doc="features before (services.contracts.state.FEATURES)"),
-    Field("rho_f", "array", **V3, doc="final hand offset from the object centre (m)"),
-    Field("f1", "array", **FVEC, doc="features after (visible 0 = out of view)"),
+    Field("f0", "array", **FROW, doc="features before (services.contracts.state.FEATURES)"),
+    Field("rho_f", "array", **V3, bounds=(-MAX_OFFSET_M, MAX_OFFSET_M),
+          doc="final hand offset from the object centre (m)"),
+    Field("f1", "array", **FROW, doc="features after (visible 0 = out of view)"),
     Field("meta", "map", required=False, default=None),
 ])
 EFFECT_ADD_OUT = Schema("affordance.effect_add_out", [Field("id", "int")])
