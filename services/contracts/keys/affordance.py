@@ -17,10 +17,11 @@ JOINT_BOUNDS = tuple((float(lo) - JOINT_MARGIN_RAD, float(hi) + JOINT_MARGIN_RAD
                      for lo, hi in zip(LOWER, UPPER, strict=True))
 MAX_EXTENT_M = 2.0  # an object's bounding box, per axis
 MAX_OFFSET_M = 1.0  # the hand's final offset from an object's centre, per axis
+CUE_MARGIN = 0.1  # the shape cues are in [0, 1]; an estimate of one may stray a little
 #: one (lo, hi) per feature (services.contracts.state.FEATURES): visible and held are 0/1,
-#: the position is in the workspace, the extent non-negative, the shape cues in [0, 1]
+#: the position is in the workspace, the extent non-negative, the shape cues about [0, 1]
 FEATURE_BOUNDS = ((0.0, 1.0), *WORKSPACE_BOX, *[(0.0, MAX_EXTENT_M)] * 3,
-                  *[(0.0, 1.0)] * len(CUE_NAMES), (0.0, 1.0))
+                  *[(-CUE_MARGIN, 1.0 + CUE_MARGIN)] * len(CUE_NAMES), (0.0, 1.0))
 assert len(FEATURE_BOUNDS) == len(FEATURES)
 VOXELS = Field("voxels", "array", dtype="float32", shape=(None, 3), finite=True,
                max_rows=MAX_VOXELS, bounds=WORKSPACE_BOX,
