@@ -21,9 +21,10 @@ FILE_NAME = "effects.sqlite"
 
 
 class EffectStore:
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, durable: bool = True) -> None:
+        """``durable=False`` (synchronous=NORMAL) only to measure what FULL costs."""
         self.path = Path(path)
-        self._db = open_sqlite(self.path, durable=True)
+        self._db = open_sqlite(self.path, durable=durable)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS effects (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " behavior TEXT NOT NULL, object TEXT NOT NULL, created REAL NOT NULL,"

@@ -69,9 +69,10 @@ class Experience:
 class ExperienceStore:
     """Experiences and learner state in one SQLite file; a context manager."""
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, durable: bool = True) -> None:
+        """``durable=False`` (synchronous=NORMAL) only to measure what FULL costs."""
         self.path = Path(path)
-        self._db = open_sqlite(self.path, durable=True)
+        self._db = open_sqlite(self.path, durable=durable)
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS experiences (id INTEGER PRIMARY KEY AUTOINCREMENT,"
             " kind TEXT NOT NULL, object TEXT NOT NULL, success INTEGER NOT NULL,"
