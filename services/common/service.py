@@ -10,6 +10,8 @@ never reaches the domain code and never stops the service.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import dataclasses
 import logging
 import os
@@ -51,6 +53,32 @@ Handler = Callable[["Request"], "dict | None"]
 
 
 VALIDATE_ENV = "SCAFFOLD_VALIDATE_REPLIES"
+#: after a request this large, hand freed heap back to the OS once the service is idle again
+TRIM_AFTER_BYTES = 1024 * 1024
+TRIM_DELAY_S = 0.2  # after the last large request (its buffers freed by zenoh's thread too)
+
+
+def _libc_trim() -> Callable[[], object] | None:
+    """glibc's malloc_trim(0), or None elsewhere: glibc keeps freed arena memory mapped, so
+    one large request would otherwise leave the process that much bigger for good."""
+    name = ctypes.util.find_library("c")
+    try:
+        fn = ctypes.CDLL(name or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: fn(0)
+
+
+_TRIM = _libc_trim()
+
+
+def malloc_trim() -> bool:
+    """Hand the heap's free pages back to the OS (glibc); False where there is no glibc."""
+    if _TRIM is None:
+        return False
+    _TRIM()
+    return True
 LOG_RATE = 50.0  # log records per second a service publishes at most (a burst: one second's)
 
 
@@ -189,6 +217,8 @@ class Service:
         self._token: Any = None
         self._started = time.monotonic()
         self._loop_seen = time.monotonic()
+        self._trim_due = 0.0  # monotonic time to trim the heap at (0 = nothing to do)
+        self.trims = 0
 
     # ---- declarations -------------------------------------------------------------------
     def add_query(self, path: str, handler: Handler, *, inline: bool = False) -> None:
@@ -202,11 +232,14 @@ class Service:
 
         def on_query(query: zenoh.Query) -> None:
             self.counters["queries"] += 1
+            size = len(query.payload) if query.payload is not None else 0
+            if size > TRIM_AFTER_BYTES:
+                self._trim_due = time.monotonic() + TRIM_DELAY_S
             try:
-                raw = query.payload.to_bytes() if query.payload is not None else b""
-                if len(raw) > MAX_PAYLOAD_BYTES:
-                    raise BadRequest(f"{len(raw) / 1e6:.1f} MB, more than the limit of "
+                if size > MAX_PAYLOAD_BYTES:
+                    raise BadRequest(f"{size / 1e6:.1f} MB, more than the limit of "
                                      f"{MAX_PAYLOAD_BYTES / 1e6:.0f} MB", "payload")
+                raw = query.payload.to_bytes() if size else b""
                 payload = decode(raw) if raw else {}
                 if schema_in is not None:
                     payload = schema_in.validate(payload)
@@ -326,6 +359,7 @@ class Service:
         out["bus"] = {
             "queries": self.counters["queries"],
             "errors": self.counters["errors"],
+            "heap_trims": self.trims,
             "dropped": dict(self.bus.dropped),
             "overwritten": dict(self.overwritten),
             "queryables": list(self.query_paths),
@@ -339,6 +373,7 @@ class Service:
         try:
             fn = self._events.get(timeout=timeout) if timeout > 0 else self._events.get_nowait()
         except queue.Empty:
+            self._maybe_trim()
             return 0
         fn()
         n = 1
@@ -349,7 +384,17 @@ class Service:
                 break
             fn()
             n += 1
+        del fn  # the last request and its payload, before a trim
+        self._maybe_trim()
         return n
+
+    def _maybe_trim(self) -> None:
+        """Return the heap a large request grew to the OS, once it is over (not per frame)."""
+        due = self._trim_due
+        if due and time.monotonic() >= due:
+            self._trim_due = 0.0
+            if malloc_trim():
+                self.trims += 1
 
     def stop(self) -> None:
         self.stopping = True
