@@ -3,14 +3,46 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from services.common.bus import open_session
 from services.common.config import add_common_args, bus_config_from_args
 from services.common.errors import ScaffoldError
-from services.common.service import configure_logging
+from services.common.service import configure_logging, malloc_trim
+
+TRIM_CHECK_S = 1.0  # how often the router looks at its own size
+TRIM_GROWTH_MB = 8.0  # grown this much since the last look: a large message passed, trim
+TRIM_CHECKS = 3  # ... at this many checks in a row (it is freed once forwarded or dropped)
+
+
+def rss_mb() -> float:
+    """This process's resident set (MB), from /proc/self/statm (0 where there is none)."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0.0
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def wait_trimming(done: threading.Event) -> None:
+    """Wait for ``done``; meanwhile give back what a large message's reassembly took: zenoh
+    frees its buffer, but glibc keeps the pages unless told."""
+    base = rss_mb()  # the size after the last trim (or the lowest seen since)
+    pending = 0  # checks left to trim at: a message may still be held when growth is seen
+    while not done.wait(TRIM_CHECK_S):
+        now = rss_mb()
+        if now - base > TRIM_GROWTH_MB:
+            pending = TRIM_CHECKS
+        if pending:
+            pending -= 1
+            malloc_trim()
+            base = rss_mb()  # what stays is working set: no trim again until it grows more
+        else:
+            base = min(base, now)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: done.set())
     print(f"router listening on {cfg.endpoint}", file=sys.stderr, flush=True)
     try:
-        done.wait()
+        wait_trimming(done)
     finally:
         session.close()
     return 0
