@@ -23,7 +23,8 @@ import traceback
 from pathlib import Path
 from typing import Any, TextIO
 
-BENCHES = ("bus", "control_loop", "perception", "detector", "planner", "imitation", "curriculum")
+BENCHES = ("bus", "control_loop", "perception", "detector", "planner", "imitation", "curriculum",
+           "store", "memory")
 
 
 class _Tee(io.TextIOBase):
