@@ -99,7 +99,8 @@ def result_doc(out: dict[str, Any], command: str) -> dict[str, Any]:
     return {"id": "store_sync_cost", "title": "What a synced commit costs (SQLite WAL, "
                                               "synchronous=FULL against NORMAL)",
             "section": "performance", "paper": None, "goal": None, "command": command,
-            "seeds": [], "figures": figs, "notes": f"written under {out['dir']}"}
+            "seeds": [], "figures": figs,
+            "notes": "fresh stores in a directory on the data disk (--dir, default .scaffold)"}
 
 
 def main(argv: list[str] | None = None) -> int:
