@@ -22,7 +22,6 @@ import numpy as np
 from deploy.compose import Stack
 from services.common import robot_model as rm
 from services.common.bus import Bus
-from services.common.config import BusConfig
 from services.force_control.kinematics import DlsIk, Kinematics, RobotSpec
 from services.sim.config import SimConfig
 from services.sim.world import World
@@ -87,7 +86,7 @@ def stack_rate(latency: int, seconds: float) -> dict:
     try:
         with tempfile.TemporaryDirectory() as data_dir, \
                 Stack(ns, endpoint, data_dir, services=["sim", "force_control"]) as _stack, \
-                Bus(BusConfig(endpoint=endpoint, ns=ns)) as bus:
+                Bus(_stack.bus_cfg) as bus:
             bus.request("force_control", "admittance", {"enabled": True}, timeout=10)
             time.sleep(1.0)  # warm up
             s0 = bus.request("sim", "state", timeout=10)

@@ -33,7 +33,6 @@ def measure(window_s: float = 60.0, port: int = 7691, ns: str = "bench-idle",
             warmup_s: float = 5.0) -> dict[str, Any]:
     """CPU of each process of an idle stack, % of one core, averaged over ``window_s``."""
     from services.common.bus import Bus
-    from services.common.config import BusConfig
 
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory(prefix="scaffold_idle_") as tmp:
@@ -41,7 +40,7 @@ def measure(window_s: float = 60.0, port: int = 7691, ns: str = "bench-idle",
         stack = compose.Stack(ns, endpoint, data, mode="embedded")
         stack.start(wait=True)
         try:
-            with Bus(BusConfig(endpoint=endpoint, ns=ns)) as bus:
+            with Bus(stack.bus_cfg) as bus:
                 bus.wait_for(["sim", "force_control", "perception", "affordance", "imitation"],
                              timeout=60.0)
                 time.sleep(warmup_s)

@@ -17,12 +17,12 @@ import subprocess
 import sys
 import time
 import uuid
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from deploy.compose import Stack, load_topology
 from services.common.bus import Bus
-from services.common.config import BusConfig
 from services.recorder.replay import centre_differences, match_frames, read_streams, replay
 
 STAGE = ["run", "guided-grasp", "--orientations", "1"]
@@ -77,7 +77,7 @@ def compare_replay(path: Path, data_dir: Path) -> dict[str, Any]:
     st.start(wait=True, timeout=120)
     got: list[dict] = []
     try:
-        with Bus(BusConfig(endpoint=st.endpoint, ns=ns)) as bus:
+        with Bus(replace(st.bus_cfg, role="sim")) as bus:
             bus.subscribe("perception", "objects", lambda m, _k: got.append(m))
             out = replay(bus, path, rate=1.0)
             deadline = time.monotonic() + 15

@@ -1,7 +1,7 @@
 """Diagnose autonomous grasps against a running stack: what the robot saw, chose and did.
 
     scaffold up --detach --ns diag --endpoint tcp/127.0.0.1:7711 --data-dir DIR
-    python scripts/diagnose_autonomous.py --ns diag --endpoint tcp/127.0.0.1:7711 \
+    python scripts/diagnose_autonomous.py --ns diag --endpoint tcp/127.0.0.1:7711 --data-dir DIR \
         [--yaws 40,170,185,200,215] [--modes lookup,retarget] [--save /tmp/diag.npz]
 
 Per yaw: perceive, classify (regions, the score range against tau, how many of the
@@ -29,6 +29,7 @@ from orchestrator.stages.judge import (
     touch_points,
     wrap_angle,
 )
+from services.common.auth import credentials_path
 from services.common.bus import Bus
 from services.common.config import BusConfig
 
@@ -37,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ns", required=True)
     ap.add_argument("--endpoint", required=True)
+    ap.add_argument("--data-dir", required=True, help="the stack's data dir (its credentials)")
     ap.add_argument("--object", default="mug")
     ap.add_argument("--yaws", default="40,170,185,200,215")
     ap.add_argument("--modes", default="lookup,retarget")
@@ -47,7 +49,8 @@ def main() -> None:
                                               "of the nearest one")
     a = ap.parse_args()
     saved: dict[str, np.ndarray] = {}
-    with Bus(BusConfig(endpoint=a.endpoint, ns=a.ns)) as bus:
+    creds = credentials_path(a.data_dir)
+    with Bus(BusConfig(endpoint=a.endpoint, ns=a.ns, credentials=str(creds))) as bus:
         cal = bus.request("perception", "calibration", {}, timeout=5)
         for mode in a.modes.split(","):
             for yaw in (float(y) for y in a.yaws.split(",")):

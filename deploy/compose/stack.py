@@ -19,6 +19,7 @@ from deploy.compose.process import ComposeError, StackRunning, StartupError, _ma
 from deploy.compose.state import _Lock, state_dir_for
 from deploy.compose.supervisor import _Proc, _Supervisor
 from deploy.compose.topology import DEFAULT_TOPOLOGY, ProcessSpec, Topology, load_topology
+from services.common.auth import ensure_credentials
 from services.common.config import (
     DEFAULT_ENDPOINT,
     DEFAULT_NS,
@@ -51,10 +52,12 @@ class Stack(_Supervisor):
         poll_s: float = 0.05,
         probe_interval_s: float = 1.0,
     ) -> None:
-        self.bus_cfg = BusConfig(endpoint=endpoint, ns=ns)
         self.ns = ns
         self.endpoint = endpoint
         self.data_dir = Path(data_dir).resolve()
+        # every process of the stack logs in with these; the router refuses a session without
+        self.credentials = ensure_credentials(self.data_dir)
+        self.bus_cfg = BusConfig(endpoint=endpoint, ns=ns, credentials=str(self.credentials))
         self.state_dir = state_dir_for(self.data_dir, ns)
         self.log_dir = self.state_dir / "logs"
         if isinstance(topology, Topology):

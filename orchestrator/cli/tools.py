@@ -244,7 +244,8 @@ def replay(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
         _split_key(k)
     if args.rate < 0:
         raise UsageError("--rate must be >= 0")
-    cfg = bus_config_from_args(args)
+    # the replay stands in for the sim: it logs in as the sim, which may publish sim keys
+    cfg = bus_config_from_args(args, role="sim")
     stack = None
     if not compose.port_accepts(cfg.endpoint):
         if args.no_launch:

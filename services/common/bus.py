@@ -30,6 +30,7 @@ from services.common.errors import (
     RequestError,
     ServiceGone,
 )
+from services.contracts.access import OBSERVER, is_read
 from services.contracts.keys import Schema
 
 ROOT = "scaffold"
@@ -245,6 +246,9 @@ class Bus:
     def request_raw(self, key: str, body: bytes, *, timeout: float = 5.0) -> Any:
         parts = key.split("/", 3)
         service = parts[2] if len(parts) == 4 else ""
+        if self.cfg.role == OBSERVER and not is_read(key):  # the router would drop it anyway
+            raise RemoteError("forbidden", f"the {OBSERVER} role may only call queries that "
+                              f"read, and {key} does not", None, key)
         q: queue.SimpleQueue = queue.SimpleQueue()
         with self._lock:
             expect = set(self._tokens.get(service, ()))
@@ -271,19 +275,29 @@ class Bus:
         finally:
             with self._lock:
                 self._waiting[service].discard(q)
-        if not replies:
+        answers: list[tuple[zenoh.Reply, Any]] = []  # the service's, decoded
+        transport: list[str] = []  # zenoh's own error replies (its query timeout)
+        for reply in replies:
+            if reply.ok is not None:
+                answers.append((reply, None))
+                continue
+            err_bytes = reply.err.payload.to_bytes()
+            try:
+                err = decode(err_bytes)
+            except CodecError:
+                transport.append(err_bytes.decode(errors="replace"))
+                continue
+            if not isinstance(err, dict):
+                err = {"code": "transport", "message": str(err)}
+            answers.append((reply, err))
+        if not answers:
+            if transport:
+                raise RemoteError("transport", transport[0], None, key)
             raise BusTimeout(f"no reply from {key} within {timeout:g} s (is the service up?)")
-        self._check_answerer(service, key, replies)
-        reply = replies[0]
-        if reply.ok is not None:
+        self._check_answerer(service, key, [r for r, _ in answers])
+        reply, err = answers[0]
+        if err is None:
             return decode(reply.ok.payload.to_bytes())
-        err_bytes = reply.err.payload.to_bytes()
-        try:
-            err = decode(err_bytes)
-        except CodecError:
-            err = {"code": "transport", "message": err_bytes.decode(errors="replace")}
-        if not isinstance(err, dict):
-            err = {"code": "transport", "message": str(err)}
         raise RemoteError(
             str(err.get("code", "error")), str(err.get("message", "")), err.get("field"), key
         )

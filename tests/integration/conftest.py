@@ -10,7 +10,6 @@ import pytest
 
 from deploy.compose import Stack
 from services.common.bus import Bus
-from services.common.config import BusConfig
 from tests.conftest import free_port
 
 
@@ -29,5 +28,5 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 
 @pytest.fixture(scope="module")
 def bus(stack: Stack) -> Iterator[Bus]:
-    with Bus(BusConfig(endpoint=stack.endpoint, ns=stack.ns)) as b:
+    with Bus(stack.bus_cfg) as b:
         yield b

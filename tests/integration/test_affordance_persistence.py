@@ -30,7 +30,7 @@ def _topology() -> Topology:
 def test_affordance_survives_sigkill(bus_cfg: BusConfig, tmp_path: Path) -> None:
     rng = np.random.default_rng(11)
     with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topology=_topology()) as stack, \
-            Bus(bus_cfg) as bus:
+            Bus(stack.bus_cfg) as bus:
         with pytest.raises(RemoteError) as info:  # nothing trained yet
             bus.request("affordance", "classify", {"voxels": np.zeros((4, 3), np.float32),
                                                    "center": np.zeros(3)}, timeout=10)

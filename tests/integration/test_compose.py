@@ -45,7 +45,7 @@ def test_compose_restarts_a_killed_service(bus_cfg: BusConfig, tmp_path: Path) -
         st = stack.status()
         assert [p["name"] for p in st["processes"]] == ["router", *SERVICES]
         assert all(p["up"] and p["ready"] and p["restarts"] == 0 for p in st["processes"])
-        with Bus(bus_cfg) as bus:
+        with Bus(stack.bus_cfg) as bus:
             assert set(SERVICES) <= bus.alive()
             for name in SERVICES:
                 assert bus.request(name, "health", timeout=5)["pid"] == stack.pid(name)

@@ -12,7 +12,6 @@ import pytest
 from deploy.compose import Stack
 from orchestrator.calibration import calibrate_camera, calibrate_wrench
 from services.common.bus import Bus
-from services.common.config import BusConfig
 from tests.conftest import free_port
 
 pytestmark = [
@@ -26,7 +25,7 @@ YAW_DEG = 180.0  # handle toward the robot: one of the guided yaws (scripts/meas
 def test_caregiver_guides_a_centre_reach_into_a_handle_grasp(tmp_path: Path) -> None:
     ns, endpoint = f"gg{uuid.uuid4().hex[:8]}", f"tcp/127.0.0.1:{free_port()}"
     with Stack(ns, endpoint, tmp_path, services=["sim", "perception", "force_control"]) as st, \
-            Bus(BusConfig(endpoint=st.endpoint, ns=st.ns)) as bus:
+            Bus(st.bus_cfg) as bus:
         bus.request("sim", "scene/reset", {"seed": 1}, timeout=30)
         calibrate_wrench(bus, 20, timeout=240)
         calibrate_camera(bus)

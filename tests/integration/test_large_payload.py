@@ -36,8 +36,8 @@ def _experience(rows: int) -> dict:
 @pytest.mark.timeout(120)
 def test_an_oversized_payload_is_dropped_and_the_service_answers_on(bus_cfg: BusConfig,
                                                                     tmp_path: Path) -> None:
-    with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topology=_topology()), \
-            Bus(bus_cfg) as bus:
+    with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topology=_topology()) as stack, \
+            Bus(stack.bus_cfg) as bus:
         assert bus.request("affordance", "experience/add", _experience(5), timeout=10)["id"] == 1
         with pytest.raises(RemoteError) as info:  # 16 MB: read, refused by its row limit
             bus.request("affordance", "experience/add", _experience(110_000), timeout=20)

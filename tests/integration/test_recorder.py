@@ -16,7 +16,6 @@ import pytest
 
 from deploy.compose import Stack
 from services.common.bus import Bus
-from services.common.config import BusConfig
 from services.recorder.replay import read_streams
 from services.recorder.view import LiveView
 from tests.conftest import free_port
@@ -36,7 +35,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     st.start(wait=True, timeout=180)
     live: dict = {}
     try:
-        with Bus(BusConfig(endpoint=st.endpoint, ns=ns)) as bus:
+        with Bus(st.bus_cfg) as bus:
             view = LiveView(bus, port=0)
             try:
                 got = _ws_messages(view.port, ("/camera/range", "/tf"), bus)
