@@ -109,6 +109,11 @@ def scoped_overrides(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
+def only_names(items: Sequence[str] | None) -> list[str]:
+    """``["sim,force_control", "perception"]`` -> ``["sim", "force_control", "perception"]``."""
+    return [n.strip() for item in items or [] for n in item.split(",") if n.strip()]
+
+
 def add_stack_args(parser: argparse.ArgumentParser, *, topology: bool = True) -> None:
     parser.add_argument("--endpoint", help=f"router endpoint (env SCAFFOLD_ENDPOINT, default "
                                            f"{DEFAULT_ENDPOINT})")
@@ -126,8 +131,14 @@ def build_parser(prog: str = "compose") -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("up", help="start the stack (attached unless --detach)")
     p.add_argument("--detach", "-d", action="store_true", help="run a supervisor daemon")
-    p.add_argument("--only", action="append", metavar="NAME",
-                   help="start only these processes and their dependencies (repeatable)")
+    p.add_argument("--only", action="append", metavar="NAMES",
+                   help="start only these processes and the router (comma-separated or "
+                   "repeatable); what they depend on runs elsewhere, e.g. on another host "
+                   "whose router this one joins with --peer")
+    p.add_argument("--peer", action="append", metavar="ENDPOINT",
+                   help="join this router to another host's (repeatable)")
+    p.add_argument("--allow-remote", action="store_true", default=None,
+                   help="allow non-loopback endpoints (the stack's credentials are required)")
     _with(p)
     add_stack_args(p)
     p = sub.add_parser("down", help="stop a detached (or attached) stack")
@@ -173,10 +184,17 @@ def run_command(args: argparse.Namespace, out: TextIO | None = None) -> int:
             out.write(format_status(state) + "\n")
             return 0
         if cmd in ("up", "supervise"):
-            stack = Stack(cfg.ns, cfg.endpoint, data_dir, topology=topology,
-                          services=getattr(args, "only", None),
+            only = only_names(getattr(args, "only", None))
+            topo: Any = topology
+            if only:
+                full = load_topology(topology)
+                topo = full.without(p.name for p in full.processes
+                                    if p.name not in only and p.name != "router")
+            stack = Stack(cfg.ns, cfg.endpoint, data_dir, topology=topo,
+                          services=[*only, "router"] if only else None,
                           extra=getattr(args, "extra", None) or [],
-                          mode="attached" if cmd == "up" else "detached")
+                          mode="attached" if cmd == "up" else "detached",
+                          peers=cfg.peers, allow_remote=cfg.allow_remote)
             return run_attached(stack, out) if cmd == "up" else run_supervisor(stack)
         if cmd == "down":
             out.write(down(data_dir, cfg.ns, args.timeout) + "\n")

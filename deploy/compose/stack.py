@@ -51,13 +51,21 @@ class Stack(_Supervisor):
         mode: str = "embedded",
         poll_s: float = 0.05,
         probe_interval_s: float = 1.0,
+        peers: Iterable[str] = (),
+        allow_remote: bool = False,
     ) -> None:
         self.ns = ns
         self.endpoint = endpoint
         self.data_dir = Path(data_dir).resolve()
         # every process of the stack logs in with these; the router refuses a session without
         self.credentials = ensure_credentials(self.data_dir)
-        self.bus_cfg = BusConfig(endpoint=endpoint, ns=ns, credentials=str(self.credentials))
+        self.peers = tuple(peers)
+        self.bus_cfg = BusConfig(endpoint=endpoint, ns=ns, credentials=str(self.credentials),
+                                 peers=self.peers, allow_remote=allow_remote)
+        # a child reads its login from the data dir; the router also its peers (other hosts)
+        self._bus_env = {"SCAFFOLD_PEERS": ",".join(self.peers)} if self.peers else {}
+        if allow_remote:
+            self._bus_env["SCAFFOLD_ALLOW_REMOTE"] = "1"
         self.state_dir = state_dir_for(self.data_dir, ns)
         self.log_dir = self.state_dir / "logs"
         if isinstance(topology, Topology):
@@ -99,6 +107,7 @@ class Stack(_Supervisor):
         argv = [render(c, self._subs, f"{where}.command") for c in spec.command]
         env = dict(os.environ)
         env.update({k: render(v, self._subs, f"{where}.env.{k}") for k, v in spec.env.items()})
+        env.update(self._bus_env)
         return _Proc(spec, argv, env, self.log_dir / f"{spec.name}.log")
 
     # ---- public API ---------------------------------------------------------------------

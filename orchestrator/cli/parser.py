@@ -83,7 +83,10 @@ def _stack_commands(sub: Any) -> None:
                    help="start the recorder too: every bus message to "
                         "RUNS/<timestamp>/recording.mcap until the stack stops")
     p.add_argument("--runs-dir", default="runs", help="where --record's directory goes")
-    p.set_defaults(handler="orchestrator.cli.stack:up", only=None, extra=[])
+    p.add_argument("--only", action="append", metavar="NAMES",
+                   help="start only these services and the router, e.g. sim,force_control on "
+                   "one host and perception,affordance,imitation on another (with --peer)")
+    p.set_defaults(handler="orchestrator.cli.stack:up", extra=[])
     p = common(sub.add_parser("sim", help="the sim alone (and its router), attached: "
                                           "`scaffold sim --gui` to watch the robot"), bus=False)
     _gui(p)
