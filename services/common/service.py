@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import logging
 import os
 import queue
@@ -52,6 +53,14 @@ Handler = Callable[["Request"], "dict | None"]
 
 VALIDATE_ENV = "SCAFFOLD_VALIDATE_REPLIES"
 LOG_RATE = 50.0  # log records per second a service publishes at most (a burst: one second's)
+# The watchdog's limits (health says ok: false past them, and compose restarts the service
+# after a few such answers). The main loop turns at least every step() timeout (0.1 s) and
+# after every event it runs; one request handler may run longer (a training, a scene reset)
+# and has its own, wider limit. Overridable per process by these environment variables.
+LOOP_STALL_ENV = "SCAFFOLD_LOOP_STALL_S"
+HANDLER_STALL_ENV = "SCAFFOLD_HANDLER_STALL_S"
+LOOP_STALL_S = 2.0
+HANDLER_STALL_S = 30.0
 
 
 class BusLogHandler(logging.Handler):
@@ -87,6 +96,14 @@ def validate_replies() -> bool:
     return os.environ.get(VALIDATE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
+def _env_seconds(name: str, default: float) -> float:
+    try:
+        value = float(os.environ.get(name, ""))
+    except ValueError:
+        return default
+    return value if value > 0 else default
+
+
 def declaration(service: str, path: str, kind: str = "query") -> KeyDoc:
     """The declared key (services/contracts/keys/<service>.py) a handler is registered
     against: its input and output schemas come from there and nowhere else."""
@@ -97,6 +114,14 @@ def declaration(service: str, path: str, kind: str = "query") -> KeyDoc:
             return k
     raise ConfigError(f"{service}/{path}", f"no {kind} key {service}/{path} is declared: "
                       f"register a KeyDoc for it (services/contracts/keys/{service}.py)")
+
+
+@functools.cache
+def _health_has_reason(service: str) -> bool:
+    """Whether the declared health reply carries ``reason`` (a reply with an undeclared
+    field would fail reply validation)."""
+    schema = reply_schema(service, "health")
+    return schema is not None and any(f.name == "reason" for f in schema.fields)
 
 
 def reply_schema(service: str, path: str) -> Schema | None:
@@ -188,7 +213,11 @@ class Service:
         self.overwritten: Counter[str] = Counter()  # latest-only samples replaced unprocessed
         self._token: Any = None
         self._started = time.monotonic()
-        self._loop_seen = time.monotonic()
+        self._loop_seen: float | None = None  # set by step(): the main loop's last turn
+        self._handling: tuple[str, float] | None = None  # the request handler running now
+        self.loop_stall_s = _env_seconds(LOOP_STALL_ENV, LOOP_STALL_S)
+        self.handler_stall_s = _env_seconds(HANDLER_STALL_ENV, HANDLER_STALL_S)
+        self._stall_logged = False
 
     # ---- declarations -------------------------------------------------------------------
     def add_query(self, path: str, handler: Handler, *, inline: bool = False) -> None:
@@ -220,14 +249,16 @@ class Service:
                 return
             req = Request(query, payload, self, schema_out)
             if inline:
-                self._dispatch(handler, req)
+                self._dispatch(handler, req, watched=False)
             else:
                 self._events.put(lambda: self._dispatch(handler, req))
 
         self._declared.append(self.bus.session.declare_queryable(key, on_query))
         self.query_paths.append(path)
 
-    def _dispatch(self, handler: Handler, req: Request) -> None:
+    def _dispatch(self, handler: Handler, req: Request, watched: bool = True) -> None:
+        if watched:  # the watchdog measures a running handler against its own limit
+            self._handling = (getattr(req, "key", "?"), time.monotonic())
         try:
             result = handler(req)
         except RequestError as exc:
@@ -237,6 +268,10 @@ class Service:
             self.log.error("handler for %s failed:\n%s", req.key, traceback.format_exc())
             req.fail(Internal(f"{type(exc).__name__}: {exc}"))
             return
+        finally:
+            if watched:
+                self._handling = None
+                self._loop_seen = time.monotonic()
         if result is not None:
             req.reply(result)
 
@@ -309,16 +344,46 @@ class Service:
             self.step(0.1)
 
     # ---- machinery ----------------------------------------------------------------------
+    def stalled(self, now: float | None = None) -> str | None:
+        """Why the main thread is hung (None if it is not): a request handler running past
+        ``handler_stall_s``, or the loop not turning for ``loop_stall_s`` outside a handler.
+        Answered from zenoh's thread, so it reads the two stamps the main thread leaves."""
+        now = time.monotonic() if now is None else now
+        handling, seen = self._handling, self._loop_seen
+        if handling is not None:
+            key, since = handling
+            if now - since > self.handler_stall_s:
+                return (f"handler for {key} running {now - since:.1f} s "
+                        f"(limit {self.handler_stall_s:g} s)")
+            return None
+        if seen is not None and now - seen > self.loop_stall_s:
+            return f"main loop stalled {now - seen:.1f} s (limit {self.loop_stall_s:g} s)"
+        return None
+
     def health(self) -> dict:
+        """Liveness for compose's watchdog: ``ok`` is false while stopping or while the main
+        thread is hung (see :meth:`stalled`); ``reason`` says which, where the declared reply
+        schema has the field."""
         now = time.monotonic()
-        return {
+        seen = self._loop_seen
+        handling = self._handling
+        if handling is not None:  # a running handler is the loop's current turn
+            seen = handling[1]
+        reason = "stopping" if self.stopping else self.stalled(now)
+        out = {
             "service": self.name,
-            "ok": not self.stopping,
+            "ok": reason is None,
             "pid": os.getpid(),
             "ns": self.bus_cfg.ns,
             "uptime_s": now - self._started,
-            "loop_age_s": now - self._loop_seen,
+            "loop_age_s": 0.0 if seen is None else now - seen,  # 0 before the loop starts
         }
+        if reason is not None and _health_has_reason(self.name):
+            out["reason"] = reason
+        if reason is not None and reason != "stopping" and not self._stall_logged:
+            self.log.warning("health: %s", reason)  # once per stall, not per probe
+        self._stall_logged = reason is not None
+        return out
 
     def _state_reply(self, _req: Request) -> dict:
         out = dict(self.state())
@@ -334,21 +399,25 @@ class Service:
         return out
 
     def step(self, timeout: float) -> int:
-        """Run queued events: wait up to ``timeout`` for the first, then drain the rest."""
+        """Run queued events: wait up to ``timeout`` for the first, then drain the rest. Each
+        turn and each event marks the loop's progress for the watchdog."""
         self._loop_seen = time.monotonic()
         try:
             fn = self._events.get(timeout=timeout) if timeout > 0 else self._events.get_nowait()
         except queue.Empty:
+            self._loop_seen = time.monotonic()
             return 0
         fn()
         n = 1
         while n < 10_000:
+            self._loop_seen = time.monotonic()
             try:
                 fn = self._events.get_nowait()
             except queue.Empty:
                 break
             fn()
             n += 1
+        self._loop_seen = time.monotonic()
         return n
 
     def stop(self) -> None:
