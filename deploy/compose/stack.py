@@ -85,6 +85,7 @@ class Stack(_Supervisor):
         self._error: BaseException | None = None
         self._phase = "new"
         self._bus: Any = None
+        self._pool: Any = None  # the watchdog's health-probe threads, made on first use
         self._bus_retry = 0.0
         self._alive_cache: tuple[float, set[str]] = (0.0, set())
         self._preexec = _make_preexec()

@@ -14,6 +14,7 @@ import re
 import signal
 import subprocess
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,10 @@ class _Proc:
     next_probe: float = 0.0
     log_offset: int = 0
     pids: list[int] = field(default_factory=list)
+    probes: list[Future[str | None]] = field(default_factory=list)  # health, oldest first
+    next_health: float = 0.0
+    health_fails: int = 0
+    hangs: int = 0
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -63,11 +68,30 @@ class _Proc:
             "up": self.up,
             "ready": self.ready,
             "restarts": self.restarts,
+            "hangs": self.hangs,
             "status": self.status,
             "exit_code": self.exit_code,
             "started_at": self.started_wall,
             "log": str(self.log_path),
         }
+
+
+def _health_probe(bus: Any, service: str, pid: int | None, timeout: float) -> str | None:
+    """One ``<service>/health`` query: None when healthy, else why not (for the log)."""
+    try:
+        reply = bus.request(service, "health", timeout=timeout)
+    except ScaffoldError as exc:
+        return f"no health reply: {exc}"
+    except Exception as exc:  # noqa: BLE001 - a closing session; a probe only fails
+        return f"health probe failed: {type(exc).__name__}: {exc}"
+    if not isinstance(reply, dict):
+        return "health reply is not a map"
+    if reply.get("pid") not in (None, pid):
+        return f"health answered by pid {reply.get('pid')}, not {pid}"
+    if not reply.get("ok"):
+        return str(reply.get("reason") or
+                   f"health not ok (loop age {float(reply.get('loop_age_s') or 0):.1f} s)")
+    return None
 
 
 class _Aborted(Exception):
@@ -178,6 +202,7 @@ class _Supervisor:
                 self._spawn(proc, now)
                 changed = True
         changed |= self._probe(now)
+        changed |= self._watch(now)
         if changed:
             self._publish()
 
@@ -212,6 +237,7 @@ class _Supervisor:
         proc.status, proc.up, proc.ready, proc.exit_code = "running", True, False, None
         proc.spawned_at, proc.started_wall, proc.ready_at = now, time.time(), None
         proc.next_probe = now
+        proc.probes, proc.health_fails = [], 0
         self._event(f"{proc.spec.name}: started pid {proc.pid}")
         if proc.spec.ready.kind == "none":
             self._mark_ready(proc, now)
@@ -260,6 +286,67 @@ class _Supervisor:
                 changed = True
         return changed
 
+    # ---- the watchdog -----------------------------------------------------------------------
+    def _watched(self, proc: _Proc) -> bool:
+        return (proc.spec.restart.health_failures > 0
+                and proc.spec.ready.kind in ("alive", "health"))
+
+    def _watch(self, now: float) -> bool:
+        """Health-probe each ready bus service without blocking this thread (the queries run
+        on a small pool and overlap); restart one after its run of failed probes."""
+        changed = False
+        for proc in self._procs.values():
+            if not (proc.up and proc.ready and proc.popen is not None and self._watched(proc)):
+                continue
+            r = proc.spec.restart
+            reason = None
+            while proc.probes and proc.probes[0].done():
+                result = proc.probes.pop(0).result()
+                if result is None:
+                    proc.health_fails = 0
+                else:
+                    proc.health_fails += 1
+                    reason = result
+            if reason is not None and proc.health_fails >= r.health_failures:
+                self._on_hung(proc, reason, now)
+                changed = True
+                continue
+            if now >= proc.next_health:
+                bus = self._get_bus(now)
+                if bus is not None:
+                    proc.probes.append(self._probe_pool().submit(
+                        _health_probe, bus, proc.spec.ready_service, proc.pid,
+                        r.health_timeout_s))
+                proc.next_health = now + r.health_period_s
+        return changed
+
+    def _probe_pool(self) -> ThreadPoolExecutor:
+        if self._pool is None:  # enough workers for every process's overlapping probes
+            self._pool = ThreadPoolExecutor(max_workers=2 * len(self._procs) + 2,
+                                            thread_name_prefix=f"compose-health-{self.ns}")
+        return self._pool
+
+    def _on_hung(self, proc: _Proc, reason: str, now: float) -> None:
+        """A process that fails its health probes is killed (SIGKILL: a SIGSTOPped one
+        cannot handle SIGTERM) and goes down the crash path, restart policy and all."""
+        n = proc.health_fails
+        proc.probes, proc.health_fails = [], 0
+        proc.hangs += 1
+        if not proc.spec.restart.wants_restart(-int(signal.SIGKILL)):
+            proc.ready = False  # its policy never restarts it: report, do not kill
+            self._event(f"{proc.spec.name}: pid {proc.pid} failed {n} health probes "
+                        f"({reason}); restart policy {proc.spec.restart.policy!r}, left running")
+            return
+        self._event(f"{proc.spec.name}: pid {proc.pid} hung ({n} failed health probes, last: "
+                    f"{reason}); SIGKILL to its process group")
+        _signal_group(proc.pid or 0, signal.SIGKILL)
+        assert proc.popen is not None
+        try:
+            rc = proc.popen.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:  # cannot happen to a SIGKILLed process; be sure
+            rc = -int(signal.SIGKILL)
+        self._on_exit(proc, rc, now)
+
     def _check(self, proc: _Proc, now: float) -> bool:
         kind = proc.spec.ready.kind
         if kind == "tcp":
@@ -307,6 +394,9 @@ class _Supervisor:
         return self._bus
 
     def _close_bus(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
         if self._bus is not None:
             with contextlib.suppress(Exception):
                 self._bus.close()

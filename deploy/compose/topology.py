@@ -32,13 +32,24 @@ _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$")
 
 @dataclass(frozen=True)
 class Restart:
-    """When to restart a process that exited, and how long to wait first."""
+    """When to restart a process that exited or hung, and how long to wait first.
+
+    The watchdog (bus services only: ready kind "alive" or "health") queries
+    ``<service>/health`` every ``health_period_s``, each query allowed ``health_timeout_s``;
+    after ``health_failures`` consecutive failed probes (no reply, an error, or ``ok:
+    false``) the process is hung: its group is SIGKILLed (a stopped process cannot handle
+    SIGTERM) and it is restarted as if it had crashed. Probes overlap, so the defaults
+    find a SIGSTOPped service 2-2.5 s after it stopped. 0 failures turns the watchdog off.
+    """
 
     policy: str = "on-failure"
     backoff_s: float = 0.5
     backoff_max_s: float = 8.0
     max_restarts: int = 5
     reset_after_s: float = 30.0
+    health_failures: int = 3
+    health_period_s: float = 0.5
+    health_timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.policy not in RESTART_POLICIES:
@@ -49,6 +60,18 @@ class Restart:
             raise ConfigError("restart.max_restarts", "must be >= 0")
         if self.reset_after_s <= 0:
             raise ConfigError("restart.reset_after_s", "must be > 0")
+        if self.health_failures < 0:
+            raise ConfigError("restart.health_failures", "must be >= 0 (0: no watchdog)")
+        if not self.health_period_s > 0:
+            raise ConfigError("restart.health_period_s", "must be > 0")
+        if not self.health_timeout_s > 0:
+            raise ConfigError("restart.health_timeout_s", "must be > 0")
+
+    def detect_s(self) -> float:
+        """The longest a hung process goes unnoticed (0 with the watchdog off)."""
+        if not self.health_failures:
+            return 0.0
+        return self.health_period_s * self.health_failures + self.health_timeout_s
 
     def delay(self, n: int) -> float:
         """Delay before the n-th consecutive restart (n >= 1): doubling, capped."""

@@ -344,7 +344,7 @@ class Service:
             self.step(0.1)
 
     # ---- machinery ----------------------------------------------------------------------
-    def stalled(self, now: float | None = None) -> str | None:
+    def watchdog_reason(self, now: float | None = None) -> str | None:
         """Why the main thread is hung (None if it is not): a request handler running past
         ``handler_stall_s``, or the loop not turning for ``loop_stall_s`` outside a handler.
         Answered from zenoh's thread, so it reads the two stamps the main thread leaves."""
@@ -362,14 +362,14 @@ class Service:
 
     def health(self) -> dict:
         """Liveness for compose's watchdog: ``ok`` is false while stopping or while the main
-        thread is hung (see :meth:`stalled`); ``reason`` says which, where the declared reply
-        schema has the field."""
+        thread is hung (see :meth:`watchdog_reason`); ``reason`` says which, where the
+        declared reply schema has the field."""
         now = time.monotonic()
         seen = self._loop_seen
         handling = self._handling
         if handling is not None:  # a running handler is the loop's current turn
             seen = handling[1]
-        reason = "stopping" if self.stopping else self.stalled(now)
+        reason = "stopping" if self.stopping else self.watchdog_reason(now)
         out = {
             "service": self.name,
             "ok": reason is None,

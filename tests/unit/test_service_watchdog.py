@@ -46,11 +46,11 @@ def test_health_is_not_ok_when_the_main_loop_stops_turning(tmp_path: Path) -> No
     svc = make(tmp_path)
     assert health(svc)["ok"]  # before the loop's first turn: not stalled
     svc.step(0.0)
-    assert health(svc)["ok"] and svc.stalled() is None
+    assert health(svc)["ok"] and svc.watchdog_reason() is None
     time.sleep(0.3)  # nobody calls step(): the loop is hung
     h = health(svc)
     assert not h["ok"] and h["loop_age_s"] > 0.2
-    assert svc.stalled().startswith("main loop stalled")
+    assert svc.watchdog_reason().startswith("main loop stalled")
     svc.step(0.0)
     assert health(svc)["ok"]
 
@@ -62,11 +62,11 @@ def test_a_long_handler_has_its_own_limit(tmp_path: Path) -> None:
     worker = threading.Thread(target=svc.step, args=(1.0,))  # the main loop, running it
     worker.start()
     time.sleep(0.35)  # past the loop limit, within the handler limit
-    assert health(svc)["ok"], svc.stalled()
+    assert health(svc)["ok"], svc.watchdog_reason()
     time.sleep(0.4)  # past the handler limit
     h = health(svc)
     assert not h["ok"]
-    assert "handler for affordance/experiences running" in (svc.stalled() or "")
+    assert "handler for affordance/experiences running" in (svc.watchdog_reason() or "")
     svc.release.set()
     worker.join(5.0)
     assert q.ok is not None and health(svc)["ok"]
