@@ -60,7 +60,14 @@ def render(template: str, subs: Mapping[str, str], where: str) -> str:
     return template.format_map(subs)
 
 
+# the exit code recorded for an adopted process that ended: it is not this supervisor's
+# child, so its real status cannot be waited for (no real exit code is this large)
+EXIT_UNKNOWN = 256
+
+
 def describe_exit(returncode: int) -> str:
+    if returncode == EXIT_UNKNOWN:
+        return "exited (status unknown: started by an earlier supervisor)"
     if returncode < 0:
         try:
             return f"killed by {signal.Signals(-returncode).name}"
@@ -97,6 +104,50 @@ def pid_alive(pid: int | None) -> bool:
         return True
 
 
+def start_time(pid: int | None) -> int | None:
+    """The process's start time in clock ticks since boot (/proc/<pid>/stat field 22): with
+    the pid, it names one process for good, since a reused pid starts later."""
+    if not pid:
+        return None
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return int(fh.read().rsplit(b")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def cmdline(pid: int) -> list[str] | None:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+    return [a.decode(errors="replace") for a in raw.split(b"\0")[:-1]]
+
+
+def scaffold_environ(pid: int) -> dict[str, str] | None:
+    """The SCAFFOLD_* part of the environment the process was started with."""
+    try:
+        raw = Path(f"/proc/{pid}/environ").read_bytes()
+    except OSError:
+        return None
+    out = {}
+    for item in raw.split(b"\0"):
+        k, eq, v = item.decode(errors="replace").partition("=")
+        if eq and k.startswith("SCAFFOLD_"):
+            out[k] = v
+    return out
+
+
+def same_process(pid: int | None, started: int | None, argv: list[str] | None = None) -> bool:
+    """Whether ``pid`` is still the very process recorded with that start time (and
+    command line): alive, not a zombie, not a later process that reused the pid."""
+    if not pid or started is None or not pid_alive(pid):
+        return False
+    if start_time(pid) != started:
+        return False
+    return argv is None or cmdline(pid) == list(argv)
+
+
 def group_alive(pgid: int) -> bool:
     try:
         os.killpg(pgid, 0)
@@ -114,6 +165,8 @@ def _signal_group(pgid: int, sig: int) -> None:
 
 def _make_preexec() -> Callable[[], None] | None:
     """Children get SIGTERM if the supervisor dies, so a killed supervisor leaves no orphans.
+    Only an embedded stack (one a program holds for its own duration) uses it; the children
+    of ``up`` and ``up --detach`` outlive a killed supervisor, for the next one to adopt.
 
     PR_SET_PDEATHSIG fires when the *thread* that forked the child exits, which is why every
     child is started from the one supervisor thread. The libc function is bound here, before

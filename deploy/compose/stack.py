@@ -26,6 +26,15 @@ from services.common.config import (
 )
 
 
+def _previous_state(state_dir: Path) -> dict[str, Any] | None:
+    """What the last supervisor of this state directory wrote (read under the lock, so that
+    supervisor is gone): the processes it may have left running."""
+    try:
+        return json.loads((state_dir / "state.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
 class Stack(_Supervisor):
     """A supervised stack; a context manager that stops everything on exit.
 
@@ -88,7 +97,10 @@ class Stack(_Supervisor):
         self._pool: Any = None  # the watchdog's health-probe threads, made on first use
         self._bus_retry = 0.0
         self._alive_cache: tuple[float, set[str]] = (0.0, set())
-        self._preexec = _make_preexec()
+        # an embedded stack dies with its program; up's and the daemon's children outlive a
+        # killed supervisor, and the next one adopts them (supervisor.py, _adopt)
+        self._preexec = _make_preexec() if mode == "embedded" else None
+        self._previous: dict[str, Any] | None = None
         self._snap: dict[str, Any] = {}
         self._refresh_snapshot()
 
@@ -118,6 +130,7 @@ class Stack(_Supervisor):
                 "(scaffold status / scaffold down)"
             )
         self._phase = "starting"
+        self._previous = _previous_state(self.state_dir)
         self._rotate_logs()
         self._thread = threading.Thread(target=self._main, name=f"compose-{self.ns}", daemon=True)
         self._thread.start()

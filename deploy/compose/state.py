@@ -31,6 +31,7 @@ from deploy.compose.process import (
     describe_exit,
     group_alive,
     pid_alive,
+    same_process,
     tail_lines,
 )
 from deploy.compose.topology import DEFAULT_TOPOLOGY, Topology, load_topology
@@ -91,10 +92,22 @@ def read_state(data_dir: str | os.PathLike[str], ns: str) -> dict[str, Any] | No
         return None
     running = _Lock.held(sdir / "lock")
     state["running"] = running
-    if not running:  # a dead supervisor's children are not "up", whatever it last wrote
+    sup = state.setdefault("supervisor", {})
+    sup["alive"] = running
+    if not running:  # what a dead supervisor last wrote is stale: ask the processes
+        if state.get("phase") not in ("stopped", "failed"):
+            state["phase"] = "unsupervised"
         for p in state.get("processes", []):
-            p["up"] = p["up"] and pid_alive(p.get("pid"))
-            p["ready"] = False
+            pid = p.get("pid")
+            if p.get("start_ticks") is not None:
+                alive = same_process(pid, p.get("start_ticks"), p.get("argv"))
+            else:
+                alive = bool(p.get("up")) and pid_alive(pid)
+            p["up"], p["ready"] = alive, False
+            if alive:
+                p["status"] = "orphaned"
+            elif p.get("status") in ("running", "backoff", "pending"):
+                p["pid"], p["status"] = None, "gone"
     return state
 
 
@@ -105,6 +118,10 @@ def format_status(state: dict[str, Any] | None, ns: str = "", state_dir: str = "
     head = (f"ns {state['ns']}  endpoint {state['endpoint']}  phase {state['phase']}  "
             f"supervisor pid {sup.get('pid')} ({sup.get('mode')}"
             f"{', running' if state.get('running') else ', not running'})")
+    orphans = [p["name"] for p in state.get("processes", []) if p.get("status") == "orphaned"]
+    if not state.get("running") and orphans:
+        head += (f"\nthe supervisor is gone; still running unsupervised: {', '.join(orphans)} "
+                 "(scaffold up adopts them; scaffold down stops them)")
     rows = [f"{'NAME':<14} {'PID':>7}  {'UP':<4} {'READY':<6} {'RESTARTS':>8}  STATUS"]
     for p in state.get("processes", []):
         rows.append(
@@ -122,6 +139,10 @@ def down(data_dir: str | os.PathLike[str], ns: str, timeout: float = 60.0) -> st
     """Signal the supervisor of ``ns`` and wait for it; returns what was done."""
     sdir = state_dir_for(data_dir, ns)
     state = read_state(data_dir, ns)
+    if state is not None and not state["running"]:
+        left = [p for p in state.get("processes", []) if p.get("status") == "orphaned"]
+        if left:
+            return _stop_orphans(left, timeout)
     if state is None or not state["running"]:
         return f"no stack running for ns {ns!r}"
     sup = int(state["supervisor"]["pid"])
@@ -141,6 +162,25 @@ def down(data_dir: str | os.PathLike[str], ns: str, timeout: float = 60.0) -> st
     with contextlib.suppress(ProcessLookupError):
         os.kill(sup, signal.SIGKILL)
     return f"supervisor pid {sup} did not stop in {timeout:g} s: killed it and its processes"
+
+
+def _stop_orphans(procs: list[dict[str, Any]], timeout: float) -> str:
+    """Stop what a killed supervisor left running (verified by pid and start time):
+    dependents first (the reverse of the start order), the router last; SIGTERM, then
+    SIGKILL after ``timeout``."""
+    order = list(reversed(procs))
+    for group in (order[:-1], order[-1:]):
+        for p in group:
+            _signal_group(p["pid"], signal.SIGTERM)
+        deadline = time.monotonic() + min(timeout, 15.0)
+        while time.monotonic() < deadline and any(
+                same_process(p["pid"], p.get("start_ticks")) for p in group):
+            time.sleep(0.05)
+        for p in group:
+            if group_alive(p["pid"]):
+                _signal_group(p["pid"], signal.SIGKILL)
+    names = ", ".join(f"{p['name']} (pid {p['pid']})" for p in procs)
+    return f"no supervisor running; stopped what it left running: {names}"
 
 
 class LogFollower:

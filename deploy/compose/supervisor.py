@@ -20,16 +20,44 @@ from pathlib import Path
 from typing import Any
 
 from deploy.compose.process import (
+    EXIT_UNKNOWN,
     PROJECT_ROOT,
     StartupError,
     _signal_group,
     describe_exit,
     group_alive,
     port_accepts,
+    same_process,
+    scaffold_environ,
+    start_time,
     tail_lines,
 )
 from deploy.compose.topology import ProcessSpec
 from services.common.errors import ScaffoldError
+
+
+class _Adopted:
+    """A child an earlier (killed) supervisor started, adopted by this one: not its child,
+    so it cannot be waited for; it is watched by pid and start time instead, the same way
+    ``subprocess.Popen`` is polled."""
+
+    def __init__(self, pid: int, started: int) -> None:
+        self.pid = pid
+        self.started = started
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None and not same_process(self.pid, self.started):
+            self.returncode = EXIT_UNKNOWN
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (rc := self.poll()) is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(str(self.pid), timeout or 0.0)
+            time.sleep(0.02)
+        return rc
 
 
 @dataclass
@@ -40,7 +68,9 @@ class _Proc:
     argv: list[str]
     env: dict[str, str]
     log_path: Path
-    popen: subprocess.Popen[bytes] | None = None
+    popen: subprocess.Popen[bytes] | _Adopted | None = None
+    start_ticks: int | None = None  # /proc start time: with the pid, names the process
+    adopted: bool = False
     pid: int | None = None
     status: str = "pending"  # pending running backoff failed exited stopped
     up: bool = False
@@ -72,7 +102,11 @@ class _Proc:
             "status": self.status,
             "exit_code": self.exit_code,
             "started_at": self.started_wall,
+            "start_ticks": self.start_ticks if self.up else None,
+            "argv": self.argv,
+            "adopted": self.adopted,
             "log": str(self.log_path),
+            "log_offset": self.log_offset,  # where this run's output starts (log readiness)
         }
 
 
@@ -94,6 +128,10 @@ def _health_probe(bus: Any, service: str, pid: int | None, timeout: float) -> st
     return None
 
 
+def _scaffold_env(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k.startswith("SCAFFOLD_")}
+
+
 class _Aborted(Exception):
     """Startup interrupted by a stop request."""
 
@@ -107,7 +145,13 @@ class _Supervisor:
     def _main(self) -> None:
         try:
             self._prepare()
+            adopted = self._adopt(time.monotonic())
             for proc in self._procs.values():
+                if proc.spec.name in adopted:
+                    self._await_ready(proc)
+                    self._verify_adopted(proc)
+                    if proc.ready:
+                        continue
                 self._spawn(proc, time.monotonic())
                 self._await_ready(proc)
             self._phase = "running"
@@ -138,9 +182,12 @@ class _Supervisor:
                 self._done.set()
 
     def _rotate_logs(self) -> None:
-        """Keep one previous run's logs as ``<name>.log.1``."""
+        """Keep one previous run's logs as ``<name>.log.1`` (not of a process still running
+        to be adopted: it keeps writing where it was started)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        for path in [p.log_path for p in self._procs.values()] + [self.log_dir / "compose.log"]:
+        keep = set(self._survivors())
+        paths = [p.log_path for p in self._procs.values() if p.spec.name not in keep]
+        for path in paths + [self.log_dir / "compose.log"]:
             if path.exists():
                 path.replace(path.with_suffix(".log.1"))
 
@@ -148,13 +195,95 @@ class _Supervisor:
         self._event(f"supervisor pid {os.getpid()} ({self.mode}) ns {self.ns} "
                     f"endpoint {self.endpoint} topology {self.topology.source}")
         self._publish()
-        if any(p.ready.kind == "tcp" for p in self.topology.processes) and port_accepts(
-            self.endpoint
-        ):
+        tcp = {p.name for p in self.topology.processes if p.ready.kind == "tcp"}
+        router_left = bool(tcp & set(self._survivors()))
+        if not router_left and any(p.ready.kind == "tcp" for p in self.topology.processes) \
+                and port_accepts(self.endpoint):
             raise StartupError(
                 f"something already listens on {self.endpoint}: another stack? "
                 "pick a free port with --endpoint tcp/127.0.0.1:PORT"
             )
+
+    # ---- adoption -----------------------------------------------------------------------
+    def _survivors(self) -> dict[str, dict[str, Any]]:
+        """The previous supervisor's processes still alive as the very processes it
+        recorded (pid, start time, command line), by name."""
+        prev = self._previous or {}
+        if prev.get("ns") != self.ns:
+            return {}
+        return {p["name"]: p for p in prev.get("processes", [])
+                if same_process(p.get("pid"), p.get("start_ticks"), p.get("argv"))}
+
+    def _adopt(self, now: float) -> set[str]:
+        """Take over the children a killed supervisor left running, instead of starting
+        duplicates: one is adopted when it is the recorded process, runs this topology's
+        command with the same SCAFFOLD_* settings, and everything it depends on was
+        adopted too. The other survivors are stopped (they would be duplicates)."""
+        survivors = self._survivors()
+        if not survivors:
+            return set()
+        same_endpoint = (self._previous or {}).get("endpoint") == self.endpoint
+        adopted: set[str] = set()
+        for name, rec in survivors.items():
+            proc = self._procs.get(name)
+            why = None
+            if proc is None:
+                why = "not in this topology"
+            elif not same_endpoint:
+                why = f"on endpoint {(self._previous or {}).get('endpoint')}"
+            elif rec["argv"] != proc.argv:
+                why = "another command line"
+            elif scaffold_environ(rec["pid"]) != _scaffold_env(proc.env):
+                why = "other SCAFFOLD_* settings"
+            elif not all(d in adopted for d in proc.spec.depends_on):
+                why = "a dependency was not adopted"
+            if why is None and proc is not None:
+                proc.popen = _Adopted(rec["pid"], rec["start_ticks"])
+                proc.pid, proc.start_ticks, proc.adopted = rec["pid"], rec["start_ticks"], True
+                proc.status, proc.up, proc.ready, proc.exit_code = "running", True, False, None
+                proc.spawned_at, proc.next_probe = now, now
+                proc.started_wall = rec.get("started_at")
+                proc.restarts = int(rec.get("restarts") or 0)
+                proc.hangs = int(rec.get("hangs") or 0)
+                proc.log_offset = int(rec.get("log_offset") or 0)
+                with self._mutex:
+                    proc.pids.append(rec["pid"])
+                adopted.add(name)
+                self._event(f"{name}: adopted pid {rec['pid']} (left by supervisor pid "
+                            f"{(self._previous or {}).get('supervisor', {}).get('pid')})")
+            else:
+                self._event(f"{name}: pid {rec['pid']} left running ({why}): stopping it")
+                self._stop_survivor(rec)
+        self._publish()
+        return adopted
+
+    def _stop_survivor(self, rec: dict[str, Any]) -> None:
+        pid, grace = rec["pid"], 5.0
+        if rec["name"] in self._procs:
+            grace = self._procs[rec["name"]].spec.grace_s
+        _signal_group(pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        while same_process(pid, rec["start_ticks"]) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if group_alive(pid):
+            _signal_group(pid, signal.SIGKILL)
+
+    def _verify_adopted(self, proc: _Proc) -> None:
+        """An adopted bus service must answer health as itself before it counts as ready;
+        one that does not is treated as hung (killed and started afresh)."""
+        if not proc.adopted or not proc.ready or not self._watched(proc):
+            return
+        bus = self._get_bus(time.monotonic())
+        reason = "no probe session" if bus is None else _health_probe(
+            bus, proc.spec.ready_service, proc.pid, max(2.0, proc.spec.restart.health_timeout_s))
+        if reason is None:
+            return
+        self._event(f"{proc.spec.name}: adopted pid {proc.pid} does not answer health "
+                    f"({reason}): SIGKILL, starting it afresh")
+        _signal_group(proc.pid or 0, signal.SIGKILL)
+        assert proc.popen is not None
+        proc.popen.wait(timeout=5.0)
+        proc.popen, proc.up, proc.ready, proc.adopted = None, False, False, False
 
     def _await_ready(self, proc: _Proc) -> None:
         while True:
@@ -234,6 +363,7 @@ class _Supervisor:
         with self._mutex:
             proc.pids.append(proc.popen.pid)
         proc.pid = proc.popen.pid
+        proc.start_ticks, proc.adopted = start_time(proc.pid), False
         proc.status, proc.up, proc.ready, proc.exit_code = "running", True, False, None
         proc.spawned_at, proc.started_wall, proc.ready_at = now, time.time(), None
         proc.next_probe = now

@@ -329,26 +329,73 @@ def test_attached_up_multiplexes_and_stops_on_sigint(dummy: str, tmp_path: Path,
     assert not any(alive(p) for p in pids)
 
 
-@pytest.mark.timeout(40)
-def test_killed_supervisor_takes_its_children_along(dummy: str, tmp_path: Path,
-                                                    bus_cfg) -> None:
+PAIR = """
+    [process.a]
+    command = ["{{python}}", "{dummy}"]
+    ready = {{ kind = "log", pattern = "^READY$" }}
+    [process.b]
+    command = ["{{python}}", "{dummy}"]
+    depends_on = ["a"]
+    ready = {{ kind = "log", pattern = "^READY$" }}
+"""
+
+
+@pytest.mark.timeout(60)
+def test_killed_supervisor_leaves_its_children_to_be_adopted(dummy: str, tmp_path: Path,
+                                                             bus_cfg) -> None:
     topo_file = tmp_path / "pair.toml"
-    topo_file.write_text(textwrap.dedent(f"""
-        [process.a]
-        command = ["{{python}}", "{dummy}"]
-        ready = {{ kind = "log", pattern = "^READY$" }}
-        [process.b]
-        command = ["{{python}}", "{dummy}"]
-        depends_on = ["a"]
-        ready = {{ kind = "log", pattern = "^READY$" }}
-    """))
+    topo_file.write_text(textwrap.dedent(PAIR.format(dummy=dummy)))
     state = compose.start_detached(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topo_file)
     sup = state["supervisor"]["pid"]
     pids = [p["pid"] for p in state["processes"]]
-    assert all(alive(p) for p in pids)
-    os.kill(sup, signal.SIGKILL)  # no chance to clean up: PR_SET_PDEATHSIG does it
-    wait_until(lambda: not any(alive(p) for p in [sup, *pids]), timeout=5)
-    after = compose.read_state(tmp_path, bus_cfg.ns)
-    assert after["running"] is False
-    assert not any(p["up"] or p["ready"] for p in after["processes"])
-    assert compose.down(tmp_path, bus_cfg.ns).startswith("no stack running")
+    try:
+        assert all(alive(p) for p in pids)
+        os.kill(sup, signal.SIGKILL)  # no chance to clean up
+        wait_until(lambda: not alive(sup), timeout=5)
+        time.sleep(0.5)
+        assert all(alive(p) for p in pids)  # the children outlive it
+        after = compose.read_state(tmp_path, bus_cfg.ns)
+        assert after["running"] is False and after["phase"] == "unsupervised"
+        assert [(p["pid"], p["up"], p["status"]) for p in after["processes"]] == [
+            (pid, True, "orphaned") for pid in pids]
+        text = compose.format_status(after)
+        assert "not running" in text and "unsupervised: a, b" in text
+        # one dies meanwhile: status says so, and the next supervisor starts it again
+        os.killpg(pids[1], signal.SIGKILL)
+        wait_until(lambda: not alive(pids[1]), timeout=5)
+        after = compose.read_state(tmp_path, bus_cfg.ns)
+        assert [p["status"] for p in after["processes"]] == ["orphaned", "gone"]
+        again = compose.start_detached(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topo_file)
+        new = {p["name"]: p for p in again["processes"]}
+        assert new["a"]["pid"] == pids[0] and new["a"]["adopted"] and new["a"]["ready"]
+        assert new["b"]["pid"] not in (None, pids[1]) and not new["b"]["adopted"]
+        assert "a: adopted pid" in (tmp_path / "compose" / bus_cfg.ns / "logs" /
+                                    "compose.log").read_text()
+        pids.append(new["b"]["pid"])
+        assert compose.down(tmp_path, bus_cfg.ns).startswith("stopped stack")
+        wait_until(lambda: not any(alive(p) for p in pids), timeout=10)
+    finally:
+        for p in pids:
+            if alive(p):
+                os.killpg(p, signal.SIGKILL)
+
+
+@pytest.mark.timeout(40)
+def test_down_stops_what_a_killed_supervisor_left(dummy: str, tmp_path: Path,
+                                                 bus_cfg) -> None:
+    topo_file = tmp_path / "pair.toml"
+    topo_file.write_text(textwrap.dedent(PAIR.format(dummy=dummy)))
+    state = compose.start_detached(bus_cfg.ns, bus_cfg.endpoint, tmp_path, topo_file)
+    pids = [p["pid"] for p in state["processes"]]
+    try:
+        os.kill(state["supervisor"]["pid"], signal.SIGKILL)
+        wait_until(lambda: not alive(state["supervisor"]["pid"]), timeout=5)
+        assert compose.down(tmp_path, bus_cfg.ns).startswith("no supervisor running; stopped")
+        wait_until(lambda: not any(alive(p) for p in pids), timeout=10)
+        after = compose.read_state(tmp_path, bus_cfg.ns)
+        assert [p["status"] for p in after["processes"]] == ["gone", "gone"]
+        assert compose.down(tmp_path, bus_cfg.ns).startswith("no stack running")
+    finally:
+        for p in pids:
+            if alive(p):
+                os.killpg(p, signal.SIGKILL)
