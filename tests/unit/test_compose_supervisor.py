@@ -351,7 +351,8 @@ def test_killed_supervisor_leaves_its_children_to_be_adopted(dummy: str, tmp_pat
     try:
         assert all(alive(p) for p in pids)
         os.kill(sup, signal.SIGKILL)  # no chance to clean up
-        wait_until(lambda: not alive(sup), timeout=5)
+        # its lock goes with its last thread (the main one may be a zombie a moment earlier)
+        wait_until(lambda: not compose.read_state(tmp_path, bus_cfg.ns)["running"], timeout=5)
         time.sleep(0.5)
         assert all(alive(p) for p in pids)  # the children outlive it
         after = compose.read_state(tmp_path, bus_cfg.ns)
@@ -389,7 +390,7 @@ def test_down_stops_what_a_killed_supervisor_left(dummy: str, tmp_path: Path,
     pids = [p["pid"] for p in state["processes"]]
     try:
         os.kill(state["supervisor"]["pid"], signal.SIGKILL)
-        wait_until(lambda: not alive(state["supervisor"]["pid"]), timeout=5)
+        wait_until(lambda: not compose.read_state(tmp_path, bus_cfg.ns)["running"], timeout=5)
         assert compose.down(tmp_path, bus_cfg.ns).startswith("no supervisor running; stopped")
         wait_until(lambda: not any(alive(p) for p in pids), timeout=10)
         after = compose.read_state(tmp_path, bus_cfg.ns)
