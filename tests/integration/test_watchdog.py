@@ -1,11 +1,15 @@
 """compose's watchdog on a real stack: a SIGSTOPped service (its liveliness token stays,
-its health never answers) is found by the health probes, killed and restarted."""
+its health never answers) is found by the health probes, killed and restarted; and a
+killed supervisor takes nothing down: the stack keeps serving, status says so, and the
+next ``up`` adopts the running processes."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -15,6 +19,7 @@ from deploy import compose
 from deploy.compose import Stack
 from services.common.bus import Bus
 from services.common.config import BusConfig
+from services.common.errors import ScaffoldError
 
 # the figure is detection + restart <= 5 s; a loaded 2-core machine gets some slack, but a
 # hang that is never detected fails long before the test's timeout
@@ -76,3 +81,92 @@ def test_a_stopped_service_is_detected_and_restarted(bus_cfg: BusConfig, tmp_pat
     while any(compose.pid_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert [p for p in pids if compose.pid_alive(p)] == []
+
+
+def scaffold(args: list[str], cfg: BusConfig, data_dir: Path, timeout: float = 180.0,
+             ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", *args, "--ns", cfg.ns,
+         "--endpoint", cfg.endpoint, "--data-dir", str(data_dir)],
+        capture_output=True, text=True, timeout=timeout, cwd=compose.PROJECT_ROOT,
+    )
+
+
+def stack_processes(ns: str) -> list[int]:
+    """Every process on this machine running with ``--ns ns`` (duplicates would show)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            argv = compose.process.cmdline(int(entry.name)) or []
+            if "--ns" in argv and argv[argv.index("--ns") + 1:][:1] == [ns] and \
+                    "supervise" not in argv and compose.pid_alive(int(entry.name)):
+                out.append(int(entry.name))
+    return sorted(out)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_a_killed_supervisor_is_no_single_point_of_failure(bus_cfg: BusConfig,
+                                                           tmp_path: Path) -> None:
+    up = scaffold(["up", "--detach"], bus_cfg, tmp_path)
+    pids: list[int] = []
+    try:
+        assert up.returncode == 0, up.stderr + up.stdout
+        state = compose.read_state(tmp_path, bus_cfg.ns)
+        assert state is not None
+        sup = state["supervisor"]["pid"]
+        pids = [p["pid"] for p in state["processes"]]
+        assert stack_processes(bus_cfg.ns) == sorted(pids)
+        with Bus(bus_cfg) as bus:
+            t0 = time.monotonic()
+            os.kill(sup, signal.SIGKILL)
+            # the stack keeps serving: every service answers as the same process
+            for name in ("sim", "perception", "force_control", "affordance", "imitation"):
+                while True:
+                    try:
+                        assert bus.request(name, "health", timeout=2)["pid"] in pids
+                        break
+                    except ScaffoldError:
+                        assert time.monotonic() - t0 < 10.0, f"{name} not answering"
+            bus.request("sim", "state", timeout=10)
+            served_s = time.monotonic() - t0
+        deadline = time.monotonic() + 10
+        while compose.read_state(tmp_path, bus_cfg.ns)["running"]:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(1.0)  # long enough for PDEATHSIG-style teardown to have shown
+        assert stack_processes(bus_cfg.ns) == sorted(pids)
+        st = scaffold(["status"], bus_cfg, tmp_path, timeout=30)
+        assert st.returncode == 1, st.stdout + st.stderr
+        assert "not running" in st.stdout and "the supervisor is gone" in st.stdout
+        rows = [line.split() for line in st.stdout.splitlines()[2:] if line.strip()]
+        got = {r[0]: (int(r[1]), r[-1]) for r in rows if r[0] in
+               [p["name"] for p in state["processes"]]}
+        assert got == {p["name"]: (p["pid"], "orphaned") for p in state["processes"]}
+        # a new up adopts them: no duplicates, the same pids, everything ready and serving
+        t1 = time.monotonic()
+        again = scaffold(["up", "--detach"], bus_cfg, tmp_path)
+        adopt_s = time.monotonic() - t1
+        assert again.returncode == 0, again.stderr + again.stdout
+        st2 = compose.read_state(tmp_path, bus_cfg.ns)
+        assert st2["running"] and st2["supervisor"]["pid"] != sup
+        assert [(p["pid"], p["adopted"], p["ready"]) for p in st2["processes"]] == [
+            (pid, True, True) for pid in pids]
+        assert all(str(pid) in again.stdout for pid in pids)
+        assert stack_processes(bus_cfg.ns) == sorted(pids)
+        with Bus(bus_cfg) as bus:
+            assert bus.request("imitation", "health", timeout=5)["ok"]
+        print(f"supervisor killed: serving after {served_s:.2f} s; adopted by a new up in "
+              f"{adopt_s:.2f} s")
+        down = scaffold(["down"], bus_cfg, tmp_path, timeout=120)
+        assert down.returncode == 0, down.stderr
+        deadline = time.monotonic() + 10
+        while stack_processes(bus_cfg.ns) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert stack_processes(bus_cfg.ns) == []
+    finally:
+        scaffold(["down"], bus_cfg, tmp_path, timeout=120)
+        for pid in pids:
+            if compose.pid_alive(pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(pid, signal.SIGKILL)
