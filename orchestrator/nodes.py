@@ -5,7 +5,9 @@ reply lands in a slot (a Future); ``update()`` only looks at the slot: RUNNING u
 filled, then SUCCESS (the reply goes on the blackboard) or FAILURE (the error becomes the
 feedback message). ``terminate()`` of an interrupted motion sends the service's cancel
 request (force_control/cancel) so the arm stops when a Timeout decorator fires or a parent
-gives up. Timeouts and retries are py_trees decorators (see :func:`request`).
+gives up. Timeouts and retries are py_trees decorators (see :func:`request`); besides, a
+read-only request whose service went away or timed out is sent once more after the service
+is back (:func:`request_retrying`), and any other request fails saying it was not retried.
 
 The Bus arrives in ``setup(bus=...)`` (or a constructor argument); ``setup`` also checks that
 the service holds its liveliness token. Everything a behaviour reads or writes is a key of one
@@ -14,6 +16,7 @@ blackboard namespace, registered in ``__init__`` so the blackboard's access chec
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future
@@ -22,7 +25,7 @@ from typing import Any, Protocol
 import py_trees
 from py_trees.common import Access, Status
 
-from services.common.errors import RemoteError, ScaffoldError
+from services.common.errors import BusTimeout, RemoteError, ScaffoldError, ServiceGone
 
 
 class BusLike(Protocol):
@@ -30,6 +33,79 @@ class BusLike(Protocol):
                 timeout: float = 5.0) -> Any: ...
 
     def alive(self, timeout: float = 1.0) -> set[str]: ...
+
+
+# The query keys that change no state: sending one twice cannot do anything twice. Only
+# these are retried. Used until the key declarations say it themselves (KeyDoc.effect).
+READ_ONLY_PATHS = frozenset({"health", "state"})  # every service's
+READ_ONLY_KEYS = frozenset({
+    "sim/scene/catalog", "sim/camera/capture", "sim/gt/objects", "sim/gt/labels",
+    "sim/gt/lifted",
+    "perception/snapshot", "perception/marker", "perception/calibration",
+    "perception/calibration/history",
+    "force_control/fk",
+    "affordance/experiences", "affordance/experience/get", "affordance/classify",
+    "affordance/lookup", "affordance/effect/model", "affordance/effect/predict",
+    "imitation/demos", "imitation/demo/get", "imitation/segment", "imitation/plan",
+    "imitation/world/goals",
+})
+RETRIED = (ServiceGone, BusTimeout)  # the service left mid-request, or did not answer
+BACK_WITHIN_S = 30.0  # how long a read waits for its service to be alive again
+
+
+@functools.cache
+def is_read_only(service: str, path: str) -> bool:
+    """Whether ``service/path`` only reads: its declaration's ``effect`` when declarations
+    carry one, else the local READ_ONLY_* sets."""
+    from services.common.service import declaration  # zenoh only when a request is made
+
+    try:
+        doc: Any = declaration(service, path)
+    except ScaffoldError:  # undeclared: never assume it is safe to send twice
+        return False
+    effect = getattr(doc, "effect", None)
+    if effect is not None:
+        return effect == "read"
+    return path in READ_ONLY_PATHS or f"{service}/{path}" in READ_ONLY_KEYS
+
+
+class NotRetried(ScaffoldError):
+    """A request that changes state failed the way a read would be retried (its service
+    went away, or no reply came): it may have taken effect, so it is not sent again."""
+
+    def __init__(self, service: str, path: str, cause: BaseException) -> None:
+        super().__init__(f"{service}/{path} failed ({describe(cause)}); not retried: it "
+                         "changes state and may have taken effect (see scaffold status)")
+        self.cause = cause
+
+
+def request_retrying(
+    bus: BusLike,
+    service: str,
+    path: str,
+    payload: Any = None,
+    *,
+    timeout: float = 5.0,
+    read_only: Callable[[str, str], bool] = is_read_only,
+    attempts: int = 2,
+    back_within_s: float = BACK_WITHIN_S,
+) -> Any:
+    """``bus.request``, surviving a service restart for reads: on ServiceGone or BusTimeout
+    a request ``read_only(service, path)`` accepts waits for the service to be alive again
+    (``bus.wait_for``, when the bus has it) and is sent again, ``attempts`` times in all;
+    any other request fails at once with :class:`NotRetried`."""
+    for attempt in range(1, attempts + 1):
+        try:
+            return bus.request(service, path, payload, timeout=timeout)
+        except RETRIED as exc:
+            if not read_only(service, path):
+                raise NotRetried(service, path, exc) from exc
+            if attempt >= attempts:
+                raise
+            wait_for = getattr(bus, "wait_for", None)
+            if wait_for is not None:
+                wait_for([service], timeout=back_within_s)
+    raise AssertionError("unreachable")
 
 
 class SetupError(ScaffoldError):
@@ -211,7 +287,7 @@ class BusRequest(AsyncBehaviour):
         bus, service, path, timeout = self.bus, self.service, self.path, self.bus_timeout_s
         assert bus is not None
         self.feedback_message = f"{service}/{path} ..."
-        return lambda: bus.request(service, path, dict(body), timeout=timeout)
+        return lambda: request_retrying(bus, service, path, dict(body), timeout=timeout)
 
     def finish(self, result: Any) -> Status:
         if self.check is not None:

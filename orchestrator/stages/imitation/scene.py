@@ -10,7 +10,15 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from orchestrator.nodes import BusLike, Condition, Procedure, StepFailed, View, request
+from orchestrator.nodes import (
+    BusLike,
+    Condition,
+    Procedure,
+    StepFailed,
+    View,
+    request,
+    request_retrying,
+)
 from orchestrator.stages.imitation.rows import visible_objects
 from orchestrator.trees import Timeouts, settle, settle_time
 
@@ -69,11 +77,12 @@ def settle_and_perceive(ns: str, t: Timeouts, min_s: float, key: str = "snap",
     def look(bus: BusLike, v: View, say: Any) -> dict:
         wait = settle_time(t, STILL_EVERY_S)
         bus.request("sim", "clock", {"step_s": float(min_s)}, timeout=settle_time(t, min_s))
-        snap = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
+        snap = request_retrying(bus, "perception", "snapshot", {"fresh": True}, timeout=t.query_s)
         n = 1
         for _ in range(int(round(max_s / STILL_EVERY_S))):
             bus.request("sim", "clock", {"step_s": STILL_EVERY_S}, timeout=wait)
-            nxt = bus.request("perception", "snapshot", {"fresh": True}, timeout=t.query_s)
+            nxt = request_retrying(bus, "perception", "snapshot", {"fresh": True},
+                                   timeout=t.query_s)
             n += 1
             if still(snap, nxt):
                 return nxt
