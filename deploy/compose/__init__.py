@@ -2,8 +2,13 @@
 
 One supervisor owns the processes: it starts the router, then each service in dependency
 order, waiting for each to be ready; restarts a crashed one with exponential backoff up to
-a maximum; and stops them all (SIGTERM to each process group, SIGKILL after a grace
-period). It runs attached (``up``), detached in its own session (``up --detach``), or
+a maximum; probes each bus service's ``<service>/health`` and restarts a hung one (SIGKILL
+to its group after ``restart.health_failures`` failed probes); and stops them all (SIGTERM
+to each process group, SIGKILL after a grace period). The children of ``up`` and ``up
+--detach`` outlive a killed supervisor, and the next one on the same state directory adopts
+them (same pid, /proc start time, command line and SCAFFOLD_* settings, and a health reply)
+instead of starting duplicates; an embedded stack's children die with their program.
+It runs attached (``up``), detached in its own session (``up --detach``), or
 inside another program through :class:`Stack` (the CLI's embedded stack, the tests).
 
 Everything about a running stack lives in its state directory ``<data_dir>/compose/<ns>/``:
@@ -15,8 +20,10 @@ and stderr; ``compose.log`` holds the supervisor's own events). ``status``, ``lo
 Processes are only ever signalled by the pids and process groups compose started itself.
 
 - topology.py: Restart, Ready, ProcessSpec, Topology; parse_topology, load_topology
-- process.py: errors, placeholders, exits, pid and process-group checks, PDEATHSIG
-- supervisor.py: the supervisor thread (start order, readiness probes, restart backoff, stop)
+- process.py: errors, placeholders, exits, pid, start-time and process-group checks,
+  PDEATHSIG (embedded stacks only)
+- supervisor.py: the supervisor thread (start order, adoption, readiness and health probes,
+  restart backoff, stop)
 - stack.py: :class:`Stack`, the supervisor a program holds
 - state.py: the state directory and lock; status, down, logs, detached runs
 - cli.py: ``up``/``down``/``status``/``logs`` and config forwarding (``python -m deploy.compose``)

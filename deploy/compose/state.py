@@ -128,6 +128,8 @@ def format_status(state: dict[str, Any] | None, ns: str = "", state_dir: str = "
             f"{p['name']:<14} {p['pid'] or '-':>7}  {'yes' if p['up'] else 'no':<4} "
             f"{'yes' if p['ready'] else 'no':<6} {p['restarts']:>8}  {p['status']}"
             + (f" ({describe_exit(p['exit_code'])})" if p.get("exit_code") is not None else "")
+            + (" (adopted)" if p.get("adopted") and p.get("up") and state.get("running")
+               else "")
         )
     out = head + "\n" + "\n".join(rows)
     if state.get("error"):

@@ -1,8 +1,10 @@
 """The supervisor thread: one supervisor owns the processes.
 
-It starts the router, then each service in dependency order, waiting for each to be
-ready; restarts a crashed one with exponential backoff up to a maximum; and stops them
-all (SIGTERM to each process group, SIGKILL after a grace period).
+It adopts what a killed predecessor left running (``_adopt``), starts the router, then each
+service in dependency order, waiting for each to be ready; restarts a crashed one with
+exponential backoff up to a maximum, and a hung one (the watchdog: ``_watch``, health
+probes that never block this thread) the same way after SIGKILL; and stops them all
+(SIGTERM to each process group, SIGKILL after a grace period).
 """
 
 from __future__ import annotations
@@ -463,9 +465,10 @@ class _Supervisor:
         proc.probes, proc.health_fails = [], 0
         proc.hangs += 1
         if not proc.spec.restart.wants_restart(-int(signal.SIGKILL)):
-            proc.ready = False  # its policy never restarts it: report, do not kill
-            self._event(f"{proc.spec.name}: pid {proc.pid} failed {n} health probes "
-                        f"({reason}); restart policy {proc.spec.restart.policy!r}, left running")
+            if proc.hangs == 1:  # its policy never restarts it: report (once), do not kill
+                self._event(f"{proc.spec.name}: pid {proc.pid} failed {n} health probes "
+                            f"({reason}); restart policy {proc.spec.restart.policy!r}, "
+                            "left running")
             return
         self._event(f"{proc.spec.name}: pid {proc.pid} hung ({n} failed health probes, last: "
                     f"{reason}); SIGKILL to its process group")

@@ -67,12 +67,6 @@ class Restart:
         if not self.health_timeout_s > 0:
             raise ConfigError("restart.health_timeout_s", "must be > 0")
 
-    def detect_s(self) -> float:
-        """The longest a hung process goes unnoticed (0 with the watchdog off)."""
-        if not self.health_failures:
-            return 0.0
-        return self.health_period_s * self.health_failures + self.health_timeout_s
-
     def delay(self, n: int) -> float:
         """Delay before the n-th consecutive restart (n >= 1): doubling, capped."""
         return min(self.backoff_max_s, self.backoff_s * 2.0 ** max(0, n - 1))

@@ -153,6 +153,7 @@ def test_a_killed_supervisor_is_no_single_point_of_failure(bus_cfg: BusConfig,
         assert [(p["pid"], p["adopted"], p["ready"]) for p in st2["processes"]] == [
             (pid, True, True) for pid in pids]
         assert all(str(pid) in again.stdout for pid in pids)
+        assert again.stdout.count("(adopted)") == len(pids)
         assert stack_processes(bus_cfg.ns) == sorted(pids)
         with Bus(bus_cfg) as bus:
             assert bus.request("imitation", "health", timeout=5)["ok"]
