@@ -452,6 +452,19 @@ class _Supervisor:
                 proc.next_health = now + r.health_period_s
         return changed
 
+    def _router_answers(self, now: float) -> bool:
+        """Whether the bus itself works: every probe goes through the router, so when it is
+        hung every service fails its probes, and killing them would not help. A ready
+        stack's services hold liveliness tokens (a SIGSTOPped one's too, until its lease
+        ends), so a working router lists at least one."""
+        bus = self._get_bus(now)
+        if bus is None:
+            return False
+        try:
+            return bool(bus.alive(timeout=1.0))
+        except Exception:  # noqa: BLE001 - a failing query is the answer
+            return False
+
     def _probe_pool(self) -> ThreadPoolExecutor:
         if self._pool is None:  # enough workers for every process's overlapping probes
             self._pool = ThreadPoolExecutor(max_workers=2 * len(self._procs) + 2,
@@ -463,6 +476,10 @@ class _Supervisor:
         cannot handle SIGTERM) and goes down the crash path, restart policy and all."""
         n = proc.health_fails
         proc.probes, proc.health_fails = [], 0
+        if not self._router_answers(now):
+            self._event(f"{proc.spec.name}: {n} failed health probes ({reason}), but the router "
+                        "answers no liveliness query either: not blaming the service")
+            return
         proc.hangs += 1
         if not proc.spec.restart.wants_restart(-int(signal.SIGKILL)):
             if proc.hangs == 1:  # its policy never restarts it: report (once), do not kill

@@ -65,6 +65,16 @@ def test_a_stopped_service_is_detected_and_restarted(bus_cfg: BusConfig, tmp_pat
     events: list[str] = []
     with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path, services=["perception"],
                on_event=events.append) as stack, Bus(bus_cfg) as bus:
+        # a hung router fails every probe: that is no reason to kill the services
+        router, before = stack.pid("router"), {n: stack.pid(n) for n in ("sim", "perception")}
+        os.kill(router, signal.SIGSTOP)
+        try:
+            time.sleep(4.0)
+        finally:
+            os.kill(router, signal.SIGCONT)
+        assert {n: stack.pid(n) for n in before} == before
+        assert not [e for e in events if " hung (" in e], events
+        stack.wait_ready(timeout=30)
         figures = {}
         for victim in ("perception", "sim"):
             figures[victim] = hang_and_recover(stack, bus, victim)
