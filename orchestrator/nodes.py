@@ -16,7 +16,6 @@ blackboard namespace, registered in ``__init__`` so the blackboard's access chec
 
 from __future__ import annotations
 
-import functools
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future
@@ -26,6 +25,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from services.common.errors import BusTimeout, RemoteError, ScaffoldError, ServiceGone
+from services.contracts.access import effect
 
 
 class BusLike(Protocol):
@@ -35,38 +35,14 @@ class BusLike(Protocol):
     def alive(self, timeout: float = 1.0) -> set[str]: ...
 
 
-# The query keys that change no state: sending one twice cannot do anything twice. Only
-# these are retried. Used until the key declarations say it themselves (KeyDoc.effect).
-READ_ONLY_PATHS = frozenset({"health", "state"})  # every service's
-READ_ONLY_KEYS = frozenset({
-    "sim/scene/catalog", "sim/camera/capture", "sim/gt/objects", "sim/gt/labels",
-    "sim/gt/lifted",
-    "perception/snapshot", "perception/marker", "perception/calibration",
-    "perception/calibration/history",
-    "force_control/fk",
-    "affordance/experiences", "affordance/experience/get", "affordance/classify",
-    "affordance/lookup", "affordance/effect/model", "affordance/effect/predict",
-    "imitation/demos", "imitation/demo/get", "imitation/segment", "imitation/plan",
-    "imitation/world/goals",
-})
 RETRIED = (ServiceGone, BusTimeout)  # the service left mid-request, or did not answer
 BACK_WITHIN_S = 30.0  # how long a read waits for its service to be alive again
 
 
-@functools.cache
 def is_read_only(service: str, path: str) -> bool:
-    """Whether ``service/path`` only reads: its declaration's ``effect`` when declarations
-    carry one, else the local READ_ONLY_* sets."""
-    from services.common.service import declaration  # zenoh only when a request is made
-
-    try:
-        doc: Any = declaration(service, path)
-    except ScaffoldError:  # undeclared: never assume it is safe to send twice
-        return False
-    effect = getattr(doc, "effect", None)
-    if effect is not None:
-        return effect == "read"
-    return path in READ_ONLY_PATHS or f"{service}/{path}" in READ_ONLY_KEYS
+    """Whether ``service/path`` only reads (services.contracts.access): sending it twice
+    cannot do anything twice, so only such a request is retried."""
+    return effect(service, path) == "read"
 
 
 class NotRetried(ScaffoldError):

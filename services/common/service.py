@@ -13,7 +13,6 @@ import argparse
 import ctypes
 import ctypes.util
 import dataclasses
-import functools
 import logging
 import os
 import queue
@@ -144,14 +143,6 @@ def declaration(service: str, path: str, kind: str = "query") -> KeyDoc:
             return k
     raise ConfigError(f"{service}/{path}", f"no {kind} key {service}/{path} is declared: "
                       f"register a KeyDoc for it (services/contracts/keys/{service}.py)")
-
-
-@functools.cache
-def _health_has_reason(service: str) -> bool:
-    """Whether the declared health reply carries ``reason`` (a reply with an undeclared
-    field would fail reply validation)."""
-    schema = reply_schema(service, "health")
-    return schema is not None and any(f.name == "reason" for f in schema.fields)
 
 
 def reply_schema(service: str, path: str) -> Schema | None:
@@ -413,7 +404,7 @@ class Service:
             "uptime_s": now - self._started,
             "loop_age_s": 0.0 if seen is None else now - seen,  # 0 before the loop starts
         }
-        if reason is not None and _health_has_reason(self.name):
+        if reason is not None:
             out["reason"] = reason
         if reason is not None and reason != "stopping" and not self._stall_logged:
             self.log.warning("health: %s", reason)  # once per stall, not per probe

@@ -35,7 +35,7 @@ class FakeQuery:
         self.key_expr = key
         self.parameters: list = []
         raw = encode(payload) if not isinstance(payload, bytes) else payload
-        self.payload = type("P", (), {"to_bytes": lambda _s: raw})()
+        self.payload = type("P", (), {"to_bytes": lambda _s: raw, "__len__": lambda _s: len(raw)})()
         self.ok: Any = None
         self.err: Any = None
 

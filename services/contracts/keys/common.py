@@ -12,6 +12,8 @@ HEALTH_OUT = Schema(
         Field("ns", "str"),
         Field("uptime_s", "float"),
         Field("loop_age_s", "float", doc="seconds since the main loop last ran"),
+        Field("reason", "str", required=False,
+              doc="why ok is false: stopping, main loop stalled, a handler running too long"),
     ],
 )
 
