@@ -116,7 +116,10 @@ def _failure_report(args: argparse.Namespace, tree: str, result: RunResult,
     for key in ("episodes", "evaluation"):
         try:
             if values.get(key):
-                results[key] = _outcome(values[key])
+                got = _outcome(values[key])
+                # the episodes as a successful run reports them (counts beside the list); an
+                # evaluation's under its own name
+                results.update(got if key == "episodes" else {key: got})
         except (KeyError, TypeError, ValueError):  # a half-written record: the reason stands
             pass
     report.write_report(run_dir, tree, result.status.value, results, [], Path(args.runs_dir),

@@ -12,6 +12,8 @@ every key, and an observer subscribes and calls only the queries that read.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
 import secrets
@@ -88,6 +90,15 @@ def password_for(path: Path, role: str) -> str:
     return users[role]
 
 
+def router_id(path: Path, endpoint: str) -> str:
+    """The zenoh id of the stack's router at ``endpoint``: derived from the stack's secret,
+    so a router joined to it (two hosts) recognises it by id, which only a holder of the
+    credentials can compute. (The router that opens a link to another logs in by name; the
+    one it opens the link to presents no name, only its id.)"""
+    key = load_credentials(path)[ROUTER].encode()
+    return hmac.new(key, endpoint.encode(), hashlib.sha256).hexdigest()[:32]
+
+
 def write_dictionary(path: Path, out: Path) -> Path:
     """The router's user:password dictionary (zenoh's format), 0600, beside the credentials."""
     users = load_credentials(path)
@@ -104,11 +115,12 @@ def _rule(rid: str, messages: list[str], keys: list[str], flow: str = "ingress")
             "key_exprs": sorted(keys)}
 
 
-def acl_config() -> dict[str, Any]:
+def acl_config(peer_ids: list[str] | None = None) -> dict[str, Any]:
     """zenoh 1.x ``access_control``: deny by default, then each role's ingress rights.
 
     Egress (what the router delivers to a session) is open: what a role may receive is
-    bounded by what it may subscribe to and ask, and by what others may send."""
+    bounded by what it may subscribe to and ask, and by what others may send. ``peer_ids``:
+    the zenoh ids of the routers this one opens links to (they present no user name)."""
     keys = all_keys()
     reads = sorted({f"scaffold/*/{k.service}/{k.path}" for k in keys
                     if k.kind == "query" and effect(k.service, k.path) == "read"}
@@ -124,7 +136,8 @@ def acl_config() -> dict[str, Any]:
     policies = [
         {"rules": ["deliver", "watch", "ask-reads"], "subjects": [OBSERVER]},
         {"rules": ["deliver", "watch", "ask-all", "own-orchestrator"], "subjects": [ORCHESTRATOR]},
-        {"rules": ["deliver", "peer"], "subjects": [ROUTER]},
+        {"rules": ["deliver", "peer"], "subjects": [ROUTER, *(["peer-routers"] if peer_ids
+                                                             else [])]},
     ]
     for svc in PROCESSES:
         extra = [f"scaffold/*/{k.service}/{k.path}" for k in keys
@@ -138,6 +151,7 @@ def acl_config() -> dict[str, Any]:
         "enabled": True,
         "default_permission": "deny",
         "rules": rules,
-        "subjects": [{"id": r, "usernames": [r]} for r in ROLES],
+        "subjects": [{"id": r, "usernames": [r]} for r in ROLES]
+        + ([{"id": "peer-routers", "zids": sorted(peer_ids)}] if peer_ids else []),
         "policies": policies,
     }

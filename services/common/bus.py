@@ -81,7 +81,9 @@ def zenoh_config(cfg: BusConfig, mode: str = "client") -> zenoh.Config:
         if mode == "router":
             usrpwd["dictionary_file"] = str(auth.write_dictionary(
                 creds, creds.with_name(f".router-users-{cfg.port}.txt")))
-            conf.insert_json5("access_control", json.dumps(auth.acl_config()))
+            conf.insert_json5("id", json.dumps(auth.router_id(creds, cfg.endpoint)))
+            conf.insert_json5("access_control", json.dumps(auth.acl_config(
+                [auth.router_id(creds, p) for p in cfg.peers])))
         conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     if cfg.tls_root_ca:
         tls: dict[str, Any] = {"root_ca_certificate": cfg.tls_root_ca,

@@ -86,4 +86,4 @@ def test_a_guided_grasp_across_two_hosts(hosts: dict, tmp_path: Path) -> None:
     ep = doc["episodes"][0]
     stored = hosts["bus"].request("affordance", "experiences", {"kind": "guided"}, timeout=10)
     assert [e["id"] for e in stored["experiences"]] == [ep["experience"]]
-    assert ep["success"] is True, ep
+    assert ep["success"] is True, json.dumps(ep, default=str)[:3000] + proc.stderr[-6000:]

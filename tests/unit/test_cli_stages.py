@@ -177,3 +177,25 @@ def test_guided_grasp_teaches_on_several_objects(fake: FakeStack, tmp_path: Path
     assert [e["object"] for e in fake.experiences] == ["mug", "pan", "mug"]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "guided-grasp", "--per-object", "0"])
+
+
+def test_a_failed_grasp_stage_reports_the_episodes_it_got_through(tmp_path: Path) -> None:
+    """A stage that fails after some episodes writes its FAILED report with them (it once
+    raised while writing, so the user saw a traceback instead of the reason)."""
+    import argparse
+
+    import py_trees
+
+    from orchestrator.cli.grasp import _failure_report
+    from orchestrator.trees import RunResult
+
+    args = argparse.Namespace(runs_dir=str(tmp_path / "runs"), argv=["run", "guided-grasp"])
+    rec = {"object": "mug", "yaw_deg": 180.0, "success": True, "lifted": True,
+           "lift_height_m": 0.2, "rise_m": 0.21, "touched": True, "experience": 1}
+    result = RunResult(py_trees.common.Status.FAILURE, ticks=10, wall_s=1.0,
+                       reason="store experience: bad_request")
+    run_dir = _failure_report(args, "guided-grasp", result, {"episodes": [rec]},
+                              result.reason)
+    assert run_dir is not None
+    text = (run_dir / "report.md").read_text()
+    assert "store experience: bad_request" in text and "| 180.0 | True | True |" in text

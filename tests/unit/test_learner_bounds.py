@@ -70,12 +70,12 @@ def test_every_bounded_field_refuses_nan_and_out_of_range_naming_itself(name: st
 
 def test_the_message_names_the_first_value_out_of_range() -> None:
     traj = np.zeros((5, 23))
-    traj[3, 9] = 2.5  # a finger joint, limit 1.4 + 0.2
+    traj[3, 9] = 3.5  # a finger joint, limit 1.4 + a quarter turn
     with pytest.raises(BadRequest) as info:
         A.EXPERIENCE_ADD.fields[[f.name for f in A.EXPERIENCE_ADD.fields].index(
             "trajectory")].check(traj, "trajectory")
     assert info.value.field == "trajectory"
-    assert "[3, 9] = 2.5 outside [-0.2, 1.6]" in info.value.message
+    assert "[3, 9] = 3.5 outside [-1.5708, 2.9708]" in info.value.message
 
 
 def test_bounds_are_declared_sensibly() -> None:
@@ -117,7 +117,7 @@ def test_a_refused_write_leaves_both_stores_as_they_were(tmp_path: Path) -> None
         far = good["voxels"].copy()
         far[0] = (600.0, 0.0, 50.0)  # millimetres where metres belong
         bad_traj = good["trajectory"].copy()
-        bad_traj[2, 0] = 4.0  # past the base joint's limit
+        bad_traj[2, 0] = 5.0  # a quarter turn past the base joint's limit (2.97)
         visible2 = eff["f0"].copy()
         visible2[0] = 2.0
         for schema, handler, msg, field in (

@@ -11,8 +11,9 @@ V3 = dict(dtype="float64", shape=(3,), finite=True)
 P3 = dict(V3, bounds=WORKSPACE_BOX)
 KINDS = ("guided", "self", "autonomous")
 MAX_VOXELS, MAX_TRAJECTORY_ROWS = 50_000, 100_000
-#: measured joint angles may pass a limit a little under contact (pybullet's soft limits)
-JOINT_MARGIN_RAD = 0.2
+#: measured joint angles pass a limit under contact (pybullet's limits are soft: a finger
+#: closing on a handle was read 0.2 rad past its own); a quarter turn past one is garbage
+JOINT_MARGIN_RAD = 1.5708
 JOINT_BOUNDS = tuple((float(lo) - JOINT_MARGIN_RAD, float(hi) + JOINT_MARGIN_RAD)
                      for lo, hi in zip(LOWER, UPPER, strict=True))
 MAX_EXTENT_M = 2.0  # an object's bounding box, per axis
