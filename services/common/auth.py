@@ -96,7 +96,7 @@ def router_id(path: Path, endpoint: str) -> str:
     credentials can compute. (The router that opens a link to another logs in by name; the
     one it opens the link to presents no name, only its id.)"""
     key = load_credentials(path)[ROUTER].encode()
-    return hmac.new(key, endpoint.encode(), hashlib.sha256).hexdigest()[:32]
+    return hmac.new(key, endpoint.encode(), hashlib.sha256).hexdigest()[:32].lstrip("0")
 
 
 def write_dictionary(path: Path, out: Path) -> Path:

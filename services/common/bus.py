@@ -73,6 +73,9 @@ def zenoh_config(cfg: BusConfig, mode: str = "client") -> zenoh.Config:
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("adminspace/enabled", "false")
     conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
+    # zenoh's shared memory maps a segment per peer process and never unmaps it: a router
+    # grew by ~300 MB in 5 min of stage commands coming and going (bench soak)
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if cfg.authenticated:
         assert cfg.credentials is not None
         creds = Path(cfg.credentials)
@@ -104,7 +107,8 @@ def open_session(cfg: BusConfig, mode: str = "client", timeout: float = 10.0) ->
             return zenoh.open(zenoh_config(cfg, mode))
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
-                login = (f"logging in as {cfg.role!r} with {cfg.credentials}"
+                role = auth.ROUTER if mode == "router" else cfg.role
+                login = (f"logging in as {role!r} with {cfg.credentials}"
                          if cfg.authenticated else
                          f"without credentials (none at {cfg.credentials}; a stack started "
                          "by `scaffold up` needs its data dir's credentials.json)")

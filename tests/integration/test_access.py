@@ -254,3 +254,18 @@ def test_remote_endpoints_need_allow_remote_and_credentials(tmp_path: Path) -> N
     assert cfg.authenticated
     with pytest.raises(ConfigError, match="not a loopback address"):
         BusConfig(endpoint="tcp/127.0.0.1:7448", peers=("tcp/10.1.2.3:7448",), credentials=creds)
+
+
+def test_router_ids_are_valid_zenoh_ids(tmp_path: Path) -> None:
+    """A router's id comes from the stack's secret; zenoh refuses one with a leading 0."""
+    import json
+
+    import zenoh
+
+    from services.common.auth import router_id
+
+    creds = ensure_credentials(tmp_path)
+    ids = {router_id(creds, f"tcp/127.0.0.{i % 250 + 2}:{7000 + i}") for i in range(64)}
+    assert len(ids) == 64 and not any(i.startswith("0") for i in ids)
+    for rid in list(ids)[:16]:
+        zenoh.Config().insert_json5("id", json.dumps(rid))  # raises on an invalid id

@@ -75,11 +75,15 @@ def test_each_host_runs_its_own_services(hosts: dict) -> None:
 
 
 def test_a_guided_grasp_across_two_hosts(hosts: dict, tmp_path: Path) -> None:
+    at = ["--no-launch", "--ns", hosts["ns"], "--endpoint", hosts["ep_b"],
+          "--data-dir", str(hosts["b"])]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cal = subprocess.run([EXE, "calibrate", "--wrench-poses", "12", "--camera-grid", "coarse",
+                          *at], capture_output=True, text=True, timeout=300, env=env)
+    assert cal.returncode == 0, cal.stdout[-2000:] + cal.stderr[-3000:]
     cmd = [EXE, "run", "guided-grasp", "--orientations", "1", "--yaw-start", "180", "--json",
-           "--allow-tare", "--runs-dir", str(tmp_path / "runs"), "--no-launch",
-           "--ns", hosts["ns"], "--endpoint", hosts["ep_b"], "--data-dir", str(hosts["b"])]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=360,
-                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+           "--runs-dir", str(tmp_path / "runs"), *at]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     doc = json.loads(proc.stdout)
     assert doc["status"] == "SUCCESS" and doc["n"] == 1

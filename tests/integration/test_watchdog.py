@@ -11,12 +11,14 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from deploy import compose
 from deploy.compose import Stack
+from services.common.auth import credentials_path
 from services.common.bus import Bus
 from services.common.config import BusConfig
 from services.common.errors import ScaffoldError
@@ -64,7 +66,7 @@ def test_a_stopped_service_is_detected_and_restarted(bus_cfg: BusConfig, tmp_pat
                                                     ) -> None:
     events: list[str] = []
     with Stack(bus_cfg.ns, bus_cfg.endpoint, tmp_path, services=["perception"],
-               on_event=events.append) as stack, Bus(bus_cfg) as bus:
+               on_event=events.append) as stack, Bus(stack.bus_cfg) as bus:
         # a hung router fails every probe: that is no reason to kill the services
         router, before = stack.pid("router"), {n: stack.pid(n) for n in ("sim", "perception")}
         os.kill(router, signal.SIGSTOP)
@@ -127,7 +129,8 @@ def test_a_killed_supervisor_is_no_single_point_of_failure(bus_cfg: BusConfig,
         sup = state["supervisor"]["pid"]
         pids = [p["pid"] for p in state["processes"]]
         assert stack_processes(bus_cfg.ns) == sorted(pids)
-        with Bus(bus_cfg) as bus:
+        logged_in = replace(bus_cfg, credentials=str(credentials_path(tmp_path)))
+        with Bus(logged_in) as bus:
             t0 = time.monotonic()
             os.kill(sup, signal.SIGKILL)
             # the stack keeps serving: every service answers as the same process
@@ -165,7 +168,7 @@ def test_a_killed_supervisor_is_no_single_point_of_failure(bus_cfg: BusConfig,
         assert all(str(pid) in again.stdout for pid in pids)
         assert again.stdout.count("(adopted)") == len(pids)
         assert stack_processes(bus_cfg.ns) == sorted(pids)
-        with Bus(bus_cfg) as bus:
+        with Bus(logged_in) as bus:
             assert bus.request("imitation", "health", timeout=5)["ok"]
         print(f"supervisor killed: serving after {served_s:.2f} s; adopted by a new up in "
               f"{adopt_s:.2f} s")
