@@ -4,6 +4,9 @@ Each benchmark runs with ``--json`` (every one prints its result as one JSON doc
 as it runs), and the run writes ``runs/bench-<timestamp>/report.json``: every benchmark's
 result, exit code and wall time, and the run's provenance (``--runs-dir``, ``--no-report``).
 
+``python -m bench chaos [--rounds N --seed S]`` and ``python -m bench soak [--minutes M]``
+take their own options and run only by name (bench/chaos.py, bench/soak.py).
+
 ``python -m bench results [--check]`` writes docs/results.md from docs/results/*.json (see
 bench/results.py).
 """
@@ -24,6 +27,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 BENCHES = ("bus", "control_loop", "perception", "detector", "planner", "imitation", "curriculum")
+# long runs with options of their own (``python -m bench chaos --rounds 40``), run by name only
+LONG = ("chaos", "soak")
 
 
 class _Tee(io.TextIOBase):
@@ -117,6 +122,8 @@ def main(argv: list[str]) -> int:
         from bench import results
 
         return results.main(argv[1:])
+    if argv[:1] and argv[0] in LONG:  # its own options; never part of "all"
+        return importlib.import_module(f"bench.{argv[0]}").main(argv[1:])
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", metavar="all|NAME|results",
                     help=f"benchmarks: {', '.join(BENCHES)}")
