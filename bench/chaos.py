@@ -402,7 +402,9 @@ def summarise(chaos: dict[str, Any], base: dict[str, Any] | None) -> dict[str, A
     rec_s = [r["recovery_s"] for r in recs if r.get("recovery_s") is not None]
     kills = sum(1 for r in recs if r.get("killed_pid"))
     out: dict[str, Any] = {
-        "rounds": n, "kills": kills, "outcomes": counts,
+        "rounds": n, "kills": kills,
+        "kills_during_stage": sum(1 for r in recs if r.get("killed_pid") and r.get("during_stage")),
+        "outcomes": counts,
         "rates": {o: wilson(k, n).to_dict() for o, k in counts.items()} if n else {},
         "acknowledged": chaos["checks"]["acknowledged"], "lost": chaos["checks"]["lost"],
         "lost_items": chaos["checks"]["lost_items"],
@@ -459,7 +461,7 @@ def print_summary(s: dict[str, Any], file: Any = sys.stderr) -> None:
     o = s["outcomes"]
     rec = s["recovery_s"]
     lines = [
-        f"chaos: {n} rounds, {s['kills']} kills",
+        f"chaos: {n} rounds, {s['kills']} kills ({s['kills_during_stage']} while the stage ran)",
         f"  acknowledged writes lost   {s['lost']} of {s['acknowledged']}      goal 0 "
         f"{'met' if s['lost'] == 0 else 'NOT MET'}",
         f"  stages completed           {rate(o['completed'])}",
@@ -479,6 +481,9 @@ def print_summary(s: dict[str, Any], file: Any = sys.stderr) -> None:
                      f"{ln['handle_f1_mug']}; baseline lifted {ln.get('lifted_baseline')}, F1 "
                      f"{ln.get('handle_f1_baseline')}      goal: within the no-chaos range "
                      f"{'met' if ln['normal'] else ('NOT MET' if ln['normal'] is False else '-')}")
+    lines.append("  by killed process: " + "; ".join(
+        f"{v}: " + ", ".join(f"{k} {c}" for k, c in outs.items() if c)
+        for v, outs in sorted(s["by_victim"].items())))
     for item in s["lost_items"]:
         lines.append(f"  LOST: {item}")
     for u in s["unclear"]:

@@ -92,3 +92,27 @@ def test_acknowledged_writes_are_counted_from_progress_lines() -> None:
            "[   9.1 s] train scaffold: SUCCESS -- affordance/train answered\n")
     assert chaos.acked_counts(err) == {"experience": 1, "effect": 1, "effect_model": 0,
                                        "learner": 1}
+
+
+def test_the_result_file_follows_the_results_schema() -> None:
+    from bench.results import validate
+
+    recs = [{"round": i, "seed": 100 + i, "stage": chaos.STAGES[i], "victim": v,
+             "killed_pid": 10 + i, "during_stage": True, "recovery_s": 1.5 + i,
+             "outcome": o, "message": m}
+            for i, (v, o, m) in enumerate([("sim", "completed", ""),
+                                           ("router", "failed-clear", "no reply from x/y")])]
+    chaos_run = {"rounds": recs, "checks": {"acknowledged": 4, "lost": 0, "lost_items": []},
+                 "restarts": {"sim": 1, "router": 1},
+                 "evaluation": {"handle_f1_mug": 0.7, "lifted": 2, "n": 5}}
+    base = {"evaluation": {"handle_f1_mug": 0.75, "lifted": 1, "n": 5}}
+    s = chaos.summarise(chaos_run, base)
+    assert s["outcomes"] == {"completed": 1, "failed-clear": 1, "failed-unclear": 0, "hung": 0}
+    assert s["learner"]["normal"] is True
+    doc = chaos.result_doc({"summary": s, "chaos": chaos_run}, "python -m bench chaos")
+    doc.update(commit="abcdef0", date="2026-01-01", dev_seeds=False)
+    got = validate(doc, "chaos.json")
+    assert got["seeds"] == [100, 101] and got["figures"][0]["met"] is True
+    worse = chaos.summarise({**chaos_run, "evaluation": {"handle_f1_mug": 0.3, "lifted": 0,
+                                                         "n": 5}}, base)
+    assert worse["learner"]["normal"] is False

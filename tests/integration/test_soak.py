@@ -36,3 +36,18 @@ def test_slope_is_the_least_squares_rate_per_hour() -> None:
     got = soak.per_process({"x": rows}, warmup_s=100.0)["x"]
     assert got["n_fitted"] == 10 and got["rss_slope_mb_per_h"] == pytest.approx(3600.0)
     assert got["fd_slope_per_h"] == pytest.approx(0.0) and got["rss_start_mb"] == 50.0
+
+
+def test_the_result_file_follows_the_results_schema() -> None:
+    from bench.results import validate
+
+    rows = {"router": [(float(s), 7, 80.0 + s / 100, 30) for s in range(0, 300, 10)],
+            soak.RUNNER: [(float(s), 8 + s, 150.0, 22) for s in range(0, 300, 10)]}
+    out = {"minutes": 5.0, "interval_s": 10.0, "warmup_excluded_s": 100.0,
+           "processes": soak.per_process(rows, 100.0), "restarts": {"router": 0},
+           "stages": {"n": 9, "ok": 9, "failed": 0, "hung": 0}, "goal": "flat", "met": True}
+    doc = soak.result_doc(out, "python -m bench soak --minutes 5")
+    doc.update(commit="abcdef0", date="2026-01-01", dev_seeds=False)
+    got = validate(doc, "soak.json")
+    router = next(f for f in got["figures"] if f["name"].startswith("router: RSS"))
+    assert router["met"] is False and router["per_seed"][0]["value"] == pytest.approx(36.0)
