@@ -73,6 +73,8 @@ ACK_LINES = {"experience": re.compile(r"\] store experience: SUCCESS"),
              "effect": re.compile(r"\] store effect: SUCCESS"),
              "effect_model": re.compile(r"\] train the effect model: SUCCESS"),
              "learner": re.compile(r"\] train [^:]+: SUCCESS -- affordance/train answered")}
+# a step that failed on the bus (the killed process's request) inside a stage that went on
+BUS_STEP_FAILED = re.compile(r"FAILURE -- .*(no reply from|went away|cannot reach)")
 PROBE_S = 1.2  # compose probes a ready process about once a second
 
 
@@ -309,6 +311,7 @@ def run_round(stack: Stack, target: Target, i: int, stage: str, seed: int,
         doc = None
     rec.update(rc=run.rc, wall_s=round(run.wall_s, 2), outcome=outcome, message=msg,
                doc=doc is not None, acked_counts=acked_counts(run.stderr),
+               bus_step_failed=bool(BUS_STEP_FAILED.search(run.stderr)),
                acked_ids=acked_ids(stage, doc))
     if outcome == "completed" and not (chaos and rec.get("during_stage")):
         est[stage] = 0.5 * est[stage] + 0.5 * run.wall_s
@@ -353,6 +356,7 @@ def evaluate(target: Target, seed: int, deadline_s: float) -> dict[str, Any]:
                  deadline_s * 4)
     thd, agd = th.doc() or {}, ag.doc() or {}
     f1 = ((thd.get("sets") or {}).get("training") or {}).get("f1")
+    f1 = None if f1 is None else round(float(f1), 3)
     return {"handle_f1_mug": f1, "lifted": agd.get("lifted"), "n": agd.get("n"),
             "errors": [m for r in (th, ag) for o, m in [classify(r)] if o != "completed"]}
 
@@ -405,6 +409,8 @@ def summarise(chaos: dict[str, Any], base: dict[str, Any] | None) -> dict[str, A
         "rounds": n, "kills": kills,
         "kills_during_stage": sum(1 for r in recs if r.get("killed_pid") and r.get("during_stage")),
         "outcomes": counts,
+        "completed_after_a_failed_step": sum(1 for r in recs if r["outcome"] == "completed"
+                                             and r.get("bus_step_failed")),
         "rates": {o: wilson(k, n).to_dict() for o, k in counts.items()} if n else {},
         "acknowledged": chaos["checks"]["acknowledged"], "lost": chaos["checks"]["lost"],
         "lost_items": chaos["checks"]["lost_items"],
@@ -464,7 +470,8 @@ def print_summary(s: dict[str, Any], file: Any = sys.stderr) -> None:
         f"chaos: {n} rounds, {s['kills']} kills ({s['kills_during_stage']} while the stage ran)",
         f"  acknowledged writes lost   {s['lost']} of {s['acknowledged']}      goal 0 "
         f"{'met' if s['lost'] == 0 else 'NOT MET'}",
-        f"  stages completed           {rate(o['completed'])}",
+        f"  stages completed           {rate(o['completed'])} ("
+        f"{s['completed_after_a_failed_step']} of them went on past a step the kill failed)",
         f"  failed with a clear message {rate(o['failed-clear'])}",
         f"  failed unclearly           {rate(o['failed-unclear'])}      goal 0 "
         f"{'met' if o['failed-unclear'] == 0 else 'NOT MET'}",
@@ -534,8 +541,8 @@ def result_doc(out: dict[str, Any], command: str) -> dict[str, Any]:
     figs.append({"name": "outcomes by killed process", "kind": "text", "text": "; ".join(
         f"{v}: " + ", ".join(f"{k} {n}" for k, n in c.items() if n)
         for v, c in s["by_victim"].items())})
-    return {"id": "chaos", "title": f"Chaos: a random process SIGKILLed in each of "
-            f"{len(recs)} stages", "section": "determinism", "paper": None, "goal": None,
+    return {"id": "chaos", "title": f"Chaos: one process SIGKILLed in each of {len(recs)} "
+            "stages", "section": "determinism", "paper": None, "goal": None,
             "command": command, "seeds": seeds, "figures": figs, "notes": None}
 
 
