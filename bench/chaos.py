@@ -201,6 +201,7 @@ def verify(rounds: Sequence[dict[str, Any]], bus_snap: dict[str, Any] | None,
            files: dict[str, Any]) -> dict[str, Any]:
     """Every acknowledged write, looked for; ``lost`` lists each one not found."""
     lost: list[str] = []
+    unverified: list[str] = []
     n_acked = 0
     pool = list(files["effects"])
     exp_bus = (bus_snap or {}).get("experiences", {})
@@ -208,6 +209,7 @@ def verify(rounds: Sequence[dict[str, Any]], bus_snap: dict[str, Any] | None,
     for r in rounds:
         tag = f"round {r['round']} ({r['stage']})"
         ids = r["acked_ids"]
+        lost_before = len(lost)
         if r["doc"]:  # a finished stage: each item by identity
             for e in ids["experience"]:
                 n_acked += 1
@@ -236,12 +238,16 @@ def verify(rounds: Sequence[dict[str, Any]], bus_snap: dict[str, Any] | None,
                         "n_experiences"]:
                     lost.append(f"{tag}: learner {ln['learner']} (trained on "
                                 f"{ln['n_experiences']}) not served")
+        c, new = r["acked_counts"], r.get("new_rows")
+        if r["doc"]:  # and its progress lines against the rows the round added
+            if new is not None and len(lost) == lost_before:
+                lost += [f"{tag}: {c[k]} {k} writes acknowledged, {new[k]} rows added"
+                         for k in ("experience", "effect") if c[k] > new[k]]
         else:  # a stage that failed: acknowledged counts against the rows it added
-            c, new = r["acked_counts"], r.get("new_rows")
             n_acked += c["experience"] + c["effect"]
             if new is None:
                 if c["experience"] or c["effect"]:
-                    lost.append(f"{tag}: store not readable after the round")
+                    unverified.append(f"{tag}: the store did not answer after the round")
                 continue
             for kind in ("experience", "effect"):
                 if c[kind] > new[kind]:
@@ -249,7 +255,8 @@ def verify(rounds: Sequence[dict[str, Any]], bus_snap: dict[str, Any] | None,
                                 f"{new[kind]} rows added")
         for i in r.get("vanished") or []:
             lost.append(f"{tag}: experience {i} present before the round, gone after")
-    return {"acknowledged": n_acked, "lost": len(lost), "lost_items": lost}
+    return {"acknowledged": n_acked, "lost": len(lost), "lost_items": lost,
+            "unverified": unverified}
 
 
 # --- one stack, its rounds ----------------------------------------------------------------------
@@ -337,13 +344,14 @@ def warm_up(target: Target, seed: int, full: bool, deadline_s: float) -> list[di
     out = []
     for stage, args in steps:
         run = run_cli(args, target, f"warmup-{stage}", deadline_s * 4)
-        if run.rc != 0:
-            raise RuntimeError(f"warm-up {stage} failed (exit {run.rc}): "
-                               f"{classify(run)[1] or run.stderr[-500:]}")
+        outcome, msg = classify(run)
+        if stage == "calibrate" and run.rc != 0:  # nothing can run without it
+            raise RuntimeError(f"warm-up calibration failed (exit {run.rc}): "
+                               f"{msg or run.stderr[-500:]}")
         doc = run.doc()
         out.append({"round": f"warm-up {stage}", "stage": stage, "doc": doc is not None,
                     "acked_ids": acked_ids(stage, doc), "acked_counts": acked_counts(run.stderr),
-                    "wall_s": round(run.wall_s, 1)})
+                    "wall_s": round(run.wall_s, 1), "outcome": outcome, "message": msg})
     return out
 
 
@@ -414,6 +422,7 @@ def summarise(chaos: dict[str, Any], base: dict[str, Any] | None) -> dict[str, A
         "rates": {o: wilson(k, n).to_dict() for o, k in counts.items()} if n else {},
         "acknowledged": chaos["checks"]["acknowledged"], "lost": chaos["checks"]["lost"],
         "lost_items": chaos["checks"]["lost_items"],
+        "unverified": chaos["checks"].get("unverified", []),
         "recovery_s": t_interval(rec_s).to_dict() if rec_s else None,
         "recovery_max_s": max(rec_s) if rec_s else None,
         "not_recovered": kills - len(rec_s),
@@ -493,6 +502,8 @@ def print_summary(s: dict[str, Any], file: Any = sys.stderr) -> None:
         for v, outs in sorted(s["by_victim"].items())))
     for item in s["lost_items"]:
         lines.append(f"  LOST: {item}")
+    for item in s.get("unverified", []):
+        lines.append(f"  UNVERIFIED: {item}")
     for u in s["unclear"]:
         lines.append(f"  UNCLEAR: round {u['round']} {u['stage']} (killed {u['victim']}): "
                      f"{u['outcome']}: {u['message']}")

@@ -49,6 +49,10 @@ def test_verify_finds_an_acknowledged_experience_that_is_missing_or_changed() ->
     assert chaos.verify([r], {"experiences": {}, "learners": {}}, files)["lost"] == 1
     other = {"experiences": {7: {**row, "object": "box"}}, "effects": [], "effect_models": []}
     assert chaos.verify([r], snap, other)["lost"] == 1
+    # its progress lines said two adds were answered, but the round added one row
+    short = {**r, "new_rows": {"experience": 1, "effect": 0},
+             "acked_counts": {"experience": 2, "effect": 0, "effect_model": 0, "learner": 0}}
+    assert chaos.verify([short], snap, files)["lost"] == 1
 
 
 def test_verify_matches_effect_samples_by_content_and_counts_a_failed_stage() -> None:
