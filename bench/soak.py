@@ -10,7 +10,8 @@ CLI run is going; a new process each stage) and this process (which hosts the co
 supervisor). Per process the report gives start and end values and the least-squares slope
 over the run after a warm-up (``--warmup-s``, at most a third of the run): memory in MB per
 hour, descriptors per hour. A leak shows as a slope that does not fall as the run gets
-longer; goals: below 10 MB/h and 5 descriptors/h for every long-lived process.
+longer; goals: below 10 MB/h and 5 descriptors/h for every long-lived process. Each
+process's samples are in the JSON as ``series`` ([t_s, pid, rss_mb, fds] rows).
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ def per_process(samples: dict[str, list[tuple[float, int, float, int]]], warmup_
             "rss_max_mb": round(max(r[2] for r in rows), 1),
             "rss_slope_mb_per_h": _round(slope_per_hour(t, [r[2] for r in kept])),
             "fd_start": rows[0][3], "fd_end": rows[-1][3],
-            "fd_slope_per_h": _round(slope_per_hour(t, [float(r[3]) for r in kept]))}
+            "fd_slope_per_h": _round(slope_per_hour(t, [float(r[3]) for r in kept])),
+            "series": [[round(r[0], 1), r[1], round(r[2], 1), r[3]] for r in rows]}
     return out
 
 
