@@ -73,8 +73,10 @@ ACK_LINES = {"experience": re.compile(r"\] store experience: SUCCESS"),
              "effect": re.compile(r"\] store effect: SUCCESS"),
              "effect_model": re.compile(r"\] train the effect model: SUCCESS"),
              "learner": re.compile(r"\] train [^:]+: SUCCESS -- affordance/train answered")}
-# a step that failed on the bus (the killed process's request) inside a stage that went on
-BUS_STEP_FAILED = re.compile(r"FAILURE -- .*(no reply from|went away|cannot reach)")
+# a step the kill broke (no reply, the answerer gone, an internal error, the sim restarted
+# under a motion) inside a stage that went on
+BUS_STEP_FAILED = re.compile(r"FAILURE -- (.*(no reply from|went away|cannot reach)|internal:"
+                             r"|gone:|.*state jumped)")
 PROBE_S = 1.2  # compose probes a ready process about once a second
 
 

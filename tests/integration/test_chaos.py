@@ -16,7 +16,9 @@ from bench.stackrun import CliRun
 @pytest.mark.integration
 @pytest.mark.timeout(420)
 def test_five_rounds_of_kills_lose_nothing_and_fail_clearly(tmp_path: Path) -> None:
-    out = chaos.measure(rounds=5, seed=3, baseline=False, warmup="quick", do_eval=False,
+    # seed 4 kills perception, force_control, the router, affordance (while explore stores
+    # effects) and the sim, one per round
+    out = chaos.measure(rounds=5, seed=4, baseline=False, warmup="quick", do_eval=False,
                         deadline_s=150.0, recovery_timeout_s=90.0, keep=tmp_path)
     s = out["summary"]
     chaos.print_summary(s)
