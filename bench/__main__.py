@@ -29,7 +29,7 @@ from typing import Any, TextIO
 BENCHES = ("bus", "control_loop", "perception", "detector", "planner", "imitation", "curriculum",
            "store", "memory", "access")
 # long runs with options of their own (``python -m bench chaos --rounds 40``), run by name only
-LONG = ("chaos", "soak")
+LONG = ("chaos", "soak", "supervision")
 
 
 class _Tee(io.TextIOBase):
