@@ -265,7 +265,8 @@ class Bus:
                                                           indirect=False),
                              payload=body, timeout=timeout, target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE)
-            deadline = time.monotonic() + timeout + 1.0
+            t0 = time.monotonic()
+            deadline = t0 + timeout + 1.0
             while True:
                 try:
                     item = q.get(timeout=max(0.0, deadline - time.monotonic()))
@@ -299,6 +300,11 @@ class Bus:
         if not answers:
             if transport:
                 raise RemoteError("transport", transport[0], None, key)
+            waited = time.monotonic() - t0
+            if waited < 0.9 * timeout:  # the query ended early: nobody to route it to
+                raise BusTimeout(f"no reply from {key}: the query ended after {waited:.2f} s "
+                                 f"unanswered (no {service or 'service'} answers it, or the "
+                                 "router connection was lost)")
             raise BusTimeout(f"no reply from {key} within {timeout:g} s (is the service up?)")
         self._check_answerer(service, key, [r for r, _ in answers])
         reply, err = answers[0]

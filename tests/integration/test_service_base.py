@@ -119,8 +119,10 @@ def test_malformed_publication_dropped_and_counted(echo: Bus) -> None:
 
 
 def test_nobody_answers_is_a_timeout(echo: Bus) -> None:
-    with pytest.raises(BusTimeout):
-        echo.request("nosuch", "state", timeout=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(BusTimeout, match="the query ended after .* unanswered"):
+        echo.request("nosuch", "state", timeout=30)  # nobody to route it to: ends at once
+    assert time.monotonic() - t0 < 5
     assert echo.alive() == {"echo"}
 
 
