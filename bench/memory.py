@@ -68,7 +68,7 @@ def measure_one(size_mb: float, settle_s: float = 5.0) -> dict[str, Any]:
                     ns=f"bench-mem-{uuid.uuid4().hex[:6]}")
     with tempfile.TemporaryDirectory(prefix="scaffold_mem_") as tmp, \
             Stack(cfg.ns, cfg.endpoint, Path(tmp), topology=_topology()) as stack, \
-            Bus(cfg) as bus:
+            Bus(stack.bus_cfg) as bus:
         pids = {"router": stack.pid("router"), "affordance": stack.pid("affordance")}
         for _ in range(3):  # warm: the first requests allocate the service's working set
             bus.request("affordance", "state", timeout=10)
