@@ -1,23 +1,36 @@
 """msgpack with numpy arrays as an extension type: raw bytes on the wire, never lists.
 
 An array travels as ext type 1: a small binary header (dtype string, ndim, shape as
-uint64) then the raw C-order bytes, so decoding is one ``np.frombuffer`` with no copy.
-Decoding checks the dtype against an allow-list and the byte count against the shape,
-so a corrupt frame is rejected with a CodecError rather than mis-read.
+uint64) then the raw C-order bytes. Decoding checks the dtype against an allow-list and the
+byte count against the shape, so a corrupt frame is rejected with a CodecError rather than
+mis-read.
+
+Decoding is msgspec's, whose extension hook gets a memoryview into the payload, so each
+array is a read-only ``np.frombuffer`` view of the received buffer, never a copy (it keeps
+that buffer alive while it lives; a consumer that must write copies first). msgpack-python,
+which hands extension bodies over as ``bytes`` (one copy per array), stays the reference:
+whatever msgspec refuses, or reads differently (a map key that is not str or bytes, the
+timestamp extension, nesting msgpack-python would refuse), is decoded by msgpack-python
+instead, so results and errors are exactly msgpack-python's.
 """
 
 from __future__ import annotations
 
 import struct
+import sys
+from datetime import datetime
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 
 from services.common.errors import CodecError
 
 ARRAY_EXT = 1
 _MAX_NDIM = 8
+#: msgpack-python's unpacker refuses containers nested deeper than this
+_MSGPACK_MAX_DEPTH = 1024
 
 
 def _default(obj: Any) -> Any:
@@ -28,14 +41,15 @@ def _default(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
-def _ext_hook(code: int, data: bytes) -> Any:
+def _ext_hook(code: int, data: bytes | memoryview) -> Any:
     if code != ARRAY_EXT:
         raise CodecError(f"unknown extension type {code}")
     try:
         n = data[0]
-        dtype = _DT_FROM.get(data[1 : 1 + n])
+        name = bytes(data[1 : 1 + n])
+        dtype = _DT_FROM.get(name)
         if dtype is None:
-            raise CodecError(f"array dtype {data[1 : 1 + n]!r} is not allowed")
+            raise CodecError(f"array dtype {name!r} is not allowed")
         ndim = data[1 + n]
         if ndim > _MAX_NDIM:
             raise CodecError(f"array has {ndim} dimensions (at most {_MAX_NDIM})")
@@ -51,7 +65,10 @@ def _ext_hook(code: int, data: bytes) -> Any:
             f"array of shape {list(shape)} {dtype} needs {count * dtype.itemsize} bytes,"
             f" got {len(data) - offset}"
         )
-    return np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
+    arr = np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
+    if arr.flags.writeable:  # a view into a caller's bytearray: read-only like the rest
+        arr.flags.writeable = False
+    return arr
 
 
 class _HasArray(Exception):
@@ -129,14 +146,63 @@ def encode(obj: Any) -> bytes:
     return b"".join(parts)
 
 
-def decode(data: bytes | bytearray | memoryview) -> Any:
-    """Unpack a message; raises CodecError on anything that is not valid scaffold msgpack."""
+_DECODER = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
+
+def _msgpack_reads_the_same(obj: Any) -> bool:
+    """True unless msgspec's result holds what msgpack-python would not give back.
+
+    That is a map key other than str or bytes (msgpack-python's strict_map_key refuses it)
+    or a datetime (msgspec's reading of the timestamp extension, which msgpack-python gives
+    as ``msgpack.Timestamp``). Arrays are leaves: nothing to look into.
+    """
+    stack = [obj]
+    while stack:
+        o = stack.pop()
+        if type(o) is dict:
+            for k in o:
+                if type(k) is not str and type(k) is not bytes:
+                    return False
+            values = o.values()
+        elif type(o) is list:
+            values = o
+        else:
+            if type(o) is datetime:
+                return False
+            continue
+        kinds = set(map(type, values))
+        if dict in kinds or list in kinds:
+            stack.extend(v for v in values if type(v) is dict or type(v) is list)
+        if datetime in kinds:
+            return False
+    return True
+
+
+def _decode_msgpack(data: bytes | bytearray | memoryview) -> Any:
     try:
         return msgpack.unpackb(data, raw=False, ext_hook=_ext_hook, strict_map_key=True)
     except CodecError:
         raise
     except Exception as exc:  # msgpack raises ExtraData, FormatError, ValueError, ...
         raise CodecError(f"not a valid msgpack payload ({type(exc).__name__}: {exc})") from exc
+
+
+def decode(data: bytes | bytearray | memoryview) -> Any:
+    """Unpack a message, arrays as read-only views of ``data`` (no copy).
+
+    Raises CodecError on anything that is not valid scaffold msgpack, with msgpack-python's
+    reading of it: msgspec answers only what msgpack-python would answer the same. Its
+    nesting depth is bounded by the recursion limit, so with a limit over msgpack-python's
+    depth every payload goes to msgpack-python.
+    """
+    if sys.getrecursionlimit() <= _MSGPACK_MAX_DEPTH:
+        try:
+            obj = _DECODER.decode(data)
+        except Exception:  # refused, or too deep: msgpack-python says why
+            pass
+        else:
+            if _msgpack_reads_the_same(obj):
+                return obj
+    return _decode_msgpack(data)
 
 
 def to_jsonable(obj: Any) -> Any:
