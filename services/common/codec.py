@@ -19,6 +19,7 @@ from __future__ import annotations
 import struct
 import sys
 from datetime import datetime
+from math import prod
 from typing import Any
 
 import msgpack
@@ -42,6 +43,23 @@ def _default(obj: Any) -> Any:
 
 
 def _ext_hook(code: int, data: bytes | memoryview) -> Any:
+    # fast path: a known (dtype, ndim) head and the exact byte count; anything else is
+    # checked step by step below, which names what is wrong
+    if code == ARRAY_EXT:
+        known = _HEADS.get(bytes(data[:5]))
+        if known is not None:
+            dtype, dims, offset = known
+            if len(data) >= offset:
+                shape = dims.unpack_from(data, 5)
+                if prod(shape) * dtype.itemsize == len(data) - offset:
+                    arr = np.ndarray(shape, dtype, data, offset)
+                    if arr.flags.writeable:  # a view into a caller's bytearray
+                        arr.flags.writeable = False
+                    return arr
+    return _ext_checked(code, data)
+
+
+def _ext_checked(code: int, data: bytes | memoryview) -> np.ndarray:
     if code != ARRAY_EXT:
         raise CodecError(f"unknown extension type {code}")
     try:
@@ -66,7 +84,7 @@ def _ext_hook(code: int, data: bytes | memoryview) -> Any:
             f" got {len(data) - offset}"
         )
     arr = np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
-    if arr.flags.writeable:  # a view into a caller's bytearray: read-only like the rest
+    if arr.flags.writeable:
         arr.flags.writeable = False
     return arr
 
@@ -85,9 +103,15 @@ _SHAPE = [struct.Struct(f"<B{n}Q") for n in range(_MAX_NDIM + 1)]
 _EXT32 = struct.Struct(">BIb")
 _DT_PREFIX: dict[np.dtype, bytes] = {}
 _DT_FROM: dict[bytes, np.dtype] = {}
+#: header start (name length, name, ndim) -> (dtype, shape struct, data offset); every
+#: allowed name is 3 characters, so the start is 5 bytes
+_HEADS: dict[bytes, tuple[np.dtype, struct.Struct, int]] = {}
 for _name in ("|b1", "|u1", "<u2", "<i4", "<i8", "<f4", "<f8"):
     _DT_PREFIX[np.dtype(_name)] = bytes((len(_name),)) + _name.encode()
     _DT_FROM[_name.encode()] = np.dtype(_name)
+    for _ndim in range(_MAX_NDIM + 1):
+        _HEADS[_DT_PREFIX[np.dtype(_name)] + bytes((_ndim,))] = (
+            np.dtype(_name), struct.Struct(f"<{_ndim}Q"), 5 + 8 * _ndim)
 
 
 def _ext_parts(arr: np.ndarray, parts: list) -> None:
@@ -147,6 +171,8 @@ def encode(obj: Any) -> bytes:
 
 
 _DECODER = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
+_KEY_TYPES = frozenset((str, bytes))
+_NESTED = frozenset((dict, list))
 
 def _msgpack_reads_the_same(obj: Any) -> bool:
     """True unless msgspec's result holds what msgpack-python would not give back.
@@ -159,9 +185,8 @@ def _msgpack_reads_the_same(obj: Any) -> bool:
     while stack:
         o = stack.pop()
         if type(o) is dict:
-            for k in o:
-                if type(k) is not str and type(k) is not bytes:
-                    return False
+            if not _KEY_TYPES.issuperset(map(type, o)):
+                return False
             values = o.values()
         elif type(o) is list:
             values = o
@@ -170,10 +195,10 @@ def _msgpack_reads_the_same(obj: Any) -> bool:
                 return False
             continue
         kinds = set(map(type, values))
-        if dict in kinds or list in kinds:
-            stack.extend(v for v in values if type(v) is dict or type(v) is list)
         if datetime in kinds:
             return False
+        if not kinds.isdisjoint(_NESTED):
+            stack.extend(v for v in values if type(v) is dict or type(v) is list)
     return True
 
 
