@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import struct
 import sys
+from collections.abc import Callable
 from datetime import datetime
 from math import prod
 from typing import Any
@@ -130,7 +131,7 @@ def _ext_parts(arr: np.ndarray, parts: list) -> None:
     parts.append(arr.data.cast("B") if arr.nbytes else b"")
 
 
-def _encode_into(obj: Any, parts: list) -> None:
+def _encode_into(obj: Any, parts: list, pack: Callable[[Any], bytes]) -> None:
     if isinstance(obj, np.ndarray):
         _ext_parts(obj, parts)
         return
@@ -141,11 +142,11 @@ def _encode_into(obj: Any, parts: list) -> None:
             else struct.pack(">BI", 0xDF, n)
         )
         for k, v in obj.items():
-            parts.append(msgpack.packb(k, use_bin_type=True))
-            _encode_into(v, parts)
+            parts.append(pack(k))
+            _encode_into(v, parts, pack)
         return
     try:
-        parts.append(msgpack.packb(obj, default=_no_arrays, use_bin_type=True))
+        parts.append(pack(obj))
     except _HasArray:
         if not isinstance(obj, (list, tuple)):
             raise
@@ -155,14 +156,17 @@ def _encode_into(obj: Any, parts: list) -> None:
             else struct.pack(">BI", 0xDD, n)
         )
         for v in obj:
-            _encode_into(v, parts)
+            _encode_into(v, parts, pack)
 
 
 def encode(obj: Any) -> bytes:
     """Pack a message; numpy arrays become extension blobs, their bytes copied once."""
     parts: list = []
+    # one Packer per message, not one per leaf as packb would, with a small buffer (its
+    # default 256 KiB is mapped and unmapped on each call); never shared across threads
+    pack = msgpack.Packer(default=_no_arrays, use_bin_type=True, buf_size=1024).pack
     try:
-        _encode_into(obj, parts)
+        _encode_into(obj, parts, pack)
     except CodecError:
         raise
     except (TypeError, ValueError, OverflowError) as exc:
