@@ -5,7 +5,12 @@ once through the scaffold codec and once as raw bytes, so the codec's cost is a 
 Throughput: back to back with congestion control BLOCK (nothing dropped). Latency: paced
 at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share.
 
-    python -m bench.bus [--frames 3000] [--rate 500]
+In process, without the bus (``codec_us``, or alone with ``--micro``): encode and decode of
+one such frame and of a robot state (tick, t, 23 joint angles and velocities, the wrench,
+six touch flags), median microseconds per call over repetitions, and the frame's raw
+``np.frombuffer`` read, so the codec's own share shows apart from the bus's.
+
+    python -m bench.bus [--frames 3000] [--rate 500] [--micro]
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -113,6 +120,48 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
     }
 
 
+def _robot_state() -> dict:
+    rng = np.random.default_rng(1)
+    return {"tick": 123456, "t": 514.4, "q": rng.uniform(-2, 2, 23), "dq": rng.normal(0, 0.1, 23),
+            "wrench": rng.normal(0, 1, 6), "touch": np.zeros(6, np.uint8)}
+
+
+def _per_call_us(fn: Callable[[], Any], n: int, reps: int) -> float:
+    """Median over reps of the mean time of n calls, in microseconds."""
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(times))
+
+
+def micro(reps: int = 9) -> dict:
+    """Codec cost per message in this process: no bus, no other process."""
+    rng_img, amp = _frame(0)
+    frame = {"tick": 1, "t_ns": time.monotonic_ns(), "range": rng_img, "amplitude": amp}
+    state = _robot_state()
+    f_data, s_data = encode(frame), encode(state)
+    raw = struct.pack("<qq", 1, 2) + rng_img.tobytes() + amp.tobytes()
+
+    def raw_read() -> None:
+        np.frombuffer(raw, np.float32, H * W, 16).reshape(H, W)
+        np.frombuffer(raw, np.uint16, H * W, 16 + 4 * H * W).reshape(H, W)
+
+    out = {
+        "frame_decode": _per_call_us(lambda: decode(f_data), 2000, reps),
+        "frame_raw_read": _per_call_us(raw_read, 2000, reps),
+        "frame_encode": _per_call_us(lambda: encode(frame), 2000, reps),
+        "state_decode": _per_call_us(lambda: decode(s_data), 10000, reps),
+        "state_encode": _per_call_us(lambda: encode(state), 10000, reps),
+    }
+    # whether the decoded arrays view the payload (no copy) or hold copies of it
+    out["frame_decode_views_payload"] = bool(
+        np.shares_memory(decode(f_data)["range"], np.frombuffer(f_data, np.uint8)))
+    return {k: round(v, 2) if isinstance(v, float) else v for k, v in out.items()}
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -126,10 +175,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", default="codec", choices=("codec", "raw"))
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--rate", type=float, default=500.0, help="pace of the latency runs (Hz)")
+    ap.add_argument("--micro", action="store_true",
+                    help="only the in-process encode/decode figures (no router, no processes)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.role == "pub":
         _publish(args.endpoint, args.mode, args.frames, args.rate)
+        return 0
+    if args.micro:
+        codec_us = micro()
+        if args.json:
+            print(json.dumps({"codec_us": codec_us, "cpu_count": os.cpu_count()}, indent=2))
+        else:
+            for k, v in codec_us.items():
+                print(f"{k:28} {v}")
         return 0
     endpoint = args.endpoint or f"tcp/127.0.0.1:{_free_port()}"
     router = open_session(BusConfig(endpoint=endpoint, ns="bench"), "router")
@@ -143,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         "results": results,
         "codec_over_raw_throughput": by[("codec", 0.0)]["frames_per_s"]
         / max(by[("raw", 0.0)]["frames_per_s"], 1e-9),
+        "codec_us": micro(),
         "cpu_count": os.cpu_count(),
     }
     if args.json:
@@ -153,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
                   f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}")
         print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}")
+        print("in process, µs per call: " + ", ".join(
+            f"{k} {v}" for k, v in summary["codec_us"].items()))
     return 0
 
 
