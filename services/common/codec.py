@@ -115,20 +115,38 @@ for _name in ("|b1", "|u1", "<u2", "<i4", "<i8", "<f4", "<f8"):
             np.dtype(_name), struct.Struct(f"<{_ndim}Q"), 5 + 8 * _ndim)
 
 
-def _ext_parts(arr: np.ndarray, parts: list) -> None:
-    # msgpack ext32 header by hand, so the array bytes are copied once, by the final join
-    prefix = _DT_PREFIX.get(arr.dtype)
+def _ext_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    """msgpack's ext32 header, the dtype name and the shape: all an array sends but its data."""
+    prefix = _DT_PREFIX.get(dtype)
     if prefix is None:
-        raise CodecError(f"dtype {arr.dtype} is not allowed on the wire", "array")
-    if arr.ndim > _MAX_NDIM:
-        raise CodecError(f"array has {arr.ndim} dimensions (at most {_MAX_NDIM})", "array")
+        raise CodecError(f"dtype {dtype} is not allowed on the wire", "array")
+    ndim = len(shape)
+    if ndim > _MAX_NDIM:
+        raise CodecError(f"array has {ndim} dimensions (at most {_MAX_NDIM})", "array")
+    dims = _SHAPE[ndim].pack(ndim, *shape)
+    nbytes = prod(shape) * dtype.itemsize
+    return _EXT32.pack(0xC9, len(prefix) + len(dims) + nbytes, ARRAY_EXT) + prefix + dims
+
+
+def _ext_parts(arr: np.ndarray, parts: list) -> None:
+    # the ext32 header by hand (msgpack's own would pick the smallest ext), then the array
+    # itself: its bytes are copied once, by encode's final join. Headers repeat from one
+    # message to the next (the same dtype and shape), so they are kept, a bounded number.
+    key = (arr.dtype, arr.shape)
+    head = _HEADER_CACHE.get(key)
+    if head is None:
+        head = _ext_header(arr.dtype, arr.shape)
+        if len(_HEADER_CACHE) >= _HEADER_CACHE_MAX:
+            _HEADER_CACHE.clear()
+        _HEADER_CACHE[key] = head
     if not arr.flags.c_contiguous:
         arr = np.ascontiguousarray(arr)
-    shape = _SHAPE[arr.ndim].pack(arr.ndim, *arr.shape)
-    parts.append(_EXT32.pack(0xC9, len(prefix) + len(shape) + arr.nbytes, ARRAY_EXT))
-    parts.append(prefix)
-    parts.append(shape)
-    parts.append(arr.data.cast("B") if arr.nbytes else b"")
+    parts.append(head)
+    parts.append(arr)
+
+
+_HEADER_CACHE: dict[tuple[np.dtype, tuple[int, ...]], bytes] = {}
+_HEADER_CACHE_MAX = 4096
 
 
 def _encode_into(obj: Any, parts: list, pack: Callable[[Any], bytes]) -> None:

@@ -135,3 +135,21 @@ def test_bytes_bytearray_and_memoryview_decode_alike(data: bytes) -> None:
         assert type(got) is dict and list(got) == list(want[1])
         for k in got:
             np.testing.assert_array_equal(got[k], want[1][k])
+
+
+def test_refused_arrays_are_refused_every_time() -> None:
+    """Headers are kept per (dtype, shape): a refused one is never kept as if it were good."""
+    for _ in range(2):
+        with pytest.raises(CodecError, match="dtype"):
+            encode({"a": np.arange(3, dtype=">f8")})
+        with pytest.raises(CodecError, match="dimensions"):
+            encode({"a": np.zeros((1,) * 9)})
+
+
+def test_kept_headers_are_bounded_and_right_for_every_shape() -> None:
+    for n in range(codec._HEADER_CACHE_MAX + 50):
+        data = encode(np.full(n % 7, n, np.int32).reshape(n % 7, 1) if n % 2 else np.zeros(n))
+        assert len(codec._HEADER_CACHE) <= codec._HEADER_CACHE_MAX
+        body = msgpack.unpackb(data).data  # the extension body, as msgpack-python reads it
+        assert data[:6] == b"\xc9" + len(body).to_bytes(4, "big") + b"\x01"
+        assert decode(data).shape == ((n % 7, 1) if n % 2 else (n,))
