@@ -3,7 +3,9 @@
 A publisher process sends frames through the router to a subscriber in this process,
 once through the scaffold codec and once as raw bytes, so the codec's cost is a ratio.
 Throughput: back to back with congestion control BLOCK (nothing dropped). Latency: paced
-at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share.
+at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share. Each
+case also reports the CPU time per frame of the subscriber and of the publisher, which
+other load on the machine disturbs less than frames/s.
 
 In process, without the bus (``codec_us``, or alone with ``--micro``): encode and decode of
 one such frame and of a robot state (tick, t, 23 joint angles and velocities, the wrench,
@@ -52,6 +54,7 @@ def _publish(endpoint: str, mode: str, n: int, rate: float) -> None:
     time.sleep(0.5)  # let the subscriber's interest reach us
     period = 1.0 / rate if rate > 0 else 0.0
     t_next = time.monotonic()
+    cpu0 = time.process_time()
     for i in range(n):
         if period:
             t_next += period
@@ -62,6 +65,8 @@ def _publish(endpoint: str, mode: str, n: int, rate: float) -> None:
             pub.put(encode({"tick": i, "t_ns": ts, "range": rng_img, "amplitude": amp}))
         else:
             pub.put(struct.pack("<qq", i, ts) + rng_img.tobytes() + amp.tobytes())
+    cpu = time.process_time() - cpu0
+    print(json.dumps({"pub_cpu_us_per_frame": cpu / max(n, 1) * 1e6}), flush=True)
     time.sleep(0.5)
     session.close()
 
@@ -70,11 +75,12 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
     lat = np.zeros(n)
     got = 0
     first = last = 0.0
+    cpu_first = cpu_last = 0.0
     done = threading.Event()
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        nonlocal got, first, last
+        nonlocal got, first, last, cpu_first, cpu_last
         data = sample.payload.to_bytes()
         if mode == "codec":
             msg = decode(data)
@@ -90,9 +96,9 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
             if got < n:
                 lat[got] = (now - ts) / 1e3
             if got == 0:
-                first = time.monotonic()
+                first, cpu_first = time.monotonic(), time.process_time()
             got += 1
-            last = time.monotonic()
+            last, cpu_last = time.monotonic(), time.process_time()
             if got >= n:
                 done.set()
 
@@ -101,10 +107,12 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench.bus", "--role", "pub", "--endpoint", endpoint,
          "--mode", mode, "--frames", str(n), "--rate", str(rate)],
-        start_new_session=True,
+        start_new_session=True, stdout=subprocess.PIPE, text=True,
     )
     done.wait(timeout=120)
-    proc.wait(timeout=30)
+    out, _ = proc.communicate(timeout=30)
+    pub_cpu = next((json.loads(line)["pub_cpu_us_per_frame"] for line in out.splitlines()
+                    if line.startswith("{")), None)
     sub.undeclare()
     session.close()
     k = min(got, n)
@@ -117,6 +125,10 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
         "frames_per_s": (k - 1) / span if k > 1 else 0.0,
         "p50_us": float(np.percentile(lat[:k], 50)) if k else None,
         "p99_us": float(np.percentile(lat[:k], 99)) if k else None,
+        # CPU time per frame (all threads of the process): less sensitive to other load
+        # than frames/s; the subscriber's from its first frame to its last
+        "sub_cpu_us_per_frame": (cpu_last - cpu_first) / (k - 1) * 1e6 if k > 1 else None,
+        "pub_cpu_us_per_frame": pub_cpu,
     }
 
 
@@ -202,16 +214,20 @@ def main(argv: list[str] | None = None) -> int:
         "results": results,
         "codec_over_raw_throughput": by[("codec", 0.0)]["frames_per_s"]
         / max(by[("raw", 0.0)]["frames_per_s"], 1e-9),
+        "codec_over_raw_sub_cpu": by[("codec", 0.0)]["sub_cpu_us_per_frame"]
+        / max(by[("raw", 0.0)]["sub_cpu_us_per_frame"] or 0.0, 1e-9),
         "codec_us": micro(),
         "cpu_count": os.cpu_count(),
     }
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}")
+        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}"
+              f" {'sub cpu µs':>10} {'pub cpu µs':>10}")
         for r in results:
             print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
-                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}")
+                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}"
+                  f" {r['sub_cpu_us_per_frame'] or 0:10.1f} {r['pub_cpu_us_per_frame'] or 0:10.1f}")
         print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}")
         print("in process, µs per call: " + ", ".join(
             f"{k} {v}" for k, v in summary["codec_us"].items()))
