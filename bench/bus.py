@@ -9,8 +9,9 @@ other load on the machine disturbs less than frames/s.
 
 In process, without the bus (``codec_us``, or alone with ``--micro``): encode and decode of
 one such frame and of a robot state (tick, t, 23 joint angles and velocities, the wrench,
-six touch flags), median microseconds per call over repetitions, and the frame's raw
-``np.frombuffer`` read, so the codec's own share shows apart from the bus's.
+six touch flags), median microseconds per call over repetitions, and the raw case's own
+write and ``np.frombuffer`` read of the frame, so the codec's own share shows apart from
+the bus's.
 
     python -m bench.bus [--frames 3000] [--rate 500] [--micro]
 """
@@ -165,6 +166,8 @@ def micro(reps: int = 9) -> dict:
         "frame_decode": _per_call_us(lambda: decode(f_data), 2000, reps),
         "frame_raw_read": _per_call_us(raw_read, 2000, reps),
         "frame_encode": _per_call_us(lambda: encode(frame), 2000, reps),
+        "frame_raw_write": _per_call_us(  # what the raw publisher sends
+            lambda: struct.pack("<qq", 1, 2) + rng_img.tobytes() + amp.tobytes(), 2000, reps),
         "state_decode": _per_call_us(lambda: decode(s_data), 10000, reps),
         "state_encode": _per_call_us(lambda: encode(state), 10000, reps),
     }
