@@ -6,12 +6,15 @@ byte count against the shape, so a corrupt frame is rejected with a CodecError r
 mis-read.
 
 Decoding is msgspec's, whose extension hook gets a memoryview into the payload, so each
-array is a read-only ``np.frombuffer`` view of the received buffer, never a copy (it keeps
-that buffer alive while it lives; a consumer that must write copies first). msgpack-python,
+array is a read-only view of the received buffer, never a copy (it keeps the whole buffer
+alive while it lives; a consumer that must write copies first). msgpack-python,
 which hands extension bodies over as ``bytes`` (one copy per array), stays the reference:
 whatever msgspec refuses, or reads differently (a map key that is not str or bytes, the
 timestamp extension, nesting msgpack-python would refuse), is decoded by msgpack-python
 instead, so results and errors are exactly msgpack-python's.
+
+Encoding writes each array's ext32 header itself and hands the array to one final join,
+so its bytes are copied once; tests/data/wire holds payloads whose bytes must not change.
 """
 
 from __future__ import annotations
