@@ -56,10 +56,7 @@ def _ext_hook(code: int, data: bytes | memoryview) -> Any:
             if len(data) >= offset:
                 shape = dims.unpack_from(data, 5)
                 if prod(shape) * dtype.itemsize == len(data) - offset:
-                    arr = np.ndarray(shape, dtype, data, offset)
-                    if arr.flags.writeable:  # a view into a caller's bytearray
-                        arr.flags.writeable = False
-                    return arr
+                    return np.ndarray(shape, dtype, data, offset)  # read-only: see decode
     return _ext_checked(code, data)
 
 
@@ -198,6 +195,7 @@ def encode(obj: Any) -> bytes:
 _DECODER = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
 _KEY_TYPES = frozenset((str, bytes))
 _NESTED = frozenset((dict, list))
+_LEAVES = frozenset((str, bytes, int, float, bool, type(None), np.ndarray))
 
 def _msgpack_reads_the_same(obj: Any) -> bool:
     """True unless msgspec's result holds what msgpack-python would not give back.
@@ -220,6 +218,8 @@ def _msgpack_reads_the_same(obj: Any) -> bool:
                 return False
             continue
         kinds = set(map(type, values))
+        if kinds <= _LEAVES:
+            continue
         if datetime in kinds:
             return False
         if not kinds.isdisjoint(_NESTED):
@@ -244,6 +244,8 @@ def decode(data: bytes | bytearray | memoryview) -> Any:
     nesting depth is bounded by the recursion limit, so with a limit over msgpack-python's
     depth every payload goes to msgpack-python.
     """
+    if type(data) is not bytes:  # a bytearray or a writable view: arrays stay read-only
+        data = memoryview(data).toreadonly()
     if sys.getrecursionlimit() <= _MSGPACK_MAX_DEPTH:
         try:
             obj = _DECODER.decode(data)
