@@ -3,9 +3,17 @@
 A publisher process sends frames through the router to a subscriber in this process,
 once through the scaffold codec and once as raw bytes, so the codec's cost is a ratio.
 Throughput: back to back with congestion control BLOCK (nothing dropped). Latency: paced
-at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share.
+at a fixed rate, measured with CLOCK_MONOTONIC, which all processes on a host share. Each
+case also reports the CPU time per frame of the subscriber and of the publisher, which
+other load on the machine disturbs less than frames/s.
 
-    python -m bench.bus [--frames 3000] [--rate 500]
+In process, without the bus (``codec_us``, or alone with ``--micro``): encode and decode of
+one such frame and of a robot state (tick, t, 23 joint angles and velocities, the wrench,
+six touch flags), median microseconds per call over repetitions, and the raw case's own
+write and ``np.frombuffer`` read of the frame, so the codec's own share shows apart from
+the bus's.
+
+    python -m bench.bus [--frames 3000] [--rate 500] [--micro]
 """
 
 from __future__ import annotations
@@ -19,6 +27,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -45,6 +55,7 @@ def _publish(endpoint: str, mode: str, n: int, rate: float) -> None:
     time.sleep(0.5)  # let the subscriber's interest reach us
     period = 1.0 / rate if rate > 0 else 0.0
     t_next = time.monotonic()
+    cpu0 = time.process_time()
     for i in range(n):
         if period:
             t_next += period
@@ -55,6 +66,8 @@ def _publish(endpoint: str, mode: str, n: int, rate: float) -> None:
             pub.put(encode({"tick": i, "t_ns": ts, "range": rng_img, "amplitude": amp}))
         else:
             pub.put(struct.pack("<qq", i, ts) + rng_img.tobytes() + amp.tobytes())
+    cpu = time.process_time() - cpu0
+    print(json.dumps({"pub_cpu_us_per_frame": cpu / max(n, 1) * 1e6}), flush=True)
     time.sleep(0.5)
     session.close()
 
@@ -63,11 +76,12 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
     lat = np.zeros(n)
     got = 0
     first = last = 0.0
+    cpu_first = cpu_last = 0.0
     done = threading.Event()
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        nonlocal got, first, last
+        nonlocal got, first, last, cpu_first, cpu_last
         data = sample.payload.to_bytes()
         if mode == "codec":
             msg = decode(data)
@@ -83,9 +97,9 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
             if got < n:
                 lat[got] = (now - ts) / 1e3
             if got == 0:
-                first = time.monotonic()
+                first, cpu_first = time.monotonic(), time.process_time()
             got += 1
-            last = time.monotonic()
+            last, cpu_last = time.monotonic(), time.process_time()
             if got >= n:
                 done.set()
 
@@ -94,10 +108,12 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench.bus", "--role", "pub", "--endpoint", endpoint,
          "--mode", mode, "--frames", str(n), "--rate", str(rate)],
-        start_new_session=True,
+        start_new_session=True, stdout=subprocess.PIPE, text=True,
     )
     done.wait(timeout=120)
-    proc.wait(timeout=30)
+    out, _ = proc.communicate(timeout=30)
+    pub_cpu = next((json.loads(line)["pub_cpu_us_per_frame"] for line in out.splitlines()
+                    if line.startswith("{")), None)
     sub.undeclare()
     session.close()
     k = min(got, n)
@@ -110,7 +126,55 @@ def run_case(endpoint: str, mode: str, n: int, rate: float) -> dict:
         "frames_per_s": (k - 1) / span if k > 1 else 0.0,
         "p50_us": float(np.percentile(lat[:k], 50)) if k else None,
         "p99_us": float(np.percentile(lat[:k], 99)) if k else None,
+        # CPU time per frame (all threads of the process): less sensitive to other load
+        # than frames/s; the subscriber's from its first frame to its last
+        "sub_cpu_us_per_frame": (cpu_last - cpu_first) / (k - 1) * 1e6 if k > 1 else None,
+        "pub_cpu_us_per_frame": pub_cpu,
     }
+
+
+def _robot_state() -> dict:
+    rng = np.random.default_rng(1)
+    return {"tick": 123456, "t": 514.4, "q": rng.uniform(-2, 2, 23), "dq": rng.normal(0, 0.1, 23),
+            "wrench": rng.normal(0, 1, 6), "touch": np.zeros(6, np.uint8)}
+
+
+def _per_call_us(fn: Callable[[], Any], n: int, reps: int) -> float:
+    """Median over reps of the mean time of n calls, in microseconds."""
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(times))
+
+
+def micro(reps: int = 9) -> dict:
+    """Codec cost per message in this process: no bus, no other process."""
+    rng_img, amp = _frame(0)
+    frame = {"tick": 1, "t_ns": time.monotonic_ns(), "range": rng_img, "amplitude": amp}
+    state = _robot_state()
+    f_data, s_data = encode(frame), encode(state)
+    raw = struct.pack("<qq", 1, 2) + rng_img.tobytes() + amp.tobytes()
+
+    def raw_read() -> None:
+        np.frombuffer(raw, np.float32, H * W, 16).reshape(H, W)
+        np.frombuffer(raw, np.uint16, H * W, 16 + 4 * H * W).reshape(H, W)
+
+    out = {
+        "frame_decode": _per_call_us(lambda: decode(f_data), 2000, reps),
+        "frame_raw_read": _per_call_us(raw_read, 2000, reps),
+        "frame_encode": _per_call_us(lambda: encode(frame), 2000, reps),
+        "frame_raw_write": _per_call_us(  # what the raw publisher sends
+            lambda: struct.pack("<qq", 1, 2) + rng_img.tobytes() + amp.tobytes(), 2000, reps),
+        "state_decode": _per_call_us(lambda: decode(s_data), 10000, reps),
+        "state_encode": _per_call_us(lambda: encode(state), 10000, reps),
+    }
+    # whether the decoded arrays view the payload (no copy) or hold copies of it
+    out["frame_decode_views_payload"] = bool(
+        np.shares_memory(decode(f_data)["range"], np.frombuffer(f_data, np.uint8)))
+    return {k: round(v, 2) if isinstance(v, float) else v for k, v in out.items()}
 
 
 def _free_port() -> int:
@@ -126,10 +190,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", default="codec", choices=("codec", "raw"))
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--rate", type=float, default=500.0, help="pace of the latency runs (Hz)")
+    ap.add_argument("--micro", action="store_true",
+                    help="only the in-process encode/decode figures (no router, no processes)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.role == "pub":
         _publish(args.endpoint, args.mode, args.frames, args.rate)
+        return 0
+    if args.micro:
+        codec_us = micro()
+        if args.json:
+            print(json.dumps({"codec_us": codec_us, "cpu_count": os.cpu_count()}, indent=2))
+        else:
+            for k, v in codec_us.items():
+                print(f"{k:28} {v}")
         return 0
     endpoint = args.endpoint or f"tcp/127.0.0.1:{_free_port()}"
     router = open_session(BusConfig(endpoint=endpoint, ns="bench"), "router")
@@ -143,16 +217,23 @@ def main(argv: list[str] | None = None) -> int:
         "results": results,
         "codec_over_raw_throughput": by[("codec", 0.0)]["frames_per_s"]
         / max(by[("raw", 0.0)]["frames_per_s"], 1e-9),
+        "codec_over_raw_sub_cpu": by[("codec", 0.0)]["sub_cpu_us_per_frame"]
+        / max(by[("raw", 0.0)]["sub_cpu_us_per_frame"] or 0.0, 1e-9),
+        "codec_us": micro(),
         "cpu_count": os.cpu_count(),
     }
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}")
+        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}"
+              f" {'sub cpu µs':>10} {'pub cpu µs':>10}")
         for r in results:
             print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
-                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}")
+                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}"
+                  f" {r['sub_cpu_us_per_frame'] or 0:10.1f} {r['pub_cpu_us_per_frame'] or 0:10.1f}")
         print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}")
+        print("in process, µs per call: " + ", ".join(
+            f"{k} {v}" for k, v in summary["codec_us"].items()))
     return 0
 
 
