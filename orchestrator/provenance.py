@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("numpy", "scipy", "pybullet", "eclipse-zenoh", "py_trees", "msgpack",
+PACKAGES = ("numpy", "scipy", "pybullet", "eclipse-zenoh", "py_trees", "msgpack", "msgspec",
             "opencv-python-headless", "matplotlib", "dask", "distributed")
 SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
 STATE_TIMEOUT_S = 3.0
