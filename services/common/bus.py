@@ -221,11 +221,12 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
             try:
-                raw = sample.payload.to_bytes()
-                if len(raw) > MAX_PAYLOAD_BYTES:
-                    raise CodecError(f"{len(raw) / 1e6:.1f} MB, more than the limit of "
+                payload = sample.payload
+                size = len(payload)
+                if size > MAX_PAYLOAD_BYTES:  # refused from its size, before it is copied
+                    raise CodecError(f"{size / 1e6:.1f} MB, more than the limit of "
                                      f"{MAX_PAYLOAD_BYTES / 1e6:.0f} MB", "payload")
-                obj = decode(raw)
+                obj = decode(payload.to_bytes())
                 if schema is not None:
                     obj = schema.validate(obj)
             except (CodecError, RequestError) as exc:
