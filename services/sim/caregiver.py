@@ -203,6 +203,7 @@ class Caregiver:
         self._cleared = False
         self.last_force = np.zeros(3)
         self.last_torque = np.zeros(3)
+        self._pushed_last = False  # last_force/last_torque hold this tick's push
 
     @property
     def pushing(self) -> bool:
@@ -289,32 +290,35 @@ class Caregiver:
 
     # ---- the tick --------------------------------------------------------------------------
     def step(self, world: World) -> None:
+        """Before the physics step. Idle it reads only the touch array and the palm's speed,
+        reacting (the delay running) only the touch array, done nothing."""
         cfg = self.cfg
-        self.last_force = np.zeros(3)
-        self.last_torque = np.zeros(3)
+        if self._pushed_last:
+            self.last_force = np.zeros(3)
+            self.last_torque = np.zeros(3)
+            self._pushed_last = False
         if not cfg.enabled or self.stage is Stage.DONE:
             return
         obj = next((o for o in world.objects.values() if o.bar is not None), None)
         if obj is None:
             return
-        phys, robot, palm = world.physics, world.robot, world.palm
-        s = phys.getLinkState(robot, palm, computeLinkVelocity=1, computeForwardKinematics=True)
-        p, R = np.array(s[4]), _rot(s[5])
-        v, w = np.array(s[6]), np.array(s[7])
-        t = world.t
         if world.state.touch.any():
             if self.stage is not Stage.IDLE:
                 self.stage = Stage.DONE
             return
-        if self.stage is Stage.IDLE:
-            if float(np.linalg.norm(v)) > cfg.start_speed:
-                self.stage = Stage.REACTING
-                self.t_start = t
-            return
+        t = world.t
         if self.stage is Stage.REACTING:
             if t - self.t_start < self.delay:
                 return
             self.stage = Stage.ABOVE
+        s = world.palm_link_state()
+        if self.stage is Stage.IDLE:
+            if float(np.linalg.norm(np.array(s[6]))) > cfg.start_speed:
+                self.stage = Stage.REACTING
+                self.t_start = t
+            return
+        p, R = np.array(s[4]), _rot(s[5])
+        v, w = np.array(s[6]), np.array(s[7])
         if t - self.t_start > cfg.give_up_s:
             self.stage = Stage.DONE
             return
@@ -396,3 +400,4 @@ class Caregiver:
             self.pushes += 1
         self.impulse_ns += float(np.linalg.norm(f)) * world.cfg.dt
         self.last_force, self.last_torque = f, m
+        self._pushed_last = True

@@ -77,10 +77,11 @@ class TouchMap:
 
     def read(self, contacts: tuple) -> np.ndarray:
         """contacts: getContactPoints(bodyA=robot). 1 per touch link touching a non-robot body."""
+        if not contacts:
+            return np.zeros(self.n, dtype=np.uint8)
         hit = self._hit
         hit[:] = 0
-        if contacts:
-            robot = self.robot
-            links = np.fromiter((c[3] for c in contacts if c[2] != robot), dtype=np.int64)
-            hit[self.lut[links + 1]] = 1
+        robot = self.robot
+        links = np.fromiter((c[3] for c in contacts if c[2] != robot), dtype=np.int64)
+        hit[self.lut[links + 1]] = 1
         return hit[: self.n].copy()

@@ -3,9 +3,14 @@
 Pure simulation, no bus: `World(cfg).step(q_cmd) -> RobotState`. The world owns its
 pybullet client, `World.physics` (a services.common.physics.Physics: every pybullet call goes
 through it; no module-global physics state). Per-tick work is kept to a handful of
-pybullet calls (motor command, step, one getJointStates incl. the F/T joint, one
-getLinkState for the cable model, one getContactPoints) because this is the control loop's
-hot path. Reset rebuilds the whole simulation so a seed gives the same run every time.
+pybullet calls (a motor command only when a target changes, the step, one getJointStates
+incl. the F/T joint, one getLinkState of the palm, one getContactPoints) because this is the
+control loop's hot path. The palm's link state read after the step serves the F/T's gravity
+term and the next tick's push. pybullet's link frames as a step leaves them are those from
+before its last position update (one tick behind the joints) until a read with
+computeForwardKinematics refreshes them: the caregiver reads the palm that way, the wrench
+and the push the other, as they always have, so the shared read is dropped on any refresh.
+Reset rebuilds the whole simulation so a seed gives the same run every time.
 
 Honesty rules kept here: joints are only ever reset at `reset()`; the caregiver acts by
 external forces on the palm; grasps are friction only (nothing ever attaches an object to
@@ -16,6 +21,7 @@ object it demonstrates with (bounded force, services/sim/tutor.py).
 from __future__ import annotations
 
 import math
+import operator
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +45,9 @@ LED_ON_RGBA = (1.0, 1.0, 1.0, 1.0)
 LED_OFF_RGBA = (0.03, 0.03, 0.03, 1.0)
 TABLE_RGBA = (0.03, 0.03, 0.03, 1.0)
 FLOOR_RGBA = (0.08, 0.08, 0.08, 1.0)
+
+_POS, _VEL = operator.itemgetter(0), operator.itemgetter(1)  # of a getJointStates row
+_all = np.logical_and.reduce  # ndarray.all() without its Python-level wrapper (hot path)
 
 
 @dataclass
@@ -188,8 +197,11 @@ class World:
         for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
             phys.resetJointState(self.robot, j, float(v), 0.0)
         self._arm_target = np.array(rm.HOME_Q[: rm.N_ARM], dtype=float)
-        self._arm_cmd = self._arm_target.copy()
         self._q_cmd = np.array(rm.HOME_Q, dtype=float)
+        self._arm_cmd = self._q_cmd[: rm.N_ARM]  # views: command() writes them in place
+        self._hand_cmd = self._q_cmd[rm.N_ARM:]
+        self._lower = np.array(rm.LOWER, dtype=float)
+        self._upper = np.array(rm.UPPER, dtype=float)
         self._arm_forces = [float(f) for f in rm.ARM_MAX_FORCE]
         self._arm_gains = [cfg.arm_position_gain] * rm.N_ARM
         self._hand_target = np.array(rm.HOME_Q[rm.N_ARM:], dtype=float)
@@ -200,29 +212,33 @@ class World:
 
     # ---- control --------------------------------------------------------------------------
     def _send_arm(self) -> None:
+        self._arm_sent = self._arm_target.tolist()  # what the motors hold (compared per tick)
         self.physics.setJointMotorControlArray(
-            self.robot, self.arm_idx, pb.POSITION_CONTROL,
-            targetPositions=self._arm_target.tolist(),
+            self.robot, self.arm_idx, pb.POSITION_CONTROL, targetPositions=self._arm_sent,
             forces=self._arm_forces, positionGains=self._arm_gains)
 
     def _send_hand(self) -> None:
+        self._hand_sent = self._hand_target.tolist()
         self.physics.setJointMotorControlArray(
-            self.robot, self.hand_idx, pb.POSITION_CONTROL,
-            targetPositions=self._hand_target.tolist(), forces=[self._hand_force] * rm.N_HAND,
-            positionGains=self._hand_gains)
+            self.robot, self.hand_idx, pb.POSITION_CONTROL, targetPositions=self._hand_sent,
+            forces=[self._hand_force] * rm.N_HAND, positionGains=self._hand_gains)
 
     def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
         """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
         q = np.asarray(q, dtype=float)
-        if q.shape != (rm.N_JOINTS,) or not np.isfinite(q).all():
+        if q.shape != (rm.N_JOINTS,) or not _all(np.isfinite(q)):
             raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
-        force = self._hand_force if hand_max_force is None else float(hand_max_force)
-        if not (math.isfinite(force) and 0.0 <= force <= 20.0):
-            raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
-        np.clip(q, rm.LOWER, rm.UPPER, out=self._q_cmd)
-        self._arm_cmd[:] = self._q_cmd[: rm.N_ARM]
-        hand = self._q_cmd[rm.N_ARM:]
-        if force != self._hand_force or (hand != self._hand_target).any():
+        if hand_max_force is None:
+            force = self._hand_force
+        else:
+            force = float(hand_max_force)
+            if not (math.isfinite(force) and 0.0 <= force <= 20.0):
+                raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
+        # np.clip for finite values, without its Python-level wrapper (the arm part lands in
+        # self._arm_cmd, the hand part in self._hand_cmd: views)
+        np.minimum(np.maximum(q, self._lower, out=self._q_cmd), self._upper, out=self._q_cmd)
+        hand = self._hand_cmd
+        if force != self._hand_force or hand.tolist() != self._hand_sent:
             self._hand_target[:] = hand
             self._hand_force = force
             self._send_hand()
@@ -233,11 +249,15 @@ class World:
             self.command(q, hand_max_force)
         phys = self.physics
         tgt = self._arm_target
-        if (self._arm_cmd != tgt).any():
+        if self._arm_cmd.tolist() != self._arm_sent:
             tgt += self.cfg.arm_smoothing * (self._arm_cmd - tgt)
-            self._send_arm()
+            # a target that stops a few ulps short of the command stays there: the motors
+            # already hold it, so only a changed target is sent (the same physics)
+            if tgt.tolist() != self._arm_sent:
+                self._send_arm()
         if self._push_ticks > 0:
-            pos = phys.getLinkState(self.robot, self.palm)[0]
+            ls = self._palm_ls  # the palm's COM as the last step left it
+            pos = (ls if ls is not None else phys.getLinkState(self.robot, self.palm))[0]
             phys.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
                                     pb.WORLD_FRAME)
             if np.any(self._push_m):
@@ -258,15 +278,22 @@ class World:
         phys, robot = self.physics, self.robot
         js = phys.getJointStates(robot, self._read_idx)
         n = rm.N_JOINTS
-        qd = np.array([s[:2] for s in js[:n]]).T  # (2, 23): one conversion for q and dq
-        q, dq = qd[0], qd[1]
-        orn = phys.getLinkState(robot, self.palm)[5]
-        m = pb.getMatrixFromQuaternion(orn)  # row-major R; g = R^T (0, 0, -1) = -(row 3)
+        q = np.fromiter(map(_POS, js), float, n)  # the first n rows: the F/T joint is last
+        dq = np.fromiter(map(_VEL, js), float, n)
+        self._palm_ls = ls = phys.getLinkState(robot, self.palm)  # the next push reads it too
+        m = pb.getMatrixFromQuaternion(ls[5])  # row-major R; g = R^T (0, 0, -1) = -(row 3)
         wrench = np.array(js[n][2])
         wrench += self.cable.wrench_from_g(-m[6], -m[7], -m[8])
         wrench += self._ft_noise.next()
         touch = self.touch_map.read(phys.getContactPoints(bodyA=robot))
         return RobotState(self.tick, self.t, q, dq, wrench, touch)
+
+    def palm_link_state(self) -> tuple:
+        """The palm's getLinkState with velocities and refreshed link frames (the caregiver's
+        view: where the hand is now); the tick's shared read no longer matches pybullet's."""
+        self._palm_ls = None
+        return self.physics.getLinkState(self.robot, self.palm, computeLinkVelocity=1,
+                                         computeForwardKinematics=True)
 
     # ---- caregiver and LED ----------------------------------------------------------------
     def push(self, force: np.ndarray, torque: np.ndarray | None = None,
@@ -528,8 +555,10 @@ class World:
     # ---- introspection --------------------------------------------------------------------
     def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.physics.getLinkState(self.robot, self.palm, computeForwardKinematics=True)
+        self._palm_ls = None  # the link frames were refreshed
         return np.array(s[4]), np.array(s[5])
 
     def marker_position(self) -> np.ndarray:
         s = self.physics.getLinkState(self.robot, self.marker, computeForwardKinematics=True)
+        self._palm_ls = None
         return np.array(s[4])
