@@ -38,6 +38,20 @@ class CableModel:
         return [a[0] * gx + kq * gx + b[0], a[1] * gy + kq * gy + b[1], a[2] * gz + kq * gz + b[2],
                 c[0] * gx - km * gy + b[3], c[1] * gy + km * gx + b[4], c[2] * gz + b[5]]
 
+    def reading(self, raw: tuple, gx: float, gy: float, gz: float, noise: list[float]
+                ) -> list[float]:
+        """raw (the joint reaction) + cable load + bias + noise, per axis in that order: the
+        F/T reading as plain floats (the same sums as adding the three as arrays)."""
+        a, c, b, k = self.a, self.c, self.bias, self.k
+        kq = k * gz
+        km = 0.1 * kq
+        return [raw[0] + (a[0] * gx + kq * gx + b[0]) + noise[0],
+                raw[1] + (a[1] * gy + kq * gy + b[1]) + noise[1],
+                raw[2] + (a[2] * gz + kq * gz + b[2]) + noise[2],
+                raw[3] + (c[0] * gx - km * gy + b[3]) + noise[3],
+                raw[4] + (c[1] * gy + km * gx + b[4]) + noise[4],
+                raw[5] + (c[2] * gz + b[5]) + noise[5]]
+
     def wrench(self, rot: np.ndarray) -> np.ndarray:
         """rot: (3, 3) palm orientation (world <- palm). Returns (6,) cable load + bias."""
         g = -np.asarray(rot, dtype=float)[2]  # R^T (0, 0, -1) = minus the third row of R
@@ -52,13 +66,26 @@ class NoiseBlock:
         self.sigma = np.asarray(sigma, dtype=float)
         self.block = block
         self._buf = np.empty((0, self.sigma.size))
+        self._rows: list[list[float]] = []
+        self._i = 0
+
+    def _draw(self) -> None:
+        self._buf = self.rng.standard_normal((self.block, self.sigma.size)) * self.sigma
+        self._rows = self._buf.tolist()  # the same numbers as floats, converted once a block
         self._i = 0
 
     def next(self) -> np.ndarray:
         if self._i >= len(self._buf):
-            self._buf = self.rng.standard_normal((self.block, self.sigma.size)) * self.sigma
-            self._i = 0
+            self._draw()
         row = self._buf[self._i]
+        self._i += 1
+        return row
+
+    def next_list(self) -> list[float]:
+        """The next row as plain floats (same stream as next())."""
+        if self._i >= len(self._buf):
+            self._draw()
+        row = self._rows[self._i]
         self._i += 1
         return row
 

@@ -47,10 +47,9 @@ TABLE_RGBA = (0.03, 0.03, 0.03, 1.0)
 FLOOR_RGBA = (0.08, 0.08, 0.08, 1.0)
 
 _POS, _VEL = operator.itemgetter(0), operator.itemgetter(1)  # of a getJointStates row
-_all = np.logical_and.reduce  # ndarray.all() without its Python-level wrapper (hot path)
 
 
-@dataclass
+@dataclass(slots=True)
 class RobotState:
     """What the robot's own sensors say after tick `tick`."""
 
@@ -196,15 +195,15 @@ class World:
                                   phys.getNumJoints(self.robot))
         for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
             phys.resetJointState(self.robot, j, float(v), 0.0)
-        self._arm_target = np.array(rm.HOME_Q[: rm.N_ARM], dtype=float)
-        self._q_cmd = np.array(rm.HOME_Q, dtype=float)
-        self._arm_cmd = self._q_cmd[: rm.N_ARM]  # views: command() writes them in place
-        self._hand_cmd = self._q_cmd[rm.N_ARM:]
-        self._lower = np.array(rm.LOWER, dtype=float)
-        self._upper = np.array(rm.UPPER, dtype=float)
+        # the targets as plain float lists: a tick's command work is a few list operations
+        # (numpy's small-array calls cost several µs each right after a physics step)
+        home = [float(v) for v in rm.HOME_Q]
+        self._limits = [(float(lo), float(hi)) for lo, hi in zip(rm.LOWER, rm.UPPER, strict=True)]
+        self._arm_target = home[: rm.N_ARM]  # smoothed toward the commanded arm targets
+        self._arm_cmd = home[: rm.N_ARM]
+        self._hand_target = home[rm.N_ARM:]
         self._arm_forces = [float(f) for f in rm.ARM_MAX_FORCE]
         self._arm_gains = [cfg.arm_position_gain] * rm.N_ARM
-        self._hand_target = np.array(rm.HOME_Q[rm.N_ARM:], dtype=float)
         self._hand_force = cfg.hand_max_force
         self._hand_gains = [cfg.hand_position_gain] * rm.N_HAND
         self._send_arm()
@@ -212,21 +211,20 @@ class World:
 
     # ---- control --------------------------------------------------------------------------
     def _send_arm(self) -> None:
-        self._arm_sent = self._arm_target.tolist()  # what the motors hold (compared per tick)
         self.physics.setJointMotorControlArray(
-            self.robot, self.arm_idx, pb.POSITION_CONTROL, targetPositions=self._arm_sent,
+            self.robot, self.arm_idx, pb.POSITION_CONTROL, targetPositions=self._arm_target,
             forces=self._arm_forces, positionGains=self._arm_gains)
 
     def _send_hand(self) -> None:
-        self._hand_sent = self._hand_target.tolist()
         self.physics.setJointMotorControlArray(
-            self.robot, self.hand_idx, pb.POSITION_CONTROL, targetPositions=self._hand_sent,
+            self.robot, self.hand_idx, pb.POSITION_CONTROL, targetPositions=self._hand_target,
             forces=[self._hand_force] * rm.N_HAND, positionGains=self._hand_gains)
 
     def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
         """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
         q = np.asarray(q, dtype=float)
-        if q.shape != (rm.N_JOINTS,) or not _all(np.isfinite(q)):
+        ql = q.tolist()
+        if q.shape != (rm.N_JOINTS,) or not all(map(math.isfinite, ql)):
             raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
         if hand_max_force is None:
             force = self._hand_force
@@ -234,12 +232,13 @@ class World:
             force = float(hand_max_force)
             if not (math.isfinite(force) and 0.0 <= force <= 20.0):
                 raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
-        # np.clip for finite values, without its Python-level wrapper (the arm part lands in
-        # self._arm_cmd, the hand part in self._hand_cmd: views)
-        np.minimum(np.maximum(q, self._lower, out=self._q_cmd), self._upper, out=self._q_cmd)
-        hand = self._hand_cmd
-        if force != self._hand_force or hand.tolist() != self._hand_sent:
-            self._hand_target[:] = hand
+        # np.clip(q, LOWER, UPPER) element by element (the same values for finite q)
+        c = [lo if x < lo else (hi if x > hi else x)
+             for x, (lo, hi) in zip(ql, self._limits, strict=True)]
+        self._arm_cmd = c[: rm.N_ARM]
+        hand = c[rm.N_ARM:]
+        if force != self._hand_force or hand != self._hand_target:
+            self._hand_target = hand
             self._hand_force = force
             self._send_hand()
 
@@ -249,11 +248,14 @@ class World:
             self.command(q, hand_max_force)
         phys = self.physics
         tgt = self._arm_target
-        if self._arm_cmd.tolist() != self._arm_sent:
-            tgt += self.cfg.arm_smoothing * (self._arm_cmd - tgt)
+        if self._arm_cmd != tgt:
+            a = self.cfg.arm_smoothing
+            # tgt += a (cmd - tgt), as floats
+            new = [t + a * (c - t) for t, c in zip(tgt, self._arm_cmd, strict=True)]
             # a target that stops a few ulps short of the command stays there: the motors
             # already hold it, so only a changed target is sent (the same physics)
-            if tgt.tolist() != self._arm_sent:
+            if new != tgt:
+                self._arm_target = new
                 self._send_arm()
         if self._push_ticks > 0:
             ls = self._palm_ls  # the palm's COM as the last step left it
@@ -282,9 +284,8 @@ class World:
         dq = np.fromiter(map(_VEL, js), float, n)
         self._palm_ls = ls = phys.getLinkState(robot, self.palm)  # the next push reads it too
         m = pb.getMatrixFromQuaternion(ls[5])  # row-major R; g = R^T (0, 0, -1) = -(row 3)
-        wrench = np.array(js[n][2])
-        wrench += self.cable.wrench_from_g(-m[6], -m[7], -m[8])
-        wrench += self._ft_noise.next()
+        wrench = np.array(self.cable.reading(js[n][2], -m[6], -m[7], -m[8],
+                                             self._ft_noise.next_list()))
         touch = self.touch_map.read(phys.getContactPoints(bodyA=robot))
         return RobotState(self.tick, self.t, q, dq, wrench, touch)
 
