@@ -148,8 +148,21 @@ def _rot(q: tuple | np.ndarray) -> np.ndarray:
     return np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
 
 
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a contiguous float vector (its own sqrt(v.dot(v))) without its
+    wrapper: the caregiver takes about ten a tick."""
+    return math.sqrt(v.dot(v))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors: the same products and differences, as floats."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _clip(v: np.ndarray, cap: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = _norm(v)
     return v * (cap / n) if n > cap else v
 
 
@@ -233,9 +246,9 @@ class Caregiver:
         body = np.array(phys.getBasePositionAndOrientation(bar.uid)[0])
         to_body = body - c
         n = to_body - (to_body @ a) * a
-        if np.linalg.norm(n) < 1e-6:
+        if _norm(n) < 1e-6:
             n = np.array([0.0, 0.0, -1.0]) - a[2] * a
-        n /= np.linalg.norm(n)
+        n /= _norm(n)
         # thickness of the bar across n (the gap side)
         half_n = 0.5 * float(np.abs(Rb.T @ n) @ np.asarray(bar.size))
         if self._sign == 0:
@@ -243,7 +256,7 @@ class Caregiver:
         side = self._side
         x = side * n
         y = self._sign * a
-        z = np.cross(x, y)
+        z = _cross(x, y)
         R = np.stack([x, y, z], axis=1)
         # through the gap (side -1) the fingers lie on the bar's body side; outside (+1) on
         # its outer face; either way closing curls them around the bar
@@ -264,7 +277,7 @@ class Caregiver:
         then the fingers pointing away from the robot (palm and wrist within the arm's
         reach), then the smaller turn."""
         radial = np.array([c[0], c[1], 0.0])
-        radial /= max(float(np.linalg.norm(radial)), 1e-9)
+        radial /= max(_norm(radial), 1e-9)
         sides = {"auto": (-1, 1), "gap": (-1,), "outside": (1,)}[hook]
         best, best_sel = -np.inf, (-1, 1)
         for side in sides:
@@ -272,7 +285,7 @@ class Caregiver:
                 x, y = side * n, s * a
                 z = np.cross(x, y)
                 R = np.stack([x, y, z], axis=1)
-                turn = float(np.linalg.norm(matrix_to_rotvec(R @ R_hand.T)))
+                turn = _norm(matrix_to_rotvec(R @ R_hand.T))
                 score = (2.0 * float(y[2]) + float(z @ radial) + GAP_BONUS * (side < 0)
                          - 0.1 * turn)
                 if score > best:
@@ -313,7 +326,7 @@ class Caregiver:
             self.stage = Stage.ABOVE
         s = world.palm_link_state()
         if self.stage is Stage.IDLE:
-            if float(np.linalg.norm(np.array(s[6]))) > cfg.start_speed:
+            if _norm(np.array(s[6])) > cfg.start_speed:
                 self.stage = Stage.REACTING
                 self.t_start = t
             return
@@ -344,26 +357,26 @@ class Caregiver:
         p_pred = p + v * cfg.horizon_s
         rv = matrix_to_rotvec(R1 @ R.T)
         rv_pred = rv - w * cfg.horizon_s
-        ang = float(np.linalg.norm(rv))
+        ang = _norm(rv)
         # advance through the stages as each aim is reached
         while not no_turn and self.stage in (Stage.ABOVE, Stage.BESIDE, Stage.ALIGN, Stage.IN):
-            err = float(np.linalg.norm(aims[self.stage] - p))
+            err = _norm(aims[self.stage] - p)
             # before sliding the fingers into the handle the hand must be placed precisely
             precise = self.stage is not Stage.ABOVE
             tol = cfg.tol_m if precise else cfg.stage_tol_m
             tol_r = cfg.tol_rad if precise else cfg.stage_tol_rad
-            if err < tol and ang < tol_r and float(np.linalg.norm(v)) < 0.03:
+            if err < tol and ang < tol_r and _norm(v) < 0.03:
                 self.stage = GUIDING[GUIDING.index(self.stage) + 1]
             else:
                 break
         aim = aims[self.stage]
         self.target_p, self.target_R = aim, R1
         e = aim - p_pred
-        good_pos = float(np.linalg.norm(e)) < cfg.tol_m * 0.4
-        good_rot = float(np.linalg.norm(rv_pred)) < cfg.tol_rad * 0.4
+        good_pos = _norm(e) < cfg.tol_m * 0.4
+        good_rot = _norm(rv_pred) < cfg.tol_rad * 0.4
         if self.stage is Stage.ABOVE:  # coarse placement: looser
-            good_pos = float(np.linalg.norm(e)) < cfg.stage_tol_m * 0.4
-            good_rot = float(np.linalg.norm(rv_pred)) < cfg.stage_tol_rad * 0.4
+            good_pos = _norm(e) < cfg.stage_tol_m * 0.4
+            good_rot = _norm(rv_pred) < cfg.stage_tol_rad * 0.4
         if good_pos and good_rot and self.stage is not Stage.PRESS:
             return  # heading where it should: hands off
         k = cfg.gain * self.gain_k
@@ -398,6 +411,6 @@ class Caregiver:
         if not self.pushed_this_episode:
             self.pushed_this_episode = True
             self.pushes += 1
-        self.impulse_ns += float(np.linalg.norm(f)) * world.cfg.dt
+        self.impulse_ns += _norm(f) * world.cfg.dt
         self.last_force, self.last_torque = f, m
         self._pushed_last = True

@@ -47,6 +47,7 @@ TABLE_RGBA = (0.03, 0.03, 0.03, 1.0)
 FLOOR_RGBA = (0.08, 0.08, 0.08, 1.0)
 
 _POS, _VEL = operator.itemgetter(0), operator.itemgetter(1)  # of a getJointStates row
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(slots=True)
@@ -222,7 +223,8 @@ class World:
 
     def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
         """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
-        q = np.asarray(q, dtype=float)
+        if type(q) is not np.ndarray or q.dtype is not _F64:  # the controller's is already
+            q = np.asarray(q, dtype=float)
         ql = q.tolist()
         if q.shape != (rm.N_JOINTS,) or not all(map(math.isfinite, ql)):
             raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
