@@ -241,7 +241,7 @@ class Caregiver:
         c, orn = pb.multiplyTransforms(ls[0], ls[1], bar.local_pos, bar.local_orn)
         c = np.array(c)
         Rb = _rot(orn)
-        k = int(np.argmax(bar.size))
+        k = max(range(3), key=bar.size.__getitem__)  # np.argmax: the first largest
         a = Rb[:, k]
         body = np.array(phys.getBasePositionAndOrientation(bar.uid)[0])
         to_body = body - c
@@ -315,7 +315,7 @@ class Caregiver:
         obj = next((o for o in world.objects.values() if o.bar is not None), None)
         if obj is None:
             return
-        if world.state.touch.any():
+        if any(world.state.touch.tolist()):  # touch.any() without its wrapper
             if self.stage is not Stage.IDLE:
                 self.stage = Stage.DONE
             return
@@ -404,9 +404,9 @@ class Caregiver:
 
     def _apply(self, world: World, f: np.ndarray, m: np.ndarray, com: tuple) -> None:
         phys = world.physics
-        if np.any(f):
+        if any(f.tolist()):  # np.any, as floats
             phys.applyExternalForce(world.robot, world.palm, f.tolist(), com, pb.WORLD_FRAME)
-        if np.any(m):
+        if any(m.tolist()):
             phys.applyExternalTorque(world.robot, world.palm, m.tolist(), pb.WORLD_FRAME)
         if not self.pushed_this_episode:
             self.pushed_this_episode = True
