@@ -100,15 +100,15 @@ class TouchMap:
         self.lut = np.full(n_links + 1, self.n, dtype=np.int64)
         for link, slot in link_to_slot.items():
             self.lut[link + 1] = slot
-        self._hit = np.zeros(self.n + 1, dtype=np.uint8)
+        self._lut = self.lut.tolist()  # read per contact: a list index is cheaper
 
     def read(self, contacts: tuple) -> np.ndarray:
         """contacts: getContactPoints(bodyA=robot). 1 per touch link touching a non-robot body."""
         if not contacts:
             return np.zeros(self.n, dtype=np.uint8)
-        hit = self._hit
-        hit[:] = 0
-        robot = self.robot
-        links = np.fromiter((c[3] for c in contacts if c[2] != robot), dtype=np.int64)
-        hit[self.lut[links + 1]] = 1
-        return hit[: self.n].copy()
+        robot, lut = self.robot, self._lut
+        hit = [0] * (self.n + 1)
+        for c in contacts:  # a dozen while holding: a loop beats building index arrays
+            if c[2] != robot:
+                hit[lut[c[3] + 1]] = 1
+        return np.array(hit[: self.n], dtype=np.uint8)

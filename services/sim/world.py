@@ -5,11 +5,11 @@ pybullet client, `World.physics` (a services.common.physics.Physics: every pybul
 through it; no module-global physics state). Per-tick work is kept to a handful of
 pybullet calls (a motor command only when a target changes, the step, one getJointStates
 incl. the F/T joint, one getLinkState of the palm, one getContactPoints) because this is the
-control loop's hot path. The palm's link state read after the step serves the F/T's gravity
-term and the next tick's push. pybullet's link frames as a step leaves them are those from
-before its last position update (one tick behind the joints) until a read with
-computeForwardKinematics refreshes them: the caregiver reads the palm that way, the wrench
-and the push the other, as they always have, so the shared read is dropped on any refresh.
+control loop's hot path. pybullet's link frames as a step leaves them are those from before
+its last position update (a tick behind the joints) until a read with
+computeForwardKinematics refreshes them: the F/T's gravity term and a push read the palm
+without, the caregiver with, as they always have, so the palm is not read once and shared
+(the sensor stream would change); tests/unit/test_world_trace.py holds the stream.
 Reset rebuilds the whole simulation so a seed gives the same run every time.
 
 Honesty rules kept here: joints are only ever reset at `reset()`; the caregiver acts by
@@ -203,6 +203,7 @@ class World:
         self._arm_target = home[: rm.N_ARM]  # smoothed toward the commanded arm targets
         self._arm_cmd = home[: rm.N_ARM]
         self._hand_target = home[rm.N_ARM:]
+        self._q_last: list = []  # the last command's targets as given (before clipping)
         self._arm_forces = [float(f) for f in rm.ARM_MAX_FORCE]
         self._arm_gains = [cfg.arm_position_gain] * rm.N_ARM
         self._hand_force = cfg.hand_max_force
@@ -226,17 +227,17 @@ class World:
         if type(q) is not np.ndarray or q.dtype is not _F64:  # the controller's is already
             q = np.asarray(q, dtype=float)
         ql = q.tolist()
+        if ql == self._q_last and (hand_max_force is None or hand_max_force == self._hand_force):
+            return  # what the last command set (23 finite floats, a force in range)
         if q.shape != (rm.N_JOINTS,) or not all(map(math.isfinite, ql)):
             raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
-        if hand_max_force is None:
-            force = self._hand_force
-        else:
-            force = float(hand_max_force)
-            if not (math.isfinite(force) and 0.0 <= force <= 20.0):
-                raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
+        force = self._hand_force if hand_max_force is None else float(hand_max_force)
+        if not (math.isfinite(force) and 0.0 <= force <= 20.0):
+            raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
         # np.clip(q, LOWER, UPPER) element by element (the same values for finite q)
         c = [lo if x < lo else (hi if x > hi else x)
              for x, (lo, hi) in zip(ql, self._limits, strict=True)]
+        self._q_last = ql
         self._arm_cmd = c[: rm.N_ARM]
         hand = c[rm.N_ARM:]
         if force != self._hand_force or hand != self._hand_target:
@@ -260,8 +261,7 @@ class World:
                 self._arm_target = new
                 self._send_arm()
         if self._push_ticks > 0:
-            ls = self._palm_ls  # the palm's COM as the last step left it
-            pos = (ls if ls is not None else phys.getLinkState(self.robot, self.palm))[0]
+            pos = phys.getLinkState(self.robot, self.palm)[0]
             phys.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
                                     pb.WORLD_FRAME)
             if np.any(self._push_m):
@@ -284,17 +284,16 @@ class World:
         n = rm.N_JOINTS
         q = np.fromiter(map(_POS, js), float, n)  # the first n rows: the F/T joint is last
         dq = np.fromiter(map(_VEL, js), float, n)
-        self._palm_ls = ls = phys.getLinkState(robot, self.palm)  # the next push reads it too
-        m = pb.getMatrixFromQuaternion(ls[5])  # row-major R; g = R^T (0, 0, -1) = -(row 3)
+        orn = phys.getLinkState(robot, self.palm)[5]
+        m = pb.getMatrixFromQuaternion(orn)  # row-major R; g = R^T (0, 0, -1) = -(row 3)
         wrench = np.array(self.cable.reading(js[n][2], -m[6], -m[7], -m[8],
                                              self._ft_noise.next_list()))
         touch = self.touch_map.read(phys.getContactPoints(bodyA=robot))
         return RobotState(self.tick, self.t, q, dq, wrench, touch)
 
     def palm_link_state(self) -> tuple:
-        """The palm's getLinkState with velocities and refreshed link frames (the caregiver's
-        view: where the hand is now); the tick's shared read no longer matches pybullet's."""
-        self._palm_ls = None
+        """The palm's getLinkState with velocities and refreshed link frames: where the hand
+        is now (the caregiver's view; the frames a step leaves are a tick old)."""
         return self.physics.getLinkState(self.robot, self.palm, computeLinkVelocity=1,
                                          computeForwardKinematics=True)
 
@@ -558,10 +557,8 @@ class World:
     # ---- introspection --------------------------------------------------------------------
     def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.physics.getLinkState(self.robot, self.palm, computeForwardKinematics=True)
-        self._palm_ls = None  # the link frames were refreshed
         return np.array(s[4]), np.array(s[5])
 
     def marker_position(self) -> np.ndarray:
         s = self.physics.getLinkState(self.robot, self.marker, computeForwardKinematics=True)
-        self._palm_ls = None
         return np.array(s[4])
