@@ -3,9 +3,14 @@
 Pure simulation, no bus: `World(cfg).step(q_cmd) -> RobotState`. The world owns its
 pybullet client, `World.physics` (a services.common.physics.Physics: every pybullet call goes
 through it; no module-global physics state). Per-tick work is kept to a handful of
-pybullet calls (motor command, step, one getJointStates incl. the F/T joint, one
-getLinkState for the cable model, one getContactPoints) because this is the control loop's
-hot path. Reset rebuilds the whole simulation so a seed gives the same run every time.
+pybullet calls (a motor command only when a target changes, the step, one getJointStates
+incl. the F/T joint, one getLinkState of the palm, one getContactPoints) because this is the
+control loop's hot path. pybullet's link frames as a step leaves them are those from before
+its last position update (a tick behind the joints) until a read with
+computeForwardKinematics refreshes them: the F/T's gravity term and a push read the palm
+without, the caregiver with, as they always have, so the palm is not read once and shared
+(the sensor stream would change); tests/unit/test_world_trace.py holds the stream.
+Reset rebuilds the whole simulation so a seed gives the same run every time.
 
 Honesty rules kept here: joints are only ever reset at `reset()`; the caregiver acts by
 external forces on the palm; grasps are friction only (nothing ever attaches an object to
@@ -16,6 +21,7 @@ object it demonstrates with (bounded force, services/sim/tutor.py).
 from __future__ import annotations
 
 import math
+import operator
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,8 +46,11 @@ LED_OFF_RGBA = (0.03, 0.03, 0.03, 1.0)
 TABLE_RGBA = (0.03, 0.03, 0.03, 1.0)
 FLOOR_RGBA = (0.08, 0.08, 0.08, 1.0)
 
+_POS, _VEL = operator.itemgetter(0), operator.itemgetter(1)  # of a getJointStates row
+_F64 = np.dtype(np.float64)
 
-@dataclass
+
+@dataclass(slots=True)
 class RobotState:
     """What the robot's own sensors say after tick `tick`."""
 
@@ -187,12 +196,16 @@ class World:
                                   phys.getNumJoints(self.robot))
         for j, v in zip(self.q_idx, rm.HOME_Q, strict=True):
             phys.resetJointState(self.robot, j, float(v), 0.0)
-        self._arm_target = np.array(rm.HOME_Q[: rm.N_ARM], dtype=float)
-        self._arm_cmd = self._arm_target.copy()
-        self._q_cmd = np.array(rm.HOME_Q, dtype=float)
+        # the targets as plain float lists: a tick's command work is a few list operations
+        # (numpy's small-array calls cost several µs each right after a physics step)
+        home = [float(v) for v in rm.HOME_Q]
+        self._limits = [(float(lo), float(hi)) for lo, hi in zip(rm.LOWER, rm.UPPER, strict=True)]
+        self._arm_target = home[: rm.N_ARM]  # smoothed toward the commanded arm targets
+        self._arm_cmd = home[: rm.N_ARM]
+        self._hand_target = home[rm.N_ARM:]
+        self._q_last: list = []  # the last command's targets as given (before clipping)
         self._arm_forces = [float(f) for f in rm.ARM_MAX_FORCE]
         self._arm_gains = [cfg.arm_position_gain] * rm.N_ARM
-        self._hand_target = np.array(rm.HOME_Q[rm.N_ARM:], dtype=float)
         self._hand_force = cfg.hand_max_force
         self._hand_gains = [cfg.hand_position_gain] * rm.N_HAND
         self._send_arm()
@@ -201,29 +214,34 @@ class World:
     # ---- control --------------------------------------------------------------------------
     def _send_arm(self) -> None:
         self.physics.setJointMotorControlArray(
-            self.robot, self.arm_idx, pb.POSITION_CONTROL,
-            targetPositions=self._arm_target.tolist(),
+            self.robot, self.arm_idx, pb.POSITION_CONTROL, targetPositions=self._arm_target,
             forces=self._arm_forces, positionGains=self._arm_gains)
 
     def _send_hand(self) -> None:
         self.physics.setJointMotorControlArray(
-            self.robot, self.hand_idx, pb.POSITION_CONTROL,
-            targetPositions=self._hand_target.tolist(), forces=[self._hand_force] * rm.N_HAND,
-            positionGains=self._hand_gains)
+            self.robot, self.hand_idx, pb.POSITION_CONTROL, targetPositions=self._hand_target,
+            forces=[self._hand_force] * rm.N_HAND, positionGains=self._hand_gains)
 
     def command(self, q: np.ndarray, hand_max_force: float | None = None) -> None:
         """New joint position targets (23,), clipped to the limits; arm targets are smoothed."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (rm.N_JOINTS,) or not np.isfinite(q).all():
+        if type(q) is not np.ndarray or q.dtype is not _F64:  # the controller's is already
+            q = np.asarray(q, dtype=float)
+        ql = q.tolist()
+        if ql == self._q_last and (hand_max_force is None or hand_max_force == self._hand_force):
+            return  # what the last command set (23 finite floats, a force in range)
+        if q.shape != (rm.N_JOINTS,) or not all(map(math.isfinite, ql)):
             raise BadRequest(f"expected {rm.N_JOINTS} finite joint targets", "q")
         force = self._hand_force if hand_max_force is None else float(hand_max_force)
         if not (math.isfinite(force) and 0.0 <= force <= 20.0):
             raise BadRequest("must be in [0, 20] N·m", "hand_max_force")
-        np.clip(q, rm.LOWER, rm.UPPER, out=self._q_cmd)
-        self._arm_cmd[:] = self._q_cmd[: rm.N_ARM]
-        hand = self._q_cmd[rm.N_ARM:]
-        if force != self._hand_force or (hand != self._hand_target).any():
-            self._hand_target[:] = hand
+        # np.clip(q, LOWER, UPPER) element by element (the same values for finite q)
+        c = [lo if x < lo else (hi if x > hi else x)
+             for x, (lo, hi) in zip(ql, self._limits, strict=True)]
+        self._q_last = ql
+        self._arm_cmd = c[: rm.N_ARM]
+        hand = c[rm.N_ARM:]
+        if force != self._hand_force or hand != self._hand_target:
+            self._hand_target = hand
             self._hand_force = force
             self._send_hand()
 
@@ -233,9 +251,15 @@ class World:
             self.command(q, hand_max_force)
         phys = self.physics
         tgt = self._arm_target
-        if (self._arm_cmd != tgt).any():
-            tgt += self.cfg.arm_smoothing * (self._arm_cmd - tgt)
-            self._send_arm()
+        if self._arm_cmd != tgt:
+            a = self.cfg.arm_smoothing
+            # tgt += a (cmd - tgt), as floats
+            new = [t + a * (c - t) for t, c in zip(tgt, self._arm_cmd, strict=True)]
+            # a target that stops a few ulps short of the command stays there: the motors
+            # already hold it, so only a changed target is sent (the same physics)
+            if new != tgt:
+                self._arm_target = new
+                self._send_arm()
         if self._push_ticks > 0:
             pos = phys.getLinkState(self.robot, self.palm)[0]
             phys.applyExternalForce(self.robot, self.palm, self._push_f.tolist(), pos,
@@ -258,15 +282,20 @@ class World:
         phys, robot = self.physics, self.robot
         js = phys.getJointStates(robot, self._read_idx)
         n = rm.N_JOINTS
-        qd = np.array([s[:2] for s in js[:n]]).T  # (2, 23): one conversion for q and dq
-        q, dq = qd[0], qd[1]
+        q = np.fromiter(map(_POS, js), float, n)  # the first n rows: the F/T joint is last
+        dq = np.fromiter(map(_VEL, js), float, n)
         orn = phys.getLinkState(robot, self.palm)[5]
         m = pb.getMatrixFromQuaternion(orn)  # row-major R; g = R^T (0, 0, -1) = -(row 3)
-        wrench = np.array(js[n][2])
-        wrench += self.cable.wrench_from_g(-m[6], -m[7], -m[8])
-        wrench += self._ft_noise.next()
+        wrench = np.array(self.cable.reading(js[n][2], -m[6], -m[7], -m[8],
+                                             self._ft_noise.next_list()))
         touch = self.touch_map.read(phys.getContactPoints(bodyA=robot))
         return RobotState(self.tick, self.t, q, dq, wrench, touch)
+
+    def palm_link_state(self) -> tuple:
+        """The palm's getLinkState with velocities and refreshed link frames: where the hand
+        is now (the caregiver's view; the frames a step leaves are a tick old)."""
+        return self.physics.getLinkState(self.robot, self.palm, computeLinkVelocity=1,
+                                         computeForwardKinematics=True)
 
     # ---- caregiver and LED ----------------------------------------------------------------
     def push(self, force: np.ndarray, torque: np.ndarray | None = None,
