@@ -159,6 +159,7 @@ class Bus:
         self._alive_prefix = f"{ROOT}/{self.ns}/alive/"
         self._handles.append(self.session.liveliness().declare_subscriber(
             self._alive_prefix + "*/*", self._on_token, history=True))
+        self.tokens()  # a new session's first liveliness ask can come back empty: spend it here
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         service, _, zid = str(sample.key_expr)[len(self._alive_prefix):].partition("/")

@@ -38,7 +38,20 @@ def test_all_services_healthy(bus: Bus) -> None:
         assert isinstance(st, dict) and "bus" in st
 
 
-def test_malformed_payloads_get_error_replies(bus: Bus) -> None:
+def _publisher(owner: str, path: str) -> str:
+    """Who may publish ``owner/path`` (the access list): a subscribed key's declared
+    publisher, else its owner."""
+    from services.contracts.keys import all_keys
+
+    for k in all_keys():
+        if (k.service, k.path, k.kind) == (owner, path, "sub"):
+            return str(k.extra.get("owner", owner))
+    return owner
+
+
+def test_malformed_payloads_get_error_replies(stack: Stack, bus: Bus) -> None:
+    from dataclasses import replace
+
     for svc in SERVICES:
         st = bus.request(svc, "state", timeout=10)
         paths = st["bus"]["queryables"]
@@ -55,8 +68,10 @@ def test_malformed_payloads_get_error_replies(bus: Bus) -> None:
                 assert info.value.code in ("bad_request", "impossible"), (svc, path, info.value)
         for sub in st["bus"]["subscriptions"]:
             owner, _, sub_path = sub.partition("/")
-            for raw in GARBAGE:
-                bus.session.put(bus.key(owner, sub_path), raw)
+            with Bus(replace(stack.bus_cfg, role=_publisher(owner, sub_path))) as pub:
+                for raw in GARBAGE:
+                    pub.session.put(pub.key(owner, sub_path), raw)
+                time.sleep(0.2)
     time.sleep(0.5)
     for svc in SERVICES:
         assert bus.request(svc, "health", timeout=10)["ok"] is True
