@@ -315,54 +315,77 @@ def analyse(res: dict[str, Any]) -> dict[str, Any]:
     return fits
 
 
+def _panels(res: dict[str, Any]) -> list[tuple[str, str, str, list[tuple[str, list, str, str]]]]:
+    """(title, x label, y label, [(label, points, field, fit key), ...]) per log-log panel."""
+    det = [(n, p, "ms", f"detector_{n}") for n, p in res.get("detector", {}).items()]
+    pl = res.get("planner", {})
+    out = [("handle detector: classify + regions", "voxels", "ms", det),
+           ("planner: 1 object", "sub-goals", "ms",
+            [("plan", pl["subgoals"], "ms", "planner_subgoals")] if pl.get("subgoals") else []),
+           ("planner: 5 sub-goals", "objects", "ms",
+            [("plan", pl["objects"], "ms", "planner_objects")] if pl.get("objects") else []),
+           ("perception pipeline per frame", "frame size (pixels, log)", "ms",
+            [("pipeline", res["perception"], "ms", "perception")] if res.get("perception")
+            else [])]
+    st = res.get("stacks") or []
+    out.append(("stacks side by side (strict lockstep)", "stacks", "ticks/s",
+                [("aggregate", st, "aggregate_ticks_s", "stacks_aggregate"),
+                 ("per stack", st, "per_stack_ticks_s", "")] if st else []))
+    return out
+
+
 def plot(res: dict[str, Any], fits: dict[str, Any], path: Path) -> Path:
-    """A log-log panel per curve with its fitted line and exponent."""
+    """A log-log panel per curve with its fitted line and exponent, and the sweep's bars."""
+    from matplotlib.ticker import FuncFormatter
+
     from orchestrator.report import _plt
 
     plt = _plt()
-    panels = [("detector", "handle detector: classify + regions", "voxels", "ms"),
-              ("planner", "imitation planner", "sub-goals / objects", "ms"),
-              ("perception", "perception pipeline per frame", "pixels", "ms"),
-              ("stacks", "stacks on one machine (lockstep)", "stacks", "ticks/s")]
-    fig, axes = plt.subplots(2, 2, figsize=(10, 8))
-    for ax, (key, title, xlabel, ylabel) in zip(axes.flat, panels, strict=True):
-        series: list[tuple[str, list[dict[str, Any]], str, str]] = []
-        if key == "detector":
-            series = [(f"{n}", p, "ms", f"detector_{n}") for n, p in res.get(key, {}).items()]
-        elif key == "planner":
-            series = [(f"{n}", p, "ms", f"planner_{n}") for n, p in res.get(key, {}).items()]
-        elif key == "perception" and res.get(key):
-            series = [("pipeline", res[key], "ms", "perception")]
-        elif key == "stacks" and res.get(key):
-            series = [("aggregate", res[key], "aggregate_ticks_s", "stacks_aggregate"),
-                      ("per stack", res[key], "per_stack_ticks_s", "")]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8))
+    for ax, (title, xlabel, ylabel, series) in zip(axes.flat, _panels(res), strict=False):
         for label, pts, field, fit_key in series:
             x = np.array([p["n"] for p in pts], dtype=float)
             vals = [np.asarray(p[field], dtype=float) for p in pts]
             med = np.array([np.median(v) for v in vals])
-            lo = med - np.array([v.min() for v in vals])
-            hi = np.array([v.max() for v in vals]) - med
+            err = [med - np.array([v.min() for v in vals]),
+                   np.array([v.max() for v in vals]) - med]
             f = fits.get(fit_key)
             lab = label + (f": {f['text'].split(' (')[0]}" if f else "")
-            line = ax.errorbar(x, med, yerr=[lo, hi], fmt="o", capsize=3, label=lab)
+            line = ax.errorbar(x, med, yerr=err, fmt="o", capsize=3, label=lab)
             if f:
                 xs = np.geomspace(x.min(), x.max(), 50)
                 ax.plot(xs, np.exp(f["a"]) * xs ** f["b"], "-", color=line[0].get_color(),
                         alpha=0.6)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        plain = FuncFormatter(lambda v, _pos: f"{v:g}")
+        ax.yaxis.set_major_formatter(plain)  # plain numbers on the minor ticks too
+        ax.yaxis.set_minor_formatter(plain)
+        ax.tick_params(which="minor", labelsize=7)
+        if series:  # the measured sizes as the x ticks
+            pts = series[0][1]
+            ax.set_xticks([p["n"] for p in pts], [p.get("size", f"{p['n']:g}") for p in pts],
+                          fontsize=8)
+            ax.set_xticks([], minor=True)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", alpha=0.3)
         if series:
             ax.legend(fontsize=8)
-    sw = res.get("sweep")
-    if sw and len(sw) == 2:
-        axes.flat[3].set_title(f"stacks on one machine (lockstep); sweep 1 vs 2 workers: "
-                               f"{fits.get('sweep_ratio', float('nan')):.2f}x", fontsize=9)
+    ax = axes.flat[5]
+    sw = res.get("sweep") or []
+    if sw:
+        ax.bar([f"{s['workers']} worker{'s' if s['workers'] > 1 else ''}" for s in sw],
+               [s["wall_s"] for s in sw], color=["tab:blue", "tab:orange"][: len(sw)])
+        ratio = fits.get("sweep_ratio")
+        ax.set_title(f"sweep {res.get('sweep_spec', '')}: "
+                     + (f"{ratio:.2f}x (goal >= {SWEEP_GOAL:g}x)" if ratio else ""), fontsize=9)
+        ax.set_ylabel("wall s")
+    else:
+        ax.set_axis_off()
     fig.suptitle("How cost grows (medians; bars: min-max over repetitions; lines: fitted "
-                 "power laws)", fontsize=10)
+                 "power laws, b with its 95 % interval)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
