@@ -50,9 +50,10 @@ FRAMES = ((88, 72), (176, 144), (352, 288), (704, 576))
 STACKS = (1, 2, 3)
 EXPONENT_GOAL = 1.2  # "near-linear": a linear or N log N cost fits with b below this
 SWEEP_GOAL = 1.8
-# moves of the held object after the lift: Fig. 8's three, then more of the same size
-MOVES = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.10, 0.0),
-         (0.03, 0.0, 0.0), (0.0, -0.08, 0.0)]
+# moves of the held object after the lift: Fig. 8's three, then three of about the same size
+# back towards the start (all feasible for the effect model; further out they are not)
+MOVES = [(0.0, -0.03, 0.21), (0.0, 0.09, 0.13), (0.0, -0.21, 0.05), (0.0, 0.10, -0.10),
+         (0.0, 0.08, 0.0), (0.0, -0.06, -0.08)]
 EXTRA_OBJECTS = [("box", (0.60, 0.20)), ("cylinder", (0.60, -0.20)), ("lying", (0.45, 0.18))]
 
 
@@ -426,14 +427,16 @@ def document(res: dict[str, Any], fits: dict[str, Any], figure: Path) -> dict[st
     pl = res.get("planner", {})
     for p in pl.get("subgoals", []):
         figs.append(_continuous(f"planner: {p['n']} sub-goals, 1 object", p["ms"], "ms",
-                                None if p["feasible"] else "plan infeasible"))
+                                f"{p['steps']} steps" + ("" if p["feasible"]
+                                                         else ", plan infeasible")))
     if pl.get("subgoals"):
         figs.append(_fit_figure("planner: exponent of plan time in sub-goals",
                                 fits["planner_subgoals"], "linear expected: one search a "
                                                           "sub-goal"))
     for p in pl.get("objects", []):
         figs.append(_continuous(f"planner: 5 sub-goals, {p['n']} object(s)", p["ms"], "ms",
-                                None if p["feasible"] else "plan infeasible"))
+                                f"{p['steps']} steps" + ("" if p["feasible"]
+                                                         else ", plan infeasible")))
     if pl.get("objects"):
         figs.append(_fit_figure("planner: exponent of plan time in objects",
                                 fits["planner_objects"], "linear expected: every behaviour "
@@ -523,7 +526,8 @@ def describe(res: dict[str, Any]) -> list[str]:
                   for p in pts]
     for name, pts in res.get("planner", {}).items():
         lines += [f"{'planner, ' + name:<40}{p['n']:>10}{np.median(p['ms']):>11.2f}  ms"
-                  f"{'' if p['feasible'] else '  (infeasible)'}" for p in pts]
+                  f"  ({p['steps']} steps{'' if p['feasible'] else ', infeasible'})"
+                  for p in pts]
     lines += [f"{'perception per frame':<40}{p['size']:>10}{np.median(p['ms']):>11.2f}  ms"
               f"  ({p['objects_per_frame']:.1f} objects)" for p in res.get("perception", [])]
     for p in res.get("stacks", []):
