@@ -337,11 +337,12 @@ def _panels(res: dict[str, Any]) -> list[tuple[str, str, str, list[tuple[str, li
 
 def plot(res: dict[str, Any], fits: dict[str, Any], path: Path) -> Path:
     """A log-log panel per curve with its fitted line and exponent, and the sweep's bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless, as the reports' figures
+    import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
 
-    from orchestrator.report import _plt
-
-    plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(14, 8))
     for ax, (title, xlabel, ylabel, series) in zip(axes.flat, _panels(res), strict=False):
         for label, pts, field, fit_key in series:
