@@ -277,6 +277,7 @@ def sweep_wall(workers: int, stage: str, seeds: str, flags: Sequence[str], timeo
     ok = sum(1 for t in trials if t.get("status") == "done")
     return {"workers": workers, "wall_s": wall, "rc": proc.returncode, "trials": len(trials),
             "ok": ok, "trial_wall_s": [t.get("wall_s") for t in trials],
+            "summary_wall_s": (summary.get("provenance") or {}).get("wall_s"),
             "stderr_tail": stderr.decode(errors="replace")[-400:] if proc.returncode else ""}
 
 
@@ -395,6 +396,11 @@ def plot(res: dict[str, Any], fits: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def _mean(values: Sequence[float | None]) -> float:
+    xs = [float(v) for v in values if v is not None]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
 def _continuous(name: str, values: Sequence[float], unit: str, note: str | None = None
                 ) -> dict[str, Any]:
     fig: dict[str, Any] = {"name": name, "kind": "continuous", "unit": unit,
@@ -462,7 +468,8 @@ def document(res: dict[str, Any], fits: dict[str, Any], figure: Path) -> dict[st
         for s in sw:
             figs.append({"name": f"sweep {res['sweep_spec']}: {s['workers']} local worker(s)",
                          "kind": "text",
-                         "text": f"{s['wall_s']:.0f} s wall, {s['ok']}/{s['trials']} trials ok"})
+                         "text": f"{s['wall_s']:.0f} s wall, {s['ok']}/{s['trials']} trials ok, "
+                                 f"a trial {_mean(s['trial_wall_s']):.0f} s"})
         if "sweep_ratio" in fits:
             r = fits["sweep_ratio"]
             figs.append({"name": "sweep: 1-worker wall time / 2-worker wall time",
