@@ -166,9 +166,15 @@ def perception_curve(sizes: Sequence[tuple[int, int]], repeats: int, frames: int
     from services.perception.config import PerceptionConfig
     from services.perception.pipeline import RayCache, process_frame
 
-    cfg = PerceptionConfig()
     out = []
     for w, h in sizes:
+        # the same segmentation at every size: the region of interest is the whole frame
+        # (its default is the 176x144 frame's) and the pixel-count thresholds scale with area
+        area = w * h / (176 * 144)
+        base = PerceptionConfig()
+        cfg = PerceptionConfig(roi_row_max=h, roi_col_max=w,
+                               min_component_px=max(1, round(base.min_component_px * area)),
+                               min_object_points=max(1, round(base.min_object_points * area)))
         cam = S.Camera(width=w, height=h)
         shapes = [S.Cylinder(0.55, 0.0, 0.05, 0.0, 0.11, 25000),
                   S.Box((0.65, 0.12, 0.0), (0.75, 0.22, 0.08), 18000)]
@@ -178,7 +184,7 @@ def perception_curve(sizes: Sequence[tuple[int, int]], repeats: int, frames: int
         n_obj: list[int] = []
 
         def block(_i: int, cam: Any = cam, imgs: list = imgs, rays: Any = rays,
-                  n_obj: list = n_obj) -> None:
+                  n_obj: list = n_obj, cfg: PerceptionConfig = cfg) -> None:
             for j in range(frames):
                 res = process_frame(*imgs[j % len(imgs)], cam.intrinsics, cfg, cam.pose, rays)
                 n_obj.append(len(res.objects))
@@ -486,7 +492,10 @@ def document(res: dict[str, Any], fits: dict[str, Any], figure: Path) -> dict[st
              f"field of view fixed. Stacks: sim + force_control + router each, camera off, "
              f"admittance on, strict lockstep. Load average (1 min) at the start "
              f"{load.get('start', '?')}, at the end {load.get('end', '?')}, on "
-             f"{os.cpu_count()} cores.")
+             f"{os.cpu_count()} cores" + (
+                 f"; {' and '.join(res['kept']['curves'])} from an earlier run of the same "
+                 f"code for those curves (--keep; load average then "
+                 f"{res['kept']['loadavg']})" if res.get("kept") else "") + ".")
     return {"id": "scaling", "section": "performance",
             "title": "How cost grows: detector, planner, perception, stacks and sweep workers",
             "command": COMMAND, "seeds": [], "figures": figs, "notes": notes}
@@ -513,6 +522,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         res["sweep"] = [sweep_wall(w, args.sweep_stage, args.sweep_seeds, flags,
                                    args.sweep_timeout) for w in (1, 2)]
     res["loadavg"]["end"] = round(os.getloadavg()[0], 2)
+    if args.keep:  # skipped curves from an earlier run's JSON (its last line)
+        earlier = json.loads(Path(args.keep).read_text().strip().splitlines()[-1])
+        kept = [k for k, skipped in (("stacks", args.skip_stacks), ("sweep", args.skip_sweep))
+                if skipped and earlier.get(k)]
+        for k in kept:
+            res[k] = earlier[k]
+        if "sweep" in kept:
+            res["sweep_spec"] = earlier["sweep_spec"]
+        if "stacks" in kept:
+            res["stack_seconds"] = earlier["stack_seconds"]
+        res["kept"] = {"curves": kept, "loadavg": earlier.get("loadavg")}
     res["fits"] = analyse(res)
     if args.record:
         from bench.record import write
@@ -582,6 +602,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument("--record", action="store_true",
                         help="write docs/results/scaling.json and docs/figures/scaling.png")
         ap.add_argument("--fig", help="write the figure here (without --record)")
+        ap.add_argument("--keep", metavar="JSON",
+                        help="an earlier run's output: the curves skipped here come from it")
 
     return bench_main("bench.scaling", __doc__, argv, options, run, describe)
 
