@@ -495,9 +495,10 @@ def document(res: dict[str, Any], fits: dict[str, Any], figure: Path) -> dict[st
              f"{os.cpu_count()} cores" + (
                  f"; {' and '.join(res['kept']['curves'])} from an earlier run of the same "
                  f"code for those curves (--keep; load average then "
-                 f"{res['kept']['loadavg']})" if res.get("kept") else "") + ".")
+                 f"{res['kept']['loadavg']})" if res.get("kept") else "") + "."
+             + (f" {res['note']}" if res.get("note") else ""))
     return {"id": "scaling", "section": "performance",
-            "title": "How cost grows: detector, planner, perception, stacks and sweep workers",
+            "title": "Scaling",
             "command": COMMAND, "seeds": [], "figures": figs, "notes": notes}
 
 
@@ -506,7 +507,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     quick = args.quick
     res: dict[str, Any] = {"bench": "scaling", "loadavg": {"start": round(os.getloadavg()[0], 2)},
                            "perception_frames": 2 if quick else args.frames,
-                           "stack_seconds": args.stack_seconds}
+                           "stack_seconds": args.stack_seconds, "note": args.note}
     reps = 2 if quick else args.repeats
     res["detector"] = detector_curves((300, 600, 1000) if quick else DETECTOR_SIZES, reps)
     res["planner"] = planner_curves(reps, (1, 2, 5) if quick else SUBGOALS,
@@ -602,6 +603,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument("--record", action="store_true",
                         help="write docs/results/scaling.json and docs/figures/scaling.png")
         ap.add_argument("--fig", help="write the figure here (without --record)")
+        ap.add_argument("--note", help="a sentence for the stored notes (e.g. the machine's "
+                                       "other load)")
         ap.add_argument("--keep", metavar="JSON",
                         help="an earlier run's output: the curves skipped here come from it")
 
