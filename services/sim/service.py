@@ -213,6 +213,9 @@ class SimService(Service):
             if now < spin_until:
                 os.sched_yield()
                 continue
+            # waiting for the controller is the loop turning, not a hang: the watchdog
+            # (health) must not restart a sim whose force_control is slow
+            self._loop_seen = time.monotonic()
             waited = now - t0
             if waited >= cfg.stall_warn_s:
                 if not warned:
