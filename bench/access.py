@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.record import record_if
 from deploy.compose import Stack
 from services.common.auth import ensure_credentials
 from services.common.bus import Bus, open_session
@@ -163,10 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = measure(args.n, args.latency_n)
     print(json.dumps(out, indent=2))
-    if args.record:
-        from bench.record import write
-
-        print(write(result_doc(out, f"python -m bench access -n {args.n}")), file=sys.stderr)
+    record_if(args, lambda: result_doc(out, f"python -m bench access -n {args.n}"))
     ok = (out["no_credentials_refused"] and out["other_stack_credentials_refused"]
           and out["observer_resets_answered"] == 0 and out["observer_commands_delivered"] == 0
           and out["rogue_detected"] == args.n)

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.record import record_if
 from bench.stackrun import (
     CALIBRATE,
     PROCESSES,
@@ -598,11 +599,9 @@ def main(argv: list[str] | None = None) -> int:
                   args.stage_deadline, args.recovery_timeout, args.keep)
     print(json.dumps(out, indent=2, default=str))
     print_summary(out["summary"])
-    if args.record:
-        from bench.record import write
-
-        cmd = f"python -m bench chaos --rounds {args.rounds} --seed {args.seed}"
-        print(write(result_doc(out, cmd)), file=sys.stderr)
+    # the command as run, options and all (a figure must say what made it)
+    record_if(args, lambda: result_doc(out, "python -m bench chaos " + " ".join(
+        a for a in (argv if argv is not None else sys.argv[1:]) if a != "--record")))
     s = out["summary"]
     bad = s["lost"] or s["outcomes"]["failed-unclear"] or s["outcomes"]["hung"] or s[
         "not_recovered"]

@@ -18,6 +18,7 @@ from typing import Any
 
 import psutil
 
+from bench.record import record_if
 from deploy import compose
 
 
@@ -76,11 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = measure(args.window_s, args.port)
     print(json.dumps(out, indent=2))
-    if args.record:
-        from bench.record import write
-
-        print(write(result_doc(out, f"python -m bench.idle --window-s {args.window_s:g}")),
-              file=sys.stderr)
+    record_if(args, lambda: result_doc(out, f"python -m bench.idle --window-s {args.window_s:g}"))
     return 0
 
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from bench.record import record_if
+
 SIZES_MB = (30.0, 80.0)
 
 
@@ -134,10 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes = tuple(float(s) for s in args.sizes_mb.split(",") if s)
     out = measure(sizes, args.settle_s)
     print(json.dumps(out, indent=2))
-    if args.record:
-        from bench.record import write
-
-        print(write(result_doc(out, "python -m bench memory")), file=sys.stderr)
+    record_if(args, lambda: result_doc(out, "python -m bench memory"))
     return 0 if out["met"] else 1
 
 

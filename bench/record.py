@@ -39,6 +39,12 @@ def write(doc: dict[str, Any], out_dir: Path = RESULTS_DIR) -> Path:
     return path
 
 
+def record_if(args: argparse.Namespace, make: Any) -> None:
+    """A bench's ``--record``: store the result group ``make()`` builds, say where (stderr)."""
+    if getattr(args, "record", False):
+        print(write(make()), file=sys.stderr)
+
+
 def from_sweep(summary: dict[str, Any], only: Sequence[str] | None = None) -> list[dict]:
     """The sweep's figures (rates as k/n per seed, values per seed) in the result schema."""
     figs = []

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.record import record_if
 from bench.stackrun import CALIBRATE, CliProcess, Target, run_cli, start_stack, whole
 
 RUNNER = "stage runner"
@@ -232,11 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     out = measure(args.minutes, args.interval, args.warmup_s, args.seed, args.keep)
     print(json.dumps(out, indent=2))
     print_summary(out)
-    if args.record:
-        from bench.record import write
-
-        print(write(result_doc(out, f"python -m bench soak --minutes {args.minutes:g}")),
-              file=sys.stderr)
+    record_if(args, lambda: result_doc(out, f"python -m bench soak --minutes {args.minutes:g}"))
     return 0 if out["met"] and out["stages"]["hung"] == 0 else 1
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.record import record_if
 from services.affordance import synthetic as sy
 from services.affordance.effects_store import EffectStore
 from services.affordance.store import Experience, ExperienceStore
@@ -114,10 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = measure(args.n, args.dir)
     print(json.dumps(out, indent=2))
-    if args.record:
-        from bench.record import write
-
-        print(write(result_doc(out, f"python -m bench store -n {args.n}")), file=sys.stderr)
+    record_if(args, lambda: result_doc(out, f"python -m bench store -n {args.n}"))
     return 0
 
 

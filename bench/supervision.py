@@ -27,6 +27,7 @@ import time
 import uuid
 from typing import Any
 
+from bench.record import record_if
 from deploy import compose
 from deploy.compose import Stack
 from services.common.auth import credentials_path
@@ -177,10 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"hangs": h, "supervisor": s}, indent=2))
     doc = result_doc(h, s, f"python -m bench supervision --rounds {args.rounds} "
                            f"--kills {args.kills}")
-    if args.record:
-        from bench.record import write
-
-        print(write(doc), file=sys.stderr)
+    record_if(args, lambda: doc)
     return 0 if all(f.get("met", True) is not False for f in doc["figures"]) else 1
 
 

@@ -8,8 +8,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,6 +20,7 @@ from services.common.auth import credentials_path
 from services.common.bus import Bus
 from services.common.config import BusConfig
 from services.common.errors import ScaffoldError
+from tests.integration.test_compose import scaffold
 
 # the figure is detection + restart <= 5 s; a loaded 2-core machine gets some slack, but a
 # hang that is never detected fails long before the test's timeout
@@ -93,15 +92,6 @@ def test_a_stopped_service_is_detected_and_restarted(bus_cfg: BusConfig, tmp_pat
     while any(compose.pid_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert [p for p in pids if compose.pid_alive(p)] == []
-
-
-def scaffold(args: list[str], cfg: BusConfig, data_dir: Path, timeout: float = 180.0,
-             ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "orchestrator.cli", *args, "--ns", cfg.ns,
-         "--endpoint", cfg.endpoint, "--data-dir", str(data_dir)],
-        capture_output=True, text=True, timeout=timeout, cwd=compose.PROJECT_ROOT,
-    )
 
 
 def stack_processes(ns: str) -> list[int]:
