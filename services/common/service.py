@@ -145,13 +145,6 @@ def declaration(service: str, path: str, kind: str = "query") -> KeyDoc:
                       f"register a KeyDoc for it (services/contracts/keys/{service}.py)")
 
 
-def reply_schema(service: str, path: str) -> Schema | None:
-    try:
-        return declaration(service, path).schema_out
-    except ConfigError:
-        return None
-
-
 class Request:
     """A received query; answer it once with reply() or fail(), now or later (deferred)."""
 
