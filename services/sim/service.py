@@ -54,6 +54,7 @@ class SimService(Service):
         self.stall_limit_s = cfg.stall_limit_s
         self.camera_rate = cfg.camera_rate_hz
         self.uncommanded = 0  # lockstep steps taken without a command (latency 1's first)
+        self.gaps = 0  # pipelined: answers never sent (a state the controller did not get)
         self.long_waits = 0
         self.stalled: dict | None = None
         self.held = False
@@ -137,6 +138,7 @@ class SimService(Service):
         return {
             "tick": w.tick, "t": w.t, "seed": w.seed, "mode": self.mode,
             "stall_limit_s": self.stall_limit_s, "uncommanded_steps": self.uncommanded,
+            "pipeline_gaps": self.gaps,
             "controller_up": self.controller_up,
             "long_waits": self.long_waits, "stalled": self.stalled, "held": self.held,
             "holds": self.holds, "hold_when_idle": self.config.hold_when_idle,
@@ -176,10 +178,23 @@ class SimService(Service):
         epoch = self._epoch
         self._expected = self.world.tick - self.latency
         if self._expected < self._tick0:
-            self._advance(self._last_cmd)  # nothing can answer yet (latency 1, first tick)
+            # nothing can answer yet (latency 1, first tick)
+            self._advance(self._last_cmd, commanded=False)
             return
         self._cmd = self._early.pop(self._expected, None)
         if self._cmd is None and not self._wait_command(epoch):
+            return
+        if self._cmd is None:
+            # pipelined: a newer state's answer came first, so this one's was never sent
+            # (force_control answers every state it gets, in order: it missed this one, e.g.
+            # published before it subscribed). Step once on the last command, as on the first
+            # tick; the next tick's answer is the newer one, and the pipeline is full again.
+            self.gaps += 1
+            self.step(0.0)
+            if self._interrupted(epoch):
+                return
+            self._answer_steps()
+            self._advance(self._last_cmd, commanded=False)
             return
         if self._may_hold(self._cmd):
             if not self._hold(epoch):
@@ -207,7 +222,7 @@ class SimService(Service):
         warned = False
         while True:
             self._drain_commands()
-            if self._cmd is not None:
+            if self._cmd is not None or self._early:
                 break
             now = time.perf_counter()
             if now < spin_until:
@@ -379,14 +394,14 @@ class SimService(Service):
         self._drain_commands()
         self._advance(self._cmd or self._last_cmd)
 
-    def _advance(self, cmd: dict | None) -> None:
+    def _advance(self, cmd: dict | None, commanded: bool = True) -> None:
         w = self.world
+        if not commanded or (cmd is None and self.mode == "lockstep"):
+            self.uncommanded += 1
         if cmd is not None:
             w.step(cmd["q"], cmd.get("hand_max_force"))
             self._last_cmd = cmd
         else:
-            if self.mode == "lockstep":
-                self.uncommanded += 1
             w.step()
         self._cmd = None
         if self.mode != "lockstep" and self._steps:

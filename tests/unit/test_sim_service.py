@@ -100,6 +100,28 @@ def test_lockstep_never_steps_without_its_command(svc):
     assert svc.heartbeats == 0 or svc._state_pub.sent[-1]["tick"] == 0
 
 
+def test_pipelined_lockstep_steps_past_a_state_the_controller_never_got(svc):
+    """Latency 1: the answer to state t drives step t+1. A controller that subscribed after
+    state 0 was published answers state 1 first; the sim must not wait for state 0's answer
+    forever, but step once uncommanded and go on with the pipeline full."""
+    svc.latency = 1
+    stopper = threading.Timer(5.0, svc.stop)  # the bug this pins was a wait without end
+    stopper.start()
+    try:
+        svc._lockstep_tick()  # tick 0: nothing can answer yet
+        assert svc.world.tick == 1 and svc.uncommanded == 1
+        svc._cmd_sub.samples.append(_cmd(1))  # state 0's answer was never sent
+        svc._lockstep_tick()
+        assert svc.world.tick == 2 and svc.gaps == 1 and svc.uncommanded == 2
+        for tick in (2, 3):
+            svc._cmd_sub.samples.append(_cmd(tick))
+            svc._lockstep_tick()  # consumes the answer to state tick - 1
+    finally:
+        stopper.cancel()
+    assert not svc.stopping and svc.world.tick == 4
+    assert svc.gaps == 1 and svc.uncommanded == 2 and svc.commands == 3 and svc.stale == 0
+
+
 def test_requests_wait_for_the_command_unless_no_controller_is_up(svc):
     """With force_control up, a request waits for the tick's command; with none up (a
     sim-only stack) it is served while the sim waits, and still no step is taken."""
