@@ -102,7 +102,17 @@ def stack_rate(latency: int, seconds: float) -> dict:
             else:
                 os.environ[k] = v
     ticks = s1["tick"] - s0["tick"]
+    loop = fc.get("loop") or {}
+    tick_us = (w1 - w0) / max(ticks, 1) * 1e6
+    wait_us = (s1["lockstep_wait_s"] - s0["lockstep_wait_s"]) / max(ticks, 1) * 1e6
+    ctl_us = float(loop.get("compute_us_mean") or 0.0)
     return {
+        # where a tick goes: the sim's own part (World.step, publishing the state, reading
+        # the command) and its wait for the command: force_control's handler (its control
+        # step and publishing) and the rest (both hops through the router, decoding, the
+        # handoff to force_control's main thread)
+        "breakdown_us": {"tick": tick_us, "sim_own": tick_us - wait_us, "sim_wait": wait_us,
+                         "controller": ctl_us, "hops_and_handoff": wait_us - ctl_us},
         "latency_ticks": latency,
         "ticks_per_s": ticks / (w1 - w0),
         "tick_p50_us": s1["tick_p50_us"],
@@ -139,6 +149,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{r['latency_ticks']:7d} {r['ticks_per_s']:8.0f} {r['tick_p50_us']:7.0f} "
                   f"{r['tick_p99_us']:7.0f} {r['uncommanded_steps']:6d} {r['ratio_to_bare']:7.0%} "
                   f"{r['sim_s_per_wall_s']:14.2f}")
+        world_us = 1e6 / bare["world_steps_per_s"]
+        bare_us = 1e6 / bare["bare_steps_per_s"]
+        for r in runs:
+            b = r["breakdown_us"]
+            print(f"latency {r['latency_ticks']}: tick {b['tick']:.0f} µs = sim's own "
+                  f"{b['sim_own']:.0f} (World.step {world_us:.0f}, of it physics {bare_us:.0f})"
+                  f" + wait for the command {b['sim_wait']:.0f} (controller {b['controller']:.0f}"
+                  f", hops and handoff {b['hops_and_handoff']:.0f})")
     return 0
 
 

@@ -224,6 +224,10 @@ class Service:
         self.subscribed: list[str] = []
         self._latest: dict[str, Any] = {}
         self._latest_lock = threading.Lock()
+        # held while the main thread runs an event, and by a hot subscription's handler
+        # running on zenoh's thread: domain state is still touched by one thread at a time
+        self._main_lock = threading.Lock()
+        self._hot_queued = 0  # hot samples queued (main busy): later ones queue behind them
         self.overwritten: Counter[str] = Counter()  # latest-only samples replaced unprocessed
         self._token: Any = None
         self._started = time.monotonic()
@@ -302,9 +306,34 @@ class Service:
         schema: Schema | None = None,
         *,
         latest: bool = False,
+        hot: bool = False,
     ) -> None:
-        """Samples run ``handler`` on the main thread; ``latest`` keeps only the newest one."""
-        if latest:
+        """Samples run ``handler`` on the main thread; ``latest`` keeps only the newest one.
+
+        ``hot``: the handler runs at once on zenoh's thread when the main thread is free
+        (no handoff between threads: the lockstep loop's latency), else it is queued as any
+        sample, and the samples after it queue behind it, so their order is kept."""
+        if hot:
+            lock, count = self._main_lock, self._latest_lock
+
+            def run_queued(msg: Any) -> None:
+                with count:
+                    self._hot_queued -= 1
+                handler(msg)
+
+            def on_msg(msg: Any, _key: str) -> None:
+                with count:
+                    now = self._hot_queued == 0 and lock.acquire(blocking=False)
+                    if not now:
+                        self._hot_queued += 1
+                if not now:
+                    self._events.put(lambda: run_queued(msg))
+                    return
+                try:
+                    handler(msg)
+                finally:
+                    lock.release()
+        elif latest:
             slot = f"{service}/{path}"
 
             def take() -> None:
@@ -428,7 +457,9 @@ class Service:
             self._loop_seen = time.monotonic()
             self._maybe_trim()
             return 0
-        fn()
+        lock = self._main_lock
+        with lock:
+            fn()
         n = 1
         while n < 10_000:
             self._loop_seen = time.monotonic()
@@ -436,7 +467,8 @@ class Service:
                 fn = self._events.get_nowait()
             except queue.Empty:
                 break
-            fn()
+            with lock:
+                fn()
             n += 1
         self._loop_seen = time.monotonic()
         del fn  # the last request and its payload, before a trim

@@ -22,7 +22,10 @@ def open_sqlite(path: Path, *, durable: bool = True) -> sqlite3.Connection:
     survives a killed process and a lost power supply alike.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    db = sqlite3.connect(str(path), isolation_level=None, timeout=10.0)
+    # a service's main lock serialises its use: a hot subscription's handler (on zenoh's
+    # thread) may finish an activity that stores, as the main thread does
+    db = sqlite3.connect(str(path), isolation_level=None, timeout=10.0,
+                         check_same_thread=False)
     db.execute("PRAGMA journal_mode=WAL")
     db.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
     return db

@@ -102,7 +102,7 @@ class ForceControlService(Service):
         self._last_state: tuple[int, float] | None = None
         self.cmd_pub = self.publisher("robot/command", service="sim", express=True)
         # every state is answered, in order: with pipelined lockstep two can be in flight
-        self.add_subscription("sim", "robot/state", self._on_state)
+        self.add_subscription("sim", "robot/state", self._on_state, hot=True)
         for path, (kind, _schema) in MOTIONS.items():
             self.add_query(path, self._motion_handler(kind))
         self.add_query("admittance", self._q_admittance)
