@@ -48,3 +48,21 @@ def _no_global_endpoint(monkeypatch: pytest.MonkeyPatch) -> None:
         if k.startswith("SCAFFOLD_") and k != "SCAFFOLD_VALIDATE_REPLIES":
             monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("SCAFFOLD_VALIDATE_REPLIES", "1")
+
+
+# test files by their measured cost on 2 cores, the longest first. With ``--dist loadfile``
+# (pyproject's addopts) a file runs on one worker, so its module fixtures (a stack, a world)
+# start once; handing out the longest files first lets the two workers finish together
+# instead of one running the long tail alone. Files not named keep their order, after these.
+LONGEST_FIRST = (
+    "test_determinism.py", "test_chaos.py", "test_imitation_stack.py", "test_soak.py",
+    "test_guided_grasp.py", "test_sweep.py", "test_orchestrator_grasp.py", "test_two_hosts.py",
+    "test_stack.py", "test_watchdog.py", "test_compose.py", "test_recorder.py",
+    "test_tutor_realism.py", "test_compose_supervisor.py", "test_access.py",
+    "test_sim_service.py", "test_force_control_behaviors.py", "test_sim_tutor.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
