@@ -16,9 +16,11 @@ import sys
 import tempfile
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 
+from bench.record import record_if
 from deploy.compose import Stack
 from services.common import robot_model as rm
 from services.common.bus import Bus
@@ -124,40 +126,135 @@ def stack_rate(latency: int, seconds: float) -> dict:
     }
 
 
+WORLD_GOAL = 0.85  # World.step against the bare step
+STRICT_GOAL = 1500.0  # strict lockstep, ticks/s
+PIPELINED_GOAL = 0.70  # pipelined lockstep against the bare step
+
+
+def measure_once(latencies: list[int], seconds: float) -> dict:
+    bare = bare_rates()
+    ik = ik_step_cost()
+    runs = [stack_rate(lat, seconds) for lat in latencies]
+    for r in runs:
+        r["ratio_to_bare"] = r["ticks_per_s"] / bare["bare_steps_per_s"]
+    return {**bare, **ik, "world_ratio": bare["world_steps_per_s"] / bare["bare_steps_per_s"],
+            "runs": runs}
+
+
+def repeats_of(doc: dict) -> list[dict]:
+    """The repeats of a --json output (an older single-run output is one repeat)."""
+    return list(doc["repeats"]) if "repeats" in doc else [doc]
+
+
+def _run(rep: dict, latency: int) -> dict | None:
+    return next((r for r in rep["runs"] if r["latency_ticks"] == latency), None)
+
+
+def figures(reps: list[dict]) -> list[tuple[str, list[float], str, float, bool]]:
+    """(name, per-repeat values, unit, goal, higher is better) for every figure measured."""
+    out = [("bare pybullet step of the scene", [r["bare_steps_per_s"] for r in reps],
+            "steps/s", 0.0, True),
+           ("World.step against the bare step", [r["world_ratio"] for r in reps], "ratio",
+            WORLD_GOAL, True)]
+    strict = [x["ticks_per_s"] for r in reps if (x := _run(r, 0))]
+    if strict:
+        out.append(("strict lockstep", strict, "ticks/s", STRICT_GOAL, True))
+    pipe = [x["ratio_to_bare"] for r in reps if (x := _run(r, 1))]
+    if pipe:
+        out.append(("pipelined lockstep against the bare step", pipe, "ratio", PIPELINED_GOAL,
+                    True))
+    return out
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(values))
+
+
+def result_doc(reps: list[dict], command: str, before: list[dict] | None,
+               before_commit: str | None) -> dict:
+    old = {name: vals for name, vals, *_ in figures(before)} if before else {}
+    figs = []
+    for name, vals, unit, goal, _hi in figures(reps):
+        f = {"name": name, "kind": "continuous", "unit": unit,
+             "per_seed": [{"seed": i, "value": round(float(v), 4)} for i, v in enumerate(vals)]}
+        if goal:
+            shown = f"{goal:g} ticks/s" if unit == "ticks/s" else f"{goal:.0%} of bare"
+            f.update(goal=f">= {shown}", met=bool(_median(vals) >= goal))
+        if name in old:
+            f["note"] = (f"before ({before_commit}, same machine, same day): median "
+                         f"{_median(old[name]):.3g} over {len(old[name])}")
+        figs.append(f)
+    for lat in (0, 1):
+        b = [x["breakdown_us"] for r in reps if (x := _run(r, lat)) and "breakdown_us" in x]
+        if b:
+            parts = {k: _median([d[k] for d in b]) for k in b[0]}
+            world = _median([1e6 / r["world_steps_per_s"] for r in reps])
+            figs.append({"name": f"where a {'strict' if lat == 0 else 'pipelined'} tick goes "
+                                 "(median µs)", "kind": "text",
+                         "text": (f"tick {parts['tick']:.0f} = sim's own {parts['sim_own']:.0f}"
+                                  f" (World.step {world:.0f}) + its wait for the command "
+                                  f"{parts['sim_wait']:.0f} (controller {parts['controller']:.0f}"
+                                  f", hops and handoff {parts['hops_and_handoff']:.0f})")})
+    return {"id": "control_loop", "section": "performance",
+            "title": "The control loop against bare physics: sim + force_control processes "
+                     "in lockstep through the router, admittance on, camera off",
+            "paper": None, "goal": None, "command": command, "seeds": [], "figures": figs,
+            "notes": "each value is one repeat of the whole measurement (bare step, "
+                     "World.step, then a stack per lockstep mode)"}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench.control_loop")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--latency", type=int, nargs="+", default=[0, 1], choices=(0, 1))
+    ap.add_argument("--repeat", type=int, default=1, help="whole measurements to take")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--before", type=Path, help="--json output of the same bench at an "
+                    "earlier commit on this machine, shown beside each figure")
+    ap.add_argument("--before-commit", default=None, help="that earlier commit")
+    ap.add_argument("--record", action="store_true",
+                    help="store docs/results/control_loop.json")
     args = ap.parse_args(argv)
-    bare = bare_rates()
-    ik = ik_step_cost()
-    runs = [stack_rate(lat, args.seconds) for lat in args.latency]
-    for r in runs:
-        r["ratio_to_bare"] = r["ticks_per_s"] / bare["bare_steps_per_s"]
-    out = {**bare, **ik, "runs": runs, "cpu_count": os.cpu_count()}
+    reps = [measure_once(args.latency, args.seconds) for _ in range(args.repeat)]
+    out = {"repeats": reps, "cpu_count": os.cpu_count()}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"bare pybullet step: {bare['bare_steps_per_s']:.0f} steps/s; "
-              f"World.step (motors + sensors): {bare['world_steps_per_s']:.0f} steps/s")
-        print(f"DLS IK step: {ik['ik_step_us']:.0f} µs (goal < {IK_STEP_GOAL_US:.0f} µs): "
-              f"{'met' if ik['ik_step_meets_goal'] else 'NOT met'}")
-        print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'uncmd':>6} "
-              f"{'of bare':>7} {'sim s / wall s':>14}")
-        for r in runs:
-            print(f"{r['latency_ticks']:7d} {r['ticks_per_s']:8.0f} {r['tick_p50_us']:7.0f} "
-                  f"{r['tick_p99_us']:7.0f} {r['uncommanded_steps']:6d} {r['ratio_to_bare']:7.0%} "
-                  f"{r['sim_s_per_wall_s']:14.2f}")
-        world_us = 1e6 / bare["world_steps_per_s"]
-        bare_us = 1e6 / bare["bare_steps_per_s"]
-        for r in runs:
-            b = r["breakdown_us"]
-            print(f"latency {r['latency_ticks']}: tick {b['tick']:.0f} µs = sim's own "
-                  f"{b['sim_own']:.0f} (World.step {world_us:.0f}, of it physics {bare_us:.0f})"
-                  f" + wait for the command {b['sim_wait']:.0f} (controller {b['controller']:.0f}"
-                  f", hops and handoff {b['hops_and_handoff']:.0f})")
+        for rep in reps:
+            print_repeat(rep)
+        for name, vals, unit, goal, _hi in figures(reps):
+            med = _median(vals)
+            shown = f"{med:.0f} {unit}" if unit != "ratio" else f"{med:.0%}"
+            target = ("" if not goal else f"  goal >= "
+                      f"{goal:g} {unit}" if unit != "ratio" else f"  goal >= {goal:.0%}")
+            verdict = "" if not goal else ("  met" if med >= goal else "  MISSED")
+            print(f"{name:<44} {shown:>14}{target}{verdict}  (median of {len(vals)})")
+    before = repeats_of(json.loads(args.before.read_text())) if args.before else None
+    argv_s = " ".join(argv if argv is not None else sys.argv[1:])
+    record_if(args, lambda: result_doc(reps, f"python -m bench.control_loop {argv_s}".strip(),
+                                       before, args.before_commit))
     return 0
+
+
+def print_repeat(rep: dict) -> None:
+    print(f"bare pybullet step: {rep['bare_steps_per_s']:.0f} steps/s; "
+          f"World.step (motors + sensors): {rep['world_steps_per_s']:.0f} steps/s")
+    print(f"DLS IK step: {rep['ik_step_us']:.0f} µs (goal < {IK_STEP_GOAL_US:.0f} µs): "
+          f"{'met' if rep['ik_step_meets_goal'] else 'NOT met'}")
+    print(f"{'latency':>7} {'ticks/s':>8} {'p50 µs':>7} {'p99 µs':>7} {'uncmd':>6} "
+          f"{'of bare':>7} {'sim s / wall s':>14}")
+    for r in rep["runs"]:
+        print(f"{r['latency_ticks']:7d} {r['ticks_per_s']:8.0f} {r['tick_p50_us']:7.0f} "
+              f"{r['tick_p99_us']:7.0f} {r['uncommanded_steps']:6d} {r['ratio_to_bare']:7.0%} "
+              f"{r['sim_s_per_wall_s']:14.2f}")
+    world_us = 1e6 / rep["world_steps_per_s"]
+    bare_us = 1e6 / rep["bare_steps_per_s"]
+    for r in rep["runs"]:
+        b = r["breakdown_us"]
+        print(f"latency {r['latency_ticks']}: tick {b['tick']:.0f} µs = sim's own "
+              f"{b['sim_own']:.0f} (World.step {world_us:.0f}, of it physics {bare_us:.0f})"
+              f" + wait for the command {b['sim_wait']:.0f} (controller {b['controller']:.0f}"
+              f", hops and handoff {b['hops_and_handoff']:.0f})")
 
 
 if __name__ == "__main__":
