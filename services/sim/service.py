@@ -14,8 +14,10 @@ Queries run between ticks on the main thread, so physics is single-threaded.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import os
+import threading
 import time
 from typing import Any
 
@@ -41,6 +43,36 @@ from services.sim.tutor import Style
 from services.sim.world import World
 
 HOLD_POLL_S = 0.05  # held: how often a wake command is looked for (idle CPU vs wake latency)
+
+
+class Inbox:
+    """force_control's commands as zenoh's thread hands them over, read by the main thread
+    without a callback of its own: it polls while it spins, and past the spin it sleeps until
+    a command comes (woken at once, not at the next poll) or the poll period ends."""
+
+    __slots__ = ("_q", "_ev")
+
+    def __init__(self) -> None:
+        # bounded: only force_control may publish here (the router's access list), and it
+        # answers each state once; a flood past this drops the oldest
+        self._q: collections.deque = collections.deque(maxlen=1024)
+        self._ev = threading.Event()
+
+    def put(self, sample: Any) -> None:
+        self._q.append(sample)
+        self._ev.set()
+
+    def try_recv(self) -> Any:
+        return self._q.popleft() if self._q else None
+
+    def wait(self, timeout: float) -> bool:
+        """Until a command is waiting, or ``timeout`` seconds; True if one is."""
+        if self._q:
+            return True
+        self._ev.clear()
+        if self._q:
+            return True
+        return self._ev.wait(timeout)
 
 
 class SimService(Service):
@@ -101,8 +133,9 @@ class SimService(Service):
         # the command key is read by the main thread itself from a FIFO channel (no Python
         # callback thread, no queue hop): that is the lockstep loop's latency
         self._cmd_key = self.bus.key("sim", "robot/command")
-        self._cmd_sub = self.declare(self.bus.session.declare_subscriber(
-            self._cmd_key, zenoh.handlers.FifoChannel(256)), "sim/robot/command")
+        self._cmd_sub = Inbox()
+        self.declare(self.bus.session.declare_subscriber(self._cmd_key, self._cmd_sub.put),
+                     "sim/robot/command")
         # with no controller up, no command can be in flight: requests are served while the
         # sim waits (a sim-only stack, or a controller of one's own not started yet)
         self._ctl_sub = self.declare(self.bus.session.liveliness().declare_subscriber(
@@ -253,7 +286,7 @@ class SimService(Service):
                 self._publish_state()
                 self.heartbeats += 1
                 beat = now + cfg.heartbeat_s
-            time.sleep(cfg.poll_us * 1e-6 if now < slow_after else 0.002)
+            self._cmd_sub.wait(cfg.poll_us * 1e-6 if now < slow_after else 0.002)
             if self.stopping:
                 return False
         if self.stalled is not None:

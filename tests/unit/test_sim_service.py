@@ -40,6 +40,11 @@ class FakeSub:
     def try_recv(self) -> _Sample | None:
         return self.samples.pop(0) if self.samples else None
 
+    def wait(self, timeout: float) -> bool:
+        if not self.samples:
+            time.sleep(timeout)
+        return bool(self.samples)
+
 
 def later(delay_s: float, fn) -> threading.Timer:
     """Run fn on the sim's main thread after delay_s (as a query arriving would)."""
@@ -242,3 +247,19 @@ def test_the_caregivers_push_is_published_as_ground_truth_while_it_lasts(svc):
     sent = svc._push_pub.sent
     assert 2 <= len(sent) <= 4 and np.allclose(sent[0]["force"], [1.5, 0.0, -0.5])
     assert np.allclose(sent[-1]["force"], 0.0)
+
+
+def test_the_command_inbox_wakes_its_reader_when_a_command_comes():
+    """Past its spin the sim sleeps on the inbox: a command from zenoh's thread wakes it at
+    once (not at the end of the poll period), and commands come out in order."""
+    from services.sim.service import Inbox
+
+    box = Inbox()
+    assert box.try_recv() is None and box.wait(0.01) is False
+    threading.Timer(0.05, lambda: (box.put("a"), box.put("b"))).start()
+    t0 = time.monotonic()
+    assert box.wait(5.0) is True
+    assert time.monotonic() - t0 < 2.0  # woken by the put, long before the 5 s
+    time.sleep(0.01)
+    assert [box.try_recv(), box.try_recv(), box.try_recv()] == ["a", "b", None]
+    assert box.wait(0.0) is False
