@@ -84,6 +84,11 @@ def request_retrying(
     raise AssertionError("unreachable")
 
 
+#: set when a worker's request ends: the tree ticks again at once instead of at its next
+#: period (each step of a stage waited ~10 ms on average for the timer, with the sim held)
+WAKE = threading.Event()
+
+
 class SetupError(ScaffoldError):
     """A behaviour cannot run: no bus, or its service is not up."""
 
@@ -178,6 +183,8 @@ class AsyncBehaviour(py_trees.behaviour.Behaviour):
                 future.set_result(call())
             except BaseException as exc:  # noqa: BLE001 - handed to update() as the failure
                 future.set_exception(exc)
+            finally:
+                WAKE.set()
 
         threading.Thread(target=run, name=f"bt-{self.name}", daemon=True).start()
 

@@ -16,7 +16,7 @@ from typing import Any, TextIO
 import py_trees
 from py_trees.common import Access, Status
 
-from orchestrator.nodes import BusLike, Compute, StepFailed, View, request
+from orchestrator.nodes import WAKE, BusLike, Compute, StepFailed, View, request
 from services.common.errors import ConfigError, ScaffoldError
 
 
@@ -179,7 +179,8 @@ class RunResult:
 def run_tree(root: py_trees.behaviour.Behaviour, bus: BusLike, *, out: TextIO | None = None,
              period_s: float = 0.02, timeout_s: float | None = None,
              alive: set[str] | None = None, tty: bool | None = None) -> RunResult:
-    """Setup every behaviour with the bus, tick until SUCCESS/FAILURE (or ``timeout_s``)."""
+    """Setup every behaviour with the bus, tick until SUCCESS/FAILURE (or ``timeout_s``):
+    again as soon as a request ends (nodes.WAKE), else every ``period_s`` (for timeouts)."""
     tree = py_trees.trees.BehaviourTree(root)
     if alive is None:
         alive = bus.alive()
@@ -192,6 +193,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, bus: BusLike, *, out: TextIO | 
     t0 = time.monotonic()
     try:
         while True:
+            WAKE.clear()  # before the tick: a request ending during it wakes the next one
             tree.tick()
             if root.status in (Status.SUCCESS, Status.FAILURE):
                 break
@@ -199,7 +201,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, bus: BusLike, *, out: TextIO | 
                 root.stop(Status.INVALID)  # interrupts: running motions get cancelled
                 return RunResult(Status.FAILURE, tree.count, time.monotonic() - t0,
                                  f"{root.name}: no result within {timeout_s:g} s")
-            time.sleep(period_s)
+            WAKE.wait(period_s)
     except BaseException:
         root.stop(Status.INVALID)
         raise

@@ -160,7 +160,7 @@ def run(args: argparse.Namespace, out: TextIO, connect: Connector) -> int:
             camera_rate(ns, t, float(args.camera_hz)), build_curriculum(ns, plans, marker)])
         result = run_tree(root, bus, out=display(args, out))
     wall = time.monotonic() - t0
-    top = read_board(ns, ["ran", "skipped"])
+    top = read_board(ns, ["ran", "skipped", "sim"])
     stage_values = {p.name: read_board(p.ns, p.keys) for p in plans}
     py_trees.blackboard.Blackboard.clear()
     if result.status != py_trees.common.Status.SUCCESS:
@@ -246,10 +246,13 @@ def both_halves(results: dict[str, Any], mode: str) -> list[str]:
 def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall: float
                        ) -> dict[str, Any]:
     ran, skipped = top.get("ran") or {}, top.get("skipped") or []
+    sim = top.get("sim") or {}
     out: dict[str, Any] = {"wall_s": round(wall, 1),
                            "stages": [{"stage": s, "ran": s in ran,
                                        "wall_s": round(float(ran.get(s, 0.0)), 1),
-                                       "skipped": s in skipped} for s in ORDER]}
+                                       "skipped": s in skipped,
+                                       **({"sim": sim[s]} if sim.get(s) else {})}
+                                      for s in ORDER]}
     g = stage_values.get("guided-grasp", {}).get("episodes")
     if g:
         out["guided"] = grasp_counts(g)
@@ -276,10 +279,17 @@ def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall:
 
 def curriculum_lines(results: dict[str, Any]) -> list[str]:
     lines = [f"- curriculum wall time: {results['wall_s']:.0f} s", "",
-             "| stage | ran | wall (s) |", "| --- | --- | --- |"]
+             "| stage | ran | wall (s) | sim (s) | frames (held) | held (s) | waiting for "
+             "force_control (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for s in results["stages"]:
+        c = s.get("sim") or {}
+
+        def num(k: str, c: dict = c) -> str:
+            return "-" if c.get(k) is None else f"{c[k]:.0f}"
+
         lines.append(f"| {s['stage']} | {'ran' if s['ran'] else 'skipped (resumed)'} | "
-                     f"{s['wall_s']:.0f} |")
+                     f"{s['wall_s']:.0f} | {num('sim_s')} | {num('frames')} "
+                     f"({num('held_frames')}) | {num('held_s')} | {num('lockstep_wait_s')} |")
     if "imitate" in results:
         r = results["imitate"]
         lines += ["", f"- imitation of the demonstration: success {r['success']}; plan "

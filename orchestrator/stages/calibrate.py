@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,7 @@ import py_trees
 from orchestrator.calibration import CameraCalibrationConfig, calibrate_camera, calibrate_wrench
 from orchestrator.nodes import BusLike, Procedure, StepFailed, View, request
 from orchestrator.trees import Timeouts
+from services.common.errors import ScaffoldError
 
 
 def calibration_procedure(camera: bool = True, wrench: bool = True,
@@ -27,7 +29,9 @@ def calibration_procedure(camera: bool = True, wrench: bool = True,
         bus.request("sim", "scene/reset", {}, timeout=30.0)  # nothing to knock off
         if wrench:
             say("wrench compensation: sampling static wrist orientations")
-            result["wrench"] = calibrate_wrench(bus, wrench_poses, timeout=wrench_timeout_s)
+            with camera_off(bus):
+                result["wrench"] = calibrate_wrench(bus, wrench_poses,
+                                                    timeout=wrench_timeout_s)
         if camera:
             say("camera: LED marker at poses over the table")
             cal = calibrate_camera(bus, camera_cfg or CameraCalibrationConfig(), progress=say)
@@ -38,6 +42,27 @@ def calibration_procedure(camera: bool = True, wrench: bool = True,
         return result
 
     return run
+
+
+@contextlib.contextmanager
+def camera_off(bus: BusLike) -> Iterator[None]:
+    """No frames while the wrist alone is sampled: nobody looks at the empty table, and a
+    render costs about 10 ms of the sim's loop (360 frames at 5 Hz over the 72 s of sim
+    time of 30 wrench poses). The rate is restored afterwards, also on failure; a sim that
+    does not say its rate keeps it (saving frames must never fail a calibration)."""
+    try:
+        rate = float(bus.request("sim", "state", {}, timeout=10.0)["camera_rate_hz"])
+    except (ScaffoldError, KeyError, TypeError, ValueError):
+        rate = 0.0
+    if rate <= 0.0:
+        yield
+        return
+    bus.request("sim", "camera/config", {"rate_hz": 0.0}, timeout=10.0)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ScaffoldError):  # keep the original error
+            bus.request("sim", "camera/config", {"rate_hz": rate}, timeout=10.0)
 
 
 def is_calibrated(ns: str, t: Timeouts) -> py_trees.behaviour.Behaviour:

@@ -17,9 +17,37 @@ from typing import Any
 
 import py_trees
 
-from orchestrator.nodes import Compute, Condition, StepFailed, View
+from orchestrator.nodes import Compute, Condition, StepFailed, View, request
 
 Node = py_trees.behaviour.Behaviour
+#: sim/state counters whose change over a stage says where its wall time went: physics
+#: steps, frames rendered (held ones, captures), holds, and the sim's wall time held or
+#: waiting for force_control
+COUNTERS = ("steps", "frames", "held_frames", "captures", "holds", "held_s",
+            "lockstep_wait_s")
+
+
+def sim_counters(ns: str, key: str) -> Node:
+    """sim/state on ``key`` (optional: a sim that cannot say leaves the stage's figures
+    alone)."""
+    return py_trees.decorators.FailureIsSuccess(f"sim counters ({key})", request(
+        f"sim counters ({key})", "sim", "state", {}, namespace=ns, result_key=key,
+        timeout_s=10.0))
+
+
+def counter_delta(before: dict[str, Any] | None, after: dict[str, Any] | None,
+                  dt: float = 1.0 / 240.0) -> dict[str, Any]:
+    """What a stage cost the sim: the change of each counter, and its sim seconds."""
+    if not before or not after:
+        return {}
+    out: dict[str, Any] = {}
+    for k in COUNTERS:
+        if isinstance(before.get(k), (int, float)) and isinstance(after.get(k), (int, float)):
+            d = after[k] - before[k]
+            out[k] = round(d, 2) if isinstance(d, float) else d
+    if "steps" in out:
+        out["sim_s"] = round(out["steps"] * dt, 1)
+    return out
 ORDER = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "explore",
          "observe-demo", "imitate")
 
@@ -70,11 +98,13 @@ def build_curriculum(ns: str, stages: list[StagePlan], marker: Path) -> Node:
     for st in stages:
         def begin(v: View, name: str = st.name) -> str:
             v["clock"][name] = time.monotonic()
+            v["sim_at"] = None
             return f"{name}: running"
 
         def finish(v: View, name: str = st.name) -> str:
             wall = time.monotonic() - v["clock"][name]
             v["ran"][name] = wall
+            v["sim"][name] = counter_delta(v.get("sim_at"), v.get("sim_end"))
             write_marker(marker, name, {"at": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                         "wall_s": round(wall, 1)})
             return f"{name}: done in {wall:.0f} s"
@@ -88,12 +118,15 @@ def build_curriculum(ns: str, stages: list[StagePlan], marker: Path) -> Node:
             py_trees.composites.Sequence(f"{st.name} done already?", memory=True, children=[
                 check, Compute(f"skip {st.name}", skipped, namespace=ns, reads=["skipped"])]),
             py_trees.composites.Sequence(f"run {st.name}", memory=True, children=[
-                Compute(f"start {st.name}", begin, namespace=ns, reads=["clock"]),
+                Compute(f"start {st.name}", begin, namespace=ns, reads=["clock"],
+                        writes=["sim_at"]),
+                sim_counters(ns, "sim_at"),
                 st.build(st.ns),
+                sim_counters(ns, "sim_end"),
                 Compute(f"mark {st.name} done", finish, namespace=ns,
-                        reads=["clock", "ran"])])]))
+                        reads=["clock", "ran", "sim", "sim_at", "sim_end"])])]))
     return py_trees.composites.Sequence("curriculum", memory=True, children=children)
 
 
 def curriculum_initial() -> dict[str, Any]:
-    return {"clock": {}, "ran": {}, "skipped": []}
+    return {"clock": {}, "ran": {}, "skipped": [], "sim": {}, "sim_at": None, "sim_end": None}

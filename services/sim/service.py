@@ -66,6 +66,11 @@ class SimService(Service):
         self.stale = 0
         self.commands = 0
         self.frames = 0
+        # where the sim's time goes (never reset: a run's stages are told apart by deltas)
+        self.steps = 0  # physics steps taken, across scene resets
+        self.held_frames = 0  # of ``frames``: rendered while held (the still scene)
+        self.captures = 0  # of ``frames``: sim/camera/capture
+        self.held_s = 0.0  # wall time spent held (the stack idle, or the orchestrator busy)
         self.steps_per_s = 0.0
         self.wait_s = 0.0
         self.latency = cfg.lockstep_latency
@@ -146,7 +151,9 @@ class SimService(Service):
             "pending_steps": len(self._steps),
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
-            "frames": self.frames, "pushing": w.pushing, "led": w.led_on,
+            "frames": self.frames, "held_frames": self.held_frames,
+            "captures": self.captures, "steps": self.steps, "held_s": self.held_s,
+            "pushing": w.pushing, "led": w.led_on,
             "tutor": w.tutor.state(w.t),
             "caregiver": {"enabled": w.caregiver.cfg.enabled, "stage": w.caregiver.stage.value,
                           "pushes": w.caregiver.pushes},
@@ -284,7 +291,8 @@ class SimService(Service):
         if self.camera_rate > 0.0:
             self._publish_frame(held=True)
         self._answer_steps()  # after the held frame: the caller's next look sees this tick
-        beat = time.perf_counter() + cfg.heartbeat_s
+        t_held = time.perf_counter()
+        beat = t_held + cfg.heartbeat_s
         wait = 0.0  # requests first: one that came with the command is served held, too
         try:
             while True:
@@ -306,6 +314,7 @@ class SimService(Service):
                     beat = now + cfg.heartbeat_s
         finally:
             self.held = False
+            self.held_s += time.perf_counter() - t_held
         self._next_frame_tick = w.tick  # the first step after waking is seen moving
         return True
 
@@ -396,6 +405,7 @@ class SimService(Service):
 
     def _advance(self, cmd: dict | None, commanded: bool = True) -> None:
         w = self.world
+        self.steps += 1
         if not commanded or (cmd is None and self.mode == "lockstep"):
             self.uncommanded += 1
         if cmd is not None:
@@ -440,6 +450,7 @@ class SimService(Service):
             frame["held"] = held  # perception answers a fresh look from a held frame
         self._frame_pub.put(frame)
         self.frames += 1
+        self.held_frames += held
         period = max(1, round(1.0 / (self.camera_rate * self.config.dt)))
         self._next_frame_tick = self.world.tick + period
 
@@ -473,6 +484,7 @@ class SimService(Service):
     # ---- queries --------------------------------------------------------------------------
     def _q_capture(self, _req: Request) -> dict:
         self.frames += 1
+        self.captures += 1
         return self.world.render()
 
     def _q_gt_objects(self, req: Request) -> dict:

@@ -317,6 +317,10 @@ def test_calibrate_tree_wraps_the_calibration_procedure() -> None:
             return {"sim", "perception", "force_control"}
 
         def request(self, service, path, payload=None, *, timeout=5.0):
+            if (service, path) == ("sim", "state"):  # the camera goes off for the wrench
+                return {"camera_rate_hz": 5.0}
+            if (service, path) == ("sim", "camera/config"):
+                return {"rate_hz": payload["rate_hz"]}
             if (service, path) == ("sim", "scene/reset"):
                 self.log.append((service, path))
                 return {"seed": 0}
