@@ -1,13 +1,15 @@
 """The robot's kinematic self-model: FK, Jacobian, damped-least-squares IK, min-jerk paths.
 
 The robot knows itself only through its URDF: this module loads it into a private pybullet
-DIRECT client (never the sim's world) and asks that client for link frames and Jacobians.
-Everything that runs every control tick (``Kinematics.palm``, ``Kinematics.jacobian``,
-``DlsIk.step``) avoids allocation beyond a few small numpy arrays.
+DIRECT client (never the sim's world). What runs every control tick (the palm pose, its
+Jacobian, the wrist sensor's frame: ``Kinematics.palm``, ``sensor_rotation``, ``DlsIk.step``)
+comes from the arm chain pybullet loaded, unrolled into plain Python (fastkin.ArmChain, ~10x
+cheaper than asking the client); the rest (the fk query, link surfaces) asks the client.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -16,6 +18,9 @@ import pybullet as pb
 
 from services.common.geometry import matrix_to_rotvec
 from services.common.physics import Physics
+from services.force_control.fastkin import ArmChain
+
+log = logging.getLogger(__name__)
 
 try:  # numpy's gufunc behind linalg.solve, without its ~10 us of Python-side checks
     from numpy.linalg import _umath_linalg
@@ -177,9 +182,14 @@ class Kinematics:
 
     Joint vectors are in the robot's order (arm joints then hand joints), world frame = the
     robot base frame. Not thread-safe: one controller owns one instance.
+
+    With ``fast`` (the default) the palm's pose, Jacobian and inertial frame come from
+    ``fastkin.ArmChain``, checked against the client at start (else it warns and asks the
+    client); the client's joints then follow ``set_arm`` only when a client query needs them.
     """
 
-    def __init__(self, spec: RobotSpec, physics: Physics | None = None) -> None:
+    def __init__(self, spec: RobotSpec, physics: Physics | None = None, fast: bool = True
+                 ) -> None:
         self.spec = spec
         self._own = physics is None
         try:
@@ -240,10 +250,45 @@ class Kinematics:
         self.touch_index = [links[n] for n in spec.touch_links]
         self.marker_index = links[spec.marker_link] if spec.marker_link else None
         self._arm_cols = np.array(self._dof_arm, dtype=np.int64)
+        d = phys.getDynamicsInfo(self.body, self.palm_index)
+        self._palm_inertial_pos = np.array(d[3], dtype=np.float64)
+        self._palm_inertial_rot = quat_to_matrix(d[4])
+        self._q_arm = np.zeros(self.n_arm)  # the arm joints last set
+        self._client_stale = False  # the client's arm joints lag _q_arm
+        self._chain_stale = True  # the chain's buffer lags _q_arm
+        self.chain: ArmChain | None = None
+        if fast:
+            self.chain = self._checked_chain()
         # the second arm joint's origin does not move with q: the centre of the reach sphere
         self.set_q(np.zeros(self.n))
         second = int(self.joints[min(1, self.n_arm - 1)])
         self._shoulder = self._frame(second)[0].copy()
+
+    def _checked_chain(self, n: int = 16, tol: float = 1e-9) -> ArmChain | None:
+        """The fast chain, if it agrees with the client (palm inertial frame and Jacobian,
+        both double precision in pybullet) on n random joint vectors; else None."""
+        try:
+            chain = ArmChain.from_pybullet(self.physics, self.body, self._arm_idx,
+                                           self.palm_index)
+        except ValueError as exc:
+            log.warning("fast kinematics unavailable (%s): using pybullet", exc)
+            return None
+        rng = np.random.default_rng(0)
+        worst = 0.0
+        for _ in range(n):
+            q = rng.uniform(self.lower[: self.n_arm], self.upper[: self.n_arm])
+            self._client_set_arm(q)
+            s = self.physics.getLinkState(self.body, self.palm_index,
+                                          computeForwardKinematics=True)
+            chain.update_jacobian(q)
+            com = chain.position + chain.rotation @ self._palm_inertial_pos
+            worst = max(worst, float(np.abs(com - np.asarray(s[0])).max()),
+                        float(np.abs(chain.com_rotation - quat_to_matrix(s[1])).max()),
+                        float(np.abs(chain.jacobian - self._client_jacobian()).max()))
+        if worst > tol:
+            log.warning("fast kinematics disagrees with pybullet by %.3g: using pybullet", worst)
+            return None
+        return chain
 
     def shoulder_position(self) -> np.ndarray:
         return self._shoulder.copy()
@@ -269,42 +314,108 @@ class Kinematics:
         return q
 
     def set_arm(self, q_arm: np.ndarray) -> None:
-        self.physics.resetJointStatesMultiDof(self.body, self._arm_idx, [[float(x)] for x in q_arm])
-        for k, d in enumerate(self._dof_arm):
-            self._full[d] = float(q_arm[k])
+        """Set the arm joints for the queries that follow (the hand's stay)."""
+        self._q_arm[:] = q_arm
+        self._chain_stale = True
+        if self.chain is None:
+            self._client_set_arm(self._q_arm)
+        else:
+            self._client_stale = True
 
     def set_q(self, q: np.ndarray) -> None:
         self.physics.resetJointStatesMultiDof(self.body, self._all_idx, [[float(x)] for x in q])
         for k, d in enumerate(self._dof_all):
             self._full[d] = float(q[k])
+        self._q_arm[:] = q[: self.n_arm]
+        self._client_stale = False
+        self._chain_stale = True
+
+    def _client_set_arm(self, q_arm: np.ndarray) -> None:
+        self.physics.resetJointStatesMultiDof(self.body, self._arm_idx, [[float(x)] for x in q_arm])
+        for k, d in enumerate(self._dof_arm):
+            self._full[d] = float(q_arm[k])
+        self._client_stale = False
+
+    def _client(self) -> Physics:
+        """The client, its arm joints brought up to the last set_arm."""
+        if self._client_stale:
+            self._client_set_arm(self._q_arm)
+        return self.physics
+
+    def _chain(self) -> ArmChain:
+        chain = self.chain
+        if self._chain_stale:
+            chain.update(self._q_arm)
+            self._chain_stale = False
+        return chain
 
     # -- queries (after set_arm / set_q)
     def _frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        s = self.physics.getLinkState(self.body, link, computeForwardKinematics=True)
+        s = self._client().getLinkState(self.body, link, computeForwardKinematics=True)
         return np.array(s[4]), np.array(pb.getMatrixFromQuaternion(s[5])).reshape(3, 3)
 
-    def palm_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """Palm link frame (URDF origin) position and rotation for the joints last set."""
-        return self._frame(self.palm_index)
+    def _client_palm_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Palm link frame from the client's palm inertial frame: pybullet returns the link
+        frame itself rounded to single precision, the inertial frame in double."""
+        s = self._client().getLinkState(self.body, self.palm_index,
+                                        computeForwardKinematics=True)
+        R = quat_to_matrix(s[1]) @ self._palm_inertial_rot.T
+        return np.asarray(s[0]) - R @ self._palm_inertial_pos, R
 
-    def palm_com_rotation(self) -> np.ndarray:
-        """Rotation of the palm's inertial frame: the frame the wrist F/T reading is in."""
-        s = self.physics.getLinkState(self.body, self.palm_index, computeForwardKinematics=True)
-        return np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
-
-    def palm_jacobian(self) -> np.ndarray:
-        """6 x n_arm Jacobian (linear; angular) of the palm frame origin, world frame."""
-        lin, ang = self.physics.calculateJacobian(self.body, self.palm_index, [0.0, 0.0, 0.0],
-                                                  self._full, self._zeros, self._zeros)
+    def _client_jacobian(self) -> np.ndarray:
+        # pybullet's Jacobian point is in the inertial frame: the palm link origin is at
+        lin, ang = self._client().calculateJacobian(
+            self.body, self.palm_index, list(-(self._palm_inertial_rot.T
+                                               @ self._palm_inertial_pos)),
+            self._full, self._zeros, self._zeros)
         J = np.empty((6, self.n_arm))
         J[:3] = np.asarray(lin)[:, self._arm_cols]
         J[3:] = np.asarray(ang)[:, self._arm_cols]
         return J
 
+    def palm_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Palm link frame (URDF origin) position and rotation for the joints last set."""
+        if self.chain is None:
+            return self._client_palm_frame()
+        chain = self._chain()
+        return chain.position.copy(), chain.rotation.copy()
+
+    def palm_com_rotation(self) -> np.ndarray:
+        """Rotation of the palm's inertial frame: the frame the wrist F/T reading is in."""
+        if self.chain is None:
+            s = self._client().getLinkState(self.body, self.palm_index,
+                                            computeForwardKinematics=True)
+            return quat_to_matrix(s[1])
+        return self._chain().com_rotation.copy()
+
+    def palm_jacobian(self) -> np.ndarray:
+        """6 x n_arm Jacobian (linear; angular) of the palm frame origin, world frame."""
+        if self.chain is None:
+            return self._client_jacobian()
+        chain = self.chain
+        chain.update_jacobian(self._q_arm)
+        self._chain_stale = False
+        return chain.jacobian.copy()
+
+    def palm_pose_jacobian(self, q_arm: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Palm position, rotation and Jacobian for arm joints q_arm, in one pass: the IK's
+        per-tick call. With the fast chain these are views, valid until the next query."""
+        if self.chain is None:
+            self.set_arm(q_arm)
+            p, R = self._client_palm_frame()
+            return p, R, self._client_jacobian()
+        self._q_arm[:] = q_arm
+        self._client_stale = True
+        chain = self.chain
+        chain.update_jacobian(self._q_arm)
+        self._chain_stale = False
+        return chain.position, chain.rotation, chain.jacobian
+
     def link_positions(self, links: list[int]) -> np.ndarray:
         if not links:
             return np.zeros((0, 3))
-        states = self.physics.getLinkStates(self.body, links, computeForwardKinematics=True)
+        states = self._client().getLinkStates(self.body, links, computeForwardKinematics=True)
         return np.array([s[4] for s in states], dtype=np.float64)
 
     # -- convenience
@@ -354,54 +465,100 @@ class DlsIk:
     q_rest: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        n = self.kin.n_arm
         self._W = np.array([1.0, 1.0, 1.0, self.rot_weight, self.rot_weight, self.rot_weight])
+        self._Wc = self._W[:, None].copy()
+        self._Wc_pos = _POS_ONLY[:, None].copy()
+        self._w = float(self.rot_weight)
         self._lam2 = np.eye(6) * self.damping**2
-        self._lo = self.kin.lower[: self.kin.n_arm]
-        self._hi = self.kin.upper[: self.kin.n_arm]
-        self._eye = np.eye(self.kin.n_arm)
+        self._lo = self.kin.lower[:n]
+        self._hi = self.kin.upper[:n]
+        # the limit tests and the clamp run on Python floats (a numpy call on 7 numbers costs
+        # more than the arithmetic)
+        self._lo_l = self._lo.tolist()
+        self._hi_l = self._hi.tolist()
+        self._lo_in = (self._lo + 1e-6).tolist()
+        self._hi_in = (self._hi - 1e-6).tolist()
+        self._Jw = np.empty((6, n))
+        self._A = np.empty((6, 6))
+        self._ew = np.empty(6)
         if self.q_rest is not None:
-            self.q_rest = np.asarray(self.q_rest, dtype=np.float64)[: self.kin.n_arm].copy()
+            self.q_rest = np.asarray(self.q_rest, dtype=np.float64)[:n].copy()
 
     def step(
         self, q_arm: np.ndarray, p_des: np.ndarray, R_des: np.ndarray | None
     ) -> tuple[np.ndarray, float, float]:
         """New arm joints, and the position (m) / rotation (rad) errors before the step."""
-        kin = self.kin
-        kin.set_arm(q_arm)
-        p, R = kin.palm_frame()
-        J = kin.palm_jacobian()
-        e = np.empty(6)
-        e[:3] = p_des - p
+        p, R, J = self.kin.palm_pose_jacobian(q_arm)
+        px, py, pz = p.tolist()
+        gx, gy, gz = p_des.tolist() if isinstance(p_des, np.ndarray) else p_des
+        ex, ey, ez = gx - px, gy - py, gz - pz
+        pos_err = math.sqrt(ex * ex + ey * ey + ez * ez)
+        ew = self._ew
         if R_des is None:
-            e[3:] = 0.0
+            rot_err = 0.0
+            ew[:] = (ex, ey, ez, 0.0, 0.0, 0.0)
+            Jw = np.multiply(J, self._Wc_pos, out=self._Jw)
         else:
-            e[3:] = rotation_error(R, R_des)
-        pos_err = float(np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]))
-        rot_err = float(np.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]))
-        W = self._W if R_des is not None else _POS_ONLY
-        Jw = J * W[:, None]
-        A = Jw @ Jw.T + self._lam2
-        ew = e * W
-        dq = Jw.T @ _solve(A, ew)
+            rx, ry, rz = _rotation_error_f(R.ravel().tolist(), R_des)
+            rot_err = math.sqrt(rx * rx + ry * ry + rz * rz)
+            w = self._w
+            ew[:] = (ex, ey, ez, w * rx, w * ry, w * rz)
+            Jw = np.multiply(J, self._Wc, out=self._Jw)
+        A = np.matmul(Jw, Jw.T, out=self._A)
+        A += self._lam2
+        dq = _solve(A, ew) @ Jw
+        ql = q_arm.tolist()
+        dql = dq.tolist()
         # a joint held at its limit that the step pushes further contributes nothing but
         # would absorb part of the motion: drop it and solve with the others (else the arm
         # stalls against the limit, e.g. the elbow, while a caregiver pushes it)
-        blocked = ((q_arm >= self._hi - 1e-6) & (dq > 0.0)) | ((q_arm <= self._lo + 1e-6)
-                                                                & (dq < 0.0))
-        if blocked.any():
-            Jw = Jw * ~blocked
-            A = Jw @ Jw.T + self._lam2
-            dq = Jw.T @ _solve(A, ew)
+        blocked = [(q >= hi and d > 0.0) or (q <= lo and d < 0.0)
+                   for q, d, lo, hi in zip(ql, dql, self._lo_in, self._hi_in, strict=True)]
+        if any(blocked):
+            Jw *= ~np.array(blocked)
+            A = np.matmul(Jw, Jw.T, out=self._A)
+            A += self._lam2
+            dq = _solve(A, ew) @ Jw
+            dql = dq.tolist()
         if self.nullspace_gain > 0.0 and self.q_rest is not None:
-            N = self._eye - Jw.T @ np.linalg.solve(A, Jw)
-            dq += N @ (self.nullspace_gain * (self.q_rest - q_arm))
-        m = max(dq.max(), -dq.min())
+            # (I - Jw^T A^-1 Jw) v with one solve for a vector, not one for Jw
+            v = self.nullspace_gain * (self.q_rest - q_arm)
+            dq = dq + v - _solve(A, Jw @ v) @ Jw
+            dql = dq.tolist()
+        m = max(max(dql), -min(dql))
         if m > self.max_step_rad:
-            dq *= self.max_step_rad / m
-        out = q_arm + dq
-        np.minimum(out, self._hi, out=out)
-        np.maximum(out, self._lo, out=out)
-        return out, pos_err, rot_err
+            k = self.max_step_rad / m
+            dql = [d * k for d in dql]
+        out = [q + d for q, d in zip(ql, dql, strict=True)]
+        out = [lo if x < lo else x for x, lo in zip(
+            [hi if x > hi else x for x, hi in zip(out, self._hi_l, strict=True)],
+            self._lo_l, strict=True)]
+        return np.array(out), pos_err, rot_err
+
+
+def _rotation_error_f(R: list[float], R_des: np.ndarray) -> tuple[float, float, float]:
+    """rotation_error on Python floats: R row-major (9,), R_des (3, 3). Same branches as
+    matrix_to_rotvec (which it defers to near pi)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R_des.tolist()
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+    # M = R_des @ R.T
+    m00 = a0 * r0 + a1 * r1 + a2 * r2
+    m11 = b0 * r3 + b1 * r4 + b2 * r5
+    m22 = c0 * r6 + c1 * r7 + c2 * r8
+    c = (m00 + m11 + m22 - 1.0) * 0.5
+    c = min(1.0, max(-1.0, c))
+    th = math.acos(c)
+    wx = (c0 * r3 + c1 * r4 + c2 * r5) - (b0 * r6 + b1 * r7 + b2 * r8)  # m21 - m12
+    wy = (a0 * r6 + a1 * r7 + a2 * r8) - (c0 * r0 + c1 * r1 + c2 * r2)  # m02 - m20
+    wz = (b0 * r0 + b1 * r1 + b2 * r2) - (a0 * r3 + a1 * r4 + a2 * r5)  # m10 - m01
+    if th < 1e-6:
+        return 0.5 * wx, 0.5 * wy, 0.5 * wz
+    if math.pi - th < 1e-4:
+        v = matrix_to_rotvec(np.asarray(R_des) @ np.array(R).reshape(3, 3).T)
+        return float(v[0]), float(v[1]), float(v[2])
+    k = th / (2.0 * math.sin(th))
+    return wx * k, wy * k, wz * k
 
 
 _POS_ONLY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
