@@ -10,6 +10,7 @@ from the previous command, skipped once converged so a still hand costs almost n
 from __future__ import annotations
 
 from collections.abc import Callable
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -28,11 +29,6 @@ from services.force_control.kinematics import (
 )
 
 DoneCallback = Callable[[dict | None, RequestError | None], None]
-
-
-def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
-    d = a - b
-    return float(max(d.max(), -d.min()))
 
 
 class Idle(Activity):
@@ -91,8 +87,11 @@ class Controller:
         self.dq = np.zeros(kin.n)
         self.wrench = np.zeros(6)
         self.touch = np.zeros(len(kin.spec.touch_links), dtype=np.uint8)
-        self._finger_slots = np.array([i for i, n in enumerate(kin.spec.touch_links)
-                                       if n != kin.spec.palm_link], dtype=np.int64)
+        slots = [i for i, n in enumerate(kin.spec.touch_links) if n != kin.spec.palm_link]
+        self._finger_slots = np.array(slots, dtype=np.int64)
+        # holding() runs a few times a tick: on a list, not a numpy fancy index (~4x cheaper)
+        self._finger_pick = (itemgetter(*slots) if len(slots) > 1
+                             else lambda t: [t[i] for i in slots])
         self.f_ext = np.zeros(3)
         self.m_ext = np.zeros(3)
         # command
@@ -111,7 +110,7 @@ class Controller:
         self._adm_was_active = False
         self.admittance_override: bool | None = None
         self.resyncs = 0
-        self._R_q: np.ndarray | None = None
+        self._R_q: list[float] | None = None  # the arm joints _R_sensor is for
         self._R_sensor = np.eye(3)
 
     # ------------------------------------------------------------------ commands
@@ -186,7 +185,7 @@ class Controller:
 
     def holding(self) -> bool:
         """Two or more finger links (not the palm) in contact: something is in the hand."""
-        return int(self.touch[self._finger_slots].sum()) >= 2
+        return sum(self._finger_pick(self.touch.tolist())) >= 2
 
     def touching(self) -> list[str]:
         names = self.kin.spec.touch_links
@@ -281,11 +280,13 @@ class Controller:
             self._enter(Idle(self, {}), None)
 
     def _sensor_rotation(self) -> np.ndarray:
-        """F/T frame rotation from the measured joints; reused while the arm is still."""
-        na = self.n_arm
-        if self._R_q is None or _max_abs_diff(self.q[:na], self._R_q) > 1e-4:
+        """F/T frame rotation from the measured joints; reused while the arm is still (the
+        test on Python floats: with the fast chain, numpy's would cost about the FK)."""
+        q = self.q[: self.n_arm].tolist()
+        last = self._R_q
+        if last is None or any(abs(a - b) > 1e-4 for a, b in zip(q, last, strict=True)):
             self._R_sensor = self.kin.sensor_rotation(self.q)
-            self._R_q = self.q[:na].copy()
+            self._R_q = q
         return self._R_sensor
 
     def _admittance_step(self) -> None:
