@@ -363,7 +363,8 @@ class Kinematics:
         return np.asarray(s[0]) - R @ self._palm_inertial_pos, R
 
     def _client_jacobian(self) -> np.ndarray:
-        # pybullet's Jacobian point is in the inertial frame: the palm link origin is at
+        # pybullet's Jacobian point is given in the link's inertial frame: ask for the link
+        # frame's origin (the same point here, where the palm's inertial origin is zero)
         lin, ang = self._client().calculateJacobian(
             self.body, self.palm_index, list(-(self._palm_inertial_rot.T
                                                @ self._palm_inertial_pos)),
@@ -644,7 +645,7 @@ class LinkSurfaces:
         out = []
         for name in link_names:
             link = kin.link_index[name]
-            s = kin.physics.getLinkState(kin.body, link, computeForwardKinematics=True)
+            s = kin._client().getLinkState(kin.body, link, computeForwardKinematics=True)
             R = np.array(pb.getMatrixFromQuaternion(s[1])).reshape(3, 3)
             out.append(self.local[link] @ R.T + np.asarray(s[0]))
         return np.vstack(out) if out else np.zeros((0, 3))
