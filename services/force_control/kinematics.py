@@ -71,11 +71,13 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    """Axis-angle vector -> rotation matrix (Rodrigues)."""
-    th = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+    """Axis-angle vector -> rotation matrix (Rodrigues). On Python floats: it runs a few
+    times a tick (admittance offset, paths), and numpy scalars are ~10x slower."""
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(u) for u in v)
+    th = math.sqrt(x * x + y * y + z * z)
     if th < 1e-12:
         return np.eye(3)
-    kx, ky, kz = v[0] / th, v[1] / th, v[2] / th
+    kx, ky, kz = x / th, y / th, z / th
     c, s = math.cos(th), math.sin(th)
     C = 1.0 - c
     return np.array(
