@@ -7,14 +7,15 @@ revolute joints, so its FK is 7 small rotations.
 
 The chain is read once from the pybullet client that loaded the URDF (joint frames, axes,
 inertial frames, which pybullet keeps in double precision), so both describe the same robot.
-pybullet computes link frames in single precision: the two agree to ~1e-7, not better; the
-Jacobian (double in pybullet) to ~1e-15 (tests/unit/test_force_control_fastkin.py).
+pybullet returns a link's inertial frame and the Jacobian in double precision, and these
+match to ~1e-15; the link (URDF) frame it rounds to single precision, which matches to ~3e-7
+(tests/unit/test_force_control_fastkin.py; pinocchio on the URDF agrees to ~2e-16).
 
 On a 4x4 a numpy call costs 1-3 us here, a float operation ~30 ns, and the URDF's axes and
 joint frames are mostly 0 and 1: so the chain is unrolled once into straight-line Python with
 those constants folded in (``_Emitter``), and the results are packed into one preallocated
-buffer that fixed numpy views (position, rotation, Jacobian) read. No allocation per call
-beyond Python floats.
+buffer that fixed numpy views (position, rotation, Jacobian) read. No numpy allocation per
+call.
 """
 
 from __future__ import annotations
