@@ -61,8 +61,12 @@ class SimConfig:
     # 1 = it drives step t+1, so the controller computes while the sim steps (as KUKA FRI
     # and Franka FCI apply a command in the next cycle). Deterministic either way.
     lockstep_latency: int = 0
-    spin_us: float = 3000.0  # lockstep: spin this long for the command before blocking
-    poll_us: float = 200.0  # then poll the command channel this often
+    # lockstep: spin this long for the command, then sleep until it comes. A long spin
+    # (3 ms) ran pipelined lockstep ~5 % faster on an idle machine, but took a core from the
+    # router and force_control: on a loaded one strict lockstep fell to 322 ticks/s against
+    # 709 without it, and force_control's publish took 135 µs against 53
+    spin_us: float = 250.0
+    poll_us: float = 200.0  # the longest sleep between looks at the inbox while waiting
     # robot control
     arm_smoothing: float = 0.2  # first-order filter on arm targets per tick (1 = none)
     arm_position_gain: float = 0.3

@@ -1,5 +1,6 @@
 """A run is a function of its seed: the same commands on fresh data dirs give the same
-results on an idle machine and beside two CPU-burning processes (bench.determinism)."""
+results alone and beside a CPU-burning process (bench.determinism burns two, on an idle
+machine; here the suite's other worker loads the machine too, so one is enough)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ def test_same_seed_same_results_idle_and_under_load(tmp_path: Path) -> None:
     cmds = SCENARIOS["grasp-short"]
     idle = run_pass(cmds, 101, port=free_port(), ns="det-idle", data_dir=tmp_path / "idle")
     busy = run_pass(cmds, 101, port=free_port(), ns="det-busy", data_dir=tmp_path / "busy",
-                    burners=2, burn_limit_s=600.0)
+                    burners=1, burn_limit_s=600.0)
     for p in (idle, busy):
         assert all("exit_code" not in d for d in p["docs"]), p["docs"]
         assert p["sim"]["uncommanded_steps"] == 0 and p["sim"]["stalled"] is None
