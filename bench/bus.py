@@ -28,11 +28,13 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
+from bench.record import record_if
 from services.common.bus import open_session, zenoh_config
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
@@ -193,6 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--micro", action="store_true",
                     help="only the in-process encode/decode figures (no router, no processes)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, help="whole measurements to take")
+    ap.add_argument("--before", type=Path, help="--json output of this bench at an earlier "
+                    "commit on this machine, shown beside each figure")
+    ap.add_argument("--before-commit", default=None)
+    ap.add_argument("--record", action="store_true", help="store docs/results/codec.json")
     args = ap.parse_args(argv)
     if args.role == "pub":
         _publish(args.endpoint, args.mode, args.frames, args.rate)
@@ -205,15 +212,47 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in codec_us.items():
                 print(f"{k:28} {v}")
         return 0
-    endpoint = args.endpoint or f"tcp/127.0.0.1:{_free_port()}"
+    reps = [measure(args.endpoint, args.frames, args.rate) for _ in range(args.repeat)]
+    summary = reps[-1]
+    if args.repeat > 1:
+        summary = {**summary, "repeats": reps}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}"
+              f" {'sub cpu µs':>10} {'pub cpu µs':>10}")
+        for r in summary["results"]:
+            print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
+                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}"
+                  f" {r['sub_cpu_us_per_frame'] or 0:10.1f} {r['pub_cpu_us_per_frame'] or 0:10.1f}")
+        ratios = [r["codec_over_raw_throughput"] for r in reps]
+        print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}"
+              + (f" (median of {len(reps)}: {float(np.median(ratios)):.2f})" if len(reps) > 1
+                 else "") + f"; goal >= {CODEC_GOAL:.2f}: "
+              + ("met" if float(np.median(ratios)) >= CODEC_GOAL else "MISSED"))
+        print("in process, µs per call: " + ", ".join(
+            f"{k} {v}" for k, v in summary["codec_us"].items()))
+    argv_s = " ".join(argv if argv is not None else sys.argv[1:])
+    before = json.loads(args.before.read_text()) if args.before else None
+    record_if(args, lambda: result_doc(reps, f"python -m bench.bus {argv_s}".strip(), before,
+                                       args.before_commit))
+    return 0
+
+
+CODEC_GOAL = 0.95  # the codec's frame throughput against raw bytes
+
+
+def measure(endpoint: str | None, frames: int, rate: float) -> dict:
+    """One whole measurement: raw and codec, back to back and paced, through a router."""
+    endpoint = endpoint or f"tcp/127.0.0.1:{_free_port()}"
     router = open_session(BusConfig(endpoint=endpoint, ns="bench"), "router")
     try:
-        results = [run_case(endpoint, m, args.frames, r) for r in (0.0, args.rate)
+        results = [run_case(endpoint, m, frames, r) for r in (0.0, rate)
                    for m in ("raw", "codec")]
     finally:
         router.close()
     by = {(r["mode"], r["paced_hz"]): r for r in results}
-    summary = {
+    return {
         "results": results,
         "codec_over_raw_throughput": by[("codec", 0.0)]["frames_per_s"]
         / max(by[("raw", 0.0)]["frames_per_s"], 1e-9),
@@ -222,19 +261,50 @@ def main(argv: list[str] | None = None) -> int:
         "codec_us": micro(),
         "cpu_count": os.cpu_count(),
     }
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"{'mode':6} {'paced Hz':>8} {'recv':>6} {'frames/s':>9} {'p50 µs':>8} {'p99 µs':>8}"
-              f" {'sub cpu µs':>10} {'pub cpu µs':>10}")
-        for r in results:
-            print(f"{r['mode']:6} {r['paced_hz']:8.0f} {r['frames_received']:6d} "
-                  f"{r['frames_per_s']:9.0f} {r['p50_us']:8.0f} {r['p99_us']:8.0f}"
-                  f" {r['sub_cpu_us_per_frame'] or 0:10.1f} {r['pub_cpu_us_per_frame'] or 0:10.1f}")
-        print(f"codec / raw throughput: {summary['codec_over_raw_throughput']:.2f}")
-        print("in process, µs per call: " + ", ".join(
-            f"{k} {v}" for k, v in summary["codec_us"].items()))
-    return 0
+
+
+def _reps(doc: dict) -> list[dict]:
+    return list(doc.get("repeats") or [doc])
+
+
+def result_doc(reps: list[dict], command: str, before: dict | None,
+               before_commit: str | None) -> dict:
+    """docs/results/codec.json: the codec against raw bytes, each repeat one value."""
+    def series(rs: list[dict]) -> dict[str, list[float]]:
+        return {"throughput": [r["codec_over_raw_throughput"] for r in rs],
+                "sub_cpu": [r["codec_over_raw_sub_cpu"] for r in rs],
+                "decode": [r["codec_us"]["frame_decode"] for r in rs],
+                "raw_read": [r["codec_us"]["frame_raw_read"] for r in rs],
+                "encode": [r["codec_us"]["frame_encode"] for r in rs],
+                "raw_write": [r["codec_us"]["frame_raw_write"] for r in rs]}
+
+    now = series(reps)
+    old = series(_reps(before)) if before else None
+    names = {"throughput": ("codec frames/s against raw bytes (176x144 range + amplitude, "
+                            "publisher process -> router -> subscriber, back to back)", "ratio"),
+             "sub_cpu": ("subscriber CPU per frame, raw bytes against the codec "
+                         "(codec / raw)", "ratio"),
+             "decode": ("decode one frame in process", "µs"),
+             "raw_read": ("read one frame as raw bytes in process", "µs"),
+             "encode": ("encode one frame in process", "µs"),
+             "raw_write": ("write one frame as raw bytes in process", "µs")}
+    figs = []
+    for key, (name, unit) in names.items():
+        f: dict = {"name": name, "kind": "continuous", "unit": unit,
+                   "per_seed": [{"seed": i, "value": round(float(v), 4)}
+                                for i, v in enumerate(now[key])]}
+        if key == "throughput":
+            f.update(goal=f">= {CODEC_GOAL:.2f}",
+                     met=bool(float(np.median(now[key])) >= CODEC_GOAL))
+        if old:
+            f["note"] = (f"before ({before_commit}, same machine, same day): median "
+                         f"{float(np.median(old[key])):.3g} over {len(old[key])}")
+        figs.append(f)
+    return {"id": "codec", "section": "performance", "title": "The bus codec against raw "
+            "bytes", "paper": None, "goal": None, "command": command, "seeds": [],
+            "figures": figs,
+            "notes": "each value is one repeat of the whole measurement; frames/s through a "
+                     "router on 2 shared cores swings by 10-20 % between repeats"}
 
 
 if __name__ == "__main__":
