@@ -183,6 +183,10 @@ def result_doc(reps: list[dict], command: str, before: list[dict] | None,
         if name in old:
             f["note"] = (f"before ({before_commit}, same machine, same day): median "
                          f"{_median(old[name]):.3g} over {len(old[name])}")
+        elif before:
+            f["note"] = (f"before ({before_commit}): not measured (that version's pipelined "
+                         "stack never answered sim/state: the sim waited for the answer to a "
+                         "state its controller never got)")
         figs.append(f)
     for lat in (0, 1):
         b = [x["breakdown_us"] for r in reps if (x := _run(r, lat)) and "breakdown_us" in x]
