@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bench.record import record_if
+from bench.record import BEFORE_NOTE, command_line, record_if
 from services.common.bus import open_session, zenoh_config
 from services.common.codec import decode, encode
 from services.common.config import BusConfig
@@ -232,9 +232,8 @@ def main(argv: list[str] | None = None) -> int:
               + ("met" if float(np.median(ratios)) >= CODEC_GOAL else "MISSED"))
         print("in process, µs per call: " + ", ".join(
             f"{k} {v}" for k, v in summary["codec_us"].items()))
-    argv_s = " ".join(argv if argv is not None else sys.argv[1:])
     before = json.loads(args.before.read_text()) if args.before else None
-    record_if(args, lambda: result_doc(reps, f"python -m bench.bus {argv_s}".strip(), before,
+    record_if(args, lambda: result_doc(reps, command_line("python -m bench.bus", argv), before,
                                        args.before_commit))
     return 0
 
@@ -271,18 +270,21 @@ def result_doc(reps: list[dict], command: str, before: dict | None,
                before_commit: str | None) -> dict:
     """docs/results/codec.json: the codec against raw bytes, each repeat one value."""
     def series(rs: list[dict]) -> dict[str, list[float]]:
-        return {"throughput": [r["codec_over_raw_throughput"] for r in rs],
-                "sub_cpu": [r["codec_over_raw_sub_cpu"] for r in rs],
-                "decode": [r["codec_us"]["frame_decode"] for r in rs],
-                "raw_read": [r["codec_us"]["frame_raw_read"] for r in rs],
-                "encode": [r["codec_us"]["frame_encode"] for r in rs],
-                "raw_write": [r["codec_us"]["frame_raw_write"] for r in rs]}
+        """Each figure's values over the repeats (an older output lacks some of them)."""
+        us = {"decode": "frame_decode", "raw_read": "frame_raw_read",
+              "encode": "frame_encode", "raw_write": "frame_raw_write"}
+        out = {"throughput": [r["codec_over_raw_throughput"] for r in rs],
+               "sub_cpu": [r["codec_over_raw_sub_cpu"] for r in rs
+                           if "codec_over_raw_sub_cpu" in r]}
+        for key, field in us.items():
+            out[key] = [r["codec_us"][field] for r in rs if field in r.get("codec_us", {})]
+        return {k: v for k, v in out.items() if v}
 
     now = series(reps)
     old = series(_reps(before)) if before else None
     names = {"throughput": ("codec frames/s against raw bytes (176x144 range + amplitude, "
                             "publisher process -> router -> subscriber, back to back)", "ratio"),
-             "sub_cpu": ("subscriber CPU per frame, raw bytes against the codec "
+             "sub_cpu": ("subscriber CPU per frame, the codec against raw bytes "
                          "(codec / raw)", "ratio"),
              "decode": ("decode one frame in process", "µs"),
              "raw_read": ("read one frame as raw bytes in process", "µs"),
@@ -296,7 +298,7 @@ def result_doc(reps: list[dict], command: str, before: dict | None,
         if key == "throughput":
             f.update(goal=f">= {CODEC_GOAL:.2f}",
                      met=bool(float(np.median(now[key])) >= CODEC_GOAL))
-        if old:
+        if old and key in old:
             f["note"] = (f"before ({before_commit}, same machine, same day): median "
                          f"{float(np.median(old[key])):.3g} over {len(old[key])}")
         figs.append(f)
@@ -304,7 +306,8 @@ def result_doc(reps: list[dict], command: str, before: dict | None,
             "bytes", "paper": None, "goal": None, "command": command, "seeds": [],
             "figures": figs,
             "notes": "each value is one repeat of the whole measurement; frames/s through a "
-                     "router on 2 shared cores swings by 10-20 % between repeats"}
+                     "router on 2 shared cores swings by 10-20 % between repeats"
+                     + ("; " + BEFORE_NOTE.replace("BENCH", "bench.bus") if before else "")}
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.record import record_if
+from bench.record import BEFORE_NOTE, command_line, record_if
 from deploy.compose import Stack
 from services.common import robot_model as rm
 from services.common.bus import Bus
@@ -204,7 +204,9 @@ def result_doc(reps: list[dict], command: str, before: list[dict] | None,
                      "in lockstep through the router, admittance on, camera off",
             "paper": None, "goal": None, "command": command, "seeds": [], "figures": figs,
             "notes": "each value is one repeat of the whole measurement (bare step, "
-                     "World.step, then a stack per lockstep mode)"}
+                     "World.step, then a stack per lockstep mode)"
+                     + ("; " + BEFORE_NOTE.replace("BENCH", "bench.control_loop") if before
+                        else "")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,8 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             verdict = "" if not goal else ("  met" if med >= goal else "  MISSED")
             print(f"{name:<44} {shown:>14}{target}{verdict}  (median of {len(vals)})")
     before = repeats_of(json.loads(args.before.read_text())) if args.before else None
-    argv_s = " ".join(argv if argv is not None else sys.argv[1:])
-    record_if(args, lambda: result_doc(reps, f"python -m bench.control_loop {argv_s}".strip(),
+    record_if(args, lambda: result_doc(reps, command_line("python -m bench.control_loop", argv),
                                        before, args.before_commit))
     return 0
 

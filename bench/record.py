@@ -39,6 +39,29 @@ def write(doc: dict[str, Any], out_dir: Path = RESULTS_DIR) -> Path:
     return path
 
 
+def command_line(prog: str, argv: Sequence[str] | None) -> str:
+    """The bench's command as run, without ``--before FILE``/``--before-commit REV`` (a
+    local file of an earlier commit's run: the notes say how it was made)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    out, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+            continue
+        if a in ("--before", "--before-commit"):
+            skip = True
+            continue
+        if a.startswith(("--before=", "--before-commit=")):
+            continue
+        out.append(a)
+    return " ".join([prog, *out])
+
+
+BEFORE_NOTE = ("'before' figures: the same bench at that commit, run just before on the same "
+               "machine (`git worktree add /tmp/before REV && PYTHONPATH=/tmp/before python -m "
+               "BENCH --json`), its output passed with --before")
+
+
 def record_if(args: argparse.Namespace, make: Any) -> None:
     """A bench's ``--record``: store the result group ``make()`` builds, say where (stderr)."""
     if getattr(args, "record", False):
