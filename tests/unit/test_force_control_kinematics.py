@@ -65,7 +65,8 @@ def test_jacobian_matches_finite_differences(kin):
         pb, Rb = kin.palm(q - d)
         Jn[:3, i] = (pa - pb) / (2 * eps)
         Jn[3:, i] = matrix_to_rotvec(Ra @ Rb.T) / (2 * eps)
-    # link frames come back in float32: finite differences are good to ~1e-3
+    # a loose bound: it held when pybullet gave the palm frame in float32; the palm now comes
+    # from the arm chain in double (tests/unit/test_force_control_fastkin.py is the tight one)
     assert np.abs(J - Jn).max() < 5e-3
 
 
