@@ -118,12 +118,20 @@ def write_report(runs_dir: Path, argv: list[str], results: dict[str, dict], wall
     return run_dir
 
 
+_UMBRELLA = ("--runs-dir", "--no-report", "-h", "--help")
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["results"]:
         from bench import results
 
         return results.main(argv[1:])
     if argv[:1] and argv[0] in LONG:  # its own options; never part of "all"
+        return importlib.import_module(f"bench.{argv[0]}").main(argv[1:])
+    own = [a for a in argv[1:] if a.startswith("-") and a.split("=")[0] not in _UMBRELLA]
+    if argv[:1] and argv[0] in BENCHES and own:
+        # one benchmark with options of its own (``python -m bench scaling --record``): it
+        # runs as ``python -m bench.scaling --record`` does, without the umbrella's report
         return importlib.import_module(f"bench.{argv[0]}").main(argv[1:])
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", metavar="all|NAME|results",

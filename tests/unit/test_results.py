@@ -176,6 +176,11 @@ def test_bench_run_writes_its_report_with_provenance(monkeypatch: pytest.MonkeyP
     assert doc["status"] == "success" and doc["benchmarks"] == ["fakebench"]
     assert doc["results"]["fakebench"]["result"] == {"rate": 3, "argv": ["--json"]}
     assert doc["provenance"]["packages"]["numpy"] and doc["provenance"]["cpu_count"]
+    # one benchmark with options of its own gets them, as `python -m bench.NAME ...` would
+    seen: list = []
+    fake.main = lambda argv: seen.append(argv) or 0
+    assert bench_main.main(["fakebench", "--record", "--seconds", "2"]) == 0
+    assert seen == [["--record", "--seconds", "2"]]
     assert bench_main.main(["brokenbench", "--runs-dir", str(tmp_path / "b")]) == 1
     (rep,) = (tmp_path / "b").glob("bench-*/report.json")
     doc = json.loads(rep.read_text())
