@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.record import BEFORE_NOTE, command_line, record_if
+from bench.stackrun import environ, free_port
 from deploy.compose import Stack
 from services.common import robot_model as rm
 from services.common.bus import Bus
@@ -31,14 +32,6 @@ from services.sim.world import World
 # the loop's goal is 1,000 ticks/s: 1 ms a tick for the physics step, both hops and the
 # controller, so the IK step the controller takes every tick should stay within half of it
 IK_STEP_GOAL_US = 500.0
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bare_rates(n: int = 3000) -> dict:
@@ -80,12 +73,10 @@ def ik_step_cost(n: int = 500) -> dict:
 
 
 def stack_rate(latency: int, seconds: float) -> dict:
-    env_keys = {"SCAFFOLD_SIM_CAMERA_RATE_HZ": "0", "SCAFFOLD_SIM_LOCKSTEP_LATENCY": str(latency)}
-    old = {k: os.environ.get(k) for k in env_keys}
-    os.environ.update(env_keys)
+    env = {"SCAFFOLD_SIM_CAMERA_RATE_HZ": "0", "SCAFFOLD_SIM_LOCKSTEP_LATENCY": str(latency)}
     ns = f"bench{uuid.uuid4().hex[:6]}"
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    try:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with environ(env):
         with tempfile.TemporaryDirectory() as data_dir, \
                 Stack(ns, endpoint, data_dir, services=["sim", "force_control"]) as _stack, \
                 Bus(_stack.bus_cfg) as bus:
@@ -97,12 +88,6 @@ def stack_rate(latency: int, seconds: float) -> dict:
             s1 = bus.request("sim", "state", timeout=10)
             w1 = time.perf_counter()
             fc = bus.request("force_control", "state", timeout=10)
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     ticks = s1["tick"] - s0["tick"]
     loop = fc.get("loop") or {}
     tick_us = (w1 - w0) / max(ticks, 1) * 1e6

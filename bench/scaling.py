@@ -198,35 +198,25 @@ def perception_curve(sizes: Sequence[tuple[int, int]], repeats: int, frames: int
 # --- 4. stacks and sweep workers ----------------------------------------------------------
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def stack_curve(counts: Sequence[int], seconds: float, windows: int) -> list[dict[str, Any]]:
     """Lockstep ticks/s of each of k sim + force_control stacks running side by side.
 
     Every stack has its own namespace, router port and data dir, the camera off and
     admittance on (as bench/control_loop.py); all are measured over the same windows.
     """
+    from bench.stackrun import environ, free_port
     from deploy.compose import Stack
     from services.common.bus import Bus
 
-    env = {"SCAFFOLD_SIM_CAMERA_RATE_HZ": "0"}
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
     out = []
-    try:
+    with environ({"SCAFFOLD_SIM_CAMERA_RATE_HZ": "0"}):
         for k in counts:
             with contextlib.ExitStack() as es:
                 buses = []
                 for _ in range(k):
                     d = es.enter_context(tempfile.TemporaryDirectory(prefix="scaling-"))
                     st = es.enter_context(Stack(f"scale{uuid.uuid4().hex[:6]}",
-                                                f"tcp/127.0.0.1:{_free_port()}", d,
+                                                f"tcp/127.0.0.1:{free_port()}", d,
                                                 services=["sim", "force_control"]))
                     buses.append(es.enter_context(Bus(st.bus_cfg)))
                 for bus in buses:
@@ -245,12 +235,6 @@ def stack_curve(counts: Sequence[int], seconds: float, windows: int) -> list[dic
                         "per_stack_ticks_s": [float(np.mean([p[w] for p in per]))
                                               for w in range(windows)],
                         "each_stack_mean": [float(np.mean(p)) for p in per]})
-    finally:
-        for key, v in old.items():
-            if v is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = v
     return out
 
 
@@ -438,22 +422,18 @@ def document(res: dict[str, Any], fits: dict[str, Any], figure: Path) -> dict[st
         figs.append(_fit_figure(f"{name} detector: exponent of classify time in voxels",
                                 fits[f"detector_{name}"], det_expected))
     pl = res.get("planner", {})
-    for p in pl.get("subgoals", []):
-        figs.append(_continuous(f"planner: {p['n']} sub-goals, 1 object", p["ms"], "ms",
-                                f"{p['steps']} steps" + ("" if p["feasible"]
-                                                         else ", plan infeasible")))
-    if pl.get("subgoals"):
-        figs.append(_fit_figure("planner: exponent of plan time in sub-goals",
-                                fits["planner_subgoals"], "linear expected: one search a "
-                                                          "sub-goal"))
-    for p in pl.get("objects", []):
-        figs.append(_continuous(f"planner: 5 sub-goals, {p['n']} object(s)", p["ms"], "ms",
-                                f"{p['steps']} steps" + ("" if p["feasible"]
-                                                         else ", plan infeasible")))
-    if pl.get("objects"):
-        figs.append(_fit_figure("planner: exponent of plan time in objects",
-                                fits["planner_objects"], "linear expected: every behaviour "
-                                                         "on every object"))
+    for key, label, expected in (
+            ("subgoals", "{n} sub-goals, 1 object", "linear expected: one search a sub-goal"),
+            ("objects", "5 sub-goals, {n} object(s)",
+             "linear expected: every behaviour on every object")):
+        for p in pl.get(key, []):
+            figs.append(_continuous(f"planner: {label.format(n=p['n'])}", p["ms"], "ms",
+                                    f"{p['steps']} steps" + ("" if p["feasible"]
+                                                             else ", plan infeasible")))
+        if pl.get(key):
+            figs.append(_fit_figure(f"planner: exponent of plan time in "
+                                    f"{'sub-goals' if key == 'subgoals' else 'objects'}",
+                                    fits[f"planner_{key}"], expected))
     for p in res.get("perception", []):
         figs.append(_continuous(f"perception: per frame at {p['size']}", p["ms"], "ms",
                                 f"{p['objects_per_frame']:.1f} objects a frame"))

@@ -9,6 +9,7 @@ run that hangs past its deadline is stopped without touching anything else.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -16,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +29,21 @@ PROCESSES = ("router", *SERVICES)
 # a cheap calibration (12 wrench poses, the 9-pose camera grid): the benches measure the
 # stack's robustness and resources, not the calibration's accuracy
 CALIBRATE = ["run", "calibrate", "--wrench-poses", "12", "--camera-grid", "coarse"]
+
+
+@contextlib.contextmanager
+def environ(updates: Mapping[str, str]) -> Iterator[None]:
+    """Set environment variables for the stacks started inside, and put back what was."""
+    old = {k: os.environ.get(k) for k in updates}
+    os.environ.update(updates)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def free_port() -> int:
