@@ -135,8 +135,8 @@ class SimService(Service):
         # every frame reaches perception (blocking, never dropped): its tracker's history,
         # and so the run, is then the seed's
         self._frame_pub = self.publisher("camera/range", express=False, block=True)
-        # the command key is read by the main thread itself from a FIFO channel (no Python
-        # callback thread, no queue hop): that is the lockstep loop's latency
+        # the command key lands in an inbox the main thread reads itself while it spins and
+        # sleeps on past the spin (woken by zenoh's thread): that is the lockstep loop's latency
         self._cmd_key = self.bus.key("sim", "robot/command")
         self._cmd_sub = Inbox()
         self.declare(self.bus.session.declare_subscriber(self._cmd_key, self._cmd_sub.put),
@@ -224,19 +224,13 @@ class SimService(Service):
         self._cmd = self._early.pop(self._expected, None)
         if self._cmd is None and not self._wait_command(epoch):
             return
-        if self._cmd is None:
-            # pipelined: a newer state's answer came first, so this one's was never sent
-            # (force_control answers every state it gets, in order: it missed this one, e.g.
-            # published before it subscribed). Step once on the last command, as on the first
-            # tick; the next tick's answer is the newer one, and the pipeline is full again.
-            self.gaps += 1
-            self.step(0.0)
-            if self._interrupted(epoch):
-                return
-            self._answer_steps()
-            self._advance(self._last_cmd, commanded=False)
-            return
-        if self._may_hold(self._cmd):
+        # pipelined: no command, but a newer state's answer came first, so this one's was
+        # never sent (force_control answers every state it gets, in order: it missed this
+        # one, e.g. published before it subscribed). Step once on the last command, as on
+        # the first tick; the next tick's answer is the newer one, and the pipeline is full.
+        gap = self._cmd is None
+        self.gaps += gap
+        if not gap and self._may_hold(self._cmd):
             if not self._hold(epoch):
                 return
         else:
@@ -246,7 +240,7 @@ class SimService(Service):
             if self._interrupted(epoch):
                 return
             self._answer_steps()
-        self._advance(self._cmd)
+        self._advance(self._last_cmd if gap else self._cmd, commanded=not gap)
 
     def _interrupted(self, epoch: int) -> bool:
         return self.stopping or epoch != self._epoch or self.mode != "lockstep"
