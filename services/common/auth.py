@@ -18,11 +18,12 @@ import json
 import os
 import secrets
 import stat
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from services.common.errors import ConfigError
-from services.contracts.access import OBSERVER, ORCHESTRATOR, ROLES, ROUTER, effect
+from services.contracts.access import OBSERVER, ORCHESTRATOR, ROLES, ROUTER, effect, publisher
 from services.contracts.keys import all_keys
 from services.contracts.keys.common import PROCESSES
 
@@ -83,25 +84,24 @@ def load_credentials(path: Path) -> dict[str, str]:
     return users
 
 
-def password_for(path: Path, role: str) -> str:
-    users = load_credentials(path)
+def password_for(users: Mapping[str, str], role: str, path: Path) -> str:
+    """``role``'s password from a loaded credentials file (``path`` names it in the error)."""
     if role not in users:
         raise ConfigError("credentials", f"{path} has no user {role!r} (has {sorted(users)})")
     return users[role]
 
 
-def router_id(path: Path, endpoint: str) -> str:
+def router_id(users: Mapping[str, str], endpoint: str) -> str:
     """The zenoh id of the stack's router at ``endpoint``: derived from the stack's secret,
     so a router joined to it (two hosts) recognises it by id, which only a holder of the
     credentials can compute. (The router that opens a link to another logs in by name; the
     one it opens the link to presents no name, only its id.)"""
-    key = load_credentials(path)[ROUTER].encode()
+    key = users[ROUTER].encode()
     return hmac.new(key, endpoint.encode(), hashlib.sha256).hexdigest()[:32].lstrip("0")
 
 
-def write_dictionary(path: Path, out: Path) -> Path:
+def write_dictionary(users: Mapping[str, str], out: Path) -> Path:
     """The router's user:password dictionary (zenoh's format), 0600, beside the credentials."""
-    users = load_credentials(path)
     tmp = out.with_suffix(".tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as fh:
@@ -140,8 +140,8 @@ def acl_config(peer_ids: list[str] | None = None) -> dict[str, Any]:
                                                              else [])]},
     ]
     for svc in PROCESSES:
-        extra = [f"scaffold/*/{k.service}/{k.path}" for k in keys
-                 if k.kind == "sub" and k.extra.get("owner") == svc]
+        extra = sorted({f"scaffold/*/{k.service}/{k.path}" for k in keys
+                        if k.service != svc and publisher(k.service, k.path) == svc})
         rules.append(_rule(f"own-{svc}", ["put", "delete", "declare_queryable", "reply"],
                            [f"scaffold/*/{svc}/**", *extra]))
         rules.append(_rule(f"token-{svc}", ["liveliness_token"], [f"scaffold/*/alive/{svc}/*"]))

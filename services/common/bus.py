@@ -79,14 +79,15 @@ def zenoh_config(cfg: BusConfig, mode: str = "client") -> zenoh.Config:
     if cfg.authenticated:
         assert cfg.credentials is not None
         creds = Path(cfg.credentials)
+        users = auth.load_credentials(creds)  # once: every entry below comes from one read
         role = auth.ROUTER if mode == "router" else cfg.role
-        usrpwd = {"user": role, "password": auth.password_for(creds, role)}
+        usrpwd = {"user": role, "password": auth.password_for(users, role, creds)}
         if mode == "router":
             usrpwd["dictionary_file"] = str(auth.write_dictionary(
-                creds, creds.with_name(f".router-users-{cfg.port}.txt")))
-            conf.insert_json5("id", json.dumps(auth.router_id(creds, cfg.endpoint)))
+                users, creds.with_name(f".router-users-{cfg.port}.txt")))
+            conf.insert_json5("id", json.dumps(auth.router_id(users, cfg.endpoint)))
             conf.insert_json5("access_control", json.dumps(auth.acl_config(
-                [auth.router_id(creds, p) for p in cfg.peers])))
+                [auth.router_id(users, p) for p in cfg.peers])))
         conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     if cfg.tls_root_ca:
         tls: dict[str, Any] = {"root_ca_certificate": cfg.tls_root_ca,

@@ -74,6 +74,17 @@ def effect(service: str, path: str) -> str:
     return "actuate"
 
 
+def publisher(service: str, path: str) -> str:
+    """The one role that may publish on ``service/path``: the ``owner`` its declaration
+    names (the sim's command key is force_control's), else the service itself."""
+    from services.contracts.keys import all_keys
+
+    for k in all_keys():
+        if (k.service, k.path) == (service, path) and "owner" in k.extra:
+            return str(k.extra["owner"])
+    return service
+
+
 def is_read(key: str) -> bool:
     """For a full key ``scaffold/<ns>/<service>/<path>``: does it only read?"""
     parts = key.split("/", 3)

@@ -262,10 +262,10 @@ def test_router_ids_are_valid_zenoh_ids(tmp_path: Path) -> None:
 
     import zenoh
 
-    from services.common.auth import router_id
+    from services.common.auth import load_credentials, router_id
 
-    creds = ensure_credentials(tmp_path)
-    ids = {router_id(creds, f"tcp/127.0.0.{i % 250 + 2}:{7000 + i}") for i in range(64)}
+    users = load_credentials(ensure_credentials(tmp_path))
+    ids = {router_id(users, f"tcp/127.0.0.{i % 250 + 2}:{7000 + i}") for i in range(64)}
     assert len(ids) == 64 and not any(i.startswith("0") for i in ids)
     for rid in list(ids)[:16]:
         zenoh.Config().insert_json5("id", json.dumps(rid))  # raises on an invalid id

@@ -14,6 +14,7 @@ import pytest
 from deploy.compose import Stack
 from services.common.bus import Bus
 from services.common.errors import RemoteError
+from services.contracts.access import publisher
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -38,17 +39,6 @@ def test_all_services_healthy(bus: Bus) -> None:
         assert isinstance(st, dict) and "bus" in st
 
 
-def _publisher(owner: str, path: str) -> str:
-    """Who may publish ``owner/path`` (the access list): a subscribed key's declared
-    publisher, else its owner."""
-    from services.contracts.keys import all_keys
-
-    for k in all_keys():
-        if (k.service, k.path, k.kind) == (owner, path, "sub"):
-            return str(k.extra.get("owner", owner))
-    return owner
-
-
 def test_malformed_payloads_get_error_replies(stack: Stack, bus: Bus) -> None:
     from dataclasses import replace
 
@@ -68,7 +58,7 @@ def test_malformed_payloads_get_error_replies(stack: Stack, bus: Bus) -> None:
                 assert info.value.code in ("bad_request", "impossible"), (svc, path, info.value)
         for sub in st["bus"]["subscriptions"]:
             owner, _, sub_path = sub.partition("/")
-            with Bus(replace(stack.bus_cfg, role=_publisher(owner, sub_path))) as pub:
+            with Bus(replace(stack.bus_cfg, role=publisher(owner, sub_path))) as pub:
                 for raw in GARBAGE:
                     pub.session.put(pub.key(owner, sub_path), raw)
                 time.sleep(0.2)

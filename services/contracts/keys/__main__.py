@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from services.contracts.access import publisher
 from services.contracts.keys import all_keys
 
 REGENERATE = "python -m services.contracts.keys --write docs/keys.md"
@@ -28,7 +29,7 @@ def key_table() -> str:
         rows.append(f"| `<service>/{path}` | every service | answers | {{}} | {cout} | {k.doc} |")
     for k in sorted((k for k in keys if k not in shared),
                     key=lambda k: (k.path.split("/")[0] != "robot", k.service, k.path, k.kind)):
-        who = k.extra.get("owner", k.service) if k.kind == "pub" else k.service
+        who = publisher(k.service, k.path) if k.kind == "pub" else k.service
         cin = k.schema_in.describe() if k.schema_in is not None else ""
         cout = k.schema_out.describe() if k.schema_out is not None else ""
         rows.append(
