@@ -279,8 +279,9 @@ def curriculum_results(top: dict[str, Any], stage_values: dict[str, dict], wall:
 
 def curriculum_lines(results: dict[str, Any]) -> list[str]:
     lines = [f"- curriculum wall time: {results['wall_s']:.0f} s", "",
-             "| stage | ran | wall (s) | sim (s) | frames (held) | held (s) | waiting for "
-             "force_control (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
+             "| stage | ran | wall (s) | sim (s) | of it, controller idle (s) | frames (held) "
+             "| held (s) | waiting for force_control (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in results["stages"]:
         c = s.get("sim") or {}
 
@@ -288,7 +289,7 @@ def curriculum_lines(results: dict[str, Any]) -> list[str]:
             return "-" if c.get(k) is None else f"{c[k]:.0f}"
 
         lines.append(f"| {s['stage']} | {'ran' if s['ran'] else 'skipped (resumed)'} | "
-                     f"{s['wall_s']:.0f} | {num('sim_s')} | {num('frames')} "
+                     f"{s['wall_s']:.0f} | {num('sim_s')} | {num('idle_sim_s')} | {num('frames')} "
                      f"({num('held_frames')}) | {num('held_s')} | {num('lockstep_wait_s')} |")
     if "imitate" in results:
         r = results["imitate"]

@@ -21,9 +21,9 @@ from orchestrator.nodes import Compute, Condition, StepFailed, View, request
 
 Node = py_trees.behaviour.Behaviour
 #: sim/state counters whose change over a stage says where its wall time went: physics
-#: steps, frames rendered (held ones, captures), holds, and the sim's wall time held or
-#: waiting for force_control
-COUNTERS = ("steps", "frames", "held_frames", "captures", "holds", "held_s",
+#: steps (those on an idle controller's command), frames rendered (held ones, captures),
+#: holds, and the sim's wall time held or waiting for force_control
+COUNTERS = ("steps", "idle_steps", "frames", "held_frames", "captures", "holds", "held_s",
             "lockstep_wait_s")
 
 
@@ -45,8 +45,9 @@ def counter_delta(before: dict[str, Any] | None, after: dict[str, Any] | None,
         if isinstance(before.get(k), (int, float)) and isinstance(after.get(k), (int, float)):
             d = after[k] - before[k]
             out[k] = round(d, 2) if isinstance(d, float) else d
-    if "steps" in out:
-        out["sim_s"] = round(out["steps"] * dt, 1)
+    for k, name in (("steps", "sim_s"), ("idle_steps", "idle_sim_s")):
+        if k in out:
+            out[name] = round(out[k] * dt, 1)
     return out
 ORDER = ("calibrate", "guided-grasp", "train-handles", "autonomous-grasp", "explore",
          "observe-demo", "imitate")

@@ -100,6 +100,7 @@ class SimService(Service):
         self.frames = 0
         # where the sim's time goes (never reset: a run's stages are told apart by deltas)
         self.steps = 0  # physics steps taken, across scene resets
+        self.idle_steps = 0  # of ``steps``: on a command that said the controller was idle
         self.held_frames = 0  # of ``frames``: rendered while held (the still scene)
         self.captures = 0  # of ``frames``: sim/camera/capture
         self.held_s = 0.0  # wall time spent held (the stack idle, or the orchestrator busy)
@@ -185,7 +186,8 @@ class SimService(Service):
             "stale_commands": self.stale, "commands": self.commands,
             "steps_per_s": self.steps_per_s, "camera_rate_hz": self.camera_rate,
             "frames": self.frames, "held_frames": self.held_frames,
-            "captures": self.captures, "steps": self.steps, "held_s": self.held_s,
+            "captures": self.captures, "steps": self.steps, "idle_steps": self.idle_steps,
+            "held_s": self.held_s,
             "pushing": w.pushing, "led": w.led_on,
             "tutor": w.tutor.state(w.t),
             "caregiver": {"enabled": w.caregiver.cfg.enabled, "stage": w.caregiver.stage.value,
@@ -438,6 +440,8 @@ class SimService(Service):
         if cmd is not None:
             w.step(cmd["q"], cmd.get("hand_max_force"))
             self._last_cmd = cmd
+            if cmd.get("idle") is True:
+                self.idle_steps += 1
         else:
             w.step()
         self._cmd = None

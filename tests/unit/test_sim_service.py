@@ -175,12 +175,13 @@ def test_an_idle_sim_holds_still_until_something_acts(svc):
         svc._cmd_sub.samples.append(_cmd(tick, idle=True))
         svc._lockstep_tick()  # time passes while the step request is pending
     assert svc.world.tick == 3 and not step.replies
+    assert svc.idle_steps == 3  # each on an idle command
     svc._cmd_sub.samples.append(_cmd(3, idle=True))
     wake = _cmd(3, idle=False)
     later(0.2, lambda: svc._cmd_sub.samples.append(wake))
     svc._lockstep_tick()  # holds at 3, answers the step request, then woken by the command
     assert step.replies and step.replies[0]["tick"] == 3 and step.replies[0]["held"]
-    assert svc.world.tick == 4 and svc.holds == 2
+    assert svc.world.tick == 4 and svc.holds == 2 and svc.idle_steps == 3
     assert [f["tick"] for f in svc._frame_pub.sent if f.get("held")] == [0, 3]
     moving = [f for f in svc._frame_pub.sent if f.get("held") is False]
     assert moving and moving[-1]["tick"] == 4  # the first step after waking is seen
@@ -190,7 +191,7 @@ def test_a_command_that_does_not_say_idle_never_holds(svc):
     for tick in range(5):
         svc._cmd_sub.samples.append(_cmd(tick))
         svc._lockstep_tick()
-    assert svc.world.tick == 5 and svc.holds == 0
+    assert svc.world.tick == 5 and svc.holds == 0 and svc.idle_steps == 0
 
 
 def test_malformed_commands_are_dropped_and_counted(svc):

@@ -38,9 +38,12 @@ def test_twenty_requests_do_not_wait_twenty_periods() -> None:
 
 
 def test_counter_delta_is_what_a_stage_cost() -> None:
-    before = {"steps": 240, "frames": 10, "held_s": 1.0, "lockstep_wait_s": 2.0}
-    after = {"steps": 720, "frames": 15, "held_s": 1.5, "lockstep_wait_s": 3.25}
+    before = {"steps": 240, "idle_steps": 0, "frames": 10, "held_s": 1.0,
+              "lockstep_wait_s": 2.0}
+    after = {"steps": 720, "idle_steps": 120, "frames": 15, "held_s": 1.5,
+             "lockstep_wait_s": 3.25}
     d = counter_delta(before, after)
     assert d["steps"] == 480 and d["sim_s"] == 2.0 and d["frames"] == 5
+    assert d["idle_steps"] == 120 and d["idle_sim_s"] == 0.5
     assert d["held_s"] == 0.5 and d["lockstep_wait_s"] == 1.25
     assert counter_delta(None, after) == {}
