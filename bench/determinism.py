@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.stackrun import task_doc
+
 # fields that measure wall time or name a run's own directory, not what the robot did
 WALL_KEYS = frozenset({"wall_s", "run_dir", "written", "plan_time_s", "wall_time_s",
                        "elapsed_wall_s", "provenance"})
@@ -107,11 +109,12 @@ def run_pass(cmds: Sequence[Sequence[str]], seed: int, *, port: int, ns: str,
                                      timeout=timeout_s)
                 (data_dir / f"{cmd[1] if cmd[0] == 'run' else cmd[0]}.err").write_text(
                     res.stderr)
-                if res.returncode != 0:
+                doc = task_doc(res.returncode, res.stdout)
+                if doc is None:
                     docs.append({"command": cmd, "exit_code": res.returncode,
                                  "error": res.stderr.strip().splitlines()[-1:]})
                     continue
-                docs.append(json.loads(res.stdout))
+                docs.append(doc)
             sim = subprocess.run([*cli, "state", "sim", *common, "--no-launch", "--json"],
                                  capture_output=True, text=True, env=env, timeout=60)
             state = json.loads(sim.stdout) if sim.returncode == 0 else {}

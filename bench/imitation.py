@@ -38,6 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from bench.stackrun import task_doc
 from deploy.compose import Stack
 
 TABLE_I = ["grasp", "grasp", "grasp", "release", "push"]
@@ -59,9 +60,10 @@ def _scaffold(stack: Stack, data_dir: Path, args: list[str], log: Path) -> dict:
         err.flush()
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=err, text=True,
                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    if proc.returncode != 0:
+    doc = task_doc(proc.returncode, proc.stdout)
+    if doc is None:
         raise RuntimeError(f"{' '.join(args)} failed ({proc.returncode}); see {log}")
-    return json.loads(proc.stdout)
+    return doc
 
 
 def steps_for(model: int, args: argparse.Namespace) -> list[tuple[str, list[str]]]:

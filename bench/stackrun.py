@@ -52,6 +52,20 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def task_doc(returncode: int | None, stdout: str) -> dict[str, Any] | None:
+    """A ``scaffold ... --json`` command's document when it ran to the end: exit 0 (done), or
+    exit 1 with its document on stdout (it ran, and the robot's task failed: an outcome to
+    count, not an error). None for anything else (a stage that failed prints no document,
+    usage errors, no stack)."""
+    if returncode not in (0, 1):
+        return None
+    try:
+        doc = json.loads(stdout)
+    except ValueError:
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 @dataclass
 class Target:
     """Where a CLI run points: the stack's namespace, endpoint and data dir."""
