@@ -250,6 +250,8 @@ def figure_group(rows: Sequence[dict[str, Any]], args: argparse.Namespace,
                              + "; ".join(f"{r['model']}: "
                                          f"{r['random'].get('plan_time_median_s', 0):.3f} s"
                                          for r in rs)})
+    if getattr(args, "before_results", None):
+        earlier_notes(figs, json.loads(Path(args.before_results).read_text()))
     seeds = sorted({r["model"] for r in rows})
     return {"id": Path(args.results).stem, "section": "imitation",
             "title": "Imitation on held-out seeds with the realistic tutor, each effect model "
@@ -262,6 +264,31 @@ def figure_group(rows: Sequence[dict[str, Any]], args: argparse.Namespace,
                      "ones within 3 cm, judged at the step that reached it) and the goal state "
                      f"at the end. Random demonstrations: seeds {args.seeds}, each shown with "
                      "pauses and continuous, with its own tutor seed."}
+
+
+def _figure_key(name: str) -> str:
+    """A figure's name without its parenthesised details (seed ranges change between runs)."""
+    return name.split(" (")[0]
+
+
+def _summary(fig: dict[str, Any]) -> str:
+    per = fig.get("per_seed") or []
+    if fig.get("kind") == "rate":
+        k, n = sum(int(p["k"]) for p in per), sum(int(p["n"]) for p in per)
+        return f"{k}/{n} (" + ", ".join(f"{p['seed']}: {p['k']}/{p['n']}" for p in per) + ")"
+    return ", ".join(f"{p['seed']}: {p['value']}" for p in per)
+
+
+def earlier_notes(figs: list[dict[str, Any]], earlier: dict[str, Any]) -> None:
+    """Each figure's value in an earlier version's result group, in its note: the same
+    figure from the same bench, so a change shows beside the figure."""
+    old = {_figure_key(f["name"]): f for f in earlier.get("figures", [])}
+    stamp = f"{earlier.get('commit', '?')}, {earlier.get('date', '?')}"
+    for f in figs:
+        prev = old.get(_figure_key(f["name"]))
+        if prev is not None:
+            text = f"earlier ({stamp}): {_summary(prev)}"
+            f["note"] = f"{f['note']}; {text}" if f.get("note") else text
 
 
 def _seed_list(text: str) -> list[int]:
@@ -282,6 +309,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", help="write the figure group here (docs/results/*.json)")
     ap.add_argument("--only-results", action="store_true", help="run nothing, only --results")
     ap.add_argument("--json", action="store_true", help="(the output is JSON already)")
+    ap.add_argument("--before-results", type=Path,
+                    help="an earlier version's figure group (docs/results/*.json): each "
+                         "figure's earlier values go in its note")
     ap.add_argument("--retrain", action="store_true",
                     help="refit each explored model on its stored samples before the rest")
     args = ap.parse_args(argv)
