@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 BENCHES = ("bus", "control_loop", "perception", "detector", "planner", "imitation", "curriculum",
-           "store", "memory", "access", "scaling")
+           "store", "memory", "access", "scaling", "hops")
 # long runs with options of their own (``python -m bench chaos --rounds 40``), run by name only
 LONG = ("chaos", "soak", "supervision")
 
