@@ -38,6 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from bench.record import earlier_notes
 from bench.stackrun import task_doc
 from deploy.compose import Stack
 
@@ -264,31 +265,6 @@ def figure_group(rows: Sequence[dict[str, Any]], args: argparse.Namespace,
                      "ones within 3 cm, judged at the step that reached it) and the goal state "
                      f"at the end. Random demonstrations: seeds {args.seeds}, each shown with "
                      "pauses and continuous, with its own tutor seed."}
-
-
-def _figure_key(name: str) -> str:
-    """A figure's name without its parenthesised details (seed ranges change between runs)."""
-    return name.split(" (")[0]
-
-
-def _summary(fig: dict[str, Any]) -> str:
-    per = fig.get("per_seed") or []
-    if fig.get("kind") == "rate":
-        k, n = sum(int(p["k"]) for p in per), sum(int(p["n"]) for p in per)
-        return f"{k}/{n} (" + ", ".join(f"{p['seed']}: {p['k']}/{p['n']}" for p in per) + ")"
-    return ", ".join(f"{p['seed']}: {p['value']}" for p in per)
-
-
-def earlier_notes(figs: list[dict[str, Any]], earlier: dict[str, Any]) -> None:
-    """Each figure's value in an earlier version's result group, in its note: the same
-    figure from the same bench, so a change shows beside the figure."""
-    old = {_figure_key(f["name"]): f for f in earlier.get("figures", [])}
-    stamp = f"{earlier.get('commit', '?')}, {earlier.get('date', '?')}"
-    for f in figs:
-        prev = old.get(_figure_key(f["name"]))
-        if prev is not None:
-            text = f"earlier ({stamp}): {_summary(prev)}"
-            f["note"] = f"{f['note']}; {text}" if f.get("note") else text
 
 
 def _seed_list(text: str) -> list[int]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import re
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -66,6 +67,31 @@ def record_if(args: argparse.Namespace, make: Any) -> None:
     """A bench's ``--record``: store the result group ``make()`` builds, say where (stderr)."""
     if getattr(args, "record", False):
         print(write(make()), file=sys.stderr)
+
+
+def _figure_key(name: str) -> str:
+    """A figure's name without its parenthesised details (seed ranges change between runs)."""
+    return re.sub(r"\s*\([^()]*\)", "", name).strip()
+
+
+def _summary(fig: dict[str, Any]) -> str:
+    per = fig.get("per_seed") or []
+    if fig.get("kind") == "rate":
+        k, n = sum(int(p["k"]) for p in per), sum(int(p["n"]) for p in per)
+        return f"{k}/{n} (" + ", ".join(f"{p['seed']}: {p['k']}/{p['n']}" for p in per) + ")"
+    return ", ".join(f"{p['seed']}: {p['value']}" for p in per)
+
+
+def earlier_notes(figs: list[dict[str, Any]], earlier: dict[str, Any]) -> None:
+    """Each figure's value in an earlier version's result group, in its note: the same
+    figure from the same bench, so a change shows beside the figure."""
+    old = {_figure_key(f["name"]): f for f in earlier.get("figures", [])}
+    stamp = f"{earlier.get('commit', '?')}, {earlier.get('date', '?')}"
+    for f in figs:
+        prev = old.get(_figure_key(f["name"]))
+        if prev is not None:
+            text = f"earlier ({stamp}): {_summary(prev)}"
+            f["note"] = f"{f['note']}; {text}" if f.get("note") else text
 
 
 def from_sweep(summary: dict[str, Any], only: Sequence[str] | None = None) -> list[dict]:

@@ -7,7 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bench.imitation import earlier_notes, figure_group, model_rows
+from bench.imitation import figure_group, model_rows
+from bench.record import earlier_notes
 
 
 def _model(root: Path, m: int, fig8_ok: bool, detour: tuple[bool, bool]) -> None:
