@@ -37,6 +37,10 @@ from deploy.compose.process import (
 from deploy.compose.topology import ProcessSpec
 from services.common.errors import ScaffoldError
 
+#: services.common.service.STACK_DUMP_SIGNAL (not imported: compose loads no zenoh to start)
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+STACK_DUMP_WAIT_S = 0.3  # for the stacks to reach the log before the kill
+
 
 class _Adopted:
     """A child an earlier (killed) supervisor started, adopted by this one: not its child,
@@ -301,6 +305,7 @@ class _Supervisor:
                     f"(after {proc.restarts} restarts); last lines of {proc.log_path}:\n    {last}"
                 )
             if proc.up and time.monotonic() - proc.spawned_at > proc.spec.ready.timeout_s:
+                self._ask_stacks(proc, "not ready")
                 last = "\n    ".join(tail_lines(proc.log_path, 12))
                 raise StartupError(
                     f"{proc.spec.name} (pid {proc.pid}) not ready after "
@@ -471,6 +476,23 @@ class _Supervisor:
                                             thread_name_prefix=f"compose-health-{self.ns}")
         return self._pool
 
+    def _ask_stacks(self, proc: _Proc, why: str) -> None:
+        """Ask one of scaffold's own services (``python -m services....``) for every thread's
+        stack before it is killed or given up on: it writes them to its log and runs on
+        (services.common.service.STACK_DUMP_SIGNAL). Another program is not signalled: the
+        signal's default action would end it."""
+        argv = proc.argv
+        if not proc.pid or len(argv) < 3 or argv[1] != "-m" or not argv[2].startswith(
+                "services.") or not Path(argv[0]).name.startswith("python"):
+            return
+        try:
+            os.kill(proc.pid, STACK_DUMP_SIGNAL)
+        except OSError:
+            return
+        self._event(f"{proc.spec.name}: pid {proc.pid} {why}; its threads' stacks go to "
+                    f"{proc.log_path}")
+        time.sleep(STACK_DUMP_WAIT_S)
+
     def _on_hung(self, proc: _Proc, reason: str, now: float) -> None:
         """A process that fails its health probes is killed (SIGKILL: a SIGSTOPped one
         cannot handle SIGTERM) and goes down the crash path, restart policy and all."""
@@ -487,6 +509,7 @@ class _Supervisor:
                             f"({reason}); restart policy {proc.spec.restart.policy!r}, "
                             "left running")
             return
+        self._ask_stacks(proc, "hung")
         self._event(f"{proc.spec.name}: pid {proc.pid} hung ({n} failed health probes, last: "
                     f"{reason}); SIGKILL to its process group")
         _signal_group(proc.pid or 0, signal.SIGKILL)

@@ -12,7 +12,7 @@ from pathlib import Path
 from services.common.bus import open_session
 from services.common.config import add_common_args, bus_config_from_args
 from services.common.errors import ScaffoldError
-from services.common.service import configure_logging, malloc_trim
+from services.common.service import configure_logging, dump_stacks_on_signal, malloc_trim
 
 TRIM_CHECK_S = 1.0  # how often the router looks at its own size
 TRIM_GROWTH_MB = 8.0  # grown this much since the last look: a large message passed, trim
@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = add_common_args(argparse.ArgumentParser(prog="services.common.router"))
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
+    dump_stacks_on_signal()
     try:
         cfg = bus_config_from_args(args)
         session = open_session(cfg, "router", timeout=5.0)

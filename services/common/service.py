@@ -13,6 +13,7 @@ import argparse
 import ctypes
 import ctypes.util
 import dataclasses
+import faulthandler
 import logging
 import os
 import queue
@@ -537,6 +538,16 @@ def plain_config(config: Any) -> Any:
     return repr(config)
 
 
+#: a process of the stack writes every thread's Python stack to stderr (its log) on this
+#: signal and runs on: compose sends it before it kills a hung process or gives up on a start
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+
+
+def dump_stacks_on_signal() -> None:
+    """Where is it stuck? ``kill -USR1 PID`` answers in the process's log, without a debugger."""
+    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
+
+
 def configure_logging(level: str) -> None:
     logging.basicConfig(
         level=getattr(logging, str(level).upper(), logging.INFO),
@@ -557,6 +568,7 @@ def main_for(
         extra_args(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
+    dump_stacks_on_signal()
     try:
         bus_cfg = bus_config_from_args(args, role=service_cls.name)
         config = load_config(config_cls, args, service_cls.name) if config_cls else None

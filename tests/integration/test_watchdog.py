@@ -82,6 +82,10 @@ def test_a_stopped_service_is_detected_and_restarted(bus_cfg: BusConfig, tmp_pat
         hung = [e for e in events if " hung (" in e]
         assert len(hung) == 2, events
         assert all("failed health probes" in e for e in hung)
+        # each was asked for its threads' stacks before the kill (a SIGSTOPped one cannot
+        # answer; test_stack_dump shows a running one does)
+        asked = [e for e in events if "hung; its threads' stacks go to" in e]
+        assert len(asked) == 2, events
         others = [p for p in stack.status()["processes"] if p["name"] == "router"]
         assert others[0]["restarts"] == 0
         for victim, (detect, back) in figures.items():
