@@ -44,12 +44,12 @@ from deploy.compose.process import (
     endpoint_address,
     port_accepts,
 )
-from deploy.compose.process import _make_preexec as _make_preexec
 from deploy.compose.process import describe_exit as describe_exit
 from deploy.compose.process import group_alive as group_alive
 from deploy.compose.process import pid_alive as pid_alive
 from deploy.compose.process import render as render
 from deploy.compose.process import tail_lines as tail_lines
+from deploy.compose.process import with_parent_death_signal as with_parent_death_signal
 from deploy.compose.stack import Stack
 from deploy.compose.state import (
     LogFollower,

@@ -6,13 +6,12 @@ Processes are only ever signalled by the pids and process groups compose started
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import signal
 import socket
 import string
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 from services.common.errors import ConfigError, ScaffoldError
@@ -163,24 +162,34 @@ def _signal_group(pgid: int, sig: int) -> None:
         os.killpg(pgid, sig)
 
 
-def _make_preexec() -> Callable[[], None] | None:
-    """Children get SIGTERM if the supervisor dies, so a killed supervisor leaves no orphans.
-    Only an embedded stack (one a program holds for its own duration) uses it; the children
-    of ``up`` and ``up --detach`` outlive a killed supervisor, for the next one to adopt.
+# run in the child, in place of the command, before it becomes the command: a fresh
+# interpreter with one thread, so nothing can hold a lock it needs (a preexec_fn runs in a
+# fork of a process whose zenoh, BLAS and logging threads may hold one: it once deadlocked
+# a child before its exec, and the parent's Popen with it)
+_DEATHSIG = """import ctypes, os, sys
+ctypes.CDLL(None, use_errno=True).prctl(1, int(sys.argv[1]), 0, 0, 0)  # PR_SET_PDEATHSIG
+if os.getppid() != int(sys.argv[2]):
+    sys.exit(1)  # the parent died before the prctl: nothing would ever signal this process
+try:
+    os.execvp(sys.argv[3], sys.argv[3:])
+except OSError as exc:
+    sys.stderr.write(f"cannot start {sys.argv[3]}: {exc}\\n")
+    sys.exit(127)
+"""
+
+
+def with_parent_death_signal(argv: list[str]) -> list[str]:
+    """``argv`` started so that it gets SIGTERM when the thread that started it exits, so a
+    killed supervisor leaves no orphans. Only an embedded stack (one a program holds for its
+    own duration) and a sweep's children use it; the children of ``up`` and ``up --detach``
+    outlive a killed supervisor, for the next one to adopt.
 
     PR_SET_PDEATHSIG fires when the *thread* that forked the child exits, which is why every
-    child is started from the one supervisor thread. The libc function is bound here, before
-    any fork, so the child runs nothing but the syscall.
+    child is started from the one supervisor thread. It is set by a small exec wrapper (the
+    same pid becomes the command, and the setting survives the exec), not by a preexec_fn,
+    which Python documents as unsafe in a process with threads. Off Linux: ``argv`` as is.
     """
     if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-    sigterm = int(signal.SIGTERM)
-
-    def preexec() -> None:
-        prctl(1, sigterm, 0, 0, 0)  # PR_SET_PDEATHSIG
-
-    return preexec
+        return list(argv)
+    return [sys.executable, "-S", "-c", _DEATHSIG, str(int(signal.SIGTERM)), str(os.getpid()),
+            *argv]

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from deploy.compose.process import ComposeError, StackRunning, StartupError, _make_preexec, render
+from deploy.compose.process import ComposeError, StackRunning, StartupError, render
 from deploy.compose.state import _Lock, state_dir_for
 from deploy.compose.supervisor import _Proc, _Supervisor
 from deploy.compose.topology import DEFAULT_TOPOLOGY, ProcessSpec, Topology, load_topology
@@ -110,7 +110,7 @@ class Stack(_Supervisor):
         self._alive_cache: tuple[float, set[str]] = (0.0, set())
         # an embedded stack dies with its program; up's and the daemon's children outlive a
         # killed supervisor, and the next one adopts them (supervisor.py, _adopt)
-        self._preexec = _make_preexec() if mode == "embedded" else None
+        self._die_with_parent = mode == "embedded"
         self._previous: dict[str, Any] | None = None
         self._snap: dict[str, Any] = {}
         self._refresh_snapshot()

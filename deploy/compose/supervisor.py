@@ -33,6 +33,7 @@ from deploy.compose.process import (
     scaffold_environ,
     start_time,
     tail_lines,
+    with_parent_death_signal,
 )
 from deploy.compose.topology import ProcessSpec
 from services.common.errors import ScaffoldError
@@ -352,14 +353,13 @@ class _Supervisor:
             proc.log_offset = log.tell()
             try:
                 proc.popen = subprocess.Popen(
-                    proc.argv,
+                    with_parent_death_signal(proc.argv) if self._die_with_parent else proc.argv,
                     stdin=subprocess.DEVNULL,
                     stdout=log,
                     stderr=subprocess.STDOUT,
                     env=proc.env,
                     cwd=proc.spec.cwd or PROJECT_ROOT,
                     start_new_session=True,
-                    preexec_fn=self._preexec,
                     close_fds=True,
                 )
             except OSError as exc:

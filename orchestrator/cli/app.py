@@ -9,6 +9,7 @@ stopped when the command is killed.
 
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import json
 import signal
@@ -83,6 +84,8 @@ def report_error(exc: BaseException, *, as_json: bool) -> int:
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
          connect: Connector | None = None) -> int:
     """Run one scaffold command; ``connect`` is the Connector (default: the stack's)."""
+    if argv is None:  # run as a program: `kill -USR1 PID` writes where each thread is to stderr
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     argv = list(sys.argv[1:] if argv is None else argv)
     as_json = "--json" in argv
     cli_parser.Parser.json_errors = as_json

@@ -19,7 +19,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -74,11 +74,11 @@ def listening_sockets(pids: Iterable[int]) -> list[dict[str, Any]]:
 
 
 
-def _preexec() -> Callable[[], None] | None:
-    """Children of a worker die with its thread (PR_SET_PDEATHSIG), as compose's children do."""
+def _dying_with_worker(argv: list[str]) -> list[str]:
+    """Children of a worker die with its thread (PR_SET_PDEATHSIG), as compose's do."""
     from deploy import compose
 
-    return compose._make_preexec()
+    return compose.with_parent_death_signal(argv)
 
 
 def _kill_group(popen: subprocess.Popen, grace_s: float) -> int:
@@ -177,10 +177,9 @@ def start_stack(spec: TrialSpec, data_dir: Path, log_dir: Path, env: Mapping[str
         with log.open("ab") as fh:
             fh.write(f"--- sweep: attempt {attempt}: {shlex.join(argv)}\n".encode())
             fh.flush()
-            popen = subprocess.Popen(argv, cwd=PROJECT_ROOT, env=dict(env),
-                                     stdin=subprocess.DEVNULL, stdout=fh,
-                                     stderr=subprocess.STDOUT, start_new_session=True,
-                                     preexec_fn=_preexec())
+            popen = subprocess.Popen(_dying_with_worker(argv), cwd=PROJECT_ROOT,
+                                     env=dict(env), stdin=subprocess.DEVNULL, stdout=fh,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
         stack = TrialStack(popen, spec.ns, endpoint, data_dir, log)
         deadline = time.monotonic() + spec.startup_timeout_s
         error, race = None, False
@@ -265,9 +264,9 @@ def run_stage(spec: TrialSpec, stage: str, stack: TrialStack, data_dir: Path, lo
     with log.open("ab") as err_fh, out.open("wb") as out_fh:
         err_fh.write(f"--- sweep: {shlex.join(argv)}\n".encode())
         err_fh.flush()
-        popen = subprocess.Popen(argv, cwd=cwd, env=dict(env), stdin=subprocess.DEVNULL,
-                                 stdout=out_fh, stderr=err_fh, start_new_session=True,
-                                 preexec_fn=_preexec())
+        popen = subprocess.Popen(_dying_with_worker(argv), cwd=cwd, env=dict(env),
+                                 stdin=subprocess.DEVNULL, stdout=out_fh, stderr=err_fh,
+                                 start_new_session=True)
         timed_out = False
         try:
             rc = popen.wait(timeout=spec.stage_timeout_s)

@@ -22,12 +22,23 @@ SERVICES = ("sim", "perception", "force_control", "affordance", "imitation")
 
 def scaffold(args: list[str], cfg: BusConfig, data_dir: Path, timeout: float = 180.0,
              ) -> subprocess.CompletedProcess[str]:
-    """Run the CLI as a user would (python -m keeps it independent of the console script)."""
-    return subprocess.run(
-        [sys.executable, "-m", "orchestrator.cli", *args, "--ns", cfg.ns,
-         "--endpoint", cfg.endpoint, "--data-dir", str(data_dir)],
-        capture_output=True, text=True, timeout=timeout, cwd=compose.PROJECT_ROOT,
-    )
+    """Run the CLI as a user would (python -m keeps it independent of the console script).
+    Past ``timeout`` it is asked where its threads are (SIGUSR1) before it is killed, and the
+    failure shows that with its stderr."""
+    cmd = [sys.executable, "-m", "orchestrator.cli", *args, "--ns", cfg.ns,
+           "--endpoint", cfg.endpoint, "--data-dir", str(data_dir)]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          cwd=compose.PROJECT_ROOT) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"{' '.join(args)} still running after {timeout:g} s; its stderr, "
+                        f"with each thread's stack at the end:\n{err}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def assert_all_gone(pids: list[int], cfg: BusConfig) -> None:
@@ -133,3 +144,41 @@ def test_cli_set_reaches_the_services_of_the_stack_it_starts(bus_cfg: BusConfig,
                      bus_cfg, tmp_path, 60)
     assert shown.returncode == 0, shown.stderr
     assert json.loads(shown.stdout)["sim"]["stall_limit_s"] == 7.25
+
+
+def test_a_cli_run_past_its_deadline_shows_where_its_threads_are(bus_cfg: BusConfig,
+                                                                 tmp_path: Path) -> None:
+    """The CLI writes each thread's stack on SIGUSR1, so a hang in this suite says where."""
+    with pytest.raises(pytest.fail.Exception) as info:
+        scaffold(["state", "sim", "--json"], bus_cfg, tmp_path, timeout=1.0)  # starts a stack
+    text = str(info.value)
+    assert "still running after 1 s" in text
+    assert "thread 0x" in text.lower() and 'File "' in text, text[-3000:]
+
+
+def test_an_embedded_stack_dies_with_its_killed_program(bus_cfg: BusConfig,
+                                                        tmp_path: Path) -> None:
+    """SIGKILL the command that started a stack for itself: no process of it is left
+    (PR_SET_PDEATHSIG, set in each child by the exec wrapper, not by a preexec_fn)."""
+    cmd = [sys.executable, "-m", "orchestrator.cli", "run", "calibrate", "--ns", bus_cfg.ns,
+           "--endpoint", bus_cfg.endpoint, "--data-dir", str(tmp_path)]
+    cli = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           cwd=compose.PROJECT_ROOT, start_new_session=True)
+    try:
+        deadline, pids = time.monotonic() + 120.0, []
+        while time.monotonic() < deadline:
+            state = compose.read_state(tmp_path, bus_cfg.ns) or {}
+            procs = state.get("processes") or []
+            if procs and all(p.get("ready") for p in procs):
+                pids = [int(p["pid"]) for p in procs]
+                break
+            time.sleep(0.2)
+        assert len(pids) == 6, state
+        for pid in pids:  # each is its command now, not the wrapper
+            assert Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1] == b"-m"
+        cli.kill()
+        cli.wait(timeout=10)
+        assert_all_gone(pids, bus_cfg)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
