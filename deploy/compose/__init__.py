@@ -21,7 +21,7 @@ Processes are only ever signalled by the pids and process groups compose started
 
 - topology.py: Restart, Ready, ProcessSpec, Topology; parse_topology, load_topology
 - process.py: errors, placeholders, exits, pid, start-time and process-group checks,
-  PDEATHSIG (embedded stacks only)
+  PDEATHSIG through an exec wrapper (embedded stacks and sweep trials only)
 - supervisor.py: the supervisor thread (start order, adoption, readiness and health probes,
   restart backoff, stop)
 - stack.py: :class:`Stack`, the supervisor a program holds
