@@ -68,9 +68,7 @@ def f1_figures(rows: list[tuple[dict, dict]], sets: tuple[tuple[str, str], ...],
     figs = []
     for key, what in sets:
         for detector, name in (("shape", f"{label}: shape detector F1, {what}"),
-                               ("paper", f"{paper_label} F1 on the same views, {what}"
-                                if "taught on 6" not in paper_label
-                                else f"{paper_label} F1, {what}")):
+                               ("paper", f"{paper_label}, {what}")):
             per = []
             for meta, st in rows:
                 s = ((st.get("train-handles") or {}).get("sets") or {}).get(key) or {}
@@ -127,12 +125,12 @@ def groups(mug: Path, six: Path | None, before: str | None) -> list[dict[str, An
     mrows = trials(mug)
     # the detector does not depend on the grasp mode: one trial per seed (lookup's)
     taught = [(m, st) for m, st in mrows if _mode(m) == "lookup"]
-    figs = f1_figures(taught, MUG_SETS, "mug-taught (3 guided grasps)", "mug-taught: paper "
-                      "detector", {"training": ">= 0.9", "unseen training-set": ">= 0.9",
-                                   "novel": ">= 0.8"})
+    figs = f1_figures(taught, MUG_SETS, "mug-taught (3 guided grasps)",
+                      "mug-taught: paper detector F1 on the same views",
+                      {"training": ">= 0.9", "unseen training-set": ">= 0.9", "novel": ">= 0.8"})
     if six is not None:
         figs += f1_figures(trials(six), SIX_SETS, "taught on 6 objects, one grasp each",
-                           "taught on 6 objects: paper detector",
+                           "taught on 6 objects: paper detector F1",
                            {"training": ">= 0.9", "novel": ">= 0.8"})
     today = _dt.date.today().isoformat()
     seeds = sorted({_seed(m) for m, _ in mrows})

@@ -29,7 +29,6 @@ import datetime as _dt
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -39,17 +38,11 @@ from pathlib import Path
 from typing import Any
 
 from bench.record import earlier_notes
-from bench.stackrun import task_doc
+from bench.stackrun import free_port, task_doc
 from deploy.compose import Stack
 
 TABLE_I = ["grasp", "grasp", "grasp", "release", "push"]
 _LIVE: set[Stack] = set()  # stacks running now: stopped on SIGINT / SIGTERM
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _scaffold(stack: Stack, data_dir: Path, args: list[str], log: Path) -> dict:
@@ -94,7 +87,7 @@ def run_model(model: int, args: argparse.Namespace) -> dict[str, Any]:
     done: dict[str, Any] = {"model": model, "ran": [], "failed": None}
     if not todo:
         return done
-    stack = Stack(f"bim{model}", f"tcp/127.0.0.1:{_free_port()}", data_dir)
+    stack = Stack(f"bim{model}", f"tcp/127.0.0.1:{free_port()}", data_dir)
     _LIVE.add(stack)
     stack.start(wait=True, timeout=300)
     try:

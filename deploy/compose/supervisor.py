@@ -37,9 +37,8 @@ from deploy.compose.process import (
 )
 from deploy.compose.topology import ProcessSpec
 from services.common.errors import ScaffoldError
+from services.common.stackdump import STACK_DUMP_SIGNAL
 
-#: services.common.service.STACK_DUMP_SIGNAL (not imported: compose loads no zenoh to start)
-STACK_DUMP_SIGNAL = signal.SIGUSR1
 STACK_DUMP_WAIT_S = 0.3  # for the stacks to reach the log before the kill
 
 
@@ -479,7 +478,7 @@ class _Supervisor:
     def _ask_stacks(self, proc: _Proc, why: str) -> None:
         """Ask one of scaffold's own services (``python -m services....``) for every thread's
         stack before it is killed or given up on: it writes them to its log and runs on
-        (services.common.service.STACK_DUMP_SIGNAL). Another program is not signalled: the
+        (services.common.stackdump). Another program is not signalled: the
         signal's default action would end it."""
         argv = proc.argv
         if not proc.pid or len(argv) < 3 or argv[1] != "-m" or not argv[2].startswith(

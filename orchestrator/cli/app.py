@@ -9,7 +9,6 @@ stopped when the command is killed.
 
 from __future__ import annotations
 
-import faulthandler
 import importlib
 import json
 import signal
@@ -33,6 +32,7 @@ from services.common.errors import (
     RequestError,
     ScaffoldError,
 )
+from services.common.stackdump import dump_stacks_on_signal
 
 COMPOSE = "orchestrator.cli.stack:compose_command"  # manages the stack; its own signals
 
@@ -85,7 +85,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None,
          connect: Connector | None = None) -> int:
     """Run one scaffold command; ``connect`` is the Connector (default: the stack's)."""
     if argv is None:  # run as a program: `kill -USR1 PID` writes where each thread is to stderr
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        dump_stacks_on_signal()
     argv = list(sys.argv[1:] if argv is None else argv)
     as_json = "--json" in argv
     cli_parser.Parser.json_errors = as_json

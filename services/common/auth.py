@@ -139,9 +139,11 @@ def acl_config(peer_ids: list[str] | None = None) -> dict[str, Any]:
         {"rules": ["deliver", "peer"], "subjects": [ROUTER, *(["peer-routers"] if peer_ids
                                                              else [])]},
     ]
+    # keys a service publishes under another's prefix (the sim's command key), looked up once
+    foreign = {(k.service, k.path): publisher(k.service, k.path) for k in keys}
     for svc in PROCESSES:
-        extra = sorted({f"scaffold/*/{k.service}/{k.path}" for k in keys
-                        if k.service != svc and publisher(k.service, k.path) == svc})
+        extra = sorted(f"scaffold/*/{s}/{p}" for (s, p), who in foreign.items()
+                       if who == svc and s != svc)
         rules.append(_rule(f"own-{svc}", ["put", "delete", "declare_queryable", "reply"],
                            [f"scaffold/*/{svc}/**", *extra]))
         rules.append(_rule(f"token-{svc}", ["liveliness_token"], [f"scaffold/*/alive/{svc}/*"]))

@@ -12,7 +12,8 @@ from pathlib import Path
 from services.common.bus import open_session
 from services.common.config import add_common_args, bus_config_from_args
 from services.common.errors import ScaffoldError
-from services.common.service import configure_logging, dump_stacks_on_signal, malloc_trim
+from services.common.service import configure_logging, malloc_trim
+from services.common.stackdump import dump_stacks_on_signal
 
 TRIM_CHECK_S = 1.0  # how often the router looks at its own size
 TRIM_GROWTH_MB = 8.0  # grown this much since the last look: a large message passed, trim

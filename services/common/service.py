@@ -13,7 +13,6 @@ import argparse
 import ctypes
 import ctypes.util
 import dataclasses
-import faulthandler
 import logging
 import os
 import queue
@@ -46,6 +45,7 @@ from services.common.errors import (
     RequestError,
     ScaffoldError,
 )
+from services.common.stackdump import dump_stacks_on_signal
 from services.contracts.keys import KeyDoc, Schema
 
 log = logging.getLogger("scaffold.service")
@@ -536,16 +536,6 @@ def plain_config(config: Any) -> Any:
     if hasattr(config, "tolist"):  # a numpy array or scalar
         return plain_config(config.tolist())
     return repr(config)
-
-
-#: a process of the stack writes every thread's Python stack to stderr (its log) on this
-#: signal and runs on: compose sends it before it kills a hung process or gives up on a start
-STACK_DUMP_SIGNAL = signal.SIGUSR1
-
-
-def dump_stacks_on_signal() -> None:
-    """Where is it stuck? ``kill -USR1 PID`` answers in the process's log, without a debugger."""
-    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
 
 
 def configure_logging(level: str) -> None:

@@ -12,7 +12,7 @@ import pytest
 from deploy.compose import Stack, supervisor
 from services.common.bus import Bus
 from services.common.config import BusConfig
-from services.common.service import STACK_DUMP_SIGNAL
+from services.common.stackdump import STACK_DUMP_SIGNAL
 
 
 @pytest.mark.integration
